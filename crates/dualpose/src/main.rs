@@ -1,0 +1,31 @@
+//! `dualpose`: the command-line front end of the DualPoseNet framework.
+
+mod backend;
+mod bench;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+/// Category-level 6D object pose and size estimation with DualPoseNet.
+#[derive(Debug, Parser)]
+#[command(name = "dualpose", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Measure the speed of a component.
+    Bench {
+        #[command(subcommand)]
+        target: bench::BenchTarget,
+    },
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Bench { target } => bench::run(target),
+    }
+}
