@@ -82,7 +82,8 @@ impl SphericalConvConfig {
         let mut degree_kernel = vec![0.0; bandwidth * anchors];
         for l in 0..bandwidth {
             for kappa in 0..anchors {
-                degree_kernel[l * anchors + kappa] = factors[l] * interpolation[kappa * bandwidth + l];
+                degree_kernel[l * anchors + kappa] =
+                    factors[l] * interpolation[kappa * bandwidth + l];
             }
         }
         let std = tables::init_std(self.grid, self.channels_in);

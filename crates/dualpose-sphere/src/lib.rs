@@ -24,7 +24,9 @@ pub enum SphereError {
     #[error("spherical grid size {0} is invalid: it must be even and at least 4")]
     InvalidGrid(usize),
     /// The anchor count cannot be interpolated over the bandwidth.
-    #[error("{anchors} filter anchors cannot span bandwidth {bandwidth}: need 2 <= anchors <= bandwidth")]
+    #[error(
+        "{anchors} filter anchors cannot span bandwidth {bandwidth}: need 2 <= anchors <= bandwidth"
+    )]
     InvalidAnchors {
         /// Effective number of anchors.
         anchors: usize,

@@ -59,7 +59,10 @@ pub fn quadrature_weights(n: usize) -> Vec<f64> {
 /// integrates `f` over the sphere.
 pub fn pixel_weights(n: usize) -> Vec<f64> {
     let scale = 2.0 * PI / n as f64;
-    quadrature_weights(n).into_iter().map(|w| w * scale).collect()
+    quadrature_weights(n)
+        .into_iter()
+        .map(|w| w * scale)
+        .collect()
 }
 
 /// Number of coefficients of bandwidth `l_max` (degrees `0 .. l_max-1`): `l_max^2`.
@@ -117,7 +120,8 @@ impl LegendreTable {
             for l in (m + 2)..bandwidth {
                 let (lf, mf) = (l as f64, m as f64);
                 let a = ((4.0 * lf * lf - 1.0) / (lf * lf - mf * mf)).sqrt();
-                let b = (((lf - 1.0) * (lf - 1.0) - mf * mf) / (4.0 * (lf - 1.0) * (lf - 1.0) - 1.0))
+                let b = (((lf - 1.0) * (lf - 1.0) - mf * mf)
+                    / (4.0 * (lf - 1.0) * (lf - 1.0) - 1.0))
                     .sqrt();
                 values[idx(l, m)] = a * (x * values[idx(l - 1, m)] - b * values[idx(l - 2, m)]);
             }
@@ -152,9 +156,8 @@ pub fn real_harmonics(bandwidth: usize, theta: f64, phi: f64) -> Vec<f64> {
     let mut out = vec![0.0; coefficient_count(bandwidth)];
     for l in 0..bandwidth {
         for m in -(l as i64)..=(l as i64) {
-            out[coefficient_index(l, m)] = order_norm(m)
-                * legendre.get(l, m.unsigned_abs() as usize)
-                * order_trig(m, phi);
+            out[coefficient_index(l, m)] =
+                order_norm(m) * legendre.get(l, m.unsigned_abs() as usize) * order_trig(m, phi);
         }
     }
     out
@@ -173,7 +176,11 @@ pub fn real_harmonics_at(bandwidth: usize, point: [f64; 3]) -> Vec<f64> {
 pub fn grid_point(n: usize, i: usize, j: usize) -> [f64; 3] {
     let theta = PI * j as f64 / n as f64;
     let phi = 2.0 * PI * i as f64 / n as f64;
-    [theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()]
+    [
+        theta.sin() * phi.cos(),
+        theta.sin() * phi.sin(),
+        theta.cos(),
+    ]
 }
 
 /// Dense transform tables of an `n x n` grid (`L = n/2`, `P = n^2` pixels, `K = L^2` coefficients).
@@ -337,7 +344,11 @@ impl SeparatedTables {
         for r in 0..modes {
             for l in 0..l_count {
                 let row = &self.legendre_analysis[(r * l_count + l) * n..(r * l_count + l + 1) * n];
-                out[r * l_count + l] = row.iter().zip(&y1[r * n..(r + 1) * n]).map(|(a, b)| a * b).sum();
+                out[r * l_count + l] = row
+                    .iter()
+                    .zip(&y1[r * n..(r + 1) * n])
+                    .map(|(a, b)| a * b)
+                    .sum();
             }
         }
         out
@@ -349,7 +360,8 @@ impl SeparatedTables {
         let mut z = vec![0.0; modes * n];
         for r in 0..modes {
             for j in 0..n {
-                let row = &self.legendre_synthesis[(r * n + j) * l_count..(r * n + j + 1) * l_count];
+                let row =
+                    &self.legendre_synthesis[(r * n + j) * l_count..(r * n + j + 1) * l_count];
                 z[r * n + j] = row
                     .iter()
                     .zip(&padded[r * l_count..(r + 1) * l_count])
@@ -395,13 +407,14 @@ pub fn anchor_interpolation(anchors: usize, bandwidth: usize) -> Result<Vec<f64>
     if anchors < 2 || anchors > bandwidth {
         return Err(SphereError::InvalidAnchors { anchors, bandwidth });
     }
-    let span = (anchors - 1) as f64;
+    // |x_l - a_kappa| (K-1) = |l (K-1) - kappa (L-1)| / (L-1), evaluated in integers so that
+    // anchors that coincide with degrees get weights of exactly 1 and 0.
     let mut matrix = vec![0.0; anchors * bandwidth];
     for kappa in 0..anchors {
-        let anchor = kappa as f64 / span;
         for l in 0..bandwidth {
-            let x = l as f64 / (bandwidth - 1) as f64;
-            matrix[kappa * bandwidth + l] = (1.0 - (x - anchor).abs() * span).max(0.0);
+            let distance = (l * (anchors - 1)).abs_diff(kappa * (bandwidth - 1));
+            matrix[kappa * bandwidth + l] =
+                (1.0 - distance as f64 / (bandwidth - 1) as f64).max(0.0);
         }
     }
     Ok(matrix)

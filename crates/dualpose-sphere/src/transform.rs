@@ -72,7 +72,11 @@ impl FromStr for TransformKind {
 }
 
 /// Uploads a row-major f64 host matrix as an f32 constant tensor.
-pub(crate) fn constant<const D: usize>(values: &[f64], shape: [usize; D], device: &Device) -> Tensor<D> {
+pub(crate) fn constant<const D: usize>(
+    values: &[f64],
+    shape: [usize; D],
+    device: &Device,
+) -> Tensor<D> {
     let data: Vec<f32> = values.iter().map(|&v| v as f32).collect();
     Tensor::from_data(TensorData::new(data, shape), device)
 }
@@ -297,10 +301,8 @@ impl SphereTransform {
             Self::Dense(_) => flat.reshape([1, k_count, batch, channels]),
             Self::Separated(t) => {
                 let bandwidth = self.bandwidth();
-                let padded_with_zero = Tensor::cat(
-                    vec![flat.clone(), flat.zeros_like().narrow(0, 0, 1)],
-                    0,
-                ); // [L^2 + 1, B, C], last row zero
+                let padded_with_zero =
+                    Tensor::cat(vec![flat.clone(), flat.zeros_like().narrow(0, 0, 1)], 0); // [L^2 + 1, B, C], last row zero
                 padded_with_zero
                     .select(0, t.padded_from_flat.clone())
                     .reshape([2 * bandwidth - 1, bandwidth, batch, channels])

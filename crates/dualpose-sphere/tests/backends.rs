@@ -15,7 +15,10 @@ fn run_stack(device: &Device, kind: TransformKind) -> (Vec<f64>, Vec<f64>) {
     let reference = cpu_device();
     reference.seed(21);
     let n = 16;
-    let first = SphericalConvConfig::new(n, 2, 4).with_transform(kind).init(&reference).unwrap();
+    let first = SphericalConvConfig::new(n, 2, 4)
+        .with_transform(kind)
+        .init(&reference)
+        .unwrap();
     let second = SphericalConvConfig::new(n / 2, 4, 3)
         .with_transform(kind)
         .with_prelu(false)
@@ -36,7 +39,10 @@ fn run_stack(device: &Device, kind: TransformKind) -> (Vec<f64>, Vec<f64>) {
 fn assert_close(name: &str, a: &[f64], b: &[f64]) {
     let err = max_abs_diff(a, b);
     let scale = max_abs(b).max(1.0);
-    assert!(err < 1e-4 * scale, "{name}: max difference {err} on scale {scale}");
+    assert!(
+        err < 1e-4 * scale,
+        "{name}: max difference {err} on scale {scale}"
+    );
 }
 
 #[test]

@@ -14,7 +14,14 @@ use dualpose_sphere::{SphericalConv, SphericalConvConfig, TransformKind, Weighte
 
 const KINDS: [TransformKind; 2] = [TransformKind::Dense, TransformKind::Separated];
 
-fn conv(n: usize, c_in: usize, c_out: usize, kind: TransformKind, prelu: bool, device: &Device) -> SphericalConv {
+fn conv(
+    n: usize,
+    c_in: usize,
+    c_out: usize,
+    kind: TransformKind,
+    prelu: bool,
+    device: &Device,
+) -> SphericalConv {
     SphericalConvConfig::new(n, c_in, c_out)
         .with_transform(kind)
         .with_prelu(prelu)
@@ -27,11 +34,8 @@ fn perturb(layer: SphericalConv, seed: u64) -> SphericalConv {
     let device = layer.bias.device();
     let [c_out] = layer.bias.dims();
     let mut layer = layer;
-    layer.bias = burn::module::Param::from_tensor(tensor(
-        &random_values(c_out, seed),
-        [c_out],
-        &device,
-    ));
+    layer.bias =
+        burn::module::Param::from_tensor(tensor(&random_values(c_out, seed), [c_out], &device));
     if let Some(prelu) = layer.prelu.as_mut() {
         let slopes: Vec<f64> = random_values(c_out, seed + 1)
             .into_iter()
@@ -59,7 +63,10 @@ fn two_layer_stack_commutes_with_longitude_rolls() {
                 let a = values(stack(roll_lon(x.clone(), shift)));
                 let b = values(roll_lon(stack(x.clone()), shift));
                 let err = max_abs_diff(&a, &b);
-                assert!(err < 1e-5 * max_abs(&b).max(1.0), "{backend} {kind} shift {shift}: {err}");
+                assert!(
+                    err < 1e-5 * max_abs(&b).max(1.0),
+                    "{backend} {kind} shift {shift}: {err}"
+                );
             }
         }
     }
@@ -81,7 +88,10 @@ fn pooled_stack_commutes_with_rolls_by_multiples_of_two_to_the_pools() {
             let a = values(net(roll_lon(x.clone(), 4 * coarse_shift)));
             let b = values(roll_lon(net(x.clone()), coarse_shift));
             let err = max_abs_diff(&a, &b);
-            assert!(err < 1e-5 * max_abs(&b).max(1.0), "{kind} roll {coarse_shift}: {err}");
+            assert!(
+                err < 1e-5 * max_abs(&b).max(1.0),
+                "{kind} roll {coarse_shift}: {err}"
+            );
         }
         // A roll that is not a multiple of 4 breaks the exact commutation.
         let a = values(net(roll_lon(x.clone(), 2)));
@@ -91,8 +101,20 @@ fn pooled_stack_commutes_with_rolls_by_multiples_of_two_to_the_pools() {
 }
 
 fn rotation_zyz(alpha: f64, beta: f64, gamma: f64) -> [[f64; 3]; 3] {
-    let rz = |a: f64| [[a.cos(), -a.sin(), 0.0], [a.sin(), a.cos(), 0.0], [0.0, 0.0, 1.0]];
-    let ry = |b: f64| [[b.cos(), 0.0, b.sin()], [0.0, 1.0, 0.0], [-b.sin(), 0.0, b.cos()]];
+    let rz = |a: f64| {
+        [
+            [a.cos(), -a.sin(), 0.0],
+            [a.sin(), a.cos(), 0.0],
+            [0.0, 0.0, 1.0],
+        ]
+    };
+    let ry = |b: f64| {
+        [
+            [b.cos(), 0.0, b.sin()],
+            [0.0, 1.0, 0.0],
+            [-b.sin(), 0.0, b.cos()],
+        ]
+    };
     let mul = |a: [[f64; 3]; 3], b: [[f64; 3]; 3]| {
         let mut c = [[0.0; 3]; 3];
         for i in 0..3 {
@@ -115,11 +137,19 @@ fn inverse_rotate(r: &[[f64; 3]; 3], p: [f64; 3]) -> [f64; 3] {
 }
 
 /// Evaluates `sum_k c_k Y_k(R^{-1} p)` at every grid point of an `n x n` grid.
-fn rotated_band_limited_map(n: usize, coefficients: &[f64], bandwidth: usize, r: &[[f64; 3]; 3]) -> Vec<f64> {
+fn rotated_band_limited_map(
+    n: usize,
+    coefficients: &[f64],
+    bandwidth: usize,
+    r: &[[f64; 3]; 3],
+) -> Vec<f64> {
     let mut map = vec![0.0; n * n];
     for i in 0..n {
         for j in 0..n {
-            let y = tables::real_harmonics_at(bandwidth, inverse_rotate(r, tables::grid_point(n, i, j)));
+            let y = tables::real_harmonics_at(
+                bandwidth,
+                inverse_rotate(r, tables::grid_point(n, i, j)),
+            );
             map[i * n + j] = y.iter().zip(coefficients).map(|(a, b)| a * b).sum();
         }
     }
@@ -159,8 +189,16 @@ fn rotation_error(
         .iter()
         .map(|c| rotated_band_limited_map(n, c, bandwidth, &r))
         .collect();
-    let x = tensor(&pack_maps(n, 1, channels_in, &plain), [n, n, 1, channels_in], device);
-    let x_rot = tensor(&pack_maps(n, 1, channels_in, &rotated), [n, n, 1, channels_in], device);
+    let x = tensor(
+        &pack_maps(n, 1, channels_in, &plain),
+        [n, n, 1, channels_in],
+        device,
+    );
+    let x_rot = tensor(
+        &pack_maps(n, 1, channels_in, &rotated),
+        [n, n, 1, channels_in],
+        device,
+    );
     let y = net(x);
     let channels_out = y.dims()[3];
     let y_maps = unpack_maps(n, 1, channels_out, &values(y));
@@ -168,9 +206,8 @@ fn rotation_error(
     let host = DenseTables::new(n).unwrap();
     let (mut err, mut scale, mut invariant_err) = (0.0f64, 0.0f64, 0.0f64);
     let weights = tables::pixel_weights(n);
-    let mean = |m: &[f64]| -> f64 {
-        (0..n * n).map(|p| weights[p % n] * m[p]).sum::<f64>() / (4.0 * PI)
-    };
+    let mean =
+        |m: &[f64]| -> f64 { (0..n * n).map(|p| weights[p % n] * m[p]).sum::<f64>() / (4.0 * PI) };
     for (out, out_rot) in y_maps.iter().zip(&y_rot_maps) {
         let expected = rotated_band_limited_map(n, &host.analyse(out), bandwidth, &r);
         err = err.max(max_abs_diff(out_rot, &expected));
@@ -197,9 +234,13 @@ fn prelu_stack_is_approximately_equivariant() {
     let n = 32;
     let first = perturb(conv(n, 1, 4, TransformKind::Separated, true, &device), 10);
     let second = conv(n, 4, 2, TransformKind::Separated, false, &device);
-    let (err, scale, invariant) = rotation_error(n, 1, 8, |x| second.forward(first.forward(x)), &device);
+    let (err, scale, invariant) =
+        rotation_error(n, 1, 8, |x| second.forward(first.forward(x)), &device);
     assert!(err < 5e-2 * scale, "map error {err} on scale {scale}");
-    assert!(invariant < 1e-2, "global-average error {invariant} relative to the map scale");
+    assert!(
+        invariant < 1e-2,
+        "global-average error {invariant} relative to the map scale"
+    );
     // The PReLU genuinely breaks exact equivariance, so the test measures something.
     assert!(err > 1e-5 * scale);
 }
@@ -260,10 +301,16 @@ fn layer_matches_an_independent_f64_reference() {
             let maps: Vec<Vec<f64>> = (0..batch * c_in)
                 .map(|i| random_values(n * n, 200 + i as u64))
                 .collect();
-            let x = tensor(&pack_maps(n, batch, c_in, &maps), [n, n, batch, c_in], &device);
+            let x = tensor(
+                &pack_maps(n, batch, c_in, &maps),
+                [n, n, batch, c_in],
+                &device,
+            );
             let ours = unpack_maps(n, batch, c_out, &values(layer.forward(x)));
             for b in 0..batch {
-                let spectra: Vec<Vec<f64>> = (0..c_in).map(|c| host.analyse(&maps[b * c_in + c])).collect();
+                let spectra: Vec<Vec<f64>> = (0..c_in)
+                    .map(|c| host.analyse(&maps[b * c_in + c]))
+                    .collect();
                 for o in 0..c_out {
                     let mixed: Vec<f64> = (0..bandwidth * bandwidth)
                         .map(|k| {
@@ -282,7 +329,10 @@ fn layer_matches_an_independent_f64_reference() {
                         })
                         .collect();
                     let err = max_abs_diff(&ours[b * c_out + o], &expected);
-                    assert!(err < 1e-5 * max_abs(&expected).max(1.0), "{backend} {kind}: {err}");
+                    assert!(
+                        err < 1e-5 * max_abs(&expected).max(1.0),
+                        "{backend} {kind}: {err}"
+                    );
                 }
             }
         }
@@ -300,7 +350,9 @@ fn degree_kernels_interpolate_the_anchors_with_the_funk_hecke_factor() {
     for l in 0..32 {
         for c in 0..2 {
             for o in 0..3 {
-                let expected: f64 = (0..8).map(|a| g[l] * m[a * 32 + l] * weight[(c * 8 + a) * 3 + o]).sum();
+                let expected: f64 = (0..8)
+                    .map(|a| g[l] * m[a * 32 + l] * weight[(c * 8 + a) * 3 + o])
+                    .sum();
                 assert!((kernels[(l * 2 + c) * 3 + o] - expected).abs() < 1e-5);
             }
         }
@@ -322,10 +374,18 @@ fn initialisation_follows_the_official_truncated_normal() {
     let mean = w.iter().sum::<f64>() / w.len() as f64;
     let std = (w.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / w.len() as f64).sqrt();
     // A normal truncated at +-2 sigma has standard deviation 0.8796 sigma.
-    assert!((std / sigma - 0.8796).abs() < 0.03, "std ratio {}", std / sigma);
+    assert!(
+        (std / sigma - 0.8796).abs() < 0.03,
+        "std ratio {}",
+        std / sigma
+    );
     assert!(mean.abs() < 0.05 * sigma);
     assert!(values(layer.bias.val()).iter().all(|&b| b == 0.0));
-    assert!(values(layer.prelu.unwrap().alpha.val()).iter().all(|&a| (a - 0.1).abs() < 1e-7));
+    assert!(
+        values(layer.prelu.unwrap().alpha.val())
+            .iter()
+            .all(|&a| (a - 0.1).abs() < 1e-7)
+    );
     // 8 anchors are capped at L: the 8 x 8 grid (L = 4) has 4.
     let small = SphericalConvConfig::new(8, 2, 2).init(&device).unwrap();
     assert_eq!(small.weight.dims(), [2, 4, 2]);
@@ -337,9 +397,14 @@ fn invalid_configurations_are_rejected_with_clear_errors() {
     let device = cpu_device();
     let err = SphericalConvConfig::new(2, 1, 1).init(&device).unwrap_err();
     assert!(err.to_string().contains("grid size 2"), "{err}");
-    let err = SphericalConvConfig::new(16, 0, 1).init(&device).unwrap_err();
+    let err = SphericalConvConfig::new(16, 0, 1)
+        .init(&device)
+        .unwrap_err();
     assert!(err.to_string().contains("channels_in"), "{err}");
-    let err = SphericalConvConfig::new(16, 1, 1).with_anchors(1).init(&device).unwrap_err();
+    let err = SphericalConvConfig::new(16, 1, 1)
+        .with_anchors(1)
+        .init(&device)
+        .unwrap_err();
     assert!(err.to_string().contains("anchors"), "{err}");
 }
 
@@ -379,15 +444,32 @@ fn autodiff_gradients_match_finite_differences() {
     for kind in KINDS {
         let layer = perturb(conv(n, c_in, c_out, kind, true, &device), 13);
         let x_values = random_values(n * n * batch * c_in, 14);
-        let r = tensor(&random_values(n * n * batch * c_out, 15), [n, n, batch, c_out], &device);
+        let r = tensor(
+            &random_values(n * n * batch * c_out, 15),
+            [n, n, batch, c_out],
+            &device,
+        );
         let x = tensor(&x_values, [n, n, batch, c_in], &device).require_grad();
         let loss = quadratic_loss(layer.forward(x.clone()), &r);
         let grads = loss.backward();
         let grad_x = values(x.grad(&grads).expect("input gradient"));
         let grad_w = values(layer.weight.val().grad(&grads).expect("weight gradient"));
-        let grad_alpha = values(layer.prelu.as_ref().unwrap().alpha.val().grad(&grads).unwrap());
+        let grad_alpha = values(
+            layer
+                .prelu
+                .as_ref()
+                .unwrap()
+                .alpha
+                .val()
+                .grad(&grads)
+                .unwrap(),
+        );
         let params = GradientsParams::from_grads(grads, &layer);
-        assert_eq!(params.len(), 3, "weight, bias and PReLU slopes get gradients");
+        assert_eq!(
+            params.len(),
+            3,
+            "weight, bias and PReLU slopes get gradients"
+        );
 
         let plain = device.clone().without_autodiff();
         let eval = |layer: &SphericalConv, x_values: &[f64]| -> f64 {
@@ -398,7 +480,10 @@ fn autodiff_gradients_match_finite_differences() {
         };
         let check = |numeric: f64, analytic: f64, what: &str| {
             let tol = 2e-2 * analytic.abs().max(numeric.abs()) + 2e-2;
-            assert!((numeric - analytic).abs() < tol, "{kind} {what}: numeric {numeric}, autodiff {analytic}");
+            assert!(
+                (numeric - analytic).abs() < tol,
+                "{kind} {what}: numeric {numeric}, autodiff {analytic}"
+            );
         };
         let eps = 1e-2;
         for index in [0, 37, 101, 255] {
@@ -428,7 +513,8 @@ fn autodiff_gradients_match_finite_differences() {
                 let mut a = a_values.clone();
                 a[index] += delta;
                 let mut l = layer.clone();
-                l.prelu.as_mut().unwrap().alpha = burn::module::Param::from_tensor(tensor(&a, [c_out], &device));
+                l.prelu.as_mut().unwrap().alpha =
+                    burn::module::Param::from_tensor(tensor(&a, [c_out], &device));
                 eval(&l, &x_values)
             };
             let numeric = (with(eps) - with(-eps)) / (2.0 * eps);

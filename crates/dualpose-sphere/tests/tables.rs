@@ -9,7 +9,10 @@ use rand_chacha::ChaCha8Rng;
 
 fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 fn grid_map(n: usize, f: impl Fn(f64, f64) -> f64) -> Vec<f64> {
@@ -78,7 +81,10 @@ fn quadrature_integrates_polynomials_in_cos_theta_up_to_degree_2b_minus_1() {
             } else {
                 0.0
             };
-            assert!((numeric - exact).abs() < 1e-13, "n = {n}, degree = {degree}");
+            assert!(
+                (numeric - exact).abs() < 1e-13,
+                "n = {n}, degree = {degree}"
+            );
         }
     }
 }
@@ -89,7 +95,12 @@ fn legendre_values_match_the_fixture_at_cos_0_3() {
         &[0.282094791774],
         &[0.466779808299, 0.102100502452],
         &[0.548151619794, 0.218106820839, 0.033734172986],
-        &[0.557344385877, 0.340321237293, 0.085265914354, 0.010767890841],
+        &[
+            0.557344385877,
+            0.340321237293,
+            0.085265914354,
+            0.010767890841,
+        ],
     ];
     let table = LegendreTable::at_colatitude(4, 0.3);
     for (l, row) in expected.iter().enumerate() {
@@ -117,7 +128,10 @@ fn legendre_functions_are_discretely_orthonormal_on_n16() {
                     .map(|(p, w)| w * 2.0 * PI * p.get(l, m) * p.get(l2, m))
                     .sum();
                 let expected = if l == l2 { 1.0 } else { 0.0 };
-                assert!((dot - expected).abs() < 1e-14, "m = {m}, l = {l}, l' = {l2}");
+                assert!(
+                    (dot - expected).abs() < 1e-14,
+                    "m = {m}, l = {l}, l' = {l2}"
+                );
             }
         }
     }
@@ -241,7 +255,10 @@ fn analysis_after_synthesis_is_a_projector_on_arbitrary_grids() {
     let once = dense.synthesise(&dense.analyse(&map));
     let twice = dense.synthesise(&dense.analyse(&once));
     assert!(max_abs_diff(&once, &twice) < 1e-13);
-    assert!(max_abs_diff(&once, &map) > 1e-2, "a random grid is not band-limited");
+    assert!(
+        max_abs_diff(&once, &map) > 1e-2,
+        "a random grid is not band-limited"
+    );
 }
 
 #[test]
@@ -290,7 +307,10 @@ struct FixtureCase {
 }
 
 fn pyshtools_fixture() -> Fixture {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/fixtures/pyshtools_dh.json");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/fixtures/pyshtools_dh.json"
+    );
     let text = std::fs::read_to_string(path).expect("fixture tests/fixtures/pyshtools_dh.json");
     serde_json::from_str(&text).expect("valid fixture JSON")
 }

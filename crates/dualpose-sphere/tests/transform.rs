@@ -40,7 +40,11 @@ fn burn_analysis_matches_the_f64_host_transform() {
     for (backend, device) in cpu_devices() {
         for kind in KINDS {
             let transform = SphereTransform::new(n, kind, &device).unwrap();
-            let x = tensor(&pack_maps(n, batch, channels, &maps), [n, n, batch, channels], &device);
+            let x = tensor(
+                &pack_maps(n, batch, channels, &maps),
+                [n, n, batch, channels],
+                &device,
+            );
             let flat = values(transform.to_flat(transform.analysis(x))); // [K, B, C]
             for b in 0..batch {
                 for c in 0..channels {
@@ -83,7 +87,11 @@ fn auto_resolves_by_grid_size_and_names_parse() {
     assert_eq!(TransformKind::Auto.resolve(32), TransformKind::Separated);
     assert_eq!(TransformKind::Auto.resolve(16), TransformKind::Dense);
     assert_eq!(TransformKind::Dense.resolve(64), TransformKind::Dense);
-    for kind in [TransformKind::Dense, TransformKind::Separated, TransformKind::Auto] {
+    for kind in [
+        TransformKind::Dense,
+        TransformKind::Separated,
+        TransformKind::Auto,
+    ] {
         assert_eq!(kind.name().parse::<TransformKind>().unwrap(), kind);
     }
     let err = "fft".parse::<TransformKind>().unwrap_err();

@@ -15,14 +15,6 @@ pub fn compiled_backends() -> Vec<&'static str> {
     names
 }
 
-/// The default CPU backend: flex, which the SHT benchmark measured faster than ndarray
-/// (`docs/benchmarks.md`), else ndarray.
-pub fn default_cpu_backend() -> Option<&'static str> {
-    compiled_backends()
-        .into_iter()
-        .find(|name| *name == "flex" || *name == "ndarray")
-}
-
 /// The device for `--backend NAME`; the error lists what was compiled in. For `wgpu`, the adapter
 /// is the first one wgpu offers (a real GPU where present); set `CUBECL_WGPU_DEFAULT_DEVICE=Cpu`
 /// to force a software adapter such as Mesa lavapipe.

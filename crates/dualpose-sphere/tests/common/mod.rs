@@ -16,7 +16,10 @@ pub fn cpu_devices() -> Vec<(&'static str, Device)> {
         let device = Device::ndarray();
         devices.push(("ndarray", device));
     }
-    assert!(!devices.is_empty(), "build the tests with the flex or ndarray feature");
+    assert!(
+        !devices.is_empty(),
+        "build the tests with the flex or ndarray feature"
+    );
     devices
 }
 
@@ -50,7 +53,10 @@ pub fn max_abs(a: &[f64]) -> f64 {
 
 pub fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
     assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
 }
 
 /// Packs per-(batch, channel) maps `[n*n]` (layout `[lon, colat]`) into a grid-major
