@@ -19,7 +19,7 @@ use crate::SphereError;
 /// Checks that `n` is a valid Driscoll-Healy grid size for a spherical layer: even and at least 4,
 /// so that the bandwidth `n / 2` is at least 2.
 pub fn check_grid(n: usize) -> Result<(), SphereError> {
-    if n < 4 || n % 2 != 0 {
+    if n < 4 || !n.is_multiple_of(2) {
         return Err(SphereError::InvalidGrid(n));
     }
     Ok(())

@@ -220,6 +220,8 @@ impl SeparatedTransform {
 }
 
 /// A spherical harmonic transform of one grid size: dense or separated.
+// One value per layer: the size difference of the variants' tensor handles does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum SphereTransform {
     /// See [`DenseTransform`].

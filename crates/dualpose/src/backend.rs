@@ -5,14 +5,14 @@ use burn::tensor::Device;
 
 /// Backends compiled into this binary, spelled as `--backend` accepts them.
 pub fn compiled_backends() -> Vec<&'static str> {
-    let mut names = Vec::new();
-    #[cfg(feature = "flex")]
-    names.push("flex");
-    #[cfg(feature = "ndarray")]
-    names.push("ndarray");
-    #[cfg(feature = "wgpu")]
-    names.push("wgpu");
-    names
+    [
+        cfg!(feature = "flex").then_some("flex"),
+        cfg!(feature = "ndarray").then_some("ndarray"),
+        cfg!(feature = "wgpu").then_some("wgpu"),
+    ]
+    .into_iter()
+    .flatten()
+    .collect()
 }
 
 /// The device for `--backend NAME`; the error lists what was compiled in. For `wgpu`, the adapter
