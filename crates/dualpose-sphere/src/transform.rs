@@ -303,8 +303,9 @@ impl SphereTransform {
             Self::Dense(_) => flat.reshape([1, k_count, batch, channels]),
             Self::Separated(t) => {
                 let bandwidth = self.bandwidth();
-                let padded_with_zero =
-                    Tensor::cat(vec![flat.clone(), flat.zeros_like().narrow(0, 0, 1)], 0); // [L^2 + 1, B, C], last row zero
+                let zero_row = Tensor::zeros([1, batch, channels], &flat.device());
+                // [L^2 + 1, B, C]: the last row is the zero that padding positions select.
+                let padded_with_zero = Tensor::cat(vec![flat, zero_row], 0);
                 padded_with_zero
                     .select(0, t.padded_from_flat.clone())
                     .reshape([2 * bandwidth - 1, bandwidth, batch, channels])

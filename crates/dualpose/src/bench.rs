@@ -219,3 +219,66 @@ fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()>
     std::fs::write(&tmp, bytes)?;
     std::fs::rename(&tmp, path)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn small_args(json: Option<PathBuf>) -> ShtArgs {
+        ShtArgs {
+            backends: backend::compiled_backends()
+                .into_iter()
+                .filter(|b| *b != "wgpu")
+                .map(String::from)
+                .collect(),
+            grids: vec![8, 4],
+            batch: 2,
+            channels_in: 2,
+            channels_out: 3,
+            iters: 1,
+            json,
+        }
+    }
+
+    #[test]
+    fn sht_bench_measures_every_configuration_and_writes_json() {
+        let dir = std::env::temp_dir().join(format!("dualpose-bench-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("sht.json");
+        let args = small_args(Some(path.clone()));
+        bench_sht(&args).unwrap();
+        let records: Vec<serde_json::Value> =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        assert_eq!(records.len(), args.backends.len() * 2 * 2);
+        for record in &records {
+            for key in [
+                "conv_fwd_bwd_s",
+                "analysis_maps_per_s",
+                "synthesis_maps_per_s",
+            ] {
+                let value = record[key].as_f64().unwrap();
+                assert!(value.is_finite() && value > 0.0, "{key} = {value}");
+            }
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn unknown_backend_is_a_clear_error() {
+        let mut args = small_args(None);
+        args.backends = vec!["cuda".to_string()];
+        let err = bench_sht(&args).unwrap_err().to_string();
+        assert!(err.contains("`cuda`") && err.contains("available"), "{err}");
+    }
+
+    #[test]
+    fn invalid_grid_is_reported_with_context() {
+        let mut args = small_args(None);
+        args.grids = vec![6, 3];
+        let err = format!("{:#}", bench_sht(&args).unwrap_err());
+        assert!(
+            err.contains("n = 3") && err.contains("grid size 3"),
+            "{err}"
+        );
+    }
+}
