@@ -1,19 +1,14 @@
 //! f64 tests of the host tables: quadrature, Legendre functions, analytic coefficients, round trips,
 //! separated versus dense, the pyshtools reference, anchor interpolation and pooling weights.
 
+mod common;
+
 use std::f64::consts::PI;
 
+use common::max_abs_diff;
 use dualpose_sphere::tables::{self, DenseTables, LegendreTable, SeparatedTables};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max)
-}
 
 fn grid_map(n: usize, f: impl Fn(f64, f64) -> f64) -> Vec<f64> {
     let mut map = vec![0.0; n * n];
