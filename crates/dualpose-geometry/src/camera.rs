@@ -1,0 +1,66 @@
+//! Pinhole intrinsics and back-projection.
+
+use nalgebra::Vector3;
+
+/// Pinhole camera intrinsics in pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intrinsics {
+    /// Focal length along x (columns).
+    pub fx: f64,
+    /// Focal length along y (rows).
+    pub fy: f64,
+    /// Principal point column.
+    pub cx: f64,
+    /// Principal point row.
+    pub cy: f64,
+}
+
+impl Intrinsics {
+    /// NOCS CAMERA (synthetic) intrinsics.
+    pub const CAMERA: Self = Self {
+        fx: 577.5,
+        fy: 577.5,
+        cx: 319.5,
+        cy: 239.5,
+    };
+    /// NOCS REAL intrinsics.
+    pub const REAL: Self = Self {
+        fx: 591.0125,
+        fy: 590.16775,
+        cx: 322.525,
+        cy: 244.11084,
+    };
+    /// LineMOD intrinsics.
+    pub const LINEMOD: Self = Self {
+        fx: 572.4114,
+        fy: 573.57043,
+        cx: 325.2611,
+        cy: 242.04899,
+    };
+
+    /// Back-projects pixel (column `u`, row `v`) at depth `z` into the OpenCV camera frame
+    /// (x right, y down, z forward), in the unit of `z`.
+    pub fn backproject(&self, u: f64, v: f64, z: f64) -> Vector3<f64> {
+        Vector3::new((u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z)
+    }
+
+    /// Back-projection into the flipped frame (x and y negated), as NOCS and DualPoseNet do.
+    pub fn backproject_flipped(&self, u: f64, v: f64, z: f64) -> Vector3<f64> {
+        let p = self.backproject(u, v, z);
+        Vector3::new(-p.x, -p.y, p.z)
+    }
+
+    /// Projects an OpenCV-frame point to (column, row); `None` behind or on the camera plane.
+    pub fn project(&self, p: &Vector3<f64>) -> Option<(f64, f64)> {
+        (p.z > 0.0).then(|| (self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
+    }
+
+    /// Checks that all values are finite and the focal lengths positive.
+    pub fn is_valid(&self) -> bool {
+        [self.fx, self.fy, self.cx, self.cy]
+            .iter()
+            .all(|v| v.is_finite())
+            && self.fx > 0.0
+            && self.fy > 0.0
+    }
+}
