@@ -275,9 +275,10 @@ impl NocsEvaluator {
                             let scale = g
                                 .pose
                                 .map_or(f64::NAN, |p| rotation_of(&p).determinant().cbrt());
+                            // DualPoseNet stores these errors as float32 before comparing.
                             PoseError {
-                                degrees: e.degrees,
-                                distance: e.distance / scale,
+                                degrees: f64::from(e.degrees as f32),
+                                distance: f64::from((e.distance / scale) as f32),
                             }
                         })
                         .collect()
