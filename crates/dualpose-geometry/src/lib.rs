@@ -7,6 +7,7 @@
 //! - [`camera`]: pinhole intrinsics and back-projection.
 //! - [`umeyama`]: Umeyama similarity alignment and its RANSAC variant.
 //! - [`iou`]: box corners and NOCS 3D IoU (`legacy` and `fixed`), with the symmetric maximum.
+//! - [`spherical`]: distance and colour maps of a centred point cloud on the Driscoll-Healy grid.
 //!
 //! All arithmetic is `f64`; `nalgebra` is re-exported so that callers use the same version.
 
@@ -14,6 +15,7 @@ pub mod camera;
 pub mod iou;
 pub mod rotation;
 pub mod similarity;
+pub mod spherical;
 pub mod umeyama;
 
 pub use nalgebra;

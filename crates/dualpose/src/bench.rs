@@ -18,6 +18,8 @@ pub enum BenchTarget {
     /// One spherical convolution layer (forward + backward) and the transforms alone, with the
     /// dense and the separated transform, on each requested backend.
     Sht(ShtArgs),
+    /// The NOCS evaluator (`dualpose metrics`) on generated result frames.
+    Metrics(crate::bench_metrics::MetricsBenchArgs),
 }
 
 /// Options of `dualpose bench sht`.
@@ -67,11 +69,12 @@ struct ShtRecord {
 pub fn run(target: BenchTarget) -> Result<()> {
     match target {
         BenchTarget::Sht(args) => bench_sht(&args),
+        BenchTarget::Metrics(args) => crate::bench_metrics::run(&args),
     }
 }
 
 /// Median wall time of `iters` runs of `f`, after one warm-up run.
-fn median_seconds(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+pub(crate) fn median_seconds(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     f()?;
     let mut times = Vec::with_capacity(iters);
     for _ in 0..iters.max(1) {
@@ -146,7 +149,7 @@ fn bench_sht(args: &ShtArgs) -> Result<()> {
     }
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&records)?;
-        write_atomically(path, text.as_bytes())
+        dualpose_eval::results::write_atomically(path, text.as_bytes())
             .with_context(|| format!("writing benchmark results to {}", path.display()))?;
         println!("wrote {}", path.display());
     }
@@ -212,14 +215,6 @@ fn measure(
 }
 
 /// Writes `bytes` to a temporary file beside `path`, then renames it over `path`.
-fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,6 +2,8 @@
 
 mod backend;
 mod bench;
+mod bench_metrics;
+mod metrics;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -21,11 +23,14 @@ enum Command {
         #[command(subcommand)]
         target: bench::BenchTarget,
     },
+    /// Evaluate NOCS result pickles: NOCS mAP, the combined metric, per class, with curves.
+    Metrics(metrics::MetricsArgs),
 }
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Bench { target } => bench::run(target),
+        Command::Metrics(args) => metrics::run(args),
     }
 }

@@ -1,0 +1,103 @@
+//! Spherical signals of a centred point cloud: distance and colour of the farthest point per
+//! ray, on the Driscoll-Healy grid (the project binning of network-spec section 9.6).
+
+/// Distance and colour maps on an `n x n` grid, longitude-major: cell `(a, b)` (azimuth `a`,
+/// colatitude `b`) is at index `a * n + b`, the official `[lon, colat, C]` order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SphericalMaps {
+    /// Grid size.
+    pub n: usize,
+    /// Distance of the farthest point per cell, 0 where empty; `n * n` values.
+    pub distance: Vec<f32>,
+    /// Colour of that point, 0 where empty; `n * n * 3` values.
+    pub colour: Vec<f32>,
+    /// Number of non-empty cells.
+    pub occupied: usize,
+}
+
+/// The cell `(a, b)` of a direction (not necessarily unit) and its distance `r`.
+/// `b = min(round(theta / (pi / n)), n - 1)` with `theta = arccos(z / r)`;
+/// `a = round(phi / (2 pi / n)) mod n` with `phi = atan2(y, x)` moved into `[0, 2 pi)`.
+pub fn cell_of(p: [f64; 3], n: usize) -> (usize, usize, f64) {
+    let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2] + 1e-10).sqrt();
+    let theta = (p[2] / r).clamp(-1.0, 1.0).acos();
+    let b = ((theta / (std::f64::consts::PI / n as f64)).round() as usize).min(n - 1);
+    let mut phi = p[1].atan2(p[0]);
+    if phi < 0.0 {
+        phi += 2.0 * std::f64::consts::PI;
+    }
+    let a = ((phi / (2.0 * std::f64::consts::PI / n as f64)).round() as usize) % n;
+    (a, b, r)
+}
+
+/// Bins centred points with their colours: each cell keeps the point with the largest distance
+/// (ties go to the later point). `points` and `colours` have the same length; `n >= 2`.
+pub fn bin_points(points: &[[f32; 3]], colours: &[[f32; 3]], n: usize) -> SphericalMaps {
+    let n = n.max(2);
+    let mut distance = vec![0.0f32; n * n];
+    let mut colour = vec![0.0f32; n * n * 3];
+    let mut filled = vec![false; n * n];
+    for (p, c) in points.iter().zip(colours) {
+        let (a, b, r) = cell_of([f64::from(p[0]), f64::from(p[1]), f64::from(p[2])], n);
+        let cell = a * n + b;
+        let r = r as f32;
+        if !filled[cell] || distance[cell] <= r {
+            filled[cell] = true;
+            distance[cell] = r;
+            colour[cell * 3..cell * 3 + 3].copy_from_slice(c);
+        }
+    }
+    let occupied = filled.iter().filter(|&&f| f).count();
+    SphericalMaps {
+        n,
+        distance,
+        colour,
+        occupied,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hand_checkable_cells() {
+        let n = 64;
+        let cell = |p: [f64; 3]| {
+            let (a, b, _) = cell_of(p, n);
+            (a, b)
+        };
+        // +z is the north pole (row 0), -z the southernmost row, +x column 0 on the equator.
+        assert_eq!(cell([0.0, 0.0, 1.0]), (0, 0));
+        assert_eq!(cell([0.0, 0.0, -2.0]).1, n - 1);
+        assert_eq!(cell([1.0, 0.0, 0.0]), (0, n / 2));
+        assert_eq!(cell([0.0, 1.0, 0.0]).0, n / 4);
+        assert_eq!(cell([-1.0, 0.0, 0.0]).0, n / 2, "y = 0, x < 0 is phi = pi");
+        assert_eq!(cell([0.0, -1.0, 0.0]).0, 3 * n / 4);
+        // Just below 2 pi wraps to column 0.
+        assert_eq!(cell([1.0, -1e-6, 0.0]).0, 0);
+        let (_, _, r) = cell_of([3.0, 0.0, 4.0], n);
+        assert!((r - 5.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn farthest_point_wins_and_ties_go_to_the_later_point() {
+        let points = [
+            [0.0, 0.0, 0.5],
+            [0.0, 0.0, 1.0],
+            [0.0, 0.0, 0.7],
+            [0.0, 0.0, 1.0],
+        ];
+        let colours = [
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [0.5, 0.5, 0.5],
+        ];
+        let maps = bin_points(&points, &colours, 8);
+        assert_eq!(maps.occupied, 1);
+        assert!((maps.distance[0] - 1.0).abs() < 1e-6);
+        assert_eq!(&maps.colour[0..3], &[0.5, 0.5, 0.5]);
+        assert_eq!(maps.distance.iter().filter(|&&d| d > 0.0).count(), 1);
+    }
+}

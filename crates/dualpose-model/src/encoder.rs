@@ -1,0 +1,253 @@
+//! The pose encoder Phi: spherical streams, Spherical Fusion, multi-scale aggregation.
+
+use burn::module::Param;
+use burn::nn::{Initializer, Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::leaky_relu;
+use dualpose_sphere::{SphereTransform, SphericalConv, SphericalConvConfig, WeightedAveragePool};
+
+use crate::ModelError;
+use crate::config::{DualPoseNetConfig, EncoderVariant, FusionReduce};
+
+/// A fully connected layer with Glorot-uniform weights and zero bias (the official init).
+/// `fan_in` may exceed `d_in` when the layer is one block of a wider official layer.
+pub(crate) fn dense(
+    d_in: usize,
+    d_out: usize,
+    fan_in: usize,
+    bias: bool,
+    device: &Device,
+) -> Linear {
+    let mut layer = LinearConfig::new(d_in, d_out).with_bias(bias).init(device);
+    let bound = (6.0 / (fan_in + d_out) as f64).sqrt();
+    layer.weight = Initializer::Uniform {
+        min: -bound,
+        max: bound,
+    }
+    .init([d_in, d_out], device);
+    if bias {
+        layer.bias = Some(Param::from_tensor(Tensor::zeros([d_out], device)));
+    }
+    layer
+}
+
+/// Spherical blocks of one encoder index.
+#[derive(Module, Debug)]
+pub struct EncoderStage {
+    /// P-stream block (or the single stream of the early-fusion encoder).
+    pub p: Option<SphericalConv>,
+    /// X-stream block.
+    pub x: Option<SphericalConv>,
+    /// Spherical Fusion block on `[P, X]`.
+    pub fusion: Option<SphericalConv>,
+    /// Pooling after the stream blocks.
+    pub pool: Option<WeightedAveragePool>,
+    /// Whether the aggregation reads this stage.
+    pub tap: bool,
+}
+
+/// The pose encoder.
+#[derive(Module, Debug)]
+pub struct PoseEncoder {
+    /// One stage per encoder index.
+    pub stages: Vec<EncoderStage>,
+    /// `flatten_conv*`: one FC per tap.
+    pub aggregation: Vec<Linear>,
+    /// `fc1`, `fc2`, ...
+    pub fc: Vec<Linear>,
+    /// Leaky-ReLU slope.
+    pub leaky_slope: f64,
+    /// 0 = TwoStream, 1 = EarlyFusion, 2 = LateFusion.
+    variant: usize,
+    /// 0 = Max, 1 = Avg, 2 = Cat.
+    reduce: usize,
+}
+
+/// The encoder's result.
+#[derive(Debug, Clone)]
+pub struct EncoderOutput {
+    /// The pose feature f, `[B, D]`.
+    pub feature: Tensor<2>,
+    /// The spherical maps read by the aggregation, `[g, g, B, C]` each.
+    pub taps: Vec<Tensor<4>>,
+}
+
+fn variant_code(v: EncoderVariant) -> usize {
+    match v {
+        EncoderVariant::TwoStream => 0,
+        EncoderVariant::EarlyFusion => 1,
+        EncoderVariant::LateFusion => 2,
+    }
+}
+
+fn reduce_code(r: FusionReduce) -> usize {
+    match r {
+        FusionReduce::Max => 0,
+        FusionReduce::Avg => 1,
+        FusionReduce::Cat => 2,
+    }
+}
+
+impl PoseEncoder {
+    /// Builds the encoder of `config` (initialised as the official code).
+    pub fn new(config: &DualPoseNetConfig, device: &Device) -> Result<Self, ModelError> {
+        let plan = config.plan()?;
+        let mut transforms: Vec<SphereTransform> = Vec::new();
+        let mut transform_for = |grid: usize| -> Result<SphereTransform, ModelError> {
+            if let Some(t) = transforms.iter().find(|t| t.grid() == grid) {
+                return Ok(t.clone());
+            }
+            let t = SphereTransform::new(grid, config.transform, device)?;
+            transforms.push(t.clone());
+            Ok(t)
+        };
+        let conv = |grid: usize, c_in: usize, c_out: usize, t: SphereTransform| {
+            SphericalConvConfig::new(grid, c_in, c_out)
+                .with_anchors(config.anchors)
+                .with_transform(config.transform)
+                .with_prelu_init(config.prelu_init)
+                .init_with_transform(t, device)
+        };
+        let early = config.encoder == EncoderVariant::EarlyFusion;
+        let (mut c_p, mut c_x) = if early {
+            (config.p_channels + config.x_channels, 0)
+        } else {
+            (config.p_channels, config.x_channels)
+        };
+        let mut stages = Vec::with_capacity(plan.len());
+        let mut tap_sizes = Vec::new();
+        for layer in &plan {
+            let out = config.channels[layer.index];
+            let t = transform_for(layer.grid)?;
+            let mut stage = EncoderStage {
+                p: None,
+                x: None,
+                fusion: None,
+                pool: None,
+                tap: layer.tap,
+            };
+            if layer.fusion {
+                stage.fusion = Some(conv(layer.grid, c_p + c_x, out, t)?);
+                c_p += out;
+                c_x += out;
+                tap_sizes.push(layer.grid * layer.grid * out);
+            } else {
+                stage.p = Some(conv(layer.grid, c_p, out, t.clone())?);
+                if !early {
+                    stage.x = Some(conv(layer.grid, c_x, out, t)?);
+                    c_x = out;
+                }
+                c_p = out;
+                if layer.tap {
+                    let streams = if early { 1 } else { 2 };
+                    tap_sizes.push(layer.grid * layer.grid * out * streams);
+                }
+                if layer.pool {
+                    stage.pool = Some(WeightedAveragePool::new(layer.grid, device)?);
+                }
+            }
+            stages.push(stage);
+        }
+        let aggregation: Vec<Linear> = tap_sizes
+            .iter()
+            .map(|&size| dense(size, config.agg_width, size, true, device))
+            .collect();
+        let mut width = if config.reduce == FusionReduce::Cat {
+            config.agg_width * tap_sizes.len()
+        } else {
+            config.agg_width
+        };
+        let mut fc = Vec::with_capacity(config.enc_fc.len());
+        for &w in &config.enc_fc {
+            fc.push(dense(width, w, width, true, device));
+            width = w;
+        }
+        Ok(Self {
+            stages,
+            aggregation,
+            fc,
+            leaky_slope: config.leaky_slope,
+            variant: variant_code(config.encoder),
+            reduce: reduce_code(config.reduce),
+        })
+    }
+
+    /// The spherical part: `dis [n, n, B, Cp]`, `rgb [n, n, B, Cx]` -> the tapped maps.
+    pub fn spherical_features(&self, dis: Tensor<4>, rgb: Tensor<4>) -> Vec<Tensor<4>> {
+        let early = self.variant == 1;
+        let late = self.variant == 2;
+        let (mut p, mut x) = if early {
+            (Tensor::cat(vec![dis, rgb.clone()], 3), rgb)
+        } else {
+            (dis, rgb)
+        };
+        let mut taps = Vec::new();
+        for stage in &self.stages {
+            if let Some(fusion) = &stage.fusion {
+                // [g, g, B, Cp + Cx] -> F: [g, g, B, C]
+                let fused = fusion.forward(Tensor::cat(vec![p.clone(), x.clone()], 3));
+                p = Tensor::cat(vec![p, fused.clone()], 3);
+                x = Tensor::cat(vec![x, fused.clone()], 3);
+                taps.push(fused);
+                continue;
+            }
+            if let Some(block) = &stage.p {
+                p = block.forward(p);
+            }
+            if let Some(block) = &stage.x {
+                x = block.forward(x);
+            }
+            if stage.tap {
+                taps.push(if late {
+                    Tensor::cat(vec![p.clone(), x.clone()], 3)
+                } else {
+                    p.clone()
+                });
+            }
+            if let Some(pool) = &stage.pool {
+                p = pool.forward(p);
+                if !early {
+                    x = pool.forward(x);
+                }
+            }
+        }
+        taps
+    }
+
+    /// `dis [n, n, B, Cp]`, `rgb [n, n, B, Cx]` -> f `[B, D]` and the tapped maps.
+    pub fn forward(&self, dis: Tensor<4>, rgb: Tensor<4>) -> EncoderOutput {
+        let taps = self.spherical_features(dis, rgb);
+        let branches: Vec<Tensor<2>> = taps
+            .iter()
+            .zip(&self.aggregation)
+            .map(|(tap, fc)| {
+                let [g_lon, g_colat, batch, channels] = tap.dims();
+                // Official flatten order: (a * n + b) * C + c, per batch item.
+                let flat = tap
+                    .clone()
+                    .permute([2, 0, 1, 3])
+                    .reshape([batch, g_lon * g_colat * channels]);
+                leaky_relu(fc.forward(flat), self.leaky_slope)
+            })
+            .collect();
+        let count = branches.len();
+        let mut feature = match self.reduce {
+            0 => branches
+                .into_iter()
+                .reduce(|a, b| a.max_pair(b))
+                .expect("at least one tap"),
+            1 => {
+                branches
+                    .into_iter()
+                    .reduce(|a, b| a + b)
+                    .expect("at least one tap")
+                    / count as f64
+            }
+            _ => Tensor::cat(branches, 1),
+        };
+        for fc in &self.fc {
+            feature = leaky_relu(fc.forward(feature), self.leaky_slope);
+        }
+        EncoderOutput { feature, taps }
+    }
+}

@@ -1,0 +1,47 @@
+//! DualPoseNet (Lin et al., ICCV 2021) in Burn.
+//!
+//! - [`config`]: [`DualPoseNetConfig`], every size of the network in one struct (the paper
+//!   configuration is the default, [`DualPoseNetConfig::small`] a CPU-sized one).
+//! - [`encoder`]: the pose encoder Phi (two spherical streams, Spherical Fusion, multi-scale
+//!   aggregation), plus the ablation encoders of the paper's Table 1.
+//! - [`decoder`]: the explicit decoder (quaternion, translation, size) and the implicit decoder
+//!   (canonical coordinates per point, first layer hoisted per instance).
+//! - [`model`]: [`DualPoseNet`], its input and output.
+//! - [`rotation`]: batched, differentiable quaternion (w, x, y, z) to rotation matrix.
+//! - [`loss`]: the training loss (Huber or the paper's L2) and the refinement loss.
+//! - [`refine`]: test-time refinement of pose consistency (encoder only, decoders frozen).
+//!
+//! Spherical maps are grid-major, `[n_lon, n_colat, B, C]` (see `dualpose_sphere`).
+
+pub mod config;
+pub mod decoder;
+pub mod encoder;
+pub mod loss;
+pub mod model;
+pub mod refine;
+pub mod rotation;
+
+pub use config::{DualPoseNetConfig, EncoderVariant, FusionReduce};
+pub use model::{DualPoseNet, PoseInput, PoseOutput};
+
+/// Errors of the model crate.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ModelError {
+    /// A configuration value is inconsistent; names the field.
+    #[error("invalid model configuration: {field}: {message}")]
+    InvalidConfig {
+        /// The offending field.
+        field: &'static str,
+        /// What is wrong.
+        message: String,
+    },
+    /// A spherical layer could not be built.
+    #[error(transparent)]
+    Sphere(#[from] dualpose_sphere::SphereError),
+    /// An input tensor has the wrong shape.
+    #[error("input shape: {0}")]
+    Shape(String),
+    /// Refinement needs the implicit decoder.
+    #[error("refinement needs the implicit decoder (the configuration has implicit = false)")]
+    NoImplicitDecoder,
+}

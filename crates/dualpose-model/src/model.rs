@@ -1,0 +1,127 @@
+//! DualPoseNet: encoder, explicit decoder, implicit decoder.
+
+use burn::prelude::*;
+use dualpose_sphere::layout;
+
+use crate::ModelError;
+use crate::config::DualPoseNetConfig;
+use crate::decoder::{ExplicitDecoder, ImplicitDecoder};
+use crate::encoder::PoseEncoder;
+
+/// A batch of network inputs.
+#[derive(Debug, Clone)]
+pub struct PoseInput {
+    /// Distance maps `[n_lon, n_colat, B, Cp]`.
+    pub dis: Tensor<4>,
+    /// Colour maps `[n_lon, n_colat, B, Cx]`.
+    pub rgb: Tensor<4>,
+    /// Centred points `[B, N, 3]` (metres, flipped frame).
+    pub points: Tensor<3>,
+}
+
+impl PoseInput {
+    /// From the loaders' batch-major maps `[B, n_lon, n_colat, C]`.
+    pub fn from_batch_major(dis: Tensor<4>, rgb: Tensor<4>, points: Tensor<3>) -> Self {
+        Self {
+            dis: layout::from_batch_major(dis),
+            rgb: layout::from_batch_major(rgb),
+            points,
+        }
+    }
+
+    /// Batch size.
+    pub fn batch(&self) -> usize {
+        self.points.dims()[0]
+    }
+}
+
+/// Network outputs.
+#[derive(Debug, Clone)]
+pub struct PoseOutput {
+    /// Unit quaternion (w, x, y, z) of the camera-to-object rotation, `[B, 4]`.
+    pub quaternion: Tensor<2>,
+    /// Translation relative to the centroid, `[B, 3]`.
+    pub translation: Tensor<2>,
+    /// Metric size, `[B, 3]`.
+    pub size: Tensor<2>,
+    /// Canonical coordinates per point, `[B, N, 3]`; `None` without an implicit decoder.
+    pub canonical: Option<Tensor<3>>,
+    /// The pose feature f, `[B, D]`.
+    pub feature: Tensor<2>,
+}
+
+/// DualPoseNet.
+#[derive(Module, Debug)]
+pub struct DualPoseNet {
+    /// Phi.
+    pub encoder: PoseEncoder,
+    /// Psi_exp.
+    pub explicit: ExplicitDecoder,
+    /// Psi_im.
+    pub implicit: Option<ImplicitDecoder>,
+}
+
+impl DualPoseNetConfig {
+    /// Builds the network with the official initialisation (seed the device for
+    /// reproducibility).
+    pub fn init(&self, device: &Device) -> Result<DualPoseNet, ModelError> {
+        Ok(DualPoseNet {
+            encoder: PoseEncoder::new(self, device)?,
+            explicit: ExplicitDecoder::new(self, device),
+            implicit: ImplicitDecoder::new(self, device),
+        })
+    }
+}
+
+impl DualPoseNet {
+    /// Checks that the input shapes fit the network.
+    pub fn check_input(
+        &self,
+        config: &DualPoseNetConfig,
+        input: &PoseInput,
+    ) -> Result<(), ModelError> {
+        let [a, b, batch, cp] = input.dis.dims();
+        let [a2, b2, batch2, cx] = input.rgb.dims();
+        let [batch3, _, three] = input.points.dims();
+        if a != config.grid || b != config.grid || a2 != config.grid || b2 != config.grid {
+            return Err(ModelError::Shape(format!(
+                "maps are {a}x{b} and {a2}x{b2}, the network expects {0}x{0}",
+                config.grid
+            )));
+        }
+        if cp != config.p_channels || cx != config.x_channels {
+            return Err(ModelError::Shape(format!(
+                "map channels are {cp} and {cx}, expected {} and {}",
+                config.p_channels, config.x_channels
+            )));
+        }
+        if batch != batch2 || batch != batch3 {
+            return Err(ModelError::Shape(format!(
+                "batch sizes differ: {batch}, {batch2}, {batch3}"
+            )));
+        }
+        if three != 3 {
+            return Err(ModelError::Shape(format!(
+                "points have {three} coordinates, expected 3"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Runs the network.
+    pub fn forward(&self, input: PoseInput) -> PoseOutput {
+        let encoded = self.encoder.forward(input.dis, input.rgb);
+        let (quaternion, translation, size) = self.explicit.forward(encoded.feature.clone());
+        let canonical = self
+            .implicit
+            .as_ref()
+            .map(|d| d.forward(input.points, encoded.feature.clone()));
+        PoseOutput {
+            quaternion,
+            translation,
+            size,
+            canonical,
+            feature: encoded.feature,
+        }
+    }
+}

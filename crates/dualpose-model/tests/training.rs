@@ -1,0 +1,230 @@
+//! Learning checks: the small network overfits 8 synthetic instances, and refinement lowers the
+//! consistency loss while touching only the encoder.
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use dualpose_geometry::rotation::{matrix_to_quat_wxyz, rot_x, rot_y};
+use dualpose_geometry::spherical::bin_points;
+use dualpose_model::config::DualPoseNetConfig;
+use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
+use dualpose_model::refine::{RefineConfig, refine_instance, refine_network};
+use dualpose_model::{DualPoseNet, PoseInput};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// A box of random extents and pose, sampled on its surface and centred, with its maps and
+/// targets, as the data pipeline would produce them.
+struct Instance {
+    dis: Vec<f32>,
+    rgb: Vec<f32>,
+    points: Vec<f32>,
+    quaternion: [f32; 4],
+    translation: [f32; 3],
+    size: [f32; 3],
+}
+
+fn instance(rng: &mut ChaCha8Rng, n: usize, n_points: usize) -> Instance {
+    let extents = [
+        rng.random_range(0.3..1.0),
+        rng.random_range(0.3..1.0),
+        rng.random_range(0.3..1.0),
+    ];
+    let norm = (extents.iter().map(|e: &f64| e * e).sum::<f64>()).sqrt();
+    let scale = rng.random_range(0.1..0.3);
+    let size = extents.map(|e| scale * e / norm);
+    let rotation = rot_y(rng.random_range(-3.0..3.0)) * rot_x(rng.random_range(-0.5..0.5));
+    let mut points = Vec::new();
+    let mut colours = Vec::new();
+    for _ in 0..600 {
+        let mut u = [
+            rng.random_range(-0.5..0.5),
+            rng.random_range(-0.5..0.5),
+            rng.random_range(-0.5..0.5),
+        ];
+        let face = rng.random_range(0..3);
+        u[face] = if rng.random_bool(0.5) { 0.5 } else { -0.5 };
+        let local = dualpose_geometry::nalgebra::Vector3::new(
+            u[0] * size[0],
+            u[1] * size[1],
+            u[2] * size[2],
+        );
+        let p = rotation * local;
+        points.push([p.x, p.y, p.z]);
+        colours.push([u[0] as f32, u[1] as f32, u[2] as f32]);
+    }
+    let centroid = points
+        .iter()
+        .fold([0.0; 3], |a, p| [a[0] + p[0], a[1] + p[1], a[2] + p[2]])
+        .map(|v| v / points.len() as f64);
+    let centred: Vec<[f32; 3]> = points
+        .iter()
+        .map(|p| {
+            [
+                (p[0] - centroid[0]) as f32,
+                (p[1] - centroid[1]) as f32,
+                (p[2] - centroid[2]) as f32,
+            ]
+        })
+        .collect();
+    let maps = bin_points(&centred, &colours, n);
+    let q = matrix_to_quat_wxyz(&rotation.transpose());
+    Instance {
+        dis: maps.distance,
+        rgb: maps.colour,
+        points: centred.iter().take(n_points).flatten().copied().collect(),
+        quaternion: q.map(|v| v as f32),
+        translation: centroid.map(|c| -c as f32),
+        size: size.map(|s| s as f32),
+    }
+}
+
+fn batch(
+    instances: &[Instance],
+    n: usize,
+    n_points: usize,
+    device: &Device,
+) -> (PoseInput, PoseTargets) {
+    let b = instances.len();
+    let cat =
+        |f: &dyn Fn(&Instance) -> Vec<f32>| instances.iter().flat_map(f).collect::<Vec<f32>>();
+    let dis = Tensor::<4>::from_data(
+        TensorData::new(cat(&|i| i.dis.clone()), [b, n, n, 1]),
+        device,
+    );
+    let rgb = Tensor::<4>::from_data(
+        TensorData::new(cat(&|i| i.rgb.clone()), [b, n, n, 3]),
+        device,
+    );
+    let points = Tensor::<3>::from_data(
+        TensorData::new(cat(&|i| i.points.clone()), [b, n_points, 3]),
+        device,
+    );
+    let targets = PoseTargets {
+        quaternion: Tensor::from_data(
+            TensorData::new(cat(&|i| i.quaternion.to_vec()), [b, 4]),
+            device,
+        ),
+        translation: Tensor::from_data(
+            TensorData::new(cat(&|i| i.translation.to_vec()), [b, 3]),
+            device,
+        ),
+        size: Tensor::from_data(TensorData::new(cat(&|i| i.size.to_vec()), [b, 3]), device),
+    };
+    (PoseInput::from_batch_major(dis, rgb, points), targets)
+}
+
+fn scalar(t: Tensor<1>) -> f32 {
+    t.into_scalar::<f32>()
+}
+
+fn train(
+    config: &DualPoseNetConfig,
+    steps: usize,
+    device: &Device,
+) -> (DualPoseNet, Vec<Instance>, f32, f32) {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let data: Vec<Instance> = (0..8)
+        .map(|_| instance(&mut rng, config.grid, config.n_points))
+        .collect();
+    let (input, targets) = batch(&data, config.grid, config.n_points, device);
+    device.seed(3);
+    let mut model = config.init(device).expect("model");
+    let mut optimizer = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut first = f32::NAN;
+    let mut last = f32::NAN;
+    for step in 0..steps {
+        let out = model.forward(input.clone());
+        let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
+        let value = scalar(loss.total.clone());
+        assert!(value.is_finite(), "step {step}: loss {value}");
+        if step == 0 {
+            first = value;
+        }
+        last = value;
+        let grads = GradientsParams::from_grads(loss.total.backward(), &model);
+        model = optimizer.step(1e-3, model, grads);
+    }
+    (model, data, first, last)
+}
+
+#[test]
+fn small_network_overfits_eight_instances() {
+    let device = Device::flex().autodiff();
+    let config = DualPoseNetConfig::small();
+    let (_, _, first, last) = train(&config, 400, &device);
+    assert!(last * 10.0 <= first, "loss went from {first} to {last}");
+}
+
+fn params(module: &impl Module) -> Vec<f32> {
+    let mut out = Vec::new();
+    struct Collect<'a>(&'a mut Vec<f32>);
+    impl burn::module::ModuleVisitor for Collect<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            self.0.extend(
+                param
+                    .val()
+                    .into_data()
+                    .try_to_vec_as::<f32>()
+                    .unwrap_or_default(),
+            );
+        }
+    }
+    module.visit(&mut Collect(&mut out));
+    out
+}
+
+#[test]
+fn refinement_lowers_the_consistency_loss_and_only_moves_the_encoder() {
+    let device = Device::flex().autodiff();
+    let config = DualPoseNetConfig::small();
+    let (model, data, _, _) = train(&config, 30, &device);
+    let single = |k: usize| batch(&data[k..k + 1], config.grid, config.n_points, &device).0;
+    let settings = RefineConfig {
+        lr: 1e-4,
+        epsilon: 0.0,
+        max_iters: 8,
+        loss: LossKind::Huber,
+    };
+    let (refined, network) = refine_network(&model, &single(0), &settings).expect("refine");
+    assert!(
+        refined.best_loss < refined.initial_loss,
+        "{} -> {}",
+        refined.initial_loss,
+        refined.best_loss
+    );
+    assert_eq!(refined.steps, 8);
+    assert_eq!(
+        params(&network.explicit),
+        params(&model.explicit),
+        "explicit decoder frozen"
+    );
+    assert_eq!(
+        params(network.implicit.as_ref().expect("implicit")),
+        params(model.implicit.as_ref().expect("implicit"))
+    );
+    assert_ne!(
+        params(&network.encoder),
+        params(&model.encoder),
+        "the encoder moved"
+    );
+
+    // Each instance starts from the trained weights: refining 0 then 1 equals refining 1 alone.
+    let alone = refine_instance(&model, &single(1), &settings).expect("refine");
+    let _ = refine_instance(&model, &single(0), &settings).expect("refine");
+    let after = refine_instance(&model, &single(1), &settings).expect("refine");
+    assert_eq!(alone, after);
+
+    // An epsilon above the initial loss takes no step.
+    let lazy = refine_instance(
+        &model,
+        &single(1),
+        &RefineConfig {
+            epsilon: 1e3,
+            ..settings
+        },
+    )
+    .expect("refine");
+    assert_eq!(lazy.steps, 0);
+    assert_eq!(lazy.best_loss, lazy.initial_loss);
+}
