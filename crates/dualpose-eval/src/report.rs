@@ -241,7 +241,7 @@ impl Report {
         let _ = writeln!(out, "\nNOCS metrics (mAP, %)");
         let _ = writeln!(
             out,
-            "{:<8} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7} {:>6} {:>6}",
+            "{:<8} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>7} {:>7}",
             "class",
             "#gt",
             "#pred",
@@ -251,8 +251,7 @@ impl Report {
             "5d2cm",
             "5d5cm",
             "10d2cm",
-            "10d5cm",
-            ""
+            "10d5cm"
         );
         let nocs_row = |out: &mut String, name: &str, n: &NocsSummary, gt: usize, pred: usize| {
             let _ = writeln!(

@@ -204,7 +204,7 @@ impl DualPoseNetConfig {
         for index in 0..self.channels.len() {
             let tap = self.fusion.contains(&index);
             let fusion = two_stream && tap;
-            if grid < 4 || grid % 2 != 0 {
+            if grid < 4 || !grid.is_multiple_of(2) {
                 return Err(Self::invalid(
                     "grid",
                     format!(

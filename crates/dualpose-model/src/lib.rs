@@ -10,12 +10,14 @@
 //! - [`rotation`]: batched, differentiable quaternion (w, x, y, z) to rotation matrix.
 //! - [`loss`]: the training loss (Huber or the paper's L2) and the refinement loss.
 //! - [`refine`]: test-time refinement of pose consistency (encoder only, decoders frozen).
+//! - [`infer`]: the official 3-pass outlier-filtered inference on one observed instance.
 //!
 //! Spherical maps are grid-major, `[n_lon, n_colat, B, C]` (see `dualpose_sphere`).
 
 pub mod config;
 pub mod decoder;
 pub mod encoder;
+pub mod infer;
 pub mod loss;
 pub mod model;
 pub mod refine;

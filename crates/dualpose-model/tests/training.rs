@@ -228,3 +228,102 @@ fn refinement_lowers_the_consistency_loss_and_only_moves_the_encoder() {
     assert_eq!(lazy.steps, 0);
     assert_eq!(lazy.best_loss, lazy.initial_loss);
 }
+
+#[test]
+fn outlier_filtered_inference_drops_far_points_and_decodes_the_pose() {
+    use dualpose_model::infer::{InferConfig, decode, predict_instance, refine_prediction};
+    let device = Device::flex().autodiff();
+    let config = DualPoseNetConfig::small();
+    let (model, _, _, _) = train(&config, 400, &device);
+    let mut rng = ChaCha8Rng::seed_from_u64(20);
+    // A training instance, re-created with its points: the first instance of seed 5.
+    let mut data_rng = ChaCha8Rng::seed_from_u64(5);
+    let first = instance(&mut data_rng, config.grid, 600);
+    let mut points: Vec<[f32; 3]> = first.points.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let mut colours: Vec<[f32; 3]> = vec![[0.0; 3]; points.len()];
+    let object = points.len();
+    // A small cluster of background points half a metre away (a few spherical cells).
+    for k in 0..30 {
+        let d = k as f32 * 0.002;
+        points.push([0.35 + d, 0.3 - d, 0.25 + d]);
+        colours.push([0.0; 3]);
+    }
+    let settings = InferConfig::default();
+    // Several sampling seeds: the filtering must not hinge on one lucky draw.
+    let mut prediction = None;
+    for seed in 21..26 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let p = predict_instance(
+            &model, &config, &points, &colours, &settings, &mut rng, &device,
+        )
+        .expect("prediction");
+        assert!(p.passes >= 2, "seed {seed}: {} passes", p.passes);
+        assert!(
+            p.points_used <= object,
+            "seed {seed}: outliers 0.5 m away are dropped: kept {} of {}",
+            p.points_used,
+            points.len()
+        );
+        let m = p.pose.to_matrix();
+        assert_eq!(
+            [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]],
+            [0.0, 0.0, 0.0, 1.0]
+        );
+        assert!(p.pose.scale > 0.0 && (p.pose.rotation.determinant() - 1.0).abs() < 1e-6);
+        prediction = Some(p);
+    }
+    let prediction = prediction.expect("at least one seed");
+
+    // Refining the last pass keeps a valid pose and reports the losses.
+    let mut refined = prediction.clone();
+    refine_prediction(
+        &model,
+        &mut refined,
+        &RefineConfig {
+            max_iters: 3,
+            ..RefineConfig::default()
+        },
+        &device,
+    )
+    .expect("refine");
+    let (before, after, _) = refined.refinement.expect("refinement ran");
+    assert!(after <= before);
+
+    // Too few points: the identity and unit scales, as the official code.
+    let few = predict_instance(
+        &model,
+        &config,
+        &points[..32],
+        &colours[..32],
+        &settings,
+        &mut rng,
+        &device,
+    )
+    .expect("prediction");
+    assert_eq!(
+        (few.passes, few.pose.to_matrix(), few.scales),
+        (
+            0,
+            dualpose_geometry::nalgebra::Matrix4::identity(),
+            [1.0; 3]
+        )
+    );
+
+    // Decoding the GT targets gives back the GT pose in the OpenCV frame (x and y flipped).
+    let (pose, scales) = decode(
+        first.quaternion.map(f64::from),
+        first.translation.map(f64::from),
+        first.size.map(f64::from),
+        [0.0; 3],
+    );
+    let norm = first
+        .size
+        .iter()
+        .map(|s| f64::from(*s).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!((pose.scale - norm).abs() < 1e-6);
+    assert!((scales.iter().map(|s| s * s).sum::<f64>() - 1.0).abs() < 1e-9);
+    assert!((pose.translation.z - f64::from(first.translation[2])).abs() < 1e-6);
+    assert!((pose.translation.x + f64::from(first.translation[0])).abs() < 1e-6);
+}

@@ -142,7 +142,7 @@ impl Image {
 /// About five "nice" tick values (1, 2 or 5 times a power of ten) covering [low, high].
 fn ticks(low: f64, high: f64) -> Vec<f64> {
     let span = high - low;
-    if !(span > 0.0) || !span.is_finite() {
+    if span <= 0.0 || !span.is_finite() {
         return vec![low];
     }
     let raw = span / 5.0;

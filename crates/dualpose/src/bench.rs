@@ -20,6 +20,8 @@ pub enum BenchTarget {
     Sht(ShtArgs),
     /// The NOCS evaluator (`dualpose metrics`) on generated result frames.
     Metrics(crate::bench_metrics::MetricsBenchArgs),
+    /// DualPoseNet: training samples/s, inference latency, refinement time.
+    Model(crate::bench_model::ModelBenchArgs),
 }
 
 /// Options of `dualpose bench sht`.
@@ -70,6 +72,7 @@ pub fn run(target: BenchTarget) -> Result<()> {
     match target {
         BenchTarget::Sht(args) => bench_sht(&args),
         BenchTarget::Metrics(args) => crate::bench_metrics::run(&args),
+        BenchTarget::Model(args) => crate::bench_model::run(&args),
     }
 }
 

@@ -3,6 +3,7 @@
 mod backend;
 mod bench;
 mod bench_metrics;
+mod bench_model;
 mod metrics;
 
 use anyhow::Result;

@@ -1,0 +1,251 @@
+//! Inference on one observed instance: the official 3-pass outlier-filtered procedure
+//! (network-spec section 7), with optional refinement of the last pass (section 8).
+
+use burn::prelude::*;
+use dualpose_geometry::nalgebra::{Matrix3, Vector3};
+use dualpose_geometry::rotation::quat_wxyz_to_matrix;
+use dualpose_geometry::similarity::Similarity;
+use dualpose_geometry::spherical::bin_points;
+use rand::Rng;
+use rand::seq::index::sample;
+use serde::{Deserialize, Serialize};
+
+use crate::ModelError;
+use crate::config::DualPoseNetConfig;
+use crate::model::{DualPoseNet, PoseInput};
+use crate::refine::{RefineConfig, refine_instance};
+
+/// Settings of the outlier-filtered inference.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InferConfig {
+    /// Maximum passes (1 disables the filtering).
+    pub passes: usize,
+    /// Points whose predicted canonical coordinates are farther than this from the origin are
+    /// dropped before the next pass.
+    pub filter_radius: f64,
+    /// A pass needs more than this many points.
+    pub min_points: usize,
+}
+
+impl Default for InferConfig {
+    fn default() -> Self {
+        Self {
+            passes: 3,
+            filter_radius: 0.6,
+            min_points: 32,
+        }
+    }
+}
+
+/// The network input of one pass, kept for refinement.
+#[derive(Debug, Clone)]
+pub struct PreparedInstance {
+    /// Batch-1 input on the inference device.
+    pub input: PoseInput,
+    /// Centroid of the pass's points (flipped frame, metres).
+    pub centroid: [f64; 3],
+    /// Number of points of the pass.
+    pub points: usize,
+}
+
+/// The prediction for one instance.
+#[derive(Debug, Clone)]
+pub struct InstancePrediction {
+    /// Pose in the OpenCV camera frame: `F * [[sigma R, t], [0, 0, 0, 1]]`; the identity when there
+    /// were too few points.
+    pub pose: Similarity,
+    /// Unit-diagonal extents (`s / |s|`); (1, 1, 1) when there were too few points.
+    pub scales: [f64; 3],
+    /// Passes that ran (0 when there were too few points).
+    pub passes: usize,
+    /// Points kept for the last pass.
+    pub points_used: usize,
+    /// The last pass's input (for refinement); `None` when no pass ran.
+    pub prepared: Option<PreparedInstance>,
+    /// The consistency loss before and after refinement, when refinement ran.
+    pub refinement: Option<(f32, f32, usize)>,
+}
+
+fn host(t: Tensor<2>) -> Vec<f64> {
+    t.into_data().try_to_vec_as::<f64>().unwrap_or_default()
+}
+
+/// The pose and extents in the OpenCV frame from a prediction relative to `centroid`
+/// (network-spec section 4.5).
+pub fn decode(
+    quaternion: [f64; 4],
+    translation: [f64; 3],
+    size: [f64; 3],
+    centroid: [f64; 3],
+) -> (Similarity, [f64; 3]) {
+    let camera_to_object = quat_wxyz_to_matrix(quaternion);
+    let sigma = (size[0] * size[0] + size[1] * size[1] + size[2] * size[2])
+        .sqrt()
+        .max(1e-10);
+    let flipped = Similarity {
+        scale: sigma,
+        rotation: camera_to_object.transpose(),
+        translation: Vector3::new(
+            translation[0] + centroid[0],
+            translation[1] + centroid[1],
+            translation[2] + centroid[2],
+        ),
+    };
+    (flipped.flipped(), size.map(|s| s / sigma))
+}
+
+/// Builds the network input of centred `points`: maps on the configured grid and `N` sampled
+/// points (without replacement when there are more than `N`).
+fn prepare<R: Rng>(
+    config: &DualPoseNetConfig,
+    points: &[[f32; 3]],
+    colours: &[[f32; 3]],
+    rng: &mut R,
+    device: &Device,
+) -> (PoseInput, [f64; 3]) {
+    let count = points.len() as f64;
+    let centroid = points
+        .iter()
+        .fold([0.0f64; 3], |a, p| {
+            [
+                a[0] + f64::from(p[0]),
+                a[1] + f64::from(p[1]),
+                a[2] + f64::from(p[2]),
+            ]
+        })
+        .map(|v| v / count);
+    let centred: Vec<[f32; 3]> = points
+        .iter()
+        .map(|p| {
+            [
+                (f64::from(p[0]) - centroid[0]) as f32,
+                (f64::from(p[1]) - centroid[1]) as f32,
+                (f64::from(p[2]) - centroid[2]) as f32,
+            ]
+        })
+        .collect();
+    let maps = bin_points(&centred, colours, config.grid);
+    let n = config.n_points;
+    let chosen: Vec<usize> = if centred.len() > n {
+        sample(rng, centred.len(), n).into_vec()
+    } else {
+        (0..n).map(|_| rng.random_range(0..centred.len())).collect()
+    };
+    let sampled: Vec<f32> = chosen.iter().flat_map(|&i| centred[i]).collect();
+    let g = config.grid;
+    let input = PoseInput::from_batch_major(
+        Tensor::from_data(TensorData::new(maps.distance, [1, g, g, 1]), device),
+        Tensor::from_data(TensorData::new(maps.colour, [1, g, g, 3]), device),
+        Tensor::from_data(TensorData::new(sampled, [1, n, 3]), device),
+    );
+    (input, centroid)
+}
+
+/// Runs the outlier-filtered inference on one instance: `points` in the flipped camera frame
+/// (metres) with normalised `colours`. `model` may live on a plain or an autodiff device.
+pub fn predict_instance<R: Rng>(
+    model: &DualPoseNet,
+    config: &DualPoseNetConfig,
+    points: &[[f32; 3]],
+    colours: &[[f32; 3]],
+    settings: &InferConfig,
+    rng: &mut R,
+    device: &Device,
+) -> Result<InstancePrediction, ModelError> {
+    if points.len() != colours.len() {
+        return Err(ModelError::Shape(format!(
+            "{} points but {} colours",
+            points.len(),
+            colours.len()
+        )));
+    }
+    let mut prediction = InstancePrediction {
+        pose: Similarity::identity(),
+        scales: [1.0; 3],
+        passes: 0,
+        points_used: points.len(),
+        prepared: None,
+        refinement: None,
+    };
+    if points.len() <= settings.min_points {
+        return Ok(prediction);
+    }
+    let mut keep: Vec<usize> = (0..points.len()).collect();
+    for pass in 1..=settings.passes.max(1) {
+        if keep.len() <= settings.min_points {
+            break;
+        }
+        let kept_points: Vec<[f32; 3]> = keep.iter().map(|&i| points[i]).collect();
+        let kept_colours: Vec<[f32; 3]> = keep.iter().map(|&i| colours[i]).collect();
+        let (input, centroid) = prepare(config, &kept_points, &kept_colours, rng, device);
+        let out = model.forward(input.clone());
+        let q = host(out.quaternion);
+        let t = host(out.translation);
+        let s = host(out.size);
+        if q.len() != 4 || t.len() != 3 || s.len() != 3 {
+            return Err(ModelError::Shape(
+                "the network returned unexpected output shapes".to_string(),
+            ));
+        }
+        let (pose, scales) = decode(
+            [q[0], q[1], q[2], q[3]],
+            [t[0], t[1], t[2]],
+            [s[0], s[1], s[2]],
+            centroid,
+        );
+        prediction.pose = pose;
+        prediction.scales = scales;
+        prediction.passes = pass;
+        prediction.points_used = keep.len();
+        prediction.prepared = Some(PreparedInstance {
+            input,
+            centroid,
+            points: keep.len(),
+        });
+        // Canonical distance of every original point under this pass's pose (flipped frame).
+        let camera_to_object: Matrix3<f64> = quat_wxyz_to_matrix([q[0], q[1], q[2], q[3]]);
+        let sigma = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt().max(1e-10);
+        let origin = Vector3::new(t[0] + centroid[0], t[1] + centroid[1], t[2] + centroid[2]);
+        keep = (0..points.len())
+            .filter(|&i| {
+                let p = Vector3::new(
+                    f64::from(points[i][0]),
+                    f64::from(points[i][1]),
+                    f64::from(points[i][2]),
+                );
+                (camera_to_object * (p - origin)).norm() / sigma < settings.filter_radius
+            })
+            .collect();
+    }
+    Ok(prediction)
+}
+
+/// Refines a prediction's last pass (when one ran) and replaces its pose by the refined one.
+/// `model` must live on an autodiff device; the prepared input is moved there.
+pub fn refine_prediction(
+    model: &DualPoseNet,
+    prediction: &mut InstancePrediction,
+    settings: &RefineConfig,
+    device: &Device,
+) -> Result<(), ModelError> {
+    let Some(prepared) = &prediction.prepared else {
+        return Ok(());
+    };
+    let input = PoseInput {
+        dis: prepared.input.dis.clone().to_device(device),
+        rgb: prepared.input.rgb.clone().to_device(device),
+        points: prepared.input.points.clone().to_device(device),
+    };
+    let refined = refine_instance(model, &input, settings)?;
+    let (pose, scales) = decode(
+        refined.quaternion.map(f64::from),
+        refined.translation.map(f64::from),
+        refined.size.map(f64::from),
+        prepared.centroid,
+    );
+    prediction.pose = pose;
+    prediction.scales = scales;
+    prediction.refinement = Some((refined.initial_loss, refined.best_loss, refined.steps));
+    Ok(())
+}

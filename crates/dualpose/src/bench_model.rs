@@ -1,0 +1,235 @@
+//! `dualpose bench model`: training throughput, inference latency and refinement time of
+//! DualPoseNet.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use burn::tensor::Distribution;
+use clap::Args;
+use dualpose_eval::results::write_atomically;
+use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
+use dualpose_model::refine::{RefineConfig, refine_instance};
+use dualpose_model::{DualPoseNetConfig, PoseInput};
+use serde::Serialize;
+
+use crate::backend;
+use crate::bench::median_seconds;
+
+/// Options of `dualpose bench model`.
+#[derive(Debug, Args)]
+pub struct ModelBenchArgs {
+    /// `paper`, `small`, or a JSON file holding a `DualPoseNetConfig`.
+    #[arg(long, default_value = "paper")]
+    config: String,
+    /// Training batch size.
+    #[arg(long, default_value_t = 8)]
+    batch: usize,
+    /// Backend (default: the project's default CPU backend).
+    #[arg(long, default_value = "flex")]
+    backend: String,
+    /// Timed repetitions per measurement (after one warm-up run).
+    #[arg(long, default_value_t = 3)]
+    iters: usize,
+    /// Refinement iteration cap (the paper's lr 1e-6 and epsilon 5e-5 are used).
+    #[arg(long, default_value_t = 50)]
+    refine_iters: usize,
+    /// Also write the result to this JSON file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Debug, Serialize)]
+struct ModelRecord {
+    config: String,
+    backend: String,
+    threads: usize,
+    params: usize,
+    batch: usize,
+    train_samples_per_s: f64,
+    train_step_s: f64,
+    infer_ms_per_instance: f64,
+    refine_s_per_instance: f64,
+    refine_iters: usize,
+}
+
+fn load_config(name: &str) -> Result<DualPoseNetConfig> {
+    match name {
+        "paper" => Ok(DualPoseNetConfig::paper()),
+        "small" => Ok(DualPoseNetConfig::small()),
+        path => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading model config {path}"))?;
+            serde_json::from_str(&text).with_context(|| format!("parsing model config {path}"))
+        }
+    }
+}
+
+fn random_input(config: &DualPoseNetConfig, batch: usize, device: &Device) -> PoseInput {
+    let n = config.grid;
+    PoseInput {
+        dis: Tensor::random(
+            [n, n, batch, config.p_channels],
+            Distribution::Uniform(0.0, 0.2),
+            device,
+        ),
+        rgb: Tensor::random(
+            [n, n, batch, config.x_channels],
+            Distribution::Uniform(-0.5, 0.5),
+            device,
+        ),
+        points: Tensor::random(
+            [batch, config.n_points, 3],
+            Distribution::Uniform(-0.1, 0.1),
+            device,
+        ),
+    }
+}
+
+/// Runs the benchmark.
+pub fn run(args: &ModelBenchArgs) -> Result<()> {
+    if args.batch == 0 {
+        bail!("--batch must be at least 1");
+    }
+    let config = load_config(&args.config)?;
+    let base = backend::device_for(&args.backend)?;
+    let device = base.clone().autodiff();
+    device.seed(0);
+    let mut model = config.init(&device)?;
+    let params = model.num_params();
+
+    // Training: forward, loss, backward, Adam step.
+    let input = random_input(&config, args.batch, &device);
+    let targets = PoseTargets {
+        quaternion: Tensor::random([args.batch, 4], Distribution::Normal(0.0, 0.5), &device),
+        translation: Tensor::random([args.batch, 3], Distribution::Uniform(-0.02, 0.02), &device),
+        size: Tensor::random([args.batch, 3], Distribution::Uniform(0.05, 0.2), &device),
+    };
+    let mut optimizer = AdamConfig::new().with_epsilon(1e-8).init();
+    let train_step_s = median_seconds(args.iters, || {
+        let out = model.forward(input.clone());
+        let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
+        let grads = GradientsParams::from_grads(loss.total.backward(), &model);
+        model = optimizer.step(1e-4, model.clone(), grads);
+        // Reading the loss synchronises the device.
+        let _ = loss.total.into_data();
+        Ok(())
+    })?;
+
+    // Inference: batch 1 forward without autodiff.
+    let inference = model.valid();
+    let single = random_input(&config, 1, &base);
+    let infer_s = median_seconds(args.iters, || {
+        let out = inference.forward(single.clone());
+        let _ = out.quaternion.into_data();
+        Ok(())
+    })?;
+
+    // Refinement of one instance at the paper's settings.
+    let (refine_s, refine_iters) = if config.implicit {
+        let settings = RefineConfig {
+            max_iters: args.refine_iters,
+            ..RefineConfig::default()
+        };
+        let instance = random_input(&config, 1, &device);
+        let start = Instant::now();
+        let refined = refine_instance(&model, &instance, &settings)?;
+        (start.elapsed().as_secs_f64(), refined.steps)
+    } else {
+        (f64::NAN, 0)
+    };
+
+    let record = ModelRecord {
+        config: args.config.clone(),
+        backend: args.backend.clone(),
+        threads: std::thread::available_parallelism()
+            .map(usize::from)
+            .unwrap_or(1),
+        params,
+        batch: args.batch,
+        train_samples_per_s: args.batch as f64 / train_step_s,
+        train_step_s,
+        infer_ms_per_instance: infer_s * 1e3,
+        refine_s_per_instance: refine_s,
+        refine_iters,
+    };
+    println!(
+        "{:<10} {:<8} {:>7} {:>12} {:>6} {:>16} {:>14} {:>12} {:>8}",
+        "config",
+        "backend",
+        "threads",
+        "params",
+        "batch",
+        "train samples/s",
+        "infer ms/inst",
+        "refine s",
+        "iters"
+    );
+    println!(
+        "{:<10} {:<8} {:>7} {:>12} {:>6} {:>16.2} {:>14.1} {:>12.3} {:>8}",
+        record.config,
+        record.backend,
+        record.threads,
+        record.params,
+        record.batch,
+        record.train_samples_per_s,
+        record.infer_ms_per_instance,
+        record.refine_s_per_instance,
+        record.refine_iters
+    );
+    if let Some(path) = &args.json {
+        write_atomically(path, serde_json::to_string_pretty(&record)?.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_model_bench_writes_every_key() {
+        let dir = std::env::temp_dir().join(format!("dualpose-bench-model-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temporary dir");
+        let json = dir.join("model.json");
+        let args = ModelBenchArgs {
+            config: "small".into(),
+            batch: 2,
+            backend: "flex".into(),
+            iters: 1,
+            refine_iters: 2,
+            json: Some(json.clone()),
+        };
+        run(&args).expect("bench");
+        let value: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+        for key in [
+            "params",
+            "train_samples_per_s",
+            "infer_ms_per_instance",
+            "refine_s_per_instance",
+            "refine_iters",
+            "backend",
+            "threads",
+        ] {
+            assert!(value.get(key).is_some(), "missing {key}");
+        }
+        assert!(
+            value["train_samples_per_s"]
+                .as_f64()
+                .is_some_and(|v| v > 0.0)
+        );
+        std::fs::remove_dir_all(&dir).ok();
+        assert!(
+            run(&ModelBenchArgs {
+                config: "/nonexistent.json".into(),
+                ..args
+            })
+            .is_err()
+        );
+    }
+}
