@@ -203,22 +203,48 @@ pub fn predict_instance<R: Rng>(
             centroid,
             points: keep.len(),
         });
-        // Canonical distance of every original point under this pass's pose (flipped frame).
-        let camera_to_object: Matrix3<f64> = quat_wxyz_to_matrix([q[0], q[1], q[2], q[3]]);
-        let sigma = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt().max(1e-10);
-        let origin = Vector3::new(t[0] + centroid[0], t[1] + centroid[1], t[2] + centroid[2]);
-        keep = (0..points.len())
-            .filter(|&i| {
-                let p = Vector3::new(
-                    f64::from(points[i][0]),
-                    f64::from(points[i][1]),
-                    f64::from(points[i][2]),
-                );
-                (camera_to_object * (p - origin)).norm() / sigma < settings.filter_radius
-            })
-            .collect();
+        keep = inliers(
+            points,
+            [q[0], q[1], q[2], q[3]],
+            [t[0], t[1], t[2]],
+            [s[0], s[1], s[2]],
+            centroid,
+            settings.filter_radius,
+        );
     }
     Ok(prediction)
+}
+
+/// Indices of the points (flipped frame) whose canonical coordinates under a prediction
+/// relative to `centroid`, `|quat2mat(q) (p - (t + c))| / |s|`, are closer to the origin than
+/// `radius`: the official outlier filter between passes.
+pub fn inliers(
+    points: &[[f32; 3]],
+    quaternion: [f64; 4],
+    translation: [f64; 3],
+    size: [f64; 3],
+    centroid: [f64; 3],
+    radius: f64,
+) -> Vec<usize> {
+    let camera_to_object: Matrix3<f64> = quat_wxyz_to_matrix(quaternion);
+    let sigma = (size[0] * size[0] + size[1] * size[1] + size[2] * size[2])
+        .sqrt()
+        .max(1e-10);
+    let origin = Vector3::new(
+        translation[0] + centroid[0],
+        translation[1] + centroid[1],
+        translation[2] + centroid[2],
+    );
+    (0..points.len())
+        .filter(|&i| {
+            let p = Vector3::new(
+                f64::from(points[i][0]),
+                f64::from(points[i][1]),
+                f64::from(points[i][2]),
+            );
+            (camera_to_object * (p - origin)).norm() / sigma < radius
+        })
+        .collect()
 }
 
 /// Refines a prediction's last pass (when one ran) and replaces its pose by the refined one.

@@ -40,7 +40,7 @@ fn small_network_on_wgpu_matches_flex() {
     assert!(diff(reference.feature, out.feature.clone()) < 1e-3);
     // A backward pass runs on wgpu too.
     let ad = wgpu.clone().autodiff();
-    let trainable = model.to_device(&ad);
+    let trainable = config.init(&ad).expect("model on wgpu");
     let input_ad = PoseInput {
         dis: moved.dis.to_device(&ad),
         rgb: moved.rgb.to_device(&ad),

@@ -51,6 +51,10 @@ struct ModelRecord {
     batch: usize,
     train_samples_per_s: f64,
     train_step_s: f64,
+    /// Forward + loss alone, on the autodiff device.
+    train_forward_s: f64,
+    /// Forward + loss + backward (no optimizer step).
+    train_forward_backward_s: f64,
     infer_ms_per_instance: f64,
     refine_s_per_instance: f64,
     refine_iters: usize,
@@ -108,6 +112,19 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         translation: Tensor::random([args.batch, 3], Distribution::Uniform(-0.02, 0.02), &device),
         size: Tensor::random([args.batch, 3], Distribution::Uniform(0.05, 0.2), &device),
     };
+    let train_forward_s = median_seconds(args.iters, || {
+        let out = model.forward(input.clone());
+        let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
+        let _ = loss.total.into_data();
+        Ok(())
+    })?;
+    let train_forward_backward_s = median_seconds(args.iters, || {
+        let out = model.forward(input.clone());
+        let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
+        let grads = GradientsParams::from_grads(loss.total.backward(), &model);
+        std::hint::black_box(grads);
+        Ok(())
+    })?;
     let mut optimizer = AdamConfig::new().with_epsilon(1e-8).init();
     let train_step_s = median_seconds(args.iters, || {
         let out = model.forward(input.clone());
@@ -152,6 +169,8 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         batch: args.batch,
         train_samples_per_s: args.batch as f64 / train_step_s,
         train_step_s,
+        train_forward_s,
+        train_forward_backward_s,
         infer_ms_per_instance: infer_s * 1e3,
         refine_s_per_instance: refine_s,
         refine_iters,
@@ -179,6 +198,13 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         record.infer_ms_per_instance,
         record.refine_s_per_instance,
         record.refine_iters
+    );
+    println!(
+        "training step {:.3} s = forward {:.3} s + backward {:.3} s + Adam {:.3} s",
+        record.train_step_s,
+        record.train_forward_s,
+        record.train_forward_backward_s - record.train_forward_s,
+        record.train_step_s - record.train_forward_backward_s
     );
     if let Some(path) = &args.json {
         write_atomically(path, serde_json::to_string_pretty(&record)?.as_bytes())
