@@ -215,6 +215,23 @@ pub fn predict_instance<R: Rng>(
     Ok(prediction)
 }
 
+/// The pose implied by the implicit decoder (the paper's "second way"): the Umeyama similarity
+/// that maps the predicted canonical coordinates `canonical` onto the centred points `points`
+/// (`p ~ sigma R q + t`), moved back by `centroid` and returned in the OpenCV frame. `None` when
+/// the alignment is degenerate.
+pub fn pose_from_implicit(
+    canonical: &[[f32; 3]],
+    points: &[[f32; 3]],
+    centroid: [f64; 3],
+) -> Option<Similarity> {
+    let to_vec = |p: &[f32; 3]| Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+    let source: Vec<Vector3<f64>> = canonical.iter().map(to_vec).collect();
+    let target: Vec<Vector3<f64>> = points.iter().map(to_vec).collect();
+    let mut fit = dualpose_geometry::umeyama::umeyama(&source, &target).ok()?;
+    fit.translation += Vector3::new(centroid[0], centroid[1], centroid[2]);
+    Some(fit.flipped())
+}
+
 /// Indices of the points (flipped frame) whose canonical coordinates under a prediction
 /// relative to `centroid`, `|quat2mat(q) (p - (t + c))| / |s|`, are closer to the origin than
 /// `radius`: the official outlier filter between passes.

@@ -342,6 +342,35 @@ fn outlier_filter_passes_and_pose_decoding() {
         )
     );
 
+    // The implicit-decoder pose: aligning exact canonical coordinates to the points recovers the
+    // pose that decoding the explicit targets gives.
+    let centred: Vec<[f32; 3]> = points[..object].to_vec();
+    let r = dualpose_geometry::rotation::quat_wxyz_to_matrix(first.quaternion.map(f64::from));
+    let norm_s = first
+        .size
+        .iter()
+        .map(|s| f64::from(*s).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let canonical: Vec<[f32; 3]> = centred
+        .iter()
+        .map(|p| {
+            let q =
+                r * (dualpose_geometry::nalgebra::Vector3::new(
+                    f64::from(p[0]),
+                    f64::from(p[1]),
+                    f64::from(p[2]),
+                ) - dualpose_geometry::nalgebra::Vector3::new(
+                    f64::from(first.translation[0]),
+                    f64::from(first.translation[1]),
+                    f64::from(first.translation[2]),
+                )) / norm_s;
+            [q.x as f32, q.y as f32, q.z as f32]
+        })
+        .collect();
+    let implicit_pose = dualpose_model::infer::pose_from_implicit(&canonical, &centred, [0.0; 3])
+        .expect("alignment");
+
     // Decoding the GT targets gives back the GT pose in the OpenCV frame (x and y flipped).
     let (pose, scales) = decode(
         first.quaternion.map(f64::from),
@@ -359,4 +388,11 @@ fn outlier_filter_passes_and_pose_decoding() {
     assert!((scales.iter().map(|s| s * s).sum::<f64>() - 1.0).abs() < 1e-9);
     assert!((pose.translation.z - f64::from(first.translation[2])).abs() < 1e-6);
     assert!((pose.translation.x + f64::from(first.translation[0])).abs() < 1e-6);
+    assert!((implicit_pose.scale - pose.scale).abs() < 1e-4 * pose.scale);
+    assert!(
+        dualpose_geometry::rotation::geodesic_angle(&implicit_pose.rotation, &pose.rotation)
+            .to_degrees()
+            < 0.01
+    );
+    assert!((implicit_pose.translation - pose.translation).norm() < 1e-5);
 }
