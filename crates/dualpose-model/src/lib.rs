@@ -7,7 +7,7 @@
 //! - [`decoder`]: the explicit decoder (quaternion, translation, size) and the implicit decoder
 //!   (canonical coordinates per point, first layer hoisted per instance).
 //! - [`model`]: [`DualPoseNet`], its input and output.
-//! - [`rotation`]: batched, differentiable quaternion (w, x, y, z) to rotation matrix.
+//! - [`rotation`]: batched, differentiable quaternion (w, x, y, z) <-> rotation matrix.
 //! - [`loss`]: the training loss (Huber or the paper's L2) and the refinement loss.
 //! - [`refine`]: test-time refinement of pose consistency (encoder only, decoders frozen).
 //! - [`infer`]: the official 3-pass outlier-filtered inference on one observed instance.

@@ -242,3 +242,55 @@ fn invalid_configurations_name_the_field() {
         Err(ModelError::Shape(_))
     ));
 }
+
+#[test]
+fn matrix_to_quaternion_follows_the_target_convention_and_inverts_quat2mat() {
+    use dualpose_geometry::rotation::{matrix_to_quat_wxyz, rot_x, rot_y, rot_z};
+    use dualpose_model::rotation::matrix_to_quaternion;
+    use rand::{Rng, SeedableRng};
+    let device = device();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let mut rotations: Vec<dualpose_geometry::nalgebra::Matrix3<f64>> = (0..200)
+        .map(|_| {
+            rot_z(rng.random_range(-3.1..3.1))
+                * rot_y(rng.random_range(-3.1..3.1))
+                * rot_x(rng.random_range(-3.1..3.1))
+        })
+        .collect();
+    // Every branch: trace > 0, and 180-degree turns about x, y and z (largest diagonal entry).
+    rotations.extend([rot_x(3.1), rot_y(3.1), rot_z(3.1)]);
+    let flat: Vec<f32> = rotations
+        .iter()
+        .flat_map(|r| r.transpose().iter().map(|&v| v as f32).collect::<Vec<_>>())
+        .collect();
+    let n = rotations.len();
+    let r = Tensor::<3>::from_data(TensorData::new(flat, [n, 3, 3]), &device);
+    let q = matrix_to_quaternion(r.clone())
+        .into_data()
+        .try_to_vec_as::<f64>()
+        .expect("q");
+    for (b, rotation) in rotations.iter().enumerate() {
+        let expected = matrix_to_quat_wxyz(rotation);
+        for k in 0..4 {
+            assert!(
+                (q[4 * b + k] - expected[k]).abs() < 1e-4,
+                "matrix {b}: {:?} vs {expected:?}",
+                &q[4 * b..4 * b + 4]
+            );
+        }
+    }
+    let back = quaternion_to_matrix(matrix_to_quaternion(r.clone()));
+    assert!((back - r).abs().max().into_scalar::<f32>() < 1e-4);
+    // Gradients are finite in every branch.
+    let ad = device.autodiff();
+    let r_ad = Tensor::<3>::from_data(
+        TensorData::new(
+            vec![1.0f32, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0],
+            [1, 3, 3],
+        ),
+        &ad,
+    )
+    .require_grad();
+    let grads = matrix_to_quaternion(r_ad.clone()).sum().backward();
+    assert!(all_finite(r_ad.grad(&grads).expect("gradient")));
+}
