@@ -9,6 +9,7 @@
 //! - [`model`]: [`DualPoseNet`], its input and output.
 //! - [`rotation`]: batched, differentiable quaternion (w, x, y, z) <-> rotation matrix.
 //! - [`loss`]: the training loss (Huber or the paper's L2) and the refinement loss.
+//! - [`optim`]: a fused Adam for CPU backends (same update as Burn's Adam, one pass per tensor).
 //! - [`refine`]: test-time refinement of pose consistency (encoder only, decoders frozen).
 //! - [`infer`]: the official 3-pass outlier-filtered inference on one observed instance.
 //!
@@ -20,6 +21,7 @@ pub mod encoder;
 pub mod infer;
 pub mod loss;
 pub mod model;
+pub mod optim;
 pub mod refine;
 pub mod rotation;
 

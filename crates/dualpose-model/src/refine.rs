@@ -1,12 +1,13 @@
 //! Test-time refinement of pose consistency (the paper's Section 4.5).
 
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
 use crate::loss::{LossKind, consistency_loss};
 use crate::model::{DualPoseNet, PoseInput};
+use crate::optim::FusedAdam;
 
 /// Refinement settings (network-spec section 9.5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -89,7 +90,7 @@ pub fn refine_network(
     let mut network = model.clone();
     network.explicit = network.explicit.freeze();
     network.implicit = network.implicit.map(|d| d.freeze());
-    let mut optimizer = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut optimizer = FusedAdam::default();
     let mut best: Option<Refined> = None;
     let mut initial_loss = f32::NAN;
     let mut steps = 0;

@@ -396,3 +396,44 @@ fn outlier_filter_passes_and_pose_decoding() {
     );
     assert!((implicit_pose.translation - pose.translation).norm() < 1e-5);
 }
+
+#[test]
+fn fused_adam_matches_burns_adam() {
+    use dualpose_model::optim::FusedAdam;
+    let device = Device::flex().autodiff();
+    let config = DualPoseNetConfig::small();
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let data: Vec<Instance> = (0..4)
+        .map(|_| instance(&mut rng, config.grid, config.n_points))
+        .collect();
+    let (input, targets) = batch(&data, config.grid, config.n_points, &device);
+    device.seed(9);
+    let start = config.init(&device).expect("model");
+    let mut reference = start.clone();
+    let mut fused_model = start;
+    let mut burn_adam = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut fused = FusedAdam::default();
+    for _ in 0..3 {
+        let loss = |m: &DualPoseNet| {
+            let out = m.forward(input.clone());
+            training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0).total
+        };
+        let g_ref = GradientsParams::from_grads(loss(&reference).backward(), &reference);
+        reference = burn_adam.step(1e-3, reference, g_ref);
+        let g_fused = GradientsParams::from_grads(loss(&fused_model).backward(), &fused_model);
+        fused_model = fused.step(1e-3, fused_model, g_fused);
+    }
+    let (a, b) = (params(&reference), params(&fused_model));
+    assert_eq!(a.len(), b.len());
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-5, "max parameter difference {worst}");
+    // The fused model still trains: its parameters are tracked leaves.
+    let out = fused_model.forward(input.clone());
+    let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0).total;
+    let grads = GradientsParams::from_grads(loss.backward(), &fused_model);
+    assert!(!grads.is_empty());
+}

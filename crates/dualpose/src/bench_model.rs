@@ -12,6 +12,7 @@ use burn::tensor::Distribution;
 use clap::Args;
 use dualpose_eval::results::write_atomically;
 use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
+use dualpose_model::optim::FusedAdam;
 use dualpose_model::refine::{RefineConfig, refine_instance};
 use dualpose_model::{DualPoseNetConfig, PoseInput};
 use serde::Serialize;
@@ -51,6 +52,8 @@ struct ModelRecord {
     batch: usize,
     train_samples_per_s: f64,
     train_step_s: f64,
+    /// Training samples per second with Burn's own Adam instead of the fused one (same run).
+    train_samples_per_s_burn_adam: f64,
     /// Forward + loss alone, on the autodiff device.
     train_forward_s: f64,
     /// Forward + loss + backward (no optimizer step).
@@ -125,13 +128,22 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         std::hint::black_box(grads);
         Ok(())
     })?;
-    let mut optimizer = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut burn_adam = AdamConfig::new().with_epsilon(1e-8).init();
+    let burn_step_s = median_seconds(args.iters, || {
+        let out = model.forward(input.clone());
+        let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
+        let grads = GradientsParams::from_grads(loss.total.backward(), &model);
+        model = burn_adam.step(1e-4, model.clone(), grads);
+        // Reading the loss synchronises the device.
+        let _ = loss.total.into_data();
+        Ok(())
+    })?;
+    let mut fused_adam = FusedAdam::default();
     let train_step_s = median_seconds(args.iters, || {
         let out = model.forward(input.clone());
         let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
         let grads = GradientsParams::from_grads(loss.total.backward(), &model);
-        model = optimizer.step(1e-4, model.clone(), grads);
-        // Reading the loss synchronises the device.
+        model = fused_adam.step(1e-4, model.clone(), grads);
         let _ = loss.total.into_data();
         Ok(())
     })?;
@@ -169,6 +181,7 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         batch: args.batch,
         train_samples_per_s: args.batch as f64 / train_step_s,
         train_step_s,
+        train_samples_per_s_burn_adam: args.batch as f64 / burn_step_s,
         train_forward_s,
         train_forward_backward_s,
         infer_ms_per_instance: infer_s * 1e3,
@@ -200,11 +213,13 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         record.refine_iters
     );
     println!(
-        "training step {:.3} s = forward {:.3} s + backward {:.3} s + Adam {:.3} s",
+        "training step {:.3} s = forward {:.3} s + backward {:.3} s + fused Adam {:.3} s (Burn's Adam: {:.3} s per step, {:.2} samples/s)",
         record.train_step_s,
         record.train_forward_s,
         record.train_forward_backward_s - record.train_forward_s,
-        record.train_step_s - record.train_forward_backward_s
+        record.train_step_s - record.train_forward_backward_s,
+        burn_step_s,
+        record.train_samples_per_s_burn_adam
     );
     if let Some(path) = &args.json {
         write_atomically(path, serde_json::to_string_pretty(&record)?.as_bytes())
