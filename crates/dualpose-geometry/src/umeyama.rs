@@ -13,27 +13,7 @@ pub fn umeyama(
     source: &[Vector3<f64>],
     target: &[Vector3<f64>],
 ) -> Result<Similarity, GeometryError> {
-    if source.len() != target.len() {
-        return Err(GeometryError::LengthMismatch {
-            source_len: source.len(),
-            target_len: target.len(),
-        });
-    }
-    if source.len() < 3 {
-        return Err(GeometryError::TooFewPoints {
-            needed: 3,
-            got: source.len(),
-        });
-    }
-    if source
-        .iter()
-        .chain(target)
-        .any(|p| !p.iter().all(|v| v.is_finite()))
-    {
-        return Err(GeometryError::NonFinite {
-            what: "alignment points",
-        });
-    }
+    check_correspondences(source, target, 3)?;
     let n = source.len() as f64;
     let mean_s = source.iter().sum::<Vector3<f64>>() / n;
     let mean_t = target.iter().sum::<Vector3<f64>>() / n;
@@ -71,6 +51,36 @@ pub fn umeyama(
         rotation,
         translation,
     })
+}
+
+/// Equal lengths, at least `needed` points, all coordinates finite.
+fn check_correspondences(
+    source: &[Vector3<f64>],
+    target: &[Vector3<f64>],
+    needed: usize,
+) -> Result<(), GeometryError> {
+    if source.len() != target.len() {
+        return Err(GeometryError::LengthMismatch {
+            source_len: source.len(),
+            target_len: target.len(),
+        });
+    }
+    if source.len() < needed {
+        return Err(GeometryError::TooFewPoints {
+            needed,
+            got: source.len(),
+        });
+    }
+    if source
+        .iter()
+        .chain(target)
+        .any(|p| !p.iter().all(|v| v.is_finite()))
+    {
+        return Err(GeometryError::NonFinite {
+            what: "alignment points",
+        });
+    }
+    Ok(())
 }
 
 /// Parameters of [`ransac_umeyama`]; the defaults are the official ones.
@@ -141,31 +151,7 @@ pub fn ransac_umeyama<R: Rng + ?Sized>(
     config: &RansacConfig,
     rng: &mut R,
 ) -> Result<RansacAlignment, AlignmentFailure> {
-    if source.len() != target.len() {
-        return Err(GeometryError::LengthMismatch {
-            source_len: source.len(),
-            target_len: target.len(),
-        }
-        .into());
-    }
-    let needed = config.sample_size.max(3);
-    if source.len() < needed {
-        return Err(GeometryError::TooFewPoints {
-            needed,
-            got: source.len(),
-        }
-        .into());
-    }
-    if source
-        .iter()
-        .chain(target)
-        .any(|p| !p.iter().all(|v| v.is_finite()))
-    {
-        return Err(GeometryError::NonFinite {
-            what: "alignment points",
-        }
-        .into());
-    }
+    check_correspondences(source, target, config.sample_size.max(3))?;
     let n = source.len();
     let centroid = source.iter().sum::<Vector3<f64>>() / n as f64;
     let diameter = 2.0
