@@ -3,6 +3,7 @@
 use std::path::{Path, PathBuf};
 
 use dualpose_geometry::nalgebra::{Matrix4, Vector3};
+use dualpose_pickle::fields::{integers, numbers, required, rows};
 use dualpose_pickle::{NdArray, Value};
 
 use crate::EvalError;
@@ -46,69 +47,6 @@ pub struct FrameResult {
     pub gt: Vec<GtObject>,
     /// Predictions.
     pub predictions: Vec<PredictedObject>,
-}
-
-/// A key lookup that names the key when it is missing.
-fn required<'a>(dict: &'a Value, key: &str) -> Result<&'a Value, String> {
-    dict.get(key).ok_or_else(|| format!("missing key `{key}`"))
-}
-
-/// A numeric array or list of numbers, as f64 in C order, with its shape.
-fn numbers(value: &Value, key: &str) -> Result<(Vec<f64>, Vec<usize>), String> {
-    match value {
-        Value::Array(a) | Value::Scalar(a) => Ok((
-            a.to_f64().map_err(|e| format!("`{key}`: {e}"))?,
-            a.shape.clone(),
-        )),
-        Value::List(items) | Value::Tuple(items) => {
-            let v = items
-                .iter()
-                .map(|x| {
-                    x.as_f64().ok_or_else(|| {
-                        format!("`{key}` holds a {}, expected numbers", x.type_name())
-                    })
-                })
-                .collect::<Result<Vec<f64>, String>>()?;
-            let n = v.len();
-            Ok((v, vec![n]))
-        }
-        other => Err(format!(
-            "`{key}` is a {}, expected an array",
-            other.type_name()
-        )),
-    }
-}
-
-/// Rows of a `(n, width)` array (an empty array of any shape is zero rows).
-fn rows(value: &Value, key: &str, width: usize) -> Result<Vec<Vec<f64>>, String> {
-    let (v, shape) = numbers(value, key)?;
-    if v.is_empty() {
-        return Ok(Vec::new());
-    }
-    let ok = match shape.as_slice() {
-        [_, w] => *w == width,
-        [w] => width == 1 || *w == width,
-        _ => false,
-    };
-    if !ok {
-        return Err(format!(
-            "`{key}` has shape {shape:?}, expected (n, {width})"
-        ));
-    }
-    Ok(v.chunks(width).map(<[f64]>::to_vec).collect())
-}
-
-fn integers(value: &Value, key: &str) -> Result<Vec<i64>, String> {
-    let (v, _) = numbers(value, key)?;
-    v.into_iter()
-        .map(|x| {
-            if x.fract() == 0.0 && x.is_finite() {
-                Ok(x as i64)
-            } else {
-                Err(format!("`{key}` holds the non-integer {x}"))
-            }
-        })
-        .collect()
 }
 
 fn pose_from(values: &[f64], key: &str, index: usize) -> Result<Matrix4<f64>, String> {

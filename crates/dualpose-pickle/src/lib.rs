@@ -19,6 +19,7 @@
 //! Malformed input of any kind gives a [`PickleError`], never a panic.
 
 mod array;
+pub mod fields;
 mod reader;
 mod value;
 mod writer;
