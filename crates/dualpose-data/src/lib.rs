@@ -1,0 +1,94 @@
+//! Dataset file formats and the instance pipeline of DualPoseNet.
+//!
+//! - [`png_io`]: 8- and 16-bit PNG reading and atomic writing.
+//! - [`nocs`]: the NOCS CAMERA / REAL per-frame files (colour, depth, mask, coordinate map, meta),
+//!   object model files, SPD `_label.pkl` files and detection pickles.
+//! - [`instance`]: masked pixels to the centred point cloud of one object and its targets.
+//!
+//! Every reader returns a [`DataError`] that names the file and what is wrong; none panics on
+//! malformed input.
+
+pub mod instance;
+pub mod nocs;
+pub mod png_io;
+
+use std::path::{Path, PathBuf};
+
+/// Errors of the dataset readers and writers.
+#[derive(Debug, thiserror::Error)]
+pub enum DataError {
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// A file exists but its content is not what the format requires.
+    #[error("{}: {message}", path.display())]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// A required file is missing.
+    #[error("{}: missing file", path.display())]
+    Missing {
+        /// The file.
+        path: PathBuf,
+    },
+}
+
+impl DataError {
+    /// A format error for `path`.
+    pub fn format(path: &Path, message: impl Into<String>) -> Self {
+        Self::Format {
+            path: path.to_path_buf(),
+            message: message.into(),
+        }
+    }
+
+    /// An I/O error for `path` (a missing file becomes [`DataError::Missing`]).
+    pub fn io(path: &Path, source: std::io::Error) -> Self {
+        if source.kind() == std::io::ErrorKind::NotFound {
+            Self::Missing {
+                path: path.to_path_buf(),
+            }
+        } else {
+            Self::Io {
+                path: path.to_path_buf(),
+                source,
+            }
+        }
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so that a
+/// reader never sees a partly written file.
+pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let thread = format!("{:?}", std::thread::current().id());
+    let digits: String = thread.chars().filter(char::is_ascii_digit).collect();
+    let temporary = path.with_file_name(format!(".{file_name}.tmp{}-{digits}", std::process::id()));
+    std::fs::write(&temporary, bytes).map_err(|e| DataError::io(&temporary, e))?;
+    std::fs::rename(&temporary, path).map_err(|e| {
+        let _ = std::fs::remove_file(&temporary);
+        DataError::io(path, e)
+    })
+}
+
+/// Reads a whole file, naming it in the error.
+pub fn read_file(path: &Path) -> Result<Vec<u8>, DataError> {
+    std::fs::read(path).map_err(|e| DataError::io(path, e))
+}
+
+/// Reads a UTF-8 text file, naming it in the error.
+pub fn read_text(path: &Path) -> Result<String, DataError> {
+    let bytes = read_file(path)?;
+    String::from_utf8(bytes).map_err(|_| DataError::format(path, "not UTF-8 text"))
+}
