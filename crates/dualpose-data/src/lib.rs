@@ -8,9 +8,11 @@
 //! Every reader returns a [`DataError`] that names the file and what is wrong; none panics on
 //! malformed input.
 
+pub mod cache;
 pub mod instance;
 pub mod nocs;
 pub mod png_io;
+pub mod prepare;
 
 use std::path::{Path, PathBuf};
 

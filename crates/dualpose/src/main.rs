@@ -5,6 +5,7 @@ mod bench;
 mod bench_metrics;
 mod bench_model;
 mod metrics;
+mod synth;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -26,6 +27,8 @@ enum Command {
     },
     /// Evaluate NOCS result pickles: NOCS mAP, the combined metric, per class, with curves.
     Metrics(metrics::MetricsArgs),
+    /// Generate a synthetic dataset in the NOCS CAMERA / REAL file formats.
+    Synth(synth::SynthArgs),
 }
 
 fn main() -> Result<()> {
@@ -33,5 +36,6 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Bench { target } => bench::run(target),
         Command::Metrics(args) => metrics::run(args),
+        Command::Synth(args) => synth::run(args),
     }
 }

@@ -1,0 +1,504 @@
+//! The training cache: fixed-size instance records in sharded binary files, read by memory
+//! mapping, with a manifest that marks a complete cache.
+//!
+//! Shard file: a 64-byte header (`DPCACHE1`, format version, grid, points, record size, record
+//! count, all little-endian) followed by the records. A record is 16 bytes of integers (class id,
+//! instance id, has-targets flag, a reserved byte, image index u32, pixel count u32, reserved u32),
+//! 16 f32 (centroid 3, translation 3, size 3, quaternion 4, padding 3), then the distance map
+//! `[n_lon, n_colat]`, the colour map `[n_lon, n_colat, 3]` and the points `[N, 3]`, all f32.
+//!
+//! Shards and the manifest are written to temporary names and renamed; the manifest is renamed
+//! last, so a cache without a manifest (an interrupted prepare) is never mistaken for a complete
+//! one.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use memmap2::Mmap;
+use serde::{Deserialize, Serialize};
+
+use crate::instance::{Observed, Targets};
+use crate::{DataError, read_text, write_atomically};
+
+const MAGIC: &[u8; 8] = b"DPCACHE1";
+const FORMAT_VERSION: u32 = 1;
+const HEADER_BYTES: usize = 64;
+const FIXED_BYTES: usize = 16 + 16 * 4;
+
+/// One cached instance.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Record {
+    /// NOCS class id.
+    pub class_id: u8,
+    /// Instance id in its image.
+    pub instance_id: u8,
+    /// Index of the source image in the manifest's `images`.
+    pub image: u32,
+    /// Network input.
+    pub observed: Observed,
+    /// Targets (absent for data without ground truth).
+    pub targets: Option<Targets>,
+}
+
+/// Bytes of one record for a grid and point count.
+pub fn record_bytes(grid: usize, n_points: usize) -> usize {
+    FIXED_BYTES + 4 * (4 * grid * grid + 3 * n_points)
+}
+
+fn put_f32s(out: &mut Vec<u8>, values: impl IntoIterator<Item = f32>) {
+    for v in values {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
+/// Encodes a record (the maps and points must have the sizes of `grid` and `n_points`).
+pub fn encode_record(record: &Record, grid: usize, n_points: usize, out: &mut Vec<u8>) {
+    let o = &record.observed;
+    debug_assert_eq!(o.dis.len(), grid * grid);
+    debug_assert_eq!(o.points.len(), n_points);
+    out.extend_from_slice(&[
+        record.class_id,
+        record.instance_id,
+        u8::from(record.targets.is_some()),
+        0,
+    ]);
+    out.extend_from_slice(&record.image.to_le_bytes());
+    out.extend_from_slice(&(o.pixel_count as u32).to_le_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes());
+    let t = record.targets.unwrap_or(Targets {
+        translation: [0.0; 3],
+        size: [0.0; 3],
+        quaternion: [0.0; 4],
+    });
+    put_f32s(out, o.centroid.iter().map(|&c| c as f32));
+    put_f32s(out, t.translation);
+    put_f32s(out, t.size);
+    put_f32s(out, t.quaternion);
+    put_f32s(out, [0.0; 3]);
+    put_f32s(out, o.dis.iter().copied());
+    put_f32s(out, o.rgb.iter().copied());
+    put_f32s(out, o.points.iter().flatten().copied());
+}
+
+fn f32_at(bytes: &[u8], offset: usize) -> f32 {
+    let mut b = [0u8; 4];
+    b.copy_from_slice(&bytes[offset..offset + 4]);
+    f32::from_le_bytes(b)
+}
+
+fn u32_at(bytes: &[u8], offset: usize) -> u32 {
+    let mut b = [0u8; 4];
+    b.copy_from_slice(&bytes[offset..offset + 4]);
+    u32::from_le_bytes(b)
+}
+
+/// Decodes a record of `record_bytes(grid, n_points)` bytes.
+pub fn decode_record(bytes: &[u8], grid: usize, n_points: usize) -> Record {
+    let floats = |offset: usize, n: usize| -> Vec<f32> {
+        (0..n).map(|i| f32_at(bytes, offset + 4 * i)).collect()
+    };
+    let fixed = floats(16, 16);
+    let cells = grid * grid;
+    let dis = floats(FIXED_BYTES, cells);
+    let rgb = floats(FIXED_BYTES + 4 * cells, 3 * cells);
+    let flat = floats(FIXED_BYTES + 16 * cells, 3 * n_points);
+    let points = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+    let targets = (bytes[2] != 0).then(|| Targets {
+        translation: [fixed[3], fixed[4], fixed[5]],
+        size: [fixed[6], fixed[7], fixed[8]],
+        quaternion: [fixed[9], fixed[10], fixed[11], fixed[12]],
+    });
+    Record {
+        class_id: bytes[0],
+        instance_id: bytes[1],
+        image: u32_at(bytes, 4),
+        observed: Observed {
+            dis,
+            rgb,
+            points,
+            centroid: dualpose_geometry::nalgebra::Vector3::new(
+                f64::from(fixed[0]),
+                f64::from(fixed[1]),
+                f64::from(fixed[2]),
+            ),
+            pixel_count: u32_at(bytes, 8) as usize,
+        },
+        targets,
+    }
+}
+
+/// Counts of instances left out and why.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Skipped {
+    /// Images without all five per-frame files.
+    pub incomplete_images: usize,
+    /// Images dropped because an instance box exceeds 600 x 440 pixels.
+    pub oversized_images: usize,
+    /// Images left with no instance.
+    pub empty_images: usize,
+    /// Instances with fewer pixels than the minimum.
+    pub too_few_points: usize,
+    /// Instances whose coordinate-map alignment failed.
+    pub no_alignment: usize,
+    /// Instances whose model file (extents) is missing.
+    pub missing_model: usize,
+    /// Instances in meta but absent from the mask.
+    pub not_in_mask: usize,
+    /// Instances excluded by rule (class 0, the improper CAMERA mug).
+    pub excluded: usize,
+}
+
+impl Skipped {
+    /// Adds another count.
+    pub fn add(&mut self, other: &Skipped) {
+        self.incomplete_images += other.incomplete_images;
+        self.oversized_images += other.oversized_images;
+        self.empty_images += other.empty_images;
+        self.too_few_points += other.too_few_points;
+        self.no_alignment += other.no_alignment;
+        self.missing_model += other.missing_model;
+        self.not_in_mask += other.not_in_mask;
+        self.excluded += other.excluded;
+    }
+}
+
+/// One shard of the manifest.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ShardInfo {
+    /// File name inside the cache folder.
+    pub file: String,
+    /// Records in it.
+    pub records: usize,
+}
+
+/// The manifest of a complete cache (`manifest.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Cache format version.
+    pub format: u32,
+    /// Hash of the settings and inputs that produced the cache.
+    pub config_hash: String,
+    /// Grid size.
+    pub grid: usize,
+    /// Points per record.
+    pub n_points: usize,
+    /// Bytes per record.
+    pub record_bytes: usize,
+    /// The shards in order.
+    pub shards: Vec<ShardInfo>,
+    /// Source image prefixes (records refer to them by index).
+    pub images: Vec<String>,
+    /// Records per class id.
+    pub classes: [usize; 7],
+    /// What was left out.
+    pub skipped: Skipped,
+    /// Free-form description of the source.
+    pub source: serde_json::Value,
+}
+
+impl Manifest {
+    /// Total records.
+    pub fn len(&self) -> usize {
+        self.shards.iter().map(|s| s.records).sum()
+    }
+
+    /// Whether the cache holds no record.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+/// The manifest's path in a cache folder.
+pub fn manifest_path(dir: &Path) -> PathBuf {
+    dir.join("manifest.json")
+}
+
+/// Reads a cache's manifest; `None` when the folder has none (missing or interrupted cache).
+pub fn read_manifest(dir: &Path) -> Result<Option<Manifest>, DataError> {
+    let path = manifest_path(dir);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let text = read_text(&path)?;
+    let manifest: Manifest = serde_json::from_str(&text)
+        .map_err(|e| DataError::format(&path, format!("not a cache manifest: {e}")))?;
+    if manifest.format != FORMAT_VERSION {
+        return Err(DataError::format(
+            &path,
+            format!(
+                "cache format {} (this build reads {FORMAT_VERSION})",
+                manifest.format
+            ),
+        ));
+    }
+    Ok(Some(manifest))
+}
+
+/// Writes records into shards of at most `shard_records` records.
+pub struct CacheWriter {
+    dir: PathBuf,
+    grid: usize,
+    n_points: usize,
+    shard_records: usize,
+    shards: Vec<ShardInfo>,
+    current: Option<(BufWriter<File>, PathBuf, usize)>,
+    buffer: Vec<u8>,
+    classes: [usize; 7],
+}
+
+impl CacheWriter {
+    /// Starts a cache in `dir`: removes any manifest first (the folder then reads as
+    /// incomplete until [`CacheWriter::finish`]), and old shard files.
+    pub fn create(
+        dir: &Path,
+        grid: usize,
+        n_points: usize,
+        shard_records: usize,
+    ) -> Result<Self, DataError> {
+        std::fs::create_dir_all(dir).map_err(|e| DataError::io(dir, e))?;
+        let manifest = manifest_path(dir);
+        if manifest.exists() {
+            std::fs::remove_file(&manifest).map_err(|e| DataError::io(&manifest, e))?;
+        }
+        let entries = std::fs::read_dir(dir).map_err(|e| DataError::io(dir, e))?;
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if name.starts_with("shard-") && (name.ends_with(".bin") || name.contains(".bin.tmp")) {
+                let path = entry.path();
+                std::fs::remove_file(&path).map_err(|e| DataError::io(&path, e))?;
+            }
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            grid,
+            n_points,
+            shard_records: shard_records.max(1),
+            shards: Vec::new(),
+            current: None,
+            buffer: Vec::with_capacity(record_bytes(grid, n_points)),
+            classes: [0; 7],
+        })
+    }
+
+    fn header(&self, count: usize) -> [u8; HEADER_BYTES] {
+        let mut h = [0u8; HEADER_BYTES];
+        h[..8].copy_from_slice(MAGIC);
+        h[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+        h[12..16].copy_from_slice(&(self.grid as u32).to_le_bytes());
+        h[16..20].copy_from_slice(&(self.n_points as u32).to_le_bytes());
+        h[20..24].copy_from_slice(&(record_bytes(self.grid, self.n_points) as u32).to_le_bytes());
+        h[24..32].copy_from_slice(&(count as u64).to_le_bytes());
+        h
+    }
+
+    /// Appends a record.
+    pub fn push(&mut self, record: &Record) -> Result<(), DataError> {
+        if record.observed.dis.len() != self.grid * self.grid
+            || record.observed.points.len() != self.n_points
+        {
+            return Err(DataError::format(
+                &self.dir,
+                format!(
+                    "a record with a {}-cell map and {} points does not fit a {}x{} / {}-point cache",
+                    record.observed.dis.len(),
+                    record.observed.points.len(),
+                    self.grid,
+                    self.grid,
+                    self.n_points
+                ),
+            ));
+        }
+        if self.current.is_none() {
+            let name = format!("shard-{:05}.bin", self.shards.len());
+            let temporary = self.dir.join(format!("{name}.tmp"));
+            let file = File::create(&temporary).map_err(|e| DataError::io(&temporary, e))?;
+            let mut writer = BufWriter::with_capacity(1 << 20, file);
+            // The count is patched when the shard closes.
+            writer
+                .write_all(&self.header(0))
+                .map_err(|e| DataError::io(&temporary, e))?;
+            self.current = Some((writer, temporary, 0));
+        }
+        self.buffer.clear();
+        encode_record(record, self.grid, self.n_points, &mut self.buffer);
+        if let Some((writer, path, count)) = &mut self.current {
+            writer
+                .write_all(&self.buffer)
+                .map_err(|e| DataError::io(path, e))?;
+            *count += 1;
+        }
+        self.classes[usize::from(record.class_id.min(6))] += 1;
+        if self
+            .current
+            .as_ref()
+            .is_some_and(|c| c.2 >= self.shard_records)
+        {
+            self.close_shard()?;
+        }
+        Ok(())
+    }
+
+    fn close_shard(&mut self) -> Result<(), DataError> {
+        use std::io::{Seek, SeekFrom};
+        let Some((writer, temporary, count)) = self.current.take() else {
+            return Ok(());
+        };
+        let mut file = writer
+            .into_inner()
+            .map_err(|e| DataError::io(&temporary, e.into_error()))?;
+        let header = self.header(count);
+        file.seek(SeekFrom::Start(0))
+            .and_then(|_| file.write_all(&header))
+            .and_then(|_| file.sync_all())
+            .map_err(|e| DataError::io(&temporary, e))?;
+        let name = format!("shard-{:05}.bin", self.shards.len());
+        let path = self.dir.join(&name);
+        std::fs::rename(&temporary, &path).map_err(|e| DataError::io(&path, e))?;
+        self.shards.push(ShardInfo {
+            file: name,
+            records: count,
+        });
+        Ok(())
+    }
+
+    /// Closes the last shard and writes the manifest (the `shards`, `classes`, `grid`,
+    /// `n_points` and `record_bytes` fields of `manifest` are filled in here).
+    pub fn finish(mut self, mut manifest: Manifest) -> Result<Manifest, DataError> {
+        self.close_shard()?;
+        manifest.format = FORMAT_VERSION;
+        manifest.grid = self.grid;
+        manifest.n_points = self.n_points;
+        manifest.record_bytes = record_bytes(self.grid, self.n_points);
+        manifest.shards = std::mem::take(&mut self.shards);
+        manifest.classes = self.classes;
+        let path = manifest_path(&self.dir);
+        let text = serde_json::to_string_pretty(&manifest)
+            .map_err(|e| DataError::format(&path, e.to_string()))?;
+        write_atomically(&path, text.as_bytes())?;
+        Ok(manifest)
+    }
+}
+
+/// A complete cache, memory-mapped.
+pub struct Cache {
+    manifest: Manifest,
+    maps: Vec<Mmap>,
+    /// Cumulative record counts: shard `k` holds records `starts[k]..starts[k + 1]`.
+    starts: Vec<usize>,
+}
+
+impl std::fmt::Debug for Cache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Cache")
+            .field("records", &self.len())
+            .field("shards", &self.maps.len())
+            .finish()
+    }
+}
+
+impl Cache {
+    /// Opens the cache in `dir`, checking every shard's header and size against the manifest.
+    pub fn open(dir: &Path) -> Result<Self, DataError> {
+        let manifest = read_manifest(dir)?.ok_or_else(|| {
+            DataError::format(
+                &manifest_path(dir),
+                "no manifest: the cache is missing or its preparation was interrupted (run `dualpose prepare` again)",
+            )
+        })?;
+        let expected_record = record_bytes(manifest.grid, manifest.n_points);
+        if manifest.record_bytes != expected_record {
+            return Err(DataError::format(
+                &manifest_path(dir),
+                format!(
+                    "record_bytes {} does not match the grid and points ({expected_record})",
+                    manifest.record_bytes
+                ),
+            ));
+        }
+        let mut maps = Vec::with_capacity(manifest.shards.len());
+        let mut starts = vec![0];
+        for shard in &manifest.shards {
+            let path = dir.join(&shard.file);
+            let file = File::open(&path).map_err(|e| DataError::io(&path, e))?;
+            // SAFETY: the shard is a finished, renamed file that nothing writes to; a concurrent
+            // `prepare` into the same folder removes the manifest first and writes new names.
+            let map = unsafe { Mmap::map(&file) }.map_err(|e| DataError::io(&path, e))?;
+            let size = HEADER_BYTES + shard.records * expected_record;
+            if map.len() != size || &map[..8] != MAGIC {
+                return Err(DataError::format(
+                    &path,
+                    format!(
+                        "{} bytes, expected a {size}-byte shard with {} records",
+                        map.len(),
+                        shard.records
+                    ),
+                ));
+            }
+            let header_count = u64::from_le_bytes(map[24..32].try_into().unwrap_or([0; 8]));
+            if header_count != shard.records as u64
+                || u32_at(&map, 12) as usize != manifest.grid
+                || u32_at(&map, 16) as usize != manifest.n_points
+            {
+                return Err(DataError::format(
+                    &path,
+                    "shard header disagrees with the manifest",
+                ));
+            }
+            starts.push(starts[starts.len() - 1] + shard.records);
+            maps.push(map);
+        }
+        Ok(Self {
+            manifest,
+            maps,
+            starts,
+        })
+    }
+
+    /// The manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// Number of records.
+    pub fn len(&self) -> usize {
+        self.starts[self.starts.len() - 1]
+    }
+
+    /// Whether there is no record.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The raw bytes of record `index`, `None` past the end.
+    pub fn bytes(&self, index: usize) -> Option<&[u8]> {
+        if index >= self.len() {
+            return None;
+        }
+        let shard = self.starts.partition_point(|&s| s <= index) - 1;
+        let size = self.manifest.record_bytes;
+        let offset = HEADER_BYTES + (index - self.starts[shard]) * size;
+        self.maps[shard].get(offset..offset + size)
+    }
+
+    /// Record `index`, `None` past the end.
+    pub fn get(&self, index: usize) -> Option<Record> {
+        self.bytes(index)
+            .map(|b| decode_record(b, self.manifest.grid, self.manifest.n_points))
+    }
+
+    /// The class id of record `index` (without decoding the rest).
+    pub fn class_of(&self, index: usize) -> Option<u8> {
+        self.bytes(index).map(|b| b[0])
+    }
+}
+
+/// A 64-bit FNV-1a hash, as hex, of a byte string (the cache's settings fingerprint).
+pub fn fingerprint(bytes: &[u8]) -> String {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &b in bytes {
+        h ^= u64::from(b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}

@@ -1,0 +1,389 @@
+//! Dataset split to training cache: the official per-image and per-instance rules (dataset notes
+//! section 9), run in parallel, written in image order so that the cache does not depend on the
+//! number of threads.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Condvar, Mutex};
+
+use dualpose_geometry::nalgebra::Vector3;
+use dualpose_geometry::similarity::Similarity;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::DataError;
+use crate::cache::{CacheWriter, Manifest, Record, Skipped, fingerprint, read_manifest};
+use crate::instance::{PipelineConfig, instance_pixels, observe, pose_from_coord, targets};
+use crate::nocs::{
+    BACKGROUND_ID, Frame, FramePaths, ModelRef, Style, read_bbox_extents, read_label,
+    read_real_extents,
+};
+
+/// The CAMERA training mug the official preparation skips (an improper model).
+pub const IMPROPER_MUG: &str = "b9be7cfe653740eb7633a2dd89cec754";
+
+/// Where the ground-truth pose of an instance comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseSource {
+    /// RANSAC-Umeyama of the coordinate map against the depth points (the official pipeline).
+    Coord,
+    /// The SPD `_label.pkl` next to the frame.
+    Labels,
+}
+
+impl std::str::FromStr for PoseSource {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "coord" => Ok(Self::Coord),
+            "labels" => Ok(Self::Labels),
+            other => Err(format!(
+                "unknown pose source `{other}` (expected coord or labels)"
+            )),
+        }
+    }
+}
+
+/// What to prepare.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PrepareJob {
+    /// The data root holding `CAMERA/` or `Real/` and `obj_models/`.
+    pub root: PathBuf,
+    /// Frame prefixes relative to the style folder (`train/00000/0000`), as in the image lists.
+    pub images: Vec<String>,
+    /// Dataset conventions.
+    #[serde(serialize_with = "display")]
+    pub style: Style,
+    /// Ground-truth pose source.
+    pub pose_source: PoseSource,
+    /// Instance pipeline settings.
+    pub pipeline: PipelineSettings,
+    /// Seed of the sampling and RANSAC generators (one stream per image).
+    pub seed: u64,
+    /// Records per shard.
+    pub shard_records: usize,
+    /// Worker threads (not part of the fingerprint: the output does not depend on it).
+    #[serde(skip)]
+    pub threads: usize,
+}
+
+/// Serializable copy of [`PipelineConfig`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct PipelineSettings {
+    /// Grid size.
+    pub grid: usize,
+    /// Points per instance.
+    pub n_points: usize,
+    /// Minimum pixels per instance.
+    pub min_points: usize,
+}
+
+impl From<PipelineSettings> for PipelineConfig {
+    fn from(s: PipelineSettings) -> Self {
+        Self {
+            grid: s.grid,
+            n_points: s.n_points,
+            min_points: s.min_points,
+        }
+    }
+}
+
+fn display<S: serde::Serializer, T: std::fmt::Display>(v: &T, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(&v.to_string())
+}
+
+impl PrepareJob {
+    /// The folder of the style under the root (`CAMERA` or `Real`).
+    pub fn style_root(&self) -> PathBuf {
+        self.root.join(match self.style {
+            Style::Camera => "CAMERA",
+            Style::Real => "Real",
+        })
+    }
+
+    /// The fingerprint stored in the manifest: equal fingerprints mean an equal cache.
+    pub fn fingerprint(&self) -> String {
+        fingerprint(serde_json::to_string(self).unwrap_or_default().as_bytes())
+    }
+}
+
+/// Unit-diagonal extents of models, read once per model.
+struct Extents {
+    models: PathBuf,
+    style: Style,
+    known: Mutex<HashMap<String, Option<Vector3<f64>>>>,
+}
+
+impl Extents {
+    fn lookup(&self, model: &ModelRef) -> Option<Vector3<f64>> {
+        let key = format!("{model:?}");
+        if let Ok(known) = self.known.lock()
+            && let Some(found) = known.get(&key)
+        {
+            return *found;
+        }
+        let found = match (model, self.style) {
+            (ModelRef::Camera { synset, model_id }, _) => {
+                ["train", "val"].iter().find_map(|split| {
+                    let path = self
+                        .models
+                        .join(split)
+                        .join(synset)
+                        .join(model_id)
+                        .join("bbox.txt");
+                    read_bbox_extents(&path).ok().map(|e| e / e.norm())
+                })
+            }
+            (ModelRef::Real { name }, _) => ["real_train", "real_test"].iter().find_map(|split| {
+                read_real_extents(&self.models.join(split).join(format!("{name}.txt"))).ok()
+            }),
+        };
+        if let Ok(mut known) = self.known.lock() {
+            known.insert(key, found);
+        }
+        found
+    }
+}
+
+/// The records of one image and what was skipped.
+struct ImageOutcome {
+    records: Vec<Record>,
+    skipped: Skipped,
+}
+
+fn prepare_image(
+    job: &PrepareJob,
+    extents: &Extents,
+    index: usize,
+) -> Result<ImageOutcome, DataError> {
+    let mut skipped = Skipped::default();
+    let paths = FramePaths::new(&job.style_root().join(&job.images[index]));
+    if !paths.complete() {
+        skipped.incomplete_images = 1;
+        return Ok(ImageOutcome {
+            records: Vec::new(),
+            skipped,
+        });
+    }
+    let frame = Frame::read(&paths)?;
+    let labels = match job.pose_source {
+        PoseSource::Labels => Some(read_label(&paths.label)?),
+        PoseSource::Coord => None,
+    };
+    let intrinsics = job.style.intrinsics();
+    let config = PipelineConfig::from(job.pipeline);
+    let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
+    rng.set_stream(index as u64);
+    let (w, h) = (frame.width(), frame.height());
+    // Boxes of every instance id in the mask; an oversized one drops the image.
+    let mut boxes: HashMap<u8, [usize; 4]> = HashMap::new();
+    for (i, &id) in frame.mask.ids.iter().enumerate() {
+        if id == BACKGROUND_ID {
+            continue;
+        }
+        let (y, x) = (i / w, i % w);
+        let b = boxes.entry(id).or_insert([y, x, y, x]);
+        *b = [b[0].min(y), b[1].min(x), b[2].max(y), b[3].max(x)];
+    }
+    let _ = h;
+    let mut records = Vec::new();
+    let mut oversized = false;
+    for entry in &frame.meta {
+        if entry.class_id == 0 || (job.style == Style::Camera && entry.model.name() == IMPROPER_MUG)
+        {
+            skipped.excluded += 1;
+            continue;
+        }
+        let Some(b) = boxes.get(&entry.instance_id) else {
+            skipped.not_in_mask += 1;
+            continue;
+        };
+        if b[3] - b[1] > 600 || b[2] - b[0] > 440 {
+            oversized = true;
+            break;
+        }
+        let Some(unit) = extents.lookup(&entry.model) else {
+            skipped.missing_model += 1;
+            continue;
+        };
+        let pixels = instance_pixels(&frame, entry.instance_id, &intrinsics);
+        let observed = match observe(&pixels, &config, &mut rng) {
+            Ok(o) => o,
+            Err(_) => {
+                skipped.too_few_points += 1;
+                continue;
+            }
+        };
+        let pose = match &labels {
+            Some(labels) => labels
+                .iter()
+                .find(|l| l.instance_id == i64::from(entry.instance_id))
+                .map(|l| Similarity {
+                    scale: l.scale,
+                    rotation: l.rotation,
+                    translation: l.translation,
+                }),
+            None => pose_from_coord(&pixels, &mut rng)
+                .ok()
+                .map(|a| a.similarity),
+        };
+        let Some(pose) = pose else {
+            skipped.no_alignment += 1;
+            continue;
+        };
+        let t = targets(&pose, &unit, entry.class_id, &observed.centroid);
+        records.push(Record {
+            class_id: entry.class_id,
+            instance_id: entry.instance_id,
+            image: index as u32,
+            observed,
+            targets: Some(t),
+        });
+    }
+    if oversized {
+        skipped = Skipped {
+            oversized_images: 1,
+            ..Skipped::default()
+        };
+        records.clear();
+    } else if records.is_empty() {
+        skipped.empty_images = 1;
+    }
+    Ok(ImageOutcome { records, skipped })
+}
+
+/// Result of [`prepare`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum Prepared {
+    /// A complete cache with the same fingerprint already existed; nothing was written.
+    UpToDate(Manifest),
+    /// The cache was (re)built.
+    Built(Manifest),
+}
+
+impl Prepared {
+    /// The manifest either way.
+    pub fn manifest(&self) -> &Manifest {
+        match self {
+            Self::UpToDate(m) | Self::Built(m) => m,
+        }
+    }
+}
+
+/// Builds the cache of `job` in `out`, unless a complete cache with the same fingerprint is
+/// there. A folder without a manifest (an interrupted run) is rebuilt. `progress(done, total)`
+/// is called after each image.
+pub fn prepare(
+    job: &PrepareJob,
+    out: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Prepared, DataError> {
+    let hash = job.fingerprint();
+    if let Some(existing) = read_manifest(out)?
+        && existing.config_hash == hash
+        && crate::cache::Cache::open(out).is_ok()
+    {
+        return Ok(Prepared::UpToDate(existing));
+    }
+    let extents = Extents {
+        models: job.root.join("obj_models"),
+        style: job.style,
+        known: Mutex::new(HashMap::new()),
+    };
+    let config = PipelineConfig::from(job.pipeline);
+    let mut writer = CacheWriter::create(out, config.grid, config.n_points, job.shard_records)?;
+    let total = job.images.len();
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    // Finished images waiting to be written in order, bounded to keep memory flat.
+    let pending: Mutex<HashMap<usize, Result<ImageOutcome, DataError>>> =
+        Mutex::new(HashMap::new());
+    let ready = Condvar::new();
+    let window = 4 * job.threads.max(1);
+    let written = AtomicUsize::new(0);
+    let mut skipped = Skipped::default();
+    let mut first_error: Option<DataError> = None;
+    std::thread::scope(|scope| {
+        for _ in 0..job.threads.max(1).min(total.max(1)) {
+            scope.spawn(|| {
+                loop {
+                    if failed.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let index = next.fetch_add(1, Ordering::Relaxed);
+                    if index >= total {
+                        break;
+                    }
+                    // Wait while too far ahead of the writer.
+                    if let Ok(mut guard) = pending.lock() {
+                        while index >= written.load(Ordering::Relaxed) + window
+                            && !failed.load(Ordering::Relaxed)
+                        {
+                            guard = match ready.wait(guard) {
+                                Ok(g) => g,
+                                Err(_) => return,
+                            };
+                        }
+                    }
+                    let outcome = prepare_image(job, &extents, index);
+                    if let Ok(mut guard) = pending.lock() {
+                        guard.insert(index, outcome);
+                    }
+                    ready.notify_all();
+                }
+            });
+        }
+        // The writer: this thread, in image order.
+        for index in 0..total {
+            let outcome = {
+                let Ok(mut guard) = pending.lock() else { break };
+                loop {
+                    if let Some(o) = guard.remove(&index) {
+                        break o;
+                    }
+                    guard = match ready.wait(guard) {
+                        Ok(g) => g,
+                        Err(_) => return,
+                    };
+                }
+            };
+            let result = outcome.and_then(|o| {
+                skipped.add(&o.skipped);
+                o.records.iter().try_for_each(|r| writer.push(r))
+            });
+            written.store(index + 1, Ordering::Relaxed);
+            ready.notify_all();
+            if let Err(e) = result {
+                first_error = Some(e);
+                failed.store(true, Ordering::Relaxed);
+                ready.notify_all();
+                break;
+            }
+            progress(index + 1, total);
+        }
+    });
+    if let Some(e) = first_error {
+        return Err(e);
+    }
+    let manifest = Manifest {
+        format: 0,
+        config_hash: hash,
+        grid: 0,
+        n_points: 0,
+        record_bytes: 0,
+        shards: Vec::new(),
+        images: job.images.clone(),
+        classes: [0; 7],
+        skipped,
+        source: serde_json::json!({
+            "root": job.root.display().to_string(),
+            "style": job.style.to_string(),
+            "pose_source": job.pose_source,
+            "seed": job.seed,
+        }),
+    };
+    writer.finish(manifest).map(Prepared::Built)
+}

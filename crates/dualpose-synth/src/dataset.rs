@@ -1,0 +1,1211 @@
+//! The dataset on disk: model files, frames, labels, segmentation results, lists and a manifest.
+//!
+//! Layout (NOCS / SPD / DualPoseNet conventions):
+//!
+//! ```text
+//! CAMERA/{train,val}/<5-digit scene>/<4-digit view>_{color,depth,mask,coord}.png, _meta.txt, _label.pkl
+//! Real/{train,test}/scene_<k>/<4-digit view>_...            (style real)
+//! obj_models/{train,val}/<synset>/<model id>/{model.obj, bbox.txt}
+//! obj_models/real_{train,test}/<name>.obj, <name>.txt, <name>_vertices.txt
+//! segmentation_results/{CAMERA25,REAL275}/results_<split>_<scene>_<view>.pkl   (test split)
+//! <CAMERA|Real>/{train,holdout,val|test}_list.txt
+//! synth.json                                                 (written last)
+//! ```
+//!
+//! The test split (`CAMERA/val`, `Real/test`) uses shape instances that no training image shows;
+//! the holdout split has training instances in new scenes, for validation during training.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Instant;
+
+use dualpose_data::nocs::{
+    CAMERA_DEPTH_SENTINEL, CLASS_NAMES, CLASS_SYNSETS, MetaEntry, ModelRef, Style,
+    encode_camera_depth, encode_coord, format_meta,
+};
+use dualpose_data::png_io::{write_png_u8, write_png_u16};
+use dualpose_data::{DataError, write_atomically};
+use dualpose_geometry::similarity::Similarity;
+use dualpose_pickle::{NdArray, Value};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::SynthError;
+use crate::mesh::Part;
+use crate::render::{NO_OBJECT, Rendered, gaussian, render};
+use crate::scene::{Layout, Model, layout, view};
+use crate::shapes::{ShapeClass, generate as generate_shape};
+
+/// Settings of a synthetic dataset.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SynthConfig {
+    /// File conventions and intrinsics: CAMERA or REAL.
+    #[serde(serialize_with = "display")]
+    pub style: Style,
+    /// Number of images over all splits.
+    pub images: usize,
+    /// Seed of every random choice.
+    pub seed: u64,
+    /// Camera views per scene (CAMERA folders hold 10).
+    pub views_per_scene: usize,
+    /// Shape instances per class seen in training.
+    pub train_models: usize,
+    /// Unseen shape instances per class, used only by the test split.
+    pub test_models: usize,
+    /// Fraction of scenes in the test split.
+    pub test_fraction: f64,
+    /// Fraction of scenes in the holdout (validation) split.
+    pub holdout_fraction: f64,
+    /// Objects of the six classes per scene, inclusive range.
+    pub objects: (usize, usize),
+    /// Distractor objects per scene, inclusive range.
+    pub distractors: (usize, usize),
+    /// Depth noise standard deviation at 1 m, millimetres (grows with depth squared); 0 = exact.
+    pub depth_noise_mm: f64,
+    /// Fraction of depth pixels dropped at random, plus half of the pixels at depth edges.
+    pub depth_holes: f64,
+    /// Perturb the segmentation results: jittered masks, dropped and false detections, scores.
+    pub detection_noise: bool,
+    /// Worker threads.
+    pub threads: usize,
+}
+
+fn display<S: serde::Serializer, T: std::fmt::Display>(v: &T, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(&v.to_string())
+}
+
+impl SynthConfig {
+    /// Defaults for a style: 3 to 6 objects and up to 2 distractors per scene, 10 views per
+    /// scene, 6 training and 2 test instances per class, 20 % test and 10 % holdout scenes, exact
+    /// depth, ground-truth detections.
+    pub fn new(style: Style, images: usize, seed: u64) -> Self {
+        Self {
+            style,
+            images,
+            seed,
+            views_per_scene: 10,
+            train_models: 6,
+            test_models: 2,
+            test_fraction: 0.2,
+            holdout_fraction: 0.1,
+            objects: (3, 6),
+            distractors: (0, 2),
+            depth_noise_mm: 0.0,
+            depth_holes: 0.0,
+            detection_noise: false,
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+
+    fn check(&self) -> Result<(), SynthError> {
+        let fail = |m: String| Err(SynthError::Config(m));
+        if self.images == 0 {
+            return fail("images must be at least 1".into());
+        }
+        if self.views_per_scene == 0 || self.views_per_scene > 10_000 {
+            return fail(format!(
+                "views_per_scene {} is not in 1..=10000",
+                self.views_per_scene
+            ));
+        }
+        if self.train_models == 0 || self.test_models == 0 {
+            return fail("train_models and test_models must be at least 1".into());
+        }
+        for (name, f) in [
+            ("test_fraction", self.test_fraction),
+            ("holdout_fraction", self.holdout_fraction),
+        ] {
+            if !(0.0..1.0).contains(&f) {
+                return fail(format!("{name} {f} is not in [0, 1)"));
+            }
+        }
+        if self.objects.0 == 0 || self.objects.0 > self.objects.1 || self.objects.1 > 20 {
+            return fail(format!(
+                "objects {:?} must be a range within 1..=20",
+                self.objects
+            ));
+        }
+        if self.distractors.0 > self.distractors.1 || self.distractors.1 > 10 {
+            return fail(format!(
+                "distractors {:?} must be a range within 0..=10",
+                self.distractors
+            ));
+        }
+        if !(self.depth_noise_mm >= 0.0 && self.depth_noise_mm.is_finite()) {
+            return fail(format!(
+                "depth_noise_mm {} must be >= 0",
+                self.depth_noise_mm
+            ));
+        }
+        if !(0.0..1.0).contains(&self.depth_holes) {
+            return fail(format!("depth_holes {} is not in [0, 1)", self.depth_holes));
+        }
+        if self.threads == 0 {
+            return fail("threads must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// The three splits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    /// Training images (training instances).
+    Train,
+    /// Validation images: training instances in scenes no training image shows.
+    Holdout,
+    /// Test images: unseen instances (CAMERA25-like `val`, REAL275-like `test`).
+    Test,
+}
+
+/// What was generated.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SynthSummary {
+    /// Images per split: train, holdout, test.
+    pub images: [usize; 3],
+    /// Visible instances per class id (index 0 = distractors) over all images.
+    pub instances: [usize; 7],
+    /// Wall-clock seconds.
+    pub seconds: f64,
+}
+
+const WIDTH: usize = 640;
+const HEIGHT: usize = 480;
+
+/// A seeded generator for one purpose (`stream`) and item (`index`), independent of thread
+/// scheduling.
+fn rng_for(seed: u64, stream: u64, index: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    rng.set_stream(index);
+    rng
+}
+
+fn hex_id<R: Rng + ?Sized>(rng: &mut R) -> String {
+    (0..32)
+        .map(|_| char::from_digit(rng.random_range(0..16), 16).unwrap_or('0'))
+        .collect()
+}
+
+struct Library {
+    models: Vec<Model>,
+    /// Per class id 1..=6: indices of training and of test instances; index 0: distractors.
+    train: [Vec<usize>; 7],
+    test: [Vec<usize>; 7],
+}
+
+const DISTRACTOR_SYNSETS: [&str; 4] = ["02954340", "02992529", "03211117", "00000000"];
+const DISTRACTOR_MODELS: usize = 6;
+
+fn build_library(config: &SynthConfig) -> Library {
+    let mut rng = rng_for(config.seed, 0, 0);
+    let mut models = Vec::new();
+    let mut train: [Vec<usize>; 7] = Default::default();
+    let mut test: [Vec<usize>; 7] = Default::default();
+    for class in ShapeClass::OBJECTS {
+        let id = class.id() as usize;
+        for k in 0..config.train_models + config.test_models {
+            let mesh = generate_shape(class, &mut rng);
+            let is_test = k >= config.train_models;
+            let (name, fixed) = match config.style {
+                Style::Camera => (hex_id(&mut rng), None),
+                Style::Real => {
+                    let (lo, hi) = class.diagonal_range();
+                    (
+                        format!("{}_synth_{k:02}_norm", CLASS_NAMES[id]),
+                        Some(rng.random_range(lo..hi)),
+                    )
+                }
+            };
+            (if is_test { &mut test } else { &mut train })[id].push(models.len());
+            models.push(Model {
+                class,
+                name,
+                synset: CLASS_SYNSETS[id].to_string(),
+                mesh,
+                fixed_diagonal: fixed,
+            });
+        }
+    }
+    for k in 0..DISTRACTOR_MODELS {
+        let mesh = generate_shape(ShapeClass::Distractor, &mut rng);
+        let name = match config.style {
+            Style::Camera => hex_id(&mut rng),
+            Style::Real => format!("distractor_{k:02}_norm"),
+        };
+        train[0].push(models.len());
+        test[0].push(models.len());
+        models.push(Model {
+            class: ShapeClass::Distractor,
+            name,
+            synset: DISTRACTOR_SYNSETS[k % DISTRACTOR_SYNSETS.len()].to_string(),
+            mesh,
+            fixed_diagonal: None,
+        });
+    }
+    Library {
+        models,
+        train,
+        test,
+    }
+}
+
+/// One scene of the plan.
+#[derive(Debug, Clone)]
+struct ScenePlan {
+    split: Split,
+    /// Folder name (`00012` or `scene_3`).
+    folder: String,
+    views: usize,
+}
+
+/// The folders of a style: the data root, and the train / test split folder names.
+fn style_folders(style: Style) -> (&'static str, &'static str, &'static str) {
+    match style {
+        Style::Camera => ("CAMERA", "train", "val"),
+        Style::Real => ("Real", "train", "test"),
+    }
+}
+
+fn plan_scenes(config: &SynthConfig) -> Vec<ScenePlan> {
+    let n = config.images.div_ceil(config.views_per_scene);
+    let (n_test, n_holdout) = if n < 2 {
+        (0, 0)
+    } else {
+        let test = ((config.test_fraction * n as f64).round() as usize).clamp(1, n - 1);
+        let holdout = ((config.holdout_fraction * n as f64).round() as usize).min(n - 1 - test);
+        (test, holdout)
+    };
+    let n_train = n - n_test - n_holdout;
+    let mut plans = Vec::with_capacity(n);
+    let mut remaining = config.images;
+    for k in 0..n {
+        let split = if k < n_train {
+            Split::Train
+        } else if k < n_train + n_holdout {
+            Split::Holdout
+        } else {
+            Split::Test
+        };
+        // Train and holdout scenes share the train folder, numbered on; test scenes restart.
+        let number = if split == Split::Test {
+            k - n_train - n_holdout
+        } else {
+            k
+        };
+        let folder = match config.style {
+            Style::Camera => format!("{number:05}"),
+            Style::Real => format!("scene_{}", number + 1),
+        };
+        let views = remaining.min(config.views_per_scene);
+        remaining -= views;
+        plans.push(ScenePlan {
+            split,
+            folder,
+            views,
+        });
+    }
+    plans
+}
+
+fn scene_layout(config: &SynthConfig, library: &Library, scene: usize, split: Split) -> Layout {
+    let mut rng = rng_for(config.seed, 1, scene as u64);
+    let pools = if split == Split::Test {
+        &library.test
+    } else {
+        &library.train
+    };
+    let count = rng.random_range(config.objects.0..=config.objects.1);
+    let distractors = rng.random_range(config.distractors.0..=config.distractors.1);
+    let mut chosen = Vec::with_capacity(count + distractors);
+    // Distinct classes first, so that every scene shows a variety of categories.
+    let mut classes: Vec<usize> = (1..=6).collect();
+    for i in (1..classes.len()).rev() {
+        classes.swap(i, rng.random_range(0..=i));
+    }
+    for k in 0..count {
+        let class = if k < classes.len() {
+            classes[k]
+        } else {
+            rng.random_range(1..=6)
+        };
+        let pool = &pools[class];
+        chosen.push(pool[rng.random_range(0..pool.len())]);
+    }
+    for _ in 0..distractors {
+        chosen.push(pools[0][rng.random_range(0..pools[0].len())]);
+    }
+    let tilt = 4f64.to_radians();
+    layout(&library.models, &chosen, tilt, &mut rng)
+}
+
+/// Writes the model files of every library model.
+fn write_models(out: &Path, style: Style, library: &Library) -> Result<(), SynthError> {
+    for (index, model) in library.models.iter().enumerate() {
+        let in_train = library.train.iter().any(|p| p.contains(&index));
+        let in_test = library.test.iter().any(|p| p.contains(&index));
+        let splits = [(in_train, "train"), (in_test, "test")];
+        for (used, split) in splits {
+            if !used {
+                continue;
+            }
+            match style {
+                Style::Camera => {
+                    let folder = if split == "train" { "train" } else { "val" };
+                    let dir = out
+                        .join("obj_models")
+                        .join(folder)
+                        .join(&model.synset)
+                        .join(&model.name);
+                    create_dir(&dir)?;
+                    write_atomically(&dir.join("model.obj"), model.mesh.to_obj(true).as_bytes())?;
+                    // The file's frame has z negated: its box is the NOCS box with z mirrored.
+                    let (lo, hi) = model.mesh.bounds();
+                    let bbox = format!(
+                        "{:.6} {:.6} {:.6}\n{:.6} {:.6} {:.6}\n",
+                        hi.x, hi.y, -lo.z, lo.x, lo.y, -hi.z
+                    );
+                    write_atomically(&dir.join("bbox.txt"), bbox.as_bytes())?;
+                }
+                Style::Real => {
+                    let dir = out.join("obj_models").join(format!("real_{split}"));
+                    create_dir(&dir)?;
+                    let diagonal = model.fixed_diagonal.unwrap_or(1.0);
+                    let e = model.mesh.extents() * diagonal;
+                    write_atomically(
+                        &dir.join(format!("{}.obj", model.name)),
+                        model.mesh.to_obj(false).as_bytes(),
+                    )?;
+                    write_atomically(
+                        &dir.join(format!("{}.txt", model.name)),
+                        format!("{:.6} {:.6} {:.6}\n", e.x, e.y, e.z).as_bytes(),
+                    )?;
+                    let vertices: String = model
+                        .mesh
+                        .vertices
+                        .iter()
+                        .map(|v| format!("{:.6} {:.6} {:.6}\n", v.x, v.y, v.z))
+                        .collect();
+                    write_atomically(
+                        &dir.join(format!("{}_vertices.txt", model.name)),
+                        vertices.as_bytes(),
+                    )?;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn create_dir(dir: &Path) -> Result<(), SynthError> {
+    std::fs::create_dir_all(dir).map_err(|e| SynthError::Data(DataError::io(dir, e)))
+}
+
+/// One visible instance of a rendered frame.
+struct Visible {
+    index: usize,
+    class_id: u8,
+    pixels: usize,
+    bbox: [i32; 4],
+    handle_visible: bool,
+}
+
+fn visible_instances(library: &Library, layout: &Layout, frame: &Rendered) -> Vec<Visible> {
+    let n = layout.objects.len();
+    let mut count = vec![0usize; n];
+    let mut handle = vec![0usize; n];
+    let mut bbox = vec![[i32::MAX, i32::MAX, i32::MIN, i32::MIN]; n];
+    for (index, &o) in frame.object.iter().enumerate() {
+        if o == NO_OBJECT {
+            continue;
+        }
+        let o = o as usize;
+        count[o] += 1;
+        if frame.part[index] == Part::Handle {
+            handle[o] += 1;
+        }
+        let (y, x) = ((index / frame.width) as i32, (index % frame.width) as i32);
+        let b = &mut bbox[o];
+        *b = [b[0].min(y), b[1].min(x), b[2].max(y + 1), b[3].max(x + 1)];
+    }
+    (0..n)
+        .filter(|&o| count[o] > 0)
+        .map(|o| {
+            let class = library.models[layout.objects[o].model].class;
+            Visible {
+                index: o,
+                class_id: class.id(),
+                pixels: count[o],
+                bbox: bbox[o],
+                handle_visible: class != ShapeClass::Mug || handle[o] >= 10.max(count[o] / 50),
+            }
+        })
+        .collect()
+}
+
+fn array_f32(shape: Vec<usize>, values: &[f64]) -> Value {
+    let v: Vec<f32> = values.iter().map(|&x| x as f32).collect();
+    Value::Array(NdArray::from_f32(shape, &v))
+}
+
+fn pose_values(pose: &Similarity) -> Vec<f64> {
+    let m = pose.to_matrix();
+    (0..4)
+        .flat_map(|r| (0..4).map(move |c| m[(r, c)]))
+        .collect()
+}
+
+/// The SPD `_label.pkl` dict of the visible objects of classes 1 to 6.
+fn label_value(
+    library: &Library,
+    layout: &Layout,
+    poses: &[Similarity],
+    visible: &[&Visible],
+) -> Value {
+    let n = visible.len();
+    let mut rotations = Vec::with_capacity(9 * n);
+    let mut translations = Vec::with_capacity(3 * n);
+    let mut sizes = Vec::with_capacity(3 * n);
+    let mut pose_list = Vec::with_capacity(16 * n);
+    for v in visible {
+        let pose = &poses[v.index];
+        rotations.extend((0..3).flat_map(|r| (0..3).map(move |c| pose.rotation[(r, c)])));
+        translations.extend(pose.translation.iter().copied());
+        let extents = library.models[layout.objects[v.index].model].mesh.extents();
+        sizes.extend(extents.iter().copied());
+        pose_list.extend(pose_values(pose));
+    }
+    let ints = |values: Vec<i64>| Value::List(values.into_iter().map(Value::Int).collect());
+    Value::dict([
+        (
+            "class_ids",
+            ints(visible.iter().map(|v| i64::from(v.class_id)).collect()),
+        ),
+        (
+            "instance_ids",
+            ints(visible.iter().map(|v| v.index as i64 + 1).collect()),
+        ),
+        (
+            "model_list",
+            Value::List(
+                visible
+                    .iter()
+                    .map(|v| Value::Str(library.models[layout.objects[v.index].model].name.clone()))
+                    .collect(),
+            ),
+        ),
+        (
+            "bboxes",
+            Value::Array(NdArray::from_i32(
+                vec![n, 4],
+                &visible.iter().flat_map(|v| v.bbox).collect::<Vec<_>>(),
+            )),
+        ),
+        (
+            "scales",
+            array_f32(
+                vec![n],
+                &visible
+                    .iter()
+                    .map(|v| poses[v.index].scale)
+                    .collect::<Vec<_>>(),
+            ),
+        ),
+        ("rotations", array_f32(vec![n, 3, 3], &rotations)),
+        ("translations", array_f32(vec![n, 3], &translations)),
+        ("size", array_f32(vec![n, 3], &sizes)),
+        ("poses", array_f32(vec![n, 4, 4], &pose_list)),
+        (
+            "handle_visibility",
+            Value::Array(NdArray::from_i64(
+                vec![n],
+                &visible
+                    .iter()
+                    .map(|v| i64::from(v.handle_visible))
+                    .collect::<Vec<_>>(),
+            )),
+        ),
+    ])
+}
+
+/// A mask grown (`radius > 0`) or shrunk (`radius < 0`) by a square structuring element.
+fn morph(mask: &[bool], width: usize, height: usize, radius: i32) -> Vec<bool> {
+    let grow = radius > 0;
+    let r = radius.unsigned_abs() as i64;
+    let mut out = mask.to_vec();
+    for y in 0..height as i64 {
+        for x in 0..width as i64 {
+            let mut any = false;
+            let mut all = true;
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (yy, xx) = (y + dy, x + dx);
+                    let inside = yy >= 0 && xx >= 0 && yy < height as i64 && xx < width as i64;
+                    let value = inside && mask[(yy as usize) * width + xx as usize];
+                    any |= value;
+                    all &= value;
+                }
+            }
+            out[(y as usize) * width + x as usize] = if grow { any } else { all };
+        }
+    }
+    out
+}
+
+fn mask_bbox(mask: &[bool], width: usize) -> [i32; 4] {
+    let mut b = [i32::MAX, i32::MAX, i32::MIN, i32::MIN];
+    for (index, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
+        let (y, x) = ((index / width) as i32, (index % width) as i32);
+        b = [b[0].min(y), b[1].min(x), b[2].max(y + 1), b[3].max(x + 1)];
+    }
+    if b[0] == i32::MAX { [0; 4] } else { b }
+}
+
+/// DualPoseNet's segmentation-results dict for a test image: ground truth plus detections
+/// (ground-truth masks with score 1, or perturbed ones with `noise`).
+#[allow(clippy::too_many_arguments)]
+fn segmentation_value<R: Rng + ?Sized>(
+    library: &Library,
+    layout: &Layout,
+    poses: &[Similarity],
+    visible: &[&Visible],
+    frame: &Rendered,
+    image_path: String,
+    image_id: i64,
+    noise: bool,
+    rng: &mut R,
+) -> Value {
+    let (w, h) = (frame.width, frame.height);
+    let n = visible.len();
+    let mut gt_poses = Vec::with_capacity(16 * n);
+    let mut gt_scales = Vec::with_capacity(3 * n);
+    for v in visible {
+        gt_poses.extend(pose_values(&poses[v.index]));
+        let extents = library.models[layout.objects[v.index].model].mesh.extents();
+        gt_scales.extend(extents.iter().copied());
+    }
+    // Detections: (class, score, mask).
+    let mut detections: Vec<(i32, f64, Vec<bool>)> = Vec::new();
+    for v in visible {
+        let mask: Vec<bool> = frame
+            .object
+            .iter()
+            .map(|&o| o as usize == v.index)
+            .collect();
+        if !noise {
+            detections.push((i32::from(v.class_id), 1.0, mask));
+            continue;
+        }
+        if rng.random::<f64>() < 0.1 {
+            continue;
+        }
+        let radius = rng.random_range(-2..=2);
+        let mask = if radius == 0 {
+            mask
+        } else {
+            morph(&mask, w, h, radius)
+        };
+        let class = if rng.random::<f64>() < 0.03 {
+            rng.random_range(1..=6)
+        } else {
+            i32::from(v.class_id)
+        };
+        detections.push((class, rng.random_range(0.7..1.0), mask));
+    }
+    if noise && rng.random::<f64>() < 0.3 {
+        let (cy, cx) = (
+            rng.random_range(0.2..0.8) * h as f64,
+            rng.random_range(0.2..0.8) * w as f64,
+        );
+        let (ry, rx) = (rng.random_range(10.0..50.0), rng.random_range(10.0..50.0));
+        let mask = (0..w * h)
+            .map(|i| {
+                let (y, x) = ((i / w) as f64, (i % w) as f64);
+                ((y - cy) / ry).powi(2) + ((x - cx) / rx).powi(2) <= 1.0
+            })
+            .collect();
+        detections.push((rng.random_range(1..=6), rng.random_range(0.3..0.7), mask));
+    }
+    if noise {
+        detections.sort_by(|a, b| b.1.total_cmp(&a.1));
+    }
+    let m = detections.len();
+    let mut masks = vec![false; w * h * m];
+    for (k, (_, _, mask)) in detections.iter().enumerate() {
+        for (p, &on) in mask.iter().enumerate() {
+            masks[p * m + k] = on;
+        }
+    }
+    Value::dict([
+        ("image_path", Value::Str(image_path)),
+        ("image_id", Value::Int(image_id)),
+        (
+            "gt_class_ids",
+            Value::Array(NdArray::from_i32(
+                vec![n],
+                &visible
+                    .iter()
+                    .map(|v| i32::from(v.class_id))
+                    .collect::<Vec<_>>(),
+            )),
+        ),
+        (
+            "gt_bboxes",
+            Value::Array(NdArray::from_i32(
+                vec![n, 4],
+                &visible.iter().flat_map(|v| v.bbox).collect::<Vec<_>>(),
+            )),
+        ),
+        (
+            "gt_RTs",
+            Value::Array(NdArray::from_f64(vec![n, 4, 4], &gt_poses)),
+        ),
+        (
+            "gt_scales",
+            Value::Array(NdArray::from_f64(vec![n, 3], &gt_scales)),
+        ),
+        (
+            "gt_handle_visibility",
+            Value::Array(NdArray::from_i64(
+                vec![n],
+                &visible
+                    .iter()
+                    .map(|v| i64::from(v.handle_visible))
+                    .collect::<Vec<_>>(),
+            )),
+        ),
+        (
+            "pred_class_ids",
+            Value::Array(NdArray::from_i32(
+                vec![m],
+                &detections.iter().map(|d| d.0).collect::<Vec<_>>(),
+            )),
+        ),
+        (
+            "pred_scores",
+            Value::Array(NdArray::from_f32(
+                vec![m],
+                &detections.iter().map(|d| d.1 as f32).collect::<Vec<_>>(),
+            )),
+        ),
+        (
+            "pred_bboxes",
+            Value::Array(NdArray::from_i32(
+                vec![m, 4],
+                &detections
+                    .iter()
+                    .flat_map(|d| mask_bbox(&d.2, w))
+                    .collect::<Vec<_>>(),
+            )),
+        ),
+        (
+            "pred_masks",
+            Value::Array(NdArray::from_bool(vec![h, w, m], &masks)),
+        ),
+    ])
+}
+
+/// Depth in millimetres per pixel for the style: REAL sees the table, CAMERA only objects
+/// (elsewhere the 32001 sentinel); optional noise and holes.
+fn depth_millimetres<R: Rng + ?Sized>(
+    config: &SynthConfig,
+    frame: &Rendered,
+    rng: &mut R,
+) -> Vec<u16> {
+    let (w, h) = (frame.width, frame.height);
+    let mut mm: Vec<u16> = (0..w * h)
+        .map(|i| {
+            let z = frame.depth[i];
+            let on_object = frame.object[i] != NO_OBJECT;
+            if z <= 0.0 || (config.style == Style::Camera && !on_object) {
+                return if config.style == Style::Camera {
+                    CAMERA_DEPTH_SENTINEL
+                } else {
+                    0
+                };
+            }
+            let noise = if config.depth_noise_mm > 0.0 {
+                config.depth_noise_mm * z * z * gaussian(rng)
+            } else {
+                0.0
+            };
+            (z * 1000.0 + noise).round().clamp(1.0, 65535.0) as u16
+        })
+        .collect();
+    if config.depth_holes > 0.0 {
+        let hole = if config.style == Style::Camera {
+            CAMERA_DEPTH_SENTINEL
+        } else {
+            0
+        };
+        let original = mm.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                let edge = (x + 1 < w && original[i].abs_diff(original[i + 1]) > 30)
+                    || (y + 1 < h && original[i].abs_diff(original[i + w]) > 30);
+                if rng.random::<f64>() < config.depth_holes || (edge && rng.random::<f64>() < 0.5) {
+                    mm[i] = hole;
+                }
+            }
+        }
+    }
+    mm
+}
+
+/// One image to generate.
+struct ImageJob {
+    scene: usize,
+    view: usize,
+    global: usize,
+}
+
+/// Per-image results for the summary.
+struct ImageStats {
+    split: Split,
+    instances: [usize; 7],
+}
+
+struct Context<'a> {
+    config: &'a SynthConfig,
+    out: &'a Path,
+    library: &'a Library,
+    scenes: &'a [ScenePlan],
+}
+
+fn frame_prefix(ctx: &Context, scene: &ScenePlan, view: usize) -> (PathBuf, String) {
+    let (root, train, test) = style_folders(ctx.config.style);
+    let split_folder = if scene.split == Split::Test {
+        test
+    } else {
+        train
+    };
+    let relative = format!("{split_folder}/{}/{view:04}", scene.folder);
+    (ctx.out.join(root).join(&relative), relative)
+}
+
+fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthError> {
+    let config = ctx.config;
+    let plan = &ctx.scenes[job.scene];
+    let layout = scene_layout(config, ctx.library, job.scene, plan.split);
+    let mut rng = rng_for(config.seed, 2, job.global as u64);
+    let intrinsics = config.style.intrinsics();
+    let (elevation, distance) = match config.style {
+        Style::Camera => ((20f64.to_radians(), 70f64.to_radians()), (0.6, 1.2)),
+        Style::Real => ((25f64.to_radians(), 65f64.to_radians()), (0.55, 1.0)),
+    };
+    // Views whose objects would be wider than 560 or taller than 420 pixels are redrawn (the
+    // official pipeline drops images with boxes beyond 600 x 440).
+    let mut camera = view(&layout, elevation, distance, &mut rng);
+    for _ in 0..20 {
+        let fits = layout.objects.iter().all(|o| {
+            let pose = camera.object_pose(o);
+            let z = pose.translation.z.max(1e-3);
+            let radius = 0.5 * pose.scale / z;
+            2.0 * radius * intrinsics.fx < 560.0 && 2.0 * radius * intrinsics.fy < 420.0
+        });
+        if fits {
+            break;
+        }
+        camera = view(&layout, elevation, distance, &mut rng);
+    }
+    let frame = render(
+        &ctx.library.models,
+        &layout,
+        &camera,
+        &intrinsics,
+        (WIDTH, HEIGHT),
+        2.0,
+        &mut rng,
+    );
+    let poses: Vec<Similarity> = layout
+        .objects
+        .iter()
+        .map(|o| camera.object_pose(o))
+        .collect();
+    let visible = visible_instances(ctx.library, &layout, &frame);
+
+    let (prefix, relative) = frame_prefix(ctx, plan, job.view);
+    if let Some(parent) = prefix.parent() {
+        create_dir(parent)?;
+    }
+    let with = |suffix: &str| {
+        let mut name = prefix.as_os_str().to_os_string();
+        name.push(suffix);
+        PathBuf::from(name)
+    };
+    let (w, h) = (WIDTH as u32, HEIGHT as u32);
+    write_png_u8(&with("_color.png"), w, h, 3, &frame.color)?;
+    let depth = depth_millimetres(config, &frame, &mut rng);
+    match config.style {
+        Style::Real => write_png_u16(&with("_depth.png"), w, h, &depth)?,
+        Style::Camera => {
+            let encoded: Vec<u8> = depth.iter().flat_map(|&d| encode_camera_depth(d)).collect();
+            write_png_u8(&with("_depth.png"), w, h, 3, &encoded)?;
+        }
+    }
+    let mask: Vec<u8> = frame
+        .object
+        .iter()
+        .map(|&o| if o == NO_OBJECT { 255 } else { (o + 1) as u8 })
+        .collect();
+    write_png_u8(&with("_mask.png"), w, h, 1, &mask)?;
+    let coord: Vec<u8> = frame
+        .object
+        .iter()
+        .zip(&frame.nocs)
+        .flat_map(|(&o, c)| {
+            if o == NO_OBJECT {
+                [0; 3]
+            } else {
+                encode_coord(*c)
+            }
+        })
+        .collect();
+    write_png_u8(&with("_coord.png"), w, h, 3, &coord)?;
+    let meta: Vec<MetaEntry> = layout
+        .objects
+        .iter()
+        .enumerate()
+        .map(|(i, o)| {
+            let model = &ctx.library.models[o.model];
+            MetaEntry {
+                instance_id: (i + 1) as u8,
+                class_id: model.class.id(),
+                model: match config.style {
+                    Style::Camera => ModelRef::Camera {
+                        synset: model.synset.clone(),
+                        model_id: model.name.clone(),
+                    },
+                    Style::Real => ModelRef::Real {
+                        name: model.name.clone(),
+                    },
+                },
+            }
+        })
+        .collect();
+    write_atomically(&with("_meta.txt"), format_meta(&meta).as_bytes())?;
+
+    let objects: Vec<&Visible> = visible.iter().filter(|v| v.class_id > 0).collect();
+    let label = label_value(ctx.library, &layout, &poses, &objects);
+    write_pickle(&with("_label.pkl"), &label)?;
+
+    if plan.split == Split::Test {
+        let (root, _, test) = style_folders(config.style);
+        let (set, split_name) = match config.style {
+            Style::Camera => ("CAMERA25", "val"),
+            Style::Real => ("REAL275", "test"),
+        };
+        let dir = ctx.out.join("segmentation_results").join(set);
+        create_dir(&dir)?;
+        let file = dir.join(format!(
+            "results_{split_name}_{}_{:04}.pkl",
+            plan.folder, job.view
+        ));
+        let image_path = format!("data/{root}/{test}/{}/{:04}", plan.folder, job.view);
+        let value = segmentation_value(
+            ctx.library,
+            &layout,
+            &poses,
+            &objects,
+            &frame,
+            image_path,
+            job.global as i64,
+            config.detection_noise,
+            &mut rng,
+        );
+        write_pickle(&file, &value)?;
+    }
+    let _ = relative;
+    let mut instances = [0usize; 7];
+    for v in &visible {
+        if v.pixels > 0 {
+            instances[v.class_id as usize] += 1;
+        }
+    }
+    Ok(ImageStats {
+        split: plan.split,
+        instances,
+    })
+}
+
+fn write_pickle(path: &Path, value: &Value) -> Result<(), SynthError> {
+    let bytes = dualpose_pickle::to_bytes(value, 3).map_err(|e| SynthError::Encode {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    write_atomically(path, &bytes)?;
+    Ok(())
+}
+
+fn check_output(out: &Path) -> Result<(), SynthError> {
+    match std::fs::read_dir(out) {
+        Ok(mut entries) => {
+            if entries.next().is_some() {
+                return Err(SynthError::OutputNotEmpty {
+                    path: out.to_path_buf(),
+                });
+            }
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => create_dir(out),
+        Err(e) => Err(SynthError::Data(DataError::io(out, e))),
+    }
+}
+
+/// Generates the dataset into `out` (which must be missing or empty), calling `progress(done,
+/// total)` after each image. Images are independent and seeded by their index, so the output
+/// does not depend on the number of threads.
+pub fn generate(
+    config: &SynthConfig,
+    out: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SynthSummary, SynthError> {
+    config.check()?;
+    check_output(out)?;
+    let start = Instant::now();
+    let library = build_library(config);
+    write_models(out, config.style, &library)?;
+    let scenes = plan_scenes(config);
+    let mut jobs = Vec::with_capacity(config.images);
+    for (scene, plan) in scenes.iter().enumerate() {
+        for view in 0..plan.views {
+            jobs.push(ImageJob {
+                scene,
+                view,
+                global: jobs.len(),
+            });
+        }
+    }
+    let ctx = Context {
+        config,
+        out,
+        library: &library,
+        scenes: &scenes,
+    };
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let first_error: Mutex<Option<SynthError>> = Mutex::new(None);
+    let stats: Mutex<Vec<ImageStats>> = Mutex::new(Vec::with_capacity(jobs.len()));
+    std::thread::scope(|scope| {
+        for _ in 0..config.threads.min(jobs.len()) {
+            scope.spawn(|| {
+                loop {
+                    if failed.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let index = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(job) = jobs.get(index) else { break };
+                    match generate_image(&ctx, job) {
+                        Ok(s) => {
+                            if let Ok(mut all) = stats.lock() {
+                                all.push(s);
+                            }
+                            progress(done.fetch_add(1, Ordering::Relaxed) + 1, jobs.len());
+                        }
+                        Err(e) => {
+                            failed.store(true, Ordering::Relaxed);
+                            if let Ok(mut slot) = first_error.lock() {
+                                slot.get_or_insert(e);
+                            }
+                            break;
+                        }
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = first_error.into_inner().ok().flatten() {
+        return Err(e);
+    }
+    let stats = stats.into_inner().unwrap_or_default();
+    let mut summary = SynthSummary {
+        images: [0; 3],
+        instances: [0; 7],
+        seconds: 0.0,
+    };
+    for s in &stats {
+        summary.images[s.split as usize] += 1;
+        for (total, n) in summary.instances.iter_mut().zip(s.instances) {
+            *total += n;
+        }
+    }
+    write_lists(&ctx)?;
+    summary.seconds = start.elapsed().as_secs_f64();
+    write_manifest(out, config, &summary, &scenes)?;
+    Ok(summary)
+}
+
+fn write_lists(ctx: &Context) -> Result<(), SynthError> {
+    let (root, _, test) = style_folders(ctx.config.style);
+    let names = [
+        (Split::Train, "train_list.txt".to_string()),
+        (Split::Holdout, "holdout_list.txt".to_string()),
+        (Split::Test, format!("{test}_list.txt")),
+    ];
+    create_dir(&ctx.out.join(root))?;
+    for (split, name) in names {
+        let mut text = String::new();
+        for plan in ctx.scenes.iter().filter(|p| p.split == split) {
+            for view in 0..plan.views {
+                text.push_str(&frame_prefix(ctx, plan, view).1);
+                text.push('\n');
+            }
+        }
+        write_atomically(&ctx.out.join(root).join(name), text.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// The manifest, written last: its presence marks a complete dataset.
+#[derive(Serialize)]
+struct Manifest<'a> {
+    generator: &'static str,
+    config: &'a SynthConfig,
+    summary: &'a SynthSummary,
+    classes: [&'static str; 7],
+    splits: serde_json::Value,
+}
+
+fn write_manifest(
+    out: &Path,
+    config: &SynthConfig,
+    summary: &SynthSummary,
+    scenes: &[ScenePlan],
+) -> Result<(), SynthError> {
+    let (root, train, test) = style_folders(config.style);
+    let folders = |split: Split| -> Vec<String> {
+        scenes
+            .iter()
+            .filter(|p| p.split == split)
+            .map(|p| {
+                let f = if split == Split::Test { test } else { train };
+                format!("{root}/{f}/{}", p.folder)
+            })
+            .collect()
+    };
+    let manifest = Manifest {
+        generator: concat!("dualpose-synth ", env!("CARGO_PKG_VERSION")),
+        config,
+        summary,
+        classes: CLASS_NAMES,
+        splits: serde_json::json!({
+            "train": {"list": format!("{root}/train_list.txt"), "scenes": folders(Split::Train)},
+            "holdout": {"list": format!("{root}/holdout_list.txt"), "scenes": folders(Split::Holdout)},
+            "test": {"list": format!("{root}/{test}_list.txt"), "scenes": folders(Split::Test)},
+        }),
+    };
+    let path = out.join("synth.json");
+    let text = serde_json::to_string_pretty(&manifest).map_err(|e| SynthError::Encode {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
+    write_atomically(&path, text.as_bytes())?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scene_plan_covers_every_image_and_keeps_a_test_split() {
+        let config = SynthConfig::new(Style::Camera, 95, 1);
+        let plans = plan_scenes(&config);
+        assert_eq!(plans.iter().map(|p| p.views).sum::<usize>(), 95);
+        assert_eq!(plans.len(), 10);
+        let test: Vec<_> = plans.iter().filter(|p| p.split == Split::Test).collect();
+        assert_eq!(test.len(), 2);
+        assert_eq!(test[0].folder, "00000");
+        assert_eq!(
+            plans.iter().filter(|p| p.split == Split::Holdout).count(),
+            1
+        );
+        let single = plan_scenes(&SynthConfig::new(Style::Real, 3, 1));
+        assert_eq!(single.len(), 1);
+        assert_eq!(single[0].split, Split::Train);
+        assert_eq!(single[0].folder, "scene_1");
+    }
+
+    #[test]
+    fn settings_are_checked() {
+        let mut config = SynthConfig::new(Style::Camera, 0, 1);
+        assert!(config.check().unwrap_err().to_string().contains("images"));
+        config.images = 5;
+        config.objects = (4, 2);
+        assert!(config.check().unwrap_err().to_string().contains("objects"));
+    }
+
+    #[test]
+    fn a_mug_handle_is_visible_from_its_side_only() {
+        use crate::scene::{Appearance, Placement, View};
+        use dualpose_geometry::nalgebra::{Matrix3, Vector3};
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let mug = Model {
+            class: ShapeClass::Mug,
+            name: "mug".into(),
+            synset: CLASS_SYNSETS[6].into(),
+            mesh: generate_shape(ShapeClass::Mug, &mut rng),
+            fixed_diagonal: None,
+        };
+        let library = Library {
+            models: vec![mug],
+            train: Default::default(),
+            test: Default::default(),
+        };
+        let grey = [0.5; 3];
+        let scene = Layout {
+            objects: vec![Placement {
+                model: 0,
+                pose: Similarity {
+                    scale: 0.15,
+                    rotation: Matrix3::identity(),
+                    translation: Vector3::new(0.0, 0.07, 0.0),
+                },
+                appearance: Appearance {
+                    body: grey,
+                    label: grey,
+                    detail: grey,
+                    stripes: 4.0,
+                    gloss: 0.0,
+                },
+            }],
+            table: (grey, grey, 0.1),
+            wall: grey,
+        };
+        let target = Vector3::new(0.0, 0.07, 0.0);
+        let light = Vector3::new(0.0, -1.0, -0.5);
+        let mut handle_visible = |position: Vector3<f64>| {
+            let camera = View::look_at(position, target, light);
+            let frame = render(
+                &library.models,
+                &scene,
+                &camera,
+                &Style::Camera.intrinsics(),
+                (640, 480),
+                0.0,
+                &mut rng,
+            );
+            let visible = visible_instances(&library, &scene, &frame);
+            assert_eq!(visible.len(), 1);
+            visible[0].handle_visible
+        };
+        // The handle points to +x: seen from +x (and from the side), hidden behind the body from -x.
+        assert!(handle_visible(Vector3::new(0.8, 0.15, 0.0)));
+        assert!(handle_visible(Vector3::new(0.0, 0.15, 0.8)));
+        assert!(!handle_visible(Vector3::new(-0.8, 0.1, 0.0)));
+    }
+
+    #[test]
+    fn morphology_grows_and_shrinks() {
+        let mut mask = vec![false; 25];
+        mask[12] = true;
+        let grown = morph(&mask, 5, 5, 1);
+        assert_eq!(grown.iter().filter(|m| **m).count(), 9);
+        assert_eq!(morph(&grown, 5, 5, -1), mask);
+        assert_eq!(mask_bbox(&grown, 5), [1, 1, 4, 4]);
+    }
+}

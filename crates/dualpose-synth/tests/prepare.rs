@@ -1,0 +1,169 @@
+//! `prepare` on generated datasets: records, targets, determinism, the atomicity of the cache.
+
+use std::path::{Path, PathBuf};
+
+use dualpose_data::cache::{Cache, read_manifest};
+use dualpose_data::nocs::{Style, read_image_list};
+use dualpose_data::prepare::{PipelineSettings, PoseSource, PrepareJob, Prepared, prepare};
+use dualpose_synth::{SynthConfig, generate};
+
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> Self {
+        let dir =
+            std::env::temp_dir().join(format!("dualpose-prepare-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        Self(dir)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn dataset(dir: &TempDir) -> PathBuf {
+    let root = dir.0.join("data");
+    let mut config = SynthConfig::new(Style::Camera, 6, 3);
+    config.views_per_scene = 3;
+    config.train_models = 2;
+    config.test_models = 1;
+    config.threads = 2;
+    generate(&config, &root, &|_, _| {}).unwrap();
+    root
+}
+
+fn job(root: &Path, source: PoseSource, threads: usize) -> PrepareJob {
+    PrepareJob {
+        root: root.to_path_buf(),
+        images: read_image_list(&root.join("CAMERA/train_list.txt")).unwrap(),
+        style: Style::Camera,
+        pose_source: source,
+        pipeline: PipelineSettings {
+            grid: 16,
+            n_points: 128,
+            min_points: 64,
+        },
+        seed: 5,
+        shard_records: 4,
+        threads,
+    }
+}
+
+#[test]
+fn prepare_builds_a_complete_deterministic_cache_and_redoes_an_interrupted_one() {
+    let dir = TempDir::new("cache");
+    let root = dataset(&dir);
+    let out_a = dir.0.join("cache-a");
+    let coord = job(&root, PoseSource::Coord, 2);
+    let built = prepare(&coord, &out_a, &|_, _| {}).unwrap();
+    let Prepared::Built(manifest) = built else {
+        panic!("expected a build")
+    };
+    assert!(manifest.len() >= 6, "{} records", manifest.len());
+    assert!(manifest.shards.len() >= 2, "records are sharded by 4");
+    assert_eq!(manifest.classes.iter().sum::<usize>(), manifest.len());
+    assert_eq!(manifest.images.len(), 3);
+
+    let cache = Cache::open(&out_a).unwrap();
+    assert_eq!(cache.len(), manifest.len());
+    for i in 0..cache.len() {
+        let r = cache.get(i).unwrap();
+        assert!((1..=6).contains(&r.class_id));
+        assert_eq!(r.observed.dis.len(), 256);
+        assert_eq!(r.observed.points.len(), 128);
+        let t = r.targets.expect("targets");
+        let q = t.quaternion;
+        let norm = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+        assert!((norm - 1.0).abs() < 1e-4);
+        // The size target is the metric extents: its norm is the box diagonal of a real object.
+        let s = t.size.iter().map(|v| v * v).sum::<f32>().sqrt();
+        assert!((0.1..0.6).contains(&s), "size norm {s}");
+        assert!(cache.class_of(i) == Some(r.class_id));
+    }
+    assert!(cache.get(cache.len()).is_none());
+
+    // Labels give the same targets as the coordinate-map alignment, to alignment accuracy.
+    let out_l = dir.0.join("cache-l");
+    prepare(&job(&root, PoseSource::Labels, 2), &out_l, &|_, _| {}).unwrap();
+    let labelled = Cache::open(&out_l).unwrap();
+    assert_eq!(labelled.len(), cache.len());
+    for i in 0..cache.len() {
+        let (a, b) = (cache.get(i).unwrap(), labelled.get(i).unwrap());
+        let (ta, tb) = (a.targets.unwrap(), b.targets.unwrap());
+        for k in 0..3 {
+            assert!((ta.translation[k] - tb.translation[k]).abs() < 2e-3);
+        }
+        let dot: f32 = (0..4).map(|k| ta.quaternion[k] * tb.quaternion[k]).sum();
+        assert!(dot.abs() > 0.9999, "quaternions differ: dot {dot}");
+    }
+
+    // Same job: up to date, nothing rewritten. One thread: identical bytes.
+    assert!(matches!(
+        prepare(&coord, &out_a, &|_, _| {}).unwrap(),
+        Prepared::UpToDate(_)
+    ));
+    let out_b = dir.0.join("cache-b");
+    prepare(&job(&root, PoseSource::Coord, 1), &out_b, &|_, _| {}).unwrap();
+    for shard in &manifest.shards {
+        assert_eq!(
+            std::fs::read(out_a.join(&shard.file)).unwrap(),
+            std::fs::read(out_b.join(&shard.file)).unwrap(),
+            "{} differs between 1 and 2 threads",
+            shard.file
+        );
+    }
+
+    // An interrupted run (no manifest) is detected and redone; a damaged shard is an error.
+    std::fs::remove_file(out_a.join("manifest.json")).unwrap();
+    std::fs::write(out_a.join("shard-00009.bin.tmp"), b"partial").unwrap();
+    assert!(read_manifest(&out_a).unwrap().is_none());
+    let err = Cache::open(&out_a).unwrap_err().to_string();
+    assert!(err.contains("interrupted"), "{err}");
+    assert!(matches!(
+        prepare(&coord, &out_a, &|_, _| {}).unwrap(),
+        Prepared::Built(_)
+    ));
+    assert!(!out_a.join("shard-00009.bin.tmp").exists());
+    assert_eq!(Cache::open(&out_a).unwrap().len(), cache.len());
+    let shard = out_a.join(&manifest.shards[0].file);
+    let bytes = std::fs::read(&shard).unwrap();
+    std::fs::write(&shard, &bytes[..bytes.len() - 10]).unwrap();
+    let err = Cache::open(&out_a).unwrap_err().to_string();
+    assert!(
+        err.contains("shard-00000.bin") && err.contains("bytes"),
+        "{err}"
+    );
+    // A changed setting rebuilds.
+    let mut other = coord.clone();
+    other.seed = 6;
+    assert!(matches!(
+        prepare(&other, &out_a, &|_, _| {}).unwrap(),
+        Prepared::Built(_)
+    ));
+}
+
+#[test]
+fn broken_frames_are_errors_naming_the_file() {
+    let dir = TempDir::new("broken");
+    let root = dataset(&dir);
+    let coord = job(&root, PoseSource::Coord, 1);
+    let meta = root
+        .join("CAMERA")
+        .join(format!("{}_meta.txt", coord.images[1]));
+    std::fs::write(&meta, "1 9 x y\n").unwrap();
+    let err = prepare(&coord, &dir.0.join("cache"), &|_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("_meta.txt") && err.contains("class id `9`"),
+        "{err}"
+    );
+    assert!(read_manifest(&dir.0.join("cache")).unwrap().is_none());
+    // A missing file makes the image incomplete: skipped and counted, not an error.
+    std::fs::remove_file(&meta).unwrap();
+    let built = prepare(&coord, &dir.0.join("cache"), &|_, _| {}).unwrap();
+    assert_eq!(built.manifest().skipped.incomplete_images, 1);
+}

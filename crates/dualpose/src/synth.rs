@@ -1,0 +1,154 @@
+//! `dualpose synth`: generate a synthetic dataset in the NOCS file formats.
+
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::sync::Mutex;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use dualpose_data::nocs::Style;
+use dualpose_synth::{SynthConfig, generate};
+
+/// Options of `dualpose synth`.
+#[derive(Debug, Args)]
+pub struct SynthArgs {
+    /// Output folder (created; must be empty or missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// File conventions and intrinsics: `camera` (CAMERA25-like) or `real` (REAL275-like).
+    #[arg(long, default_value = "camera")]
+    style: Style,
+    /// Number of images over all splits.
+    #[arg(long)]
+    images: usize,
+    /// Seed of every random choice; the same seed gives the same files.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Camera views per scene.
+    #[arg(long, default_value_t = 10)]
+    views_per_scene: usize,
+    /// Training shape instances per class.
+    #[arg(long, default_value_t = 6)]
+    train_models: usize,
+    /// Unseen shape instances per class (test split only).
+    #[arg(long, default_value_t = 2)]
+    test_models: usize,
+    /// Fraction of scenes in the test split.
+    #[arg(long, default_value_t = 0.2)]
+    test_fraction: f64,
+    /// Fraction of scenes in the holdout (validation) split.
+    #[arg(long, default_value_t = 0.1)]
+    holdout_fraction: f64,
+    /// Depth noise at 1 m in millimetres (grows with depth squared).
+    #[arg(long, default_value_t = 0.0)]
+    depth_noise_mm: f64,
+    /// Fraction of depth pixels dropped (and half of the depth-edge pixels).
+    #[arg(long, default_value_t = 0.0)]
+    depth_holes: f64,
+    /// Perturb the segmentation results (jittered masks, missed and false detections).
+    #[arg(long)]
+    detection_noise: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Also write a contact sheet (colour, depth, mask, coordinates) of the first test image.
+    #[arg(long)]
+    preview: Option<PathBuf>,
+    /// Keep every N-th pixel in the preview (1 = full size, 2 = half).
+    #[arg(long, default_value_t = 1)]
+    preview_step: usize,
+}
+
+/// Runs `dualpose synth`.
+pub fn run(args: SynthArgs) -> Result<()> {
+    let mut config = SynthConfig::new(args.style, args.images, args.seed);
+    config.views_per_scene = args.views_per_scene;
+    config.train_models = args.train_models;
+    config.test_models = args.test_models;
+    config.test_fraction = args.test_fraction;
+    config.holdout_fraction = args.holdout_fraction;
+    config.depth_noise_mm = args.depth_noise_mm;
+    config.depth_holes = args.depth_holes;
+    config.detection_noise = args.detection_noise;
+    if let Some(threads) = args.threads {
+        config.threads = threads;
+    }
+    let terminal = std::io::stderr().is_terminal();
+    let start = Instant::now();
+    let last = Mutex::new(0usize);
+    let progress = |done: usize, total: usize| {
+        let Ok(mut last) = last.lock() else { return };
+        // A line per 5 % when not on a terminal, a bar redrawn in place otherwise.
+        let step = (total / 20).max(1);
+        if !terminal && done != total && done < *last + step {
+            return;
+        }
+        *last = done;
+        let elapsed = start.elapsed().as_secs_f64();
+        let rate = done as f64 / elapsed.max(1e-9);
+        let eta = (total - done) as f64 / rate.max(1e-9);
+        let filled = 30 * done / total.max(1);
+        let bar = format!("{}{}", "#".repeat(filled), "-".repeat(30 - filled));
+        let line = format!("[{bar}] {done}/{total} images, {rate:.1}/s, ETA {eta:.0} s");
+        let mut err = std::io::stderr().lock();
+        if terminal {
+            let _ = write!(err, "\r{line}");
+            if done == total {
+                let _ = writeln!(err);
+            }
+        } else {
+            let _ = writeln!(err, "{line}");
+        }
+    };
+    let summary = generate(&config, &args.out, &progress).with_context(|| {
+        format!(
+            "generating a {} dataset in {}",
+            args.style,
+            args.out.display()
+        )
+    })?;
+    let images: usize = summary.images.iter().sum();
+    println!(
+        "wrote {images} images to {} (train {}, holdout {}, test {}) in {:.1} s: {:.2} images/s on {} threads",
+        args.out.display(),
+        summary.images[0],
+        summary.images[1],
+        summary.images[2],
+        summary.seconds,
+        images as f64 / summary.seconds.max(1e-9),
+        config.threads
+    );
+    let names = dualpose_data::nocs::CLASS_NAMES;
+    let counts: Vec<String> = (0..7)
+        .map(|c| {
+            format!(
+                "{} {}",
+                if c == 0 { "distractor" } else { names[c] },
+                summary.instances[c]
+            )
+        })
+        .collect();
+    println!("visible instances: {}", counts.join(", "));
+    if let Some(sheet) = args.preview {
+        let (root, test) = match args.style {
+            Style::Camera => ("CAMERA", "val/00000"),
+            Style::Real => ("Real", "test/scene_1"),
+        };
+        let mut prefix = args.out.join(root).join(test).join("0000");
+        if summary.images[2] == 0 {
+            prefix = args.out.join(root).join(match args.style {
+                Style::Camera => "train/00000/0000",
+                Style::Real => "train/scene_1/0000",
+            });
+        }
+        dualpose_synth::preview::contact_sheet(&prefix, &sheet, args.preview_step)
+            .with_context(|| format!("writing the preview {}", sheet.display()))?;
+        println!(
+            "preview of {} written to {}",
+            prefix.display(),
+            sheet.display()
+        );
+    }
+    Ok(())
+}
