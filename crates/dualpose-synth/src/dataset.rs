@@ -445,9 +445,23 @@ fn visible_instances(library: &Library, layout: &Layout, frame: &Rendered) -> Ve
         .collect()
 }
 
-fn array_f32(shape: Vec<usize>, values: &[f64]) -> Value {
-    let v: Vec<f32> = values.iter().map(|&x| x as f32).collect();
+fn f32_array(shape: Vec<usize>, values: impl IntoIterator<Item = f64>) -> Value {
+    let v: Vec<f32> = values.into_iter().map(|x| x as f32).collect();
     Value::Array(NdArray::from_f32(shape, &v))
+}
+
+fn i32_array(shape: Vec<usize>, values: impl IntoIterator<Item = i32>) -> Value {
+    Value::Array(NdArray::from_i32(
+        shape,
+        &values.into_iter().collect::<Vec<_>>(),
+    ))
+}
+
+fn i64_array(shape: Vec<usize>, values: impl IntoIterator<Item = i64>) -> Value {
+    Value::Array(NdArray::from_i64(
+        shape,
+        &values.into_iter().collect::<Vec<_>>(),
+    ))
 }
 
 fn pose_values(pose: &Similarity) -> Vec<f64> {
@@ -498,34 +512,19 @@ fn label_value(
         ),
         (
             "bboxes",
-            Value::Array(NdArray::from_i32(
-                vec![n, 4],
-                &visible.iter().flat_map(|v| v.bbox).collect::<Vec<_>>(),
-            )),
+            i32_array(vec![n, 4], visible.iter().flat_map(|v| v.bbox)),
         ),
         (
             "scales",
-            array_f32(
-                vec![n],
-                &visible
-                    .iter()
-                    .map(|v| poses[v.index].scale)
-                    .collect::<Vec<_>>(),
-            ),
+            f32_array(vec![n], visible.iter().map(|v| poses[v.index].scale)),
         ),
-        ("rotations", array_f32(vec![n, 3, 3], &rotations)),
-        ("translations", array_f32(vec![n, 3], &translations)),
-        ("size", array_f32(vec![n, 3], &sizes)),
-        ("poses", array_f32(vec![n, 4, 4], &pose_list)),
+        ("rotations", f32_array(vec![n, 3, 3], rotations)),
+        ("translations", f32_array(vec![n, 3], translations)),
+        ("size", f32_array(vec![n, 3], sizes)),
+        ("poses", f32_array(vec![n, 4, 4], pose_list)),
         (
             "handle_visibility",
-            Value::Array(NdArray::from_i64(
-                vec![n],
-                &visible
-                    .iter()
-                    .map(|v| i64::from(v.handle_visible))
-                    .collect::<Vec<_>>(),
-            )),
+            i64_array(vec![n], visible.iter().map(|v| i64::from(v.handle_visible))),
         ),
     ])
 }
@@ -643,20 +642,11 @@ fn segmentation_value<R: Rng + ?Sized>(
         ("image_id", Value::Int(image_id)),
         (
             "gt_class_ids",
-            Value::Array(NdArray::from_i32(
-                vec![n],
-                &visible
-                    .iter()
-                    .map(|v| i32::from(v.class_id))
-                    .collect::<Vec<_>>(),
-            )),
+            i32_array(vec![n], visible.iter().map(|v| i32::from(v.class_id))),
         ),
         (
             "gt_bboxes",
-            Value::Array(NdArray::from_i32(
-                vec![n, 4],
-                &visible.iter().flat_map(|v| v.bbox).collect::<Vec<_>>(),
-            )),
+            i32_array(vec![n, 4], visible.iter().flat_map(|v| v.bbox)),
         ),
         (
             "gt_RTs",
@@ -668,37 +658,22 @@ fn segmentation_value<R: Rng + ?Sized>(
         ),
         (
             "gt_handle_visibility",
-            Value::Array(NdArray::from_i64(
-                vec![n],
-                &visible
-                    .iter()
-                    .map(|v| i64::from(v.handle_visible))
-                    .collect::<Vec<_>>(),
-            )),
+            i64_array(vec![n], visible.iter().map(|v| i64::from(v.handle_visible))),
         ),
         (
             "pred_class_ids",
-            Value::Array(NdArray::from_i32(
-                vec![m],
-                &detections.iter().map(|d| d.0).collect::<Vec<_>>(),
-            )),
+            i32_array(vec![m], detections.iter().map(|d| d.0)),
         ),
         (
             "pred_scores",
-            Value::Array(NdArray::from_f32(
-                vec![m],
-                &detections.iter().map(|d| d.1 as f32).collect::<Vec<_>>(),
-            )),
+            f32_array(vec![m], detections.iter().map(|d| d.1)),
         ),
         (
             "pred_bboxes",
-            Value::Array(NdArray::from_i32(
+            i32_array(
                 vec![m, 4],
-                &detections
-                    .iter()
-                    .flat_map(|d| mask_bbox(&d.2, w))
-                    .collect::<Vec<_>>(),
-            )),
+                detections.iter().flat_map(|d| mask_bbox(&d.2, w)),
+            ),
         ),
         (
             "pred_masks",
