@@ -10,6 +10,7 @@
 
 pub mod cache;
 pub mod instance;
+pub mod loader;
 pub mod nocs;
 pub mod png_io;
 pub mod prepare;

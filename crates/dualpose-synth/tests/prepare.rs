@@ -167,3 +167,77 @@ fn broken_frames_are_errors_naming_the_file() {
     let built = prepare(&coord, &dir.0.join("cache"), &|_, _| {}).unwrap();
     assert_eq!(built.manifest().skipped.incomplete_images, 1);
 }
+
+#[test]
+fn caches_concatenate_into_resumable_batches() {
+    use dualpose_data::loader::{Augment, EpochSampler, Loader, SamplerState, TrainingSet, gather};
+    use rand::SeedableRng;
+    use std::sync::Arc;
+
+    let dir = TempDir::new("loader");
+    let root = dataset(&dir);
+    let (a, b) = (dir.0.join("a"), dir.0.join("b"));
+    prepare(&job(&root, PoseSource::Coord, 2), &a, &|_, _| {}).unwrap();
+    prepare(&job(&root, PoseSource::Labels, 2), &b, &|_, _| {}).unwrap();
+    let set = Arc::new(TrainingSet::open(&[a.clone(), b.clone()]).unwrap());
+    let single = Cache::open(&a).unwrap().len();
+    assert_eq!(set.len(), 2 * single);
+    assert_eq!(
+        set.get(single).unwrap(),
+        Cache::open(&b).unwrap().get(0).unwrap()
+    );
+
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let plain = gather(&set, &[0, single], &Augment::default(), &mut rng).unwrap();
+    assert_eq!(plain.dis.len(), 2 * 16 * 16);
+    assert_eq!(plain.rgb.len(), 2 * 16 * 16 * 3);
+    assert_eq!(plain.points.len(), 2 * 128 * 3);
+    assert_eq!(plain.quaternion.len(), 8);
+    let jitter = Augment {
+        point_jitter: 0.002,
+        colour_jitter: 0.1,
+    };
+    let noisy = gather(&set, &[0, single], &jitter, &mut rng).unwrap();
+    assert_ne!(noisy.points, plain.points);
+    assert_ne!(noisy.rgb, plain.rgb);
+    assert_eq!(
+        noisy.quaternion, plain.quaternion,
+        "targets are not augmented"
+    );
+    let gap = noisy
+        .points
+        .iter()
+        .zip(&plain.points)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0f32, f32::max);
+    assert!(gap < 0.02, "jitter of 2 mm moved a point by {gap} m");
+
+    // The loader thread delivers what the sampler and gather give, and a loader restarted from
+    // a saved state continues identically.
+    let start = SamplerState {
+        seed: 1,
+        epoch: 0,
+        position: 0,
+    };
+    let loader = Loader::start(
+        set.clone(),
+        EpochSampler::new(set.len(), 4, start).unwrap(),
+        jitter,
+        2,
+    );
+    let batches: Vec<_> = (0..5).map(|_| loader.next_batch().unwrap()).collect();
+    drop(loader);
+    let resume_state = batches[1].1;
+    let resumed = Loader::start(
+        set.clone(),
+        EpochSampler::new(set.len(), 4, resume_state).unwrap(),
+        jitter,
+        2,
+    );
+    for expected in &batches[2..] {
+        let (batch, state) = resumed.next_batch().unwrap();
+        assert_eq!(batch.unwrap(), *expected.0.as_ref().unwrap());
+        assert_eq!(state, expected.1);
+    }
+    assert!(TrainingSet::open(&[dir.0.join("missing")]).is_err());
+}

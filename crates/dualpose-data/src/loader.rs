@@ -1,0 +1,371 @@
+//! Batches for training from one or more caches (concatenated, as the official REAL275 recipe
+//! trains on CAMERA + REAL), in a seeded order that can be resumed exactly, with optional
+//! augmentation, prefetched on a background thread.
+//!
+//! Batches are flat `f32` arrays (Burn-free); the trainer turns them into tensors.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::DataError;
+use crate::cache::{Cache, decode_record};
+
+/// Several caches read as one sequence of records.
+#[derive(Debug)]
+pub struct TrainingSet {
+    caches: Vec<Cache>,
+    starts: Vec<usize>,
+    grid: usize,
+    n_points: usize,
+}
+
+impl TrainingSet {
+    /// Opens the caches in `dirs`; they must share the grid and point count.
+    pub fn open(dirs: &[PathBuf]) -> Result<Self, DataError> {
+        let mut caches = Vec::with_capacity(dirs.len());
+        let mut starts = vec![0];
+        for dir in dirs {
+            let cache = Cache::open(dir)?;
+            starts.push(starts[starts.len() - 1] + cache.len());
+            caches.push(cache);
+        }
+        let Some(first) = caches.first() else {
+            return Err(DataError::format(
+                &PathBuf::from("."),
+                "no training cache given",
+            ));
+        };
+        let (grid, n_points) = (first.manifest().grid, first.manifest().n_points);
+        for (dir, cache) in dirs.iter().zip(&caches) {
+            let m = cache.manifest();
+            if (m.grid, m.n_points) != (grid, n_points) {
+                return Err(DataError::format(
+                    dir,
+                    format!(
+                        "grid {} / {} points differ from the first cache's {grid} / {n_points}",
+                        m.grid, m.n_points
+                    ),
+                ));
+            }
+        }
+        Ok(Self {
+            caches,
+            starts,
+            grid,
+            n_points,
+        })
+    }
+
+    /// Records over all caches.
+    pub fn len(&self) -> usize {
+        self.starts[self.starts.len() - 1]
+    }
+
+    /// Whether there is no record.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Grid size of the maps.
+    pub fn grid(&self) -> usize {
+        self.grid
+    }
+
+    /// Points per record.
+    pub fn n_points(&self) -> usize {
+        self.n_points
+    }
+
+    /// The raw bytes of record `index`.
+    fn bytes(&self, index: usize) -> Option<&[u8]> {
+        let k = self
+            .starts
+            .partition_point(|&s| s <= index)
+            .checked_sub(1)?;
+        self.caches.get(k)?.bytes(index - self.starts[k])
+    }
+
+    /// Record `index` over the concatenation.
+    pub fn get(&self, index: usize) -> Option<crate::cache::Record> {
+        self.bytes(index)
+            .map(|b| decode_record(b, self.grid, self.n_points))
+    }
+}
+
+/// Optional augmentation (off by default; the official training has none).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Augment {
+    /// Gaussian noise (metres) on the sampled points and on the occupied distance cells.
+    #[serde(default)]
+    pub point_jitter: f64,
+    /// Uniform per-instance offset in `[-c, c]` on every occupied colour cell (normalised units).
+    #[serde(default)]
+    pub colour_jitter: f64,
+}
+
+/// A batch as flat arrays, batch-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchArrays {
+    /// Instances.
+    pub batch: usize,
+    /// Grid size n.
+    pub grid: usize,
+    /// Points per instance N.
+    pub n_points: usize,
+    /// `[B, n, n, 1]`.
+    pub dis: Vec<f32>,
+    /// `[B, n, n, 3]`.
+    pub rgb: Vec<f32>,
+    /// `[B, N, 3]`.
+    pub points: Vec<f32>,
+    /// `[B, 4]`.
+    pub quaternion: Vec<f32>,
+    /// `[B, 3]`.
+    pub translation: Vec<f32>,
+    /// `[B, 3]`.
+    pub size: Vec<f32>,
+    /// Class id per instance.
+    pub classes: Vec<u8>,
+    /// Record indices (over the concatenation).
+    pub indices: Vec<usize>,
+}
+
+fn gaussian<R: Rng + ?Sized>(rng: &mut R) -> f64 {
+    let u1: f64 = rng.random::<f64>().max(1e-300);
+    let u2: f64 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// Gathers records into a batch; records without targets get zero targets.
+pub fn gather<R: Rng + ?Sized>(
+    set: &TrainingSet,
+    indices: &[usize],
+    augment: &Augment,
+    rng: &mut R,
+) -> Result<BatchArrays, DataError> {
+    let (n, p) = (set.grid, set.n_points);
+    let b = indices.len();
+    let mut out = BatchArrays {
+        batch: b,
+        grid: n,
+        n_points: p,
+        dis: Vec::with_capacity(b * n * n),
+        rgb: Vec::with_capacity(b * n * n * 3),
+        points: Vec::with_capacity(b * p * 3),
+        quaternion: Vec::with_capacity(b * 4),
+        translation: Vec::with_capacity(b * 3),
+        size: Vec::with_capacity(b * 3),
+        classes: Vec::with_capacity(b),
+        indices: indices.to_vec(),
+    };
+    for &index in indices {
+        let record = set.get(index).ok_or_else(|| {
+            DataError::format(
+                &PathBuf::from("."),
+                format!("record {index} is past the end ({})", set.len()),
+            )
+        })?;
+        let mut o = record.observed;
+        if augment.point_jitter > 0.0 {
+            let sigma = augment.point_jitter;
+            for d in o.dis.iter_mut().filter(|d| **d > 0.0) {
+                *d = (*d + (sigma * gaussian(rng)) as f32).max(1e-6);
+            }
+            for q in o.points.iter_mut().flatten() {
+                *q += (sigma * gaussian(rng)) as f32;
+            }
+        }
+        if augment.colour_jitter > 0.0 {
+            let shift: Vec<f32> = (0..3)
+                .map(|_| rng.random_range(-augment.colour_jitter..=augment.colour_jitter) as f32)
+                .collect();
+            for (cell, d) in o.dis.iter().enumerate() {
+                if *d > 0.0 {
+                    for c in 0..3 {
+                        o.rgb[3 * cell + c] += shift[c];
+                    }
+                }
+            }
+        }
+        out.dis.extend_from_slice(&o.dis);
+        out.rgb.extend_from_slice(&o.rgb);
+        out.points.extend(o.points.iter().flatten());
+        let t = record.targets.unwrap_or(crate::instance::Targets {
+            translation: [0.0; 3],
+            size: [0.0; 3],
+            quaternion: [1.0, 0.0, 0.0, 0.0],
+        });
+        out.quaternion.extend_from_slice(&t.quaternion);
+        out.translation.extend_from_slice(&t.translation);
+        out.size.extend_from_slice(&t.size);
+        out.classes.push(record.class_id);
+    }
+    Ok(out)
+}
+
+/// Where the sampler stands: the state a checkpoint stores to resume the data order exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SamplerState {
+    /// Seed of the epoch permutations and augmentation.
+    pub seed: u64,
+    /// Current epoch (0-based).
+    pub epoch: u64,
+    /// Next position in the epoch's permutation.
+    pub position: usize,
+}
+
+/// Batches of a fixed size over shuffled epochs; a batch never straddles two epochs (the
+/// remainder of an epoch is dropped, as a `drop_last` loader).
+#[derive(Debug, Clone)]
+pub struct EpochSampler {
+    len: usize,
+    batch: usize,
+    state: SamplerState,
+    order: Vec<usize>,
+}
+
+impl EpochSampler {
+    /// A sampler over `len` records resuming at `state`.
+    pub fn new(len: usize, batch: usize, state: SamplerState) -> Result<Self, String> {
+        if batch == 0 || len < batch {
+            return Err(format!(
+                "a batch of {batch} needs at least that many records; the training set has {len}"
+            ));
+        }
+        let mut sampler = Self {
+            len,
+            batch,
+            state,
+            order: Vec::new(),
+        };
+        sampler.order = sampler.permutation(state.epoch);
+        Ok(sampler)
+    }
+
+    fn permutation(&self, epoch: u64) -> Vec<usize> {
+        let mut rng = ChaCha8Rng::seed_from_u64(self.state.seed);
+        rng.set_stream(epoch);
+        let mut order: Vec<usize> = (0..self.len).collect();
+        for i in (1..order.len()).rev() {
+            order.swap(i, rng.random_range(0..=i));
+        }
+        order
+    }
+
+    /// The state before the next batch.
+    pub fn state(&self) -> SamplerState {
+        self.state
+    }
+
+    /// The next batch of record indices.
+    pub fn next_batch(&mut self) -> Vec<usize> {
+        if self.state.position + self.batch > self.len {
+            self.state.epoch += 1;
+            self.state.position = 0;
+            self.order = self.permutation(self.state.epoch);
+        }
+        let start = self.state.position;
+        self.state.position += self.batch;
+        self.order[start..start + self.batch].to_vec()
+    }
+}
+
+/// A batch with the sampler state after it (what a checkpoint taken after this step stores).
+pub type LoadedBatch = (Result<BatchArrays, DataError>, SamplerState);
+
+/// Gathers batches on a background thread, `depth` ahead of the consumer.
+pub struct Loader {
+    receiver: Receiver<LoadedBatch>,
+    worker: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Loader {
+    /// Starts loading from `sampler`; the augmentation generator of each batch is seeded by the
+    /// sampler state, so a resumed run augments exactly as an uninterrupted one.
+    pub fn start(
+        set: Arc<TrainingSet>,
+        mut sampler: EpochSampler,
+        augment: Augment,
+        depth: usize,
+    ) -> Self {
+        let (sender, receiver): (SyncSender<LoadedBatch>, _) = sync_channel(depth.max(1));
+        let worker = std::thread::spawn(move || {
+            loop {
+                let before = sampler.state();
+                let indices = sampler.next_batch();
+                let mut rng = ChaCha8Rng::seed_from_u64(before.seed ^ 0x5eed_a06e_0000_0000);
+                rng.set_stream(
+                    before
+                        .epoch
+                        .wrapping_mul(1 << 32)
+                        .wrapping_add(before.position as u64),
+                );
+                let batch = gather(&set, &indices, &augment, &mut rng);
+                if sender.send((batch, sampler.state())).is_err() {
+                    break;
+                }
+            }
+        });
+        Self {
+            receiver,
+            worker: Some(worker),
+        }
+    }
+
+    /// The next batch (blocks until it is ready).
+    pub fn next_batch(&self) -> Option<LoadedBatch> {
+        self.receiver.recv().ok()
+    }
+}
+
+impl Drop for Loader {
+    fn drop(&mut self) {
+        // Dropping the receiver ends the worker at its next send.
+        let (_, empty) = sync_channel::<LoadedBatch>(1);
+        let receiver = std::mem::replace(&mut self.receiver, empty);
+        drop(receiver);
+        if let Some(worker) = self.worker.take() {
+            let _ = worker.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sampler_covers_each_epoch_once_and_resumes_exactly() {
+        let state = SamplerState {
+            seed: 9,
+            epoch: 0,
+            position: 0,
+        };
+        let mut sampler = EpochSampler::new(10, 3, state).unwrap();
+        let mut first_epoch: Vec<usize> = (0..3).flat_map(|_| sampler.next_batch()).collect();
+        first_epoch.sort_unstable();
+        first_epoch.dedup();
+        assert_eq!(
+            first_epoch.len(),
+            9,
+            "three distinct batches, the remainder dropped"
+        );
+        let saved = sampler.state();
+        let continued: Vec<Vec<usize>> = (0..5).map(|_| sampler.next_batch()).collect();
+        let mut resumed = EpochSampler::new(10, 3, saved).unwrap();
+        let again: Vec<Vec<usize>> = (0..5).map(|_| resumed.next_batch()).collect();
+        assert_eq!(continued, again);
+        assert_eq!(resumed.state().epoch, 2);
+        assert!(
+            EpochSampler::new(2, 3, state)
+                .unwrap_err()
+                .contains("at least")
+        );
+    }
+}
