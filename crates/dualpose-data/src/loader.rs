@@ -187,8 +187,8 @@ pub fn gather<R: Rng + ?Sized>(
                 .collect();
             for (cell, d) in o.dis.iter().enumerate() {
                 if *d > 0.0 {
-                    for c in 0..3 {
-                        o.rgb[3 * cell + c] += shift[c];
+                    for (value, offset) in o.rgb[3 * cell..3 * cell + 3].iter_mut().zip(&shift) {
+                        *value += offset;
                     }
                 }
             }
