@@ -772,14 +772,18 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
         Style::Real => ((25f64.to_radians(), 65f64.to_radians()), (0.55, 1.0)),
     };
     // Views whose objects would be wider than 560 or taller than 420 pixels are redrawn (the
-    // official pipeline drops images with boxes beyond 600 x 440).
+    // official pipeline drops images with boxes beyond 600 x 440) ...
     let mut camera = view(&layout, elevation, distance, &mut rng);
     for _ in 0..20 {
+        // ... and so are views that leave an object's centre outside the image.
         let fits = layout.objects.iter().all(|o| {
             let pose = camera.object_pose(o);
             let z = pose.translation.z.max(1e-3);
             let radius = 0.5 * pose.scale / z;
-            2.0 * radius * intrinsics.fx < 560.0 && 2.0 * radius * intrinsics.fy < 420.0
+            let inside = intrinsics.project(&pose.translation).is_some_and(|(u, v)| {
+                (0.0..WIDTH as f64).contains(&u) && (0.0..HEIGHT as f64).contains(&v)
+            });
+            inside && 2.0 * radius * intrinsics.fx < 560.0 && 2.0 * radius * intrinsics.fy < 420.0
         });
         if fits {
             break;

@@ -4,7 +4,10 @@ mod backend;
 mod bench;
 mod bench_metrics;
 mod bench_model;
+mod config;
 mod metrics;
+mod prepare;
+mod progress;
 mod synth;
 
 use anyhow::Result;
@@ -27,6 +30,8 @@ enum Command {
     },
     /// Evaluate NOCS result pickles: NOCS mAP, the combined metric, per class, with curves.
     Metrics(metrics::MetricsArgs),
+    /// Turn the configured datasets into training caches.
+    Prepare(prepare::PrepareArgs),
     /// Generate a synthetic dataset in the NOCS CAMERA / REAL file formats.
     Synth(synth::SynthArgs),
 }
@@ -37,5 +42,6 @@ fn main() -> Result<()> {
         Command::Bench { target } => bench::run(target),
         Command::Metrics(args) => metrics::run(args),
         Command::Synth(args) => synth::run(args),
+        Command::Prepare(args) => prepare::run(args),
     }
 }

@@ -1,14 +1,13 @@
 //! `dualpose synth`: generate a synthetic dataset in the NOCS file formats.
 
-use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
-use std::sync::Mutex;
-use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
 use dualpose_data::nocs::Style;
 use dualpose_synth::{SynthConfig, generate};
+
+use crate::progress::Progress;
 
 /// Options of `dualpose synth`.
 #[derive(Debug, Args)]
@@ -74,33 +73,8 @@ pub fn run(args: SynthArgs) -> Result<()> {
     if let Some(threads) = args.threads {
         config.threads = threads;
     }
-    let terminal = std::io::stderr().is_terminal();
-    let start = Instant::now();
-    let last = Mutex::new(0usize);
-    let progress = |done: usize, total: usize| {
-        let Ok(mut last) = last.lock() else { return };
-        // A line per 5 % when not on a terminal, a bar redrawn in place otherwise.
-        let step = (total / 20).max(1);
-        if !terminal && done != total && done < *last + step {
-            return;
-        }
-        *last = done;
-        let elapsed = start.elapsed().as_secs_f64();
-        let rate = done as f64 / elapsed.max(1e-9);
-        let eta = (total - done) as f64 / rate.max(1e-9);
-        let filled = 30 * done / total.max(1);
-        let bar = format!("{}{}", "#".repeat(filled), "-".repeat(30 - filled));
-        let line = format!("[{bar}] {done}/{total} images, {rate:.1}/s, ETA {eta:.0} s");
-        let mut err = std::io::stderr().lock();
-        if terminal {
-            let _ = write!(err, "\r{line}");
-            if done == total {
-                let _ = writeln!(err);
-            }
-        } else {
-            let _ = writeln!(err, "{line}");
-        }
-    };
+    let reporter = Progress::new("synth", "images");
+    let progress = |done: usize, total: usize| reporter.update(done, total, "");
     let summary = generate(&config, &args.out, &progress).with_context(|| {
         format!(
             "generating a {} dataset in {}",

@@ -1,0 +1,87 @@
+//! `dualpose prepare` end to end: a configuration that generates its data, then the caches.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn temp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("dualpose-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn prepare_generates_the_data_and_builds_up_to_date_caches() {
+    let dir = temp("prepare");
+    let config = dir.join("c.toml");
+    std::fs::write(
+        &config,
+        format!(
+            r#"
+[data]
+cache_dir = "{0}/cache"
+workers = 2
+[data.synthesize]
+root = "{0}/data"
+style = "real"
+images = 40
+views_per_scene = 4
+seed = 3
+[[data.train]]
+root = "{0}/data"
+style = "real"
+list = "train_list.txt"
+pose_source = "labels"
+[data.val]
+root = "{0}/data"
+style = "real"
+list = "holdout_list.txt"
+[model]
+preset = "small"
+"#,
+            dir.display()
+        ),
+    )
+    .unwrap();
+    let run = |extra: &[&str]| {
+        let output = Command::new(env!("CARGO_BIN_EXE_dualpose"))
+            .arg("prepare")
+            .arg("--config")
+            .arg(&config)
+            .args(extra)
+            .output()
+            .unwrap();
+        (
+            output.status.success(),
+            String::from_utf8_lossy(&output.stdout).into_owned(),
+            String::from_utf8_lossy(&output.stderr).into_owned(),
+        )
+    };
+    let (ok, stdout, stderr) = run(&[]);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(dir.join("data/synth.json").is_file());
+    assert!(
+        stdout.contains("train-0:") && stdout.contains("instances from 28 images"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("val:") && stdout.contains("instances from 4 images"),
+        "{stdout}"
+    );
+    assert!(
+        std::fs::read_to_string(dir.join("cache/config.toml"))
+            .unwrap()
+            .contains("grid = 32")
+    );
+    let (ok, stdout, _) = run(&[]);
+    assert!(ok && stdout.contains("up to date"), "{stdout}");
+    // A changed setting rebuilds; an unknown key is refused, naming it.
+    let (ok, stdout, _) = run(&["--set", "data.min_points=100"]);
+    assert!(ok && !stdout.contains("train-0: up to date"), "{stdout}");
+    let (ok, _, stderr) = run(&["--set", "data.minpoints=100"]);
+    assert!(
+        !ok && stderr.contains("minpoints") && stderr.contains("c.toml"),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
