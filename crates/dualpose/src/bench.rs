@@ -22,6 +22,8 @@ pub enum BenchTarget {
     Metrics(crate::bench_metrics::MetricsBenchArgs),
     /// DualPoseNet: training samples/s, inference latency, refinement time.
     Model(crate::bench_model::ModelBenchArgs),
+    /// Dataset generation, cache preparation and the training loader.
+    Data(crate::bench_data::DataBenchArgs),
 }
 
 /// Options of `dualpose bench sht`.
@@ -73,6 +75,7 @@ pub fn run(target: BenchTarget) -> Result<()> {
         BenchTarget::Sht(args) => bench_sht(&args),
         BenchTarget::Metrics(args) => crate::bench_metrics::run(&args),
         BenchTarget::Model(args) => crate::bench_model::run(&args),
+        BenchTarget::Data(args) => crate::bench_data::run(args),
     }
 }
 

@@ -1,7 +1,9 @@
 //! `dualpose`: the command-line front end of the DualPoseNet framework.
 
 mod backend;
+mod batch;
 mod bench;
+mod bench_data;
 mod bench_metrics;
 mod bench_model;
 mod config;
