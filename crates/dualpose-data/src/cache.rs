@@ -189,8 +189,8 @@ pub struct Manifest {
     pub shards: Vec<ShardInfo>,
     /// Source image prefixes (records refer to them by index).
     pub images: Vec<String>,
-    /// Records per class id.
-    pub classes: [usize; 7],
+    /// Records per class id (index = class id).
+    pub classes: Vec<usize>,
     /// What was left out.
     pub skipped: Skipped,
     /// Free-form description of the source.
@@ -244,7 +244,7 @@ pub struct CacheWriter {
     shards: Vec<ShardInfo>,
     current: Option<(BufWriter<File>, PathBuf, usize)>,
     buffer: Vec<u8>,
-    classes: [usize; 7],
+    classes: Vec<usize>,
 }
 
 impl CacheWriter {
@@ -277,7 +277,7 @@ impl CacheWriter {
             shards: Vec::new(),
             current: None,
             buffer: Vec::with_capacity(record_bytes(grid, n_points)),
-            classes: [0; 7],
+            classes: Vec::new(),
         })
     }
 
@@ -328,7 +328,11 @@ impl CacheWriter {
                 .map_err(|e| DataError::io(path, e))?;
             *count += 1;
         }
-        self.classes[usize::from(record.class_id.min(6))] += 1;
+        let class = usize::from(record.class_id);
+        if self.classes.len() <= class {
+            self.classes.resize(class + 1, 0);
+        }
+        self.classes[class] += 1;
         if self
             .current
             .as_ref()
@@ -371,7 +375,7 @@ impl CacheWriter {
         manifest.n_points = self.n_points;
         manifest.record_bytes = record_bytes(self.grid, self.n_points);
         manifest.shards = std::mem::take(&mut self.shards);
-        manifest.classes = self.classes;
+        manifest.classes = std::mem::take(&mut self.classes);
         let path = manifest_path(&self.dir);
         let text = serde_json::to_string_pretty(&manifest)
             .map_err(|e| DataError::format(&path, e.to_string()))?;

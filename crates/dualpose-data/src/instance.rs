@@ -5,7 +5,7 @@ use dualpose_geometry::nalgebra::Vector3;
 use dualpose_geometry::umeyama::{AlignmentFailure, RansacAlignment, RansacConfig, ransac_umeyama};
 use rand::Rng;
 
-use crate::nocs::Frame;
+use crate::nocs::{CoordMap, DepthMap, Frame, RgbImage};
 
 /// The pixels of one instance that have depth, with what each pixel observes.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -34,23 +34,45 @@ impl InstancePixels {
 
 /// The pixels where the mask equals `instance_id` and the depth is positive.
 pub fn instance_pixels(frame: &Frame, instance_id: u8, intrinsics: &Intrinsics) -> InstancePixels {
-    let width = frame.width();
+    masked_pixels(
+        &frame.color,
+        &frame.depth,
+        |index| frame.mask.ids[index] == instance_id,
+        Some(&frame.coord),
+        intrinsics,
+    )
+}
+
+/// The pixels (row-major order) where `in_mask(index)` holds and the depth is positive, for any
+/// dataset (YCB-Video labels, LineMOD masks, detections). Without a coordinate map the NOCS
+/// coordinates are zero.
+pub fn masked_pixels(
+    color: &RgbImage,
+    depth: &DepthMap,
+    in_mask: impl Fn(usize) -> bool,
+    coord: Option<&CoordMap>,
+    intrinsics: &Intrinsics,
+) -> InstancePixels {
+    let width = depth.width as usize;
     let mut out = InstancePixels::default();
-    for (index, &id) in frame.mask.ids.iter().enumerate() {
-        let depth = frame.depth.millimetres[index];
-        if id != instance_id || depth == 0 {
+    for (index, &d) in depth.millimetres.iter().enumerate() {
+        if d == 0 || !in_mask(index) {
             continue;
         }
         let (row, column) = (index / width, index % width);
         out.pixels.push((row as u32, column as u32));
-        out.points.push(intrinsics.backproject(
-            column as f64,
-            row as f64,
-            f64::from(depth) / 1000.0,
-        ));
-        let c = &frame.color.data[3 * index..3 * index + 3];
+        out.points
+            .push(intrinsics.backproject(column as f64, row as f64, f64::from(d) / 1000.0));
+        let c = color
+            .data
+            .get(3 * index..3 * index + 3)
+            .unwrap_or(&[0, 0, 0]);
         out.colours.push([c[0], c[1], c[2]]);
-        out.nocs.push(frame.coord.data[index]);
+        out.nocs.push(
+            coord
+                .and_then(|m| m.data.get(index).copied())
+                .unwrap_or([0.0; 3]),
+        );
     }
     out
 }

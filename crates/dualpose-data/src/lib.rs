@@ -10,10 +10,15 @@
 
 pub mod cache;
 pub mod instance;
+pub mod linemod;
 pub mod loader;
+pub mod mat;
 pub mod nocs;
+pub mod ply;
 pub mod png_io;
 pub mod prepare;
+pub mod yaml;
+pub mod ycb;
 
 use std::path::{Path, PathBuf};
 

@@ -376,7 +376,7 @@ pub fn prepare(
         record_bytes: 0,
         shards: Vec::new(),
         images: job.images.clone(),
-        classes: [0; 7],
+        classes: Vec::new(),
         skipped,
         source: serde_json::json!({
             "root": job.root.display().to_string(),

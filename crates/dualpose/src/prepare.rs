@@ -136,7 +136,13 @@ pub fn prepare_all(config: &Config, out: &Path) -> Result<(Vec<PathBuf>, Option<
 fn report(dir: &Path, result: &Prepared, seconds: f64) {
     let m = result.manifest();
     let per_class: Vec<String> = (1..7)
-        .map(|c| format!("{} {}", CLASS_NAMES[c], m.classes[c]))
+        .map(|c| {
+            format!(
+                "{} {}",
+                CLASS_NAMES[c],
+                m.classes.get(c).copied().unwrap_or(0)
+            )
+        })
         .collect();
     match result {
         Prepared::UpToDate(_) => println!("{}: up to date, {} instances", dir.display(), m.len()),

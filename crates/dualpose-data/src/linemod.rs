@@ -1,0 +1,268 @@
+//! LineMOD as preprocessed by DenseFusion (`Linemod_preprocessed`): per-object folders with
+//! `rgb/`, `depth/`, `mask/`, `gt.yml`, `info.yml`, `train.txt` / `test.txt`, the models
+//! (`models/obj_XX.ply`, `models_info.yml`) and the SegNet masks.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use dualpose_geometry::camera::Intrinsics;
+use dualpose_geometry::nalgebra::{Matrix3, Vector3};
+
+use crate::nocs::{DepthMap, RgbImage, read_color};
+use crate::png_io::{Samples, read_png};
+use crate::yaml::{Yaml, parse_yaml};
+use crate::{DataError, read_text};
+
+/// The 13 evaluated objects.
+pub const OBJECTS: [u32; 13] = [1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15];
+/// The symmetric ones (eggbox, glue): evaluated with ADD-S.
+pub const SYMMETRIC: [u32; 2] = [10, 11];
+/// LineMOD intrinsics.
+pub const INTRINSICS: Intrinsics = Intrinsics::LINEMOD;
+
+/// One annotation of `gt.yml`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinemodPose {
+    /// Object id.
+    pub obj_id: u32,
+    /// Rotation, model to camera (`cam_R_m2c`, row-major in the file).
+    pub rotation: Matrix3<f64>,
+    /// Translation in millimetres (`cam_t_m2c`).
+    pub translation_mm: Vector3<f64>,
+    /// `[x, y, w, h]`.
+    pub bbox: [i64; 4],
+}
+
+fn yaml_file(path: &Path) -> Result<Yaml, DataError> {
+    parse_yaml(&read_text(path)?).map_err(|m| DataError::format(path, m))
+}
+
+fn frames<'a>(path: &Path, doc: &'a Yaml) -> Result<Vec<(u32, &'a Yaml)>, DataError> {
+    let Yaml::Map(items) = doc else {
+        return Err(DataError::format(path, "expected a mapping of frame ids"));
+    };
+    items
+        .iter()
+        .map(|(k, v)| {
+            k.parse::<u32>()
+                .map(|id| (id, v))
+                .map_err(|_| DataError::format(path, format!("key `{k}` is not a frame id")))
+        })
+        .collect()
+}
+
+fn numbers_of(
+    path: &Path,
+    item: &Yaml,
+    key: &str,
+    n: usize,
+    frame: u32,
+) -> Result<Vec<f64>, DataError> {
+    item.get(key)
+        .and_then(Yaml::numbers)
+        .filter(|v| v.len() == n && v.iter().all(|x| x.is_finite()))
+        .ok_or_else(|| {
+            DataError::format(
+                path,
+                format!("frame {frame}: `{key}` must hold {n} numbers"),
+            )
+        })
+}
+
+/// Reads `gt.yml`: frame id to its annotations.
+pub fn read_gt(path: &Path) -> Result<BTreeMap<u32, Vec<LinemodPose>>, DataError> {
+    let doc = yaml_file(path)?;
+    let mut out = BTreeMap::new();
+    for (frame, value) in frames(path, &doc)? {
+        let Yaml::Seq(items) = value else {
+            return Err(DataError::format(
+                path,
+                format!("frame {frame}: expected a list"),
+            ));
+        };
+        let mut poses = Vec::with_capacity(items.len());
+        for item in items {
+            let r = numbers_of(path, item, "cam_R_m2c", 9, frame)?;
+            let t = numbers_of(path, item, "cam_t_m2c", 3, frame)?;
+            let bb = numbers_of(path, item, "obj_bb", 4, frame)?;
+            let obj_id = item
+                .get("obj_id")
+                .and_then(Yaml::as_f64)
+                .filter(|v| *v >= 1.0 && v.fract() == 0.0)
+                .ok_or_else(|| {
+                    DataError::format(path, format!("frame {frame}: `obj_id` missing"))
+                })?;
+            poses.push(LinemodPose {
+                obj_id: obj_id as u32,
+                rotation: Matrix3::from_row_slice(&r),
+                translation_mm: Vector3::new(t[0], t[1], t[2]),
+                bbox: [bb[0] as i64, bb[1] as i64, bb[2] as i64, bb[3] as i64],
+            });
+        }
+        out.insert(frame, poses);
+    }
+    Ok(out)
+}
+
+/// Reads `info.yml`: frame id to `(intrinsics from cam_K, depth_scale)`.
+pub fn read_info(path: &Path) -> Result<BTreeMap<u32, (Intrinsics, f64)>, DataError> {
+    let doc = yaml_file(path)?;
+    let mut out = BTreeMap::new();
+    for (frame, value) in frames(path, &doc)? {
+        let k = numbers_of(path, value, "cam_K", 9, frame)?;
+        let scale = value
+            .get("depth_scale")
+            .and_then(Yaml::as_f64)
+            .unwrap_or(1.0);
+        out.insert(
+            frame,
+            (
+                Intrinsics {
+                    fx: k[0],
+                    fy: k[4],
+                    cx: k[2],
+                    cy: k[5],
+                },
+                scale,
+            ),
+        );
+    }
+    Ok(out)
+}
+
+/// One entry of `models_info.yml` (millimetres).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelInfo {
+    /// Diameter.
+    pub diameter: f64,
+    /// Box minimum corner.
+    pub min: Vector3<f64>,
+    /// Box size.
+    pub size: Vector3<f64>,
+}
+
+/// Reads `models_info.yml`.
+pub fn read_models_info(path: &Path) -> Result<BTreeMap<u32, ModelInfo>, DataError> {
+    let doc = yaml_file(path)?;
+    let mut out = BTreeMap::new();
+    for (id, value) in frames(path, &doc)? {
+        let get = |key: &str| {
+            value
+                .get(key)
+                .and_then(Yaml::as_f64)
+                .ok_or_else(|| DataError::format(path, format!("model {id}: `{key}` missing")))
+        };
+        let diameter = get("diameter")?;
+        if diameter <= 0.0 {
+            return Err(DataError::format(
+                path,
+                format!("model {id}: diameter {diameter}"),
+            ));
+        }
+        out.insert(
+            id,
+            ModelInfo {
+                diameter,
+                min: Vector3::new(get("min_x")?, get("min_y")?, get("min_z")?),
+                size: Vector3::new(get("size_x")?, get("size_y")?, get("size_z")?),
+            },
+        );
+    }
+    Ok(out)
+}
+
+/// Frame ids of `train.txt` / `test.txt`.
+pub fn read_frame_list(path: &Path) -> Result<Vec<u32>, DataError> {
+    read_text(path)?
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            l.parse()
+                .map_err(|_| DataError::format(path, format!("`{l}` is not a frame id")))
+        })
+        .collect()
+}
+
+/// One frame of an object folder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinemodFrame {
+    /// Colour.
+    pub color: RgbImage,
+    /// Depth, millimetres.
+    pub depth: DepthMap,
+    /// Foreground mask (ground truth: all three channels 255; SegNet: the value 255).
+    pub mask: Vec<bool>,
+}
+
+/// The object folder `data/<XX>` of a dataset root.
+pub fn object_dir(root: &Path, obj_id: u32) -> PathBuf {
+    root.join("data").join(format!("{obj_id:02}"))
+}
+
+fn read_mask_png(path: &Path) -> Result<(u32, u32, Vec<bool>), DataError> {
+    let image = read_png(path)?;
+    let Samples::U8(data) = &image.samples else {
+        return Err(DataError::format(path, "a mask must be 8-bit"));
+    };
+    let mask = match image.channels {
+        1 => data.iter().map(|&v| v == 255).collect(),
+        c @ 3..=4 => data
+            .chunks_exact(c)
+            .map(|p| p[..3].iter().all(|&v| v == 255))
+            .collect(),
+        c => return Err(DataError::format(path, format!("a mask with {c} channels"))),
+    };
+    Ok((image.width, image.height, mask))
+}
+
+/// Reads frame `frame` of object `obj_id`; `segnet` takes the mask from
+/// `segnet_results/<XX>_label/<NNNN>_label.png` (DenseFusion's `eval` mode).
+pub fn read_frame(
+    root: &Path,
+    obj_id: u32,
+    frame: u32,
+    segnet: bool,
+) -> Result<LinemodFrame, DataError> {
+    let dir = object_dir(root, obj_id);
+    let color = read_color(&dir.join("rgb").join(format!("{frame:04}.png")))?;
+    let depth_path = dir.join("depth").join(format!("{frame:04}.png"));
+    let depth_png = read_png(&depth_path)?;
+    let millimetres = match (&depth_png.samples, depth_png.channels) {
+        (Samples::U16(d), 1) => d.clone(),
+        _ => {
+            return Err(DataError::format(
+                &depth_path,
+                "LineMOD depth must be 16-bit single-channel",
+            ));
+        }
+    };
+    let mask_path = if segnet {
+        root.join("segnet_results")
+            .join(format!("{obj_id:02}_label"))
+            .join(format!("{frame:04}_label.png"))
+    } else {
+        dir.join("mask").join(format!("{frame:04}.png"))
+    };
+    let (mw, mh, mask) = read_mask_png(&mask_path)?;
+    for (path, size) in [
+        (&depth_path, (depth_png.width, depth_png.height)),
+        (&mask_path, (mw, mh)),
+    ] {
+        if size != (color.width, color.height) {
+            return Err(DataError::format(
+                path,
+                "size differs from the colour image",
+            ));
+        }
+    }
+    Ok(LinemodFrame {
+        depth: DepthMap {
+            width: depth_png.width,
+            height: depth_png.height,
+            millimetres,
+        },
+        color,
+        mask,
+    })
+}

@@ -1,0 +1,246 @@
+//! YCB-Video: frames (`-color.png`, `-depth.png`, `-label.png`, `-meta.mat`), the class list,
+//! model points and the keyframe list.
+
+use std::path::{Path, PathBuf};
+
+use dualpose_geometry::camera::Intrinsics;
+use dualpose_geometry::nalgebra::{Matrix3, Vector3};
+
+use crate::mat::read_mat;
+use crate::nocs::{DepthMap, RgbImage, read_color};
+use crate::png_io::{Samples, read_png};
+use crate::{DataError, read_text};
+
+/// Camera 1 (videos below 60, and the synthetic frames).
+pub const CAMERA_1: Intrinsics = Intrinsics {
+    fx: 1066.778,
+    fy: 1067.487,
+    cx: 312.9869,
+    cy: 241.3109,
+};
+/// Camera 2 (videos 60 and above, training only).
+pub const CAMERA_2: Intrinsics = Intrinsics {
+    fx: 1077.836,
+    fy: 1078.189,
+    cx: 323.7872,
+    cy: 279.6921,
+};
+
+/// The camera of a video id (`0048` → camera 1).
+pub fn camera_of_video(video: u32) -> Intrinsics {
+    if video < 60 { CAMERA_1 } else { CAMERA_2 }
+}
+
+/// One object of a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct YcbObject {
+    /// 1-based class index into `classes.txt` (the label value).
+    pub class_index: u32,
+    /// Rotation, object to camera.
+    pub rotation: Matrix3<f64>,
+    /// Translation, metres.
+    pub translation: Vector3<f64>,
+}
+
+/// A frame's `-meta.mat`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct YcbMeta {
+    /// Objects in `cls_indexes` order.
+    pub objects: Vec<YcbObject>,
+    /// Depth PNG units per metre (10000).
+    pub factor_depth: f64,
+    /// `intrinsic_matrix` when present.
+    pub intrinsics: Option<Intrinsics>,
+}
+
+/// Reads `-meta.mat`: `cls_indexes` (N x 1), `poses` (3 x 4 x N, column-major), `factor_depth`,
+/// and `intrinsic_matrix`.
+pub fn read_meta(path: &Path) -> Result<YcbMeta, DataError> {
+    let vars = read_mat(path)?;
+    let get = |name: &str| {
+        vars.get(name)
+            .ok_or_else(|| DataError::format(path, format!("missing variable `{name}`")))
+    };
+    let classes = get("cls_indexes")?;
+    let poses = get("poses")?;
+    let n = classes.data.len();
+    let pose_count = if poses.dims.len() >= 3 {
+        poses.dims[2]
+    } else {
+        1
+    };
+    if poses.dims.first() != Some(&3) || poses.dims.get(1) != Some(&4) || pose_count != n {
+        return Err(DataError::format(
+            path,
+            format!(
+                "`poses` has dimensions {:?} for {n} objects, expected 3 x 4 x {n}",
+                poses.dims
+            ),
+        ));
+    }
+    let mut objects = Vec::with_capacity(n);
+    for (k, &c) in classes.data.iter().enumerate() {
+        if c < 1.0 || c.fract() != 0.0 {
+            return Err(DataError::format(
+                path,
+                format!("class index {c} of object {k}"),
+            ));
+        }
+        let at = |r: usize, col: usize| poses.at(&[r, col, k]).unwrap_or(f64::NAN);
+        let rotation = Matrix3::from_fn(&at);
+        let translation = Vector3::new(at(0, 3), at(1, 3), at(2, 3));
+        if !rotation
+            .iter()
+            .chain(translation.iter())
+            .all(|v| v.is_finite())
+        {
+            return Err(DataError::format(
+                path,
+                format!("non-finite pose of object {k}"),
+            ));
+        }
+        objects.push(YcbObject {
+            class_index: c as u32,
+            rotation,
+            translation,
+        });
+    }
+    let factor_depth = get("factor_depth")?.data.first().copied().unwrap_or(0.0);
+    if !(factor_depth > 0.0 && factor_depth.is_finite()) {
+        return Err(DataError::format(
+            path,
+            format!("factor_depth {factor_depth}"),
+        ));
+    }
+    let intrinsics = vars.get("intrinsic_matrix").and_then(|k| {
+        (k.dims == [3, 3]).then(|| Intrinsics {
+            fx: k.at(&[0, 0]).unwrap_or(0.0),
+            fy: k.at(&[1, 1]).unwrap_or(0.0),
+            cx: k.at(&[0, 2]).unwrap_or(0.0),
+            cy: k.at(&[1, 2]).unwrap_or(0.0),
+        })
+    });
+    Ok(YcbMeta {
+        objects,
+        factor_depth,
+        intrinsics,
+    })
+}
+
+/// The files of one frame from its prefix (`data/0048/000001`).
+pub fn frame_paths(prefix: &Path) -> [PathBuf; 4] {
+    ["-color.png", "-depth.png", "-label.png", "-meta.mat"].map(|s| {
+        let mut name = prefix.as_os_str().to_os_string();
+        name.push(s);
+        PathBuf::from(name)
+    })
+}
+
+/// One YCB-Video frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct YcbFrame {
+    /// Colour.
+    pub color: RgbImage,
+    /// Depth converted to millimetres (`value * 1000 / factor_depth`, rounded).
+    pub depth: DepthMap,
+    /// Per-pixel class index (0 background).
+    pub label: Vec<u8>,
+    /// Metadata.
+    pub meta: YcbMeta,
+}
+
+/// Reads a frame and checks that its maps agree in size.
+pub fn read_frame(prefix: &Path) -> Result<YcbFrame, DataError> {
+    let [color_path, depth_path, label_path, meta_path] = frame_paths(prefix);
+    let color = read_color(&color_path)?;
+    let meta = read_meta(&meta_path)?;
+    let depth_png = read_png(&depth_path)?;
+    let raw: Vec<u16> = match (&depth_png.samples, depth_png.channels) {
+        (Samples::U16(d), 1) => d.clone(),
+        _ => {
+            return Err(DataError::format(
+                &depth_path,
+                "YCB depth must be 16-bit single-channel",
+            ));
+        }
+    };
+    let scale = 1000.0 / meta.factor_depth;
+    let depth = DepthMap {
+        width: depth_png.width,
+        height: depth_png.height,
+        millimetres: raw
+            .iter()
+            .map(|&d| (f64::from(d) * scale).round().min(65535.0) as u16)
+            .collect(),
+    };
+    let label_png = read_png(&label_path)?;
+    let label = match (&label_png.samples, label_png.channels) {
+        (Samples::U8(d), 1) => d.clone(),
+        (Samples::U8(d), c @ 3..=4) => d.chunks_exact(c).map(|p| p[0]).collect(),
+        _ => {
+            return Err(DataError::format(
+                &label_path,
+                "a label image must be 8-bit",
+            ));
+        }
+    };
+    for (path, size) in [
+        (&depth_path, (depth.width, depth.height)),
+        (&label_path, (label_png.width, label_png.height)),
+    ] {
+        if size != (color.width, color.height) {
+            return Err(DataError::format(
+                path,
+                "size differs from the colour image",
+            ));
+        }
+    }
+    Ok(YcbFrame {
+        color,
+        depth,
+        label,
+        meta,
+    })
+}
+
+/// `classes.txt`: one class name per line (index + 1 is the label value).
+pub fn read_classes(path: &Path) -> Result<Vec<String>, DataError> {
+    let names: Vec<String> = read_text(path)?
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(str::to_string)
+        .collect();
+    if names.is_empty() {
+        return Err(DataError::format(path, "no class names"));
+    }
+    Ok(names)
+}
+
+/// `points.xyz`: three numbers per line, metres.
+pub fn read_points_xyz(path: &Path) -> Result<Vec<Vector3<f64>>, DataError> {
+    let text = read_text(path)?;
+    let mut points = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(|t| t.parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| DataError::format(path, format!("line {}: not numbers", i + 1)))?;
+        match v.len() {
+            0 => {}
+            n if n >= 3 => points.push(Vector3::new(v[0], v[1], v[2])),
+            n => {
+                return Err(DataError::format(
+                    path,
+                    format!("line {}: {n} numbers", i + 1),
+                ));
+            }
+        }
+    }
+    Ok(points)
+}
+
+/// DenseFusion's symmetric classes (0-based indices into `classes.txt`): bowl, wood block,
+/// large clamp, extra-large clamp, foam brick.
+pub const SYMMETRIC: [usize; 5] = [12, 15, 18, 19, 20];

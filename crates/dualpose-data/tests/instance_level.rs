@@ -1,0 +1,245 @@
+//! YCB-Video and LineMOD readers on fixtures written by scipy and PyYAML
+//! (`scripts/make_ycb_linemod_fixtures.py`) and on small frames written here.
+
+use std::path::{Path, PathBuf};
+
+use dualpose_data::DataError;
+use dualpose_data::linemod::{self, read_frame_list, read_gt, read_info, read_models_info};
+use dualpose_data::mat::{parse_mat, read_mat};
+use dualpose_data::ply::read_ply_vertices;
+use dualpose_data::png_io::{write_png_u8, write_png_u16};
+use dualpose_data::ycb::{self, read_classes, read_meta, read_points_xyz};
+
+fn fixtures(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(name)
+}
+
+fn expected(name: &str) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(fixtures(name).join("expected.json")).unwrap())
+        .unwrap()
+}
+
+fn matrix(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|row| row.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
+        .collect()
+}
+
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("dualpose-il-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+#[test]
+fn scipy_mat_files_compressed_and_plain() {
+    let e = expected("ycb");
+    let meta = read_meta(&fixtures("ycb").join("meta_compressed.mat")).unwrap();
+    assert_eq!(
+        meta.objects
+            .iter()
+            .map(|o| o.class_index)
+            .collect::<Vec<_>>(),
+        vec![1, 5]
+    );
+    let r = matrix(&e["compressed"]["rotation_1"]);
+    for row in 0..3 {
+        for col in 0..3 {
+            assert!((meta.objects[1].rotation[(row, col)] - r[3 * row + col]).abs() < 1e-12);
+        }
+    }
+    assert!((meta.objects[1].translation.z - 0.95).abs() < 1e-12);
+    assert_eq!(meta.factor_depth, 10000.0);
+    let k = meta.intrinsics.unwrap();
+    assert!((k.fx - 1066.778).abs() < 1e-9 && (k.cy - 241.3109).abs() < 1e-9);
+    // Column-major: center(1, 0) = 120.
+    let vars = read_mat(&fixtures("ycb").join("meta_compressed.mat")).unwrap();
+    assert_eq!(vars["center"].at(&[1, 0]), Some(120.0));
+    assert!(
+        !vars.contains_key("note") && !vars.contains_key("cells") && !vars.contains_key("info")
+    );
+
+    let plain = read_meta(&fixtures("ycb").join("meta_plain.mat")).unwrap();
+    assert_eq!(plain.objects.len(), 1);
+    assert_eq!(plain.objects[0].class_index, 21);
+    let r = matrix(&e["plain"]["rotation_0"]);
+    assert!((plain.objects[0].rotation[(2, 1)] - r[7]).abs() < 1e-12);
+    assert!(plain.intrinsics.is_none());
+}
+
+#[test]
+fn bad_mat_files_are_errors() {
+    let bytes = std::fs::read(fixtures("ycb").join("meta_compressed.mat")).unwrap();
+    for cut in [10, 130, bytes.len() - 5] {
+        assert!(parse_mat(&bytes[..cut]).is_err(), "cut at {cut}");
+    }
+    let mut hdf = bytes.clone();
+    hdf[..8].copy_from_slice(b"\x89HDF\r\n\x1a\n");
+    assert!(parse_mat(&hdf).unwrap_err().contains("v7.3"));
+    let mut flipped = bytes.clone();
+    flipped[126..128].copy_from_slice(b"XX");
+    assert!(parse_mat(&flipped).unwrap_err().contains("not a MAT v5"));
+    // Mutations never panic.
+    for i in (128..bytes.len()).step_by(7) {
+        let mut m = bytes.clone();
+        m[i] ^= 0x5a;
+        let _ = parse_mat(&m);
+    }
+    let dir = TempDir::new("mat");
+    let plain = std::fs::read(fixtures("ycb").join("meta_plain.mat")).unwrap();
+    // Without the poses variable: the error names it and the file.
+    let path = dir.0.join("x-meta.mat");
+    std::fs::write(&path, &plain[..128]).unwrap();
+    let err = read_meta(&path).unwrap_err().to_string();
+    assert!(
+        err.contains("x-meta.mat") && err.contains("cls_indexes"),
+        "{err}"
+    );
+}
+
+#[test]
+fn ycb_frames_classes_and_points() {
+    let dir = TempDir::new("ycb");
+    let prefix = dir.0.join("data/0048/000001");
+    std::fs::create_dir_all(prefix.parent().unwrap()).unwrap();
+    let [color, depth, label, meta] = ycb::frame_paths(&prefix);
+    write_png_u8(&color, 2, 2, 3, &[9; 12]).unwrap();
+    write_png_u16(&depth, 2, 2, &[10000, 0, 5000, 12345]).unwrap();
+    write_png_u8(&label, 2, 2, 1, &[0, 1, 5, 5]).unwrap();
+    std::fs::copy(fixtures("ycb").join("meta_compressed.mat"), &meta).unwrap();
+    let frame = ycb::read_frame(&prefix).unwrap();
+    assert_eq!(frame.depth.millimetres, vec![1000, 0, 500, 1235]);
+    assert_eq!(frame.label, vec![0, 1, 5, 5]);
+    // Object 5's pixels through the shared instance pipeline.
+    let pixels = dualpose_data::instance::masked_pixels(
+        &frame.color,
+        &frame.depth,
+        |i| frame.label[i] == 5,
+        None,
+        &ycb::CAMERA_1,
+    );
+    assert_eq!(pixels.pixels, vec![(1, 0), (1, 1)]);
+    assert!((pixels.points[1].z - 1.235).abs() < 1e-12);
+    assert_eq!(ycb::camera_of_video(48), ycb::CAMERA_1);
+    assert_eq!(ycb::camera_of_video(60), ycb::CAMERA_2);
+    write_png_u8(&depth, 2, 2, 1, &[0; 4]).unwrap();
+    assert!(
+        ycb::read_frame(&prefix)
+            .unwrap_err()
+            .to_string()
+            .contains("16-bit")
+    );
+
+    let classes = dir.0.join("classes.txt");
+    std::fs::write(&classes, "002_master_chef_can\n003_cracker_box\n\n").unwrap();
+    assert_eq!(read_classes(&classes).unwrap().len(), 2);
+    let xyz = dir.0.join("points.xyz");
+    std::fs::write(&xyz, "0.1 0.2 0.3\n-0.1 0 1e-2\n").unwrap();
+    assert_eq!(read_points_xyz(&xyz).unwrap()[1].z, 0.01);
+    std::fs::write(&xyz, "0.1 0.2\n").unwrap();
+    assert!(
+        read_points_xyz(&xyz)
+            .unwrap_err()
+            .to_string()
+            .contains("line 1")
+    );
+}
+
+#[test]
+fn linemod_annotations_models_and_frames() {
+    let e = expected("linemod");
+    let gt = read_gt(&fixtures("linemod").join("gt.yml")).unwrap();
+    assert_eq!(gt.len(), 2);
+    let first = &gt[&0][0];
+    assert_eq!(first.obj_id, 1);
+    let r = matrix(&e["rotation_0"]);
+    assert!(
+        (first.rotation[(1, 2)] - r[5]).abs() < 1e-12,
+        "row-major cam_R_m2c"
+    );
+    assert!((first.translation_mm.z - 1014.8770132).abs() < 1e-9);
+    assert_eq!(first.bbox, [244, 150, 44, 58]);
+    assert_eq!(
+        gt[&1].iter().map(|p| p.obj_id).collect::<Vec<_>>(),
+        vec![2, 6]
+    );
+    let info = read_info(&fixtures("linemod").join("info.yml")).unwrap();
+    assert!((info[&1].0.fy - 573.57043).abs() < 1e-9 && info[&1].1 == 1.0);
+    let models = read_models_info(&fixtures("linemod").join("models_info.yml")).unwrap();
+    assert!((models[&10].diameter - 164.62758).abs() < 1e-9);
+    assert!((models[&1].size.z - 91.769).abs() < 1e-9);
+    let ascii = read_ply_vertices(&fixtures("linemod").join("obj_01.ply")).unwrap();
+    let binary = read_ply_vertices(&fixtures("linemod").join("obj_02.ply")).unwrap();
+    assert_eq!(ascii.len(), 3);
+    for (a, b) in ascii.iter().zip(&binary) {
+        assert!((a - b).norm() < 1e-4, "{a} vs {b}");
+    }
+
+    let dir = TempDir::new("linemod");
+    let bad = dir.0.join("gt.yml");
+    std::fs::write(
+        &bad,
+        "0:\n- cam_R_m2c: [1, 0, 0]\n  cam_t_m2c: [1, 2, 3]\n  obj_bb: [0, 0, 1, 1]\n  obj_id: 1\n",
+    )
+    .unwrap();
+    let err = read_gt(&bad).unwrap_err().to_string();
+    assert!(
+        err.contains("gt.yml") && err.contains("cam_R_m2c") && err.contains("9 numbers"),
+        "{err}"
+    );
+    std::fs::write(&bad, "x:\n  cam_K: [1]\n").unwrap();
+    assert!(
+        read_info(&bad)
+            .unwrap_err()
+            .to_string()
+            .contains("frame id")
+    );
+
+    // A frame folder: rgb, depth, mask (255 on all channels), the SegNet label.
+    let obj = linemod::object_dir(&dir.0, 9);
+    for sub in ["rgb", "depth", "mask"] {
+        std::fs::create_dir_all(obj.join(sub)).unwrap();
+    }
+    write_png_u8(&obj.join("rgb/0004.png"), 2, 1, 3, &[1, 2, 3, 4, 5, 6]).unwrap();
+    write_png_u16(&obj.join("depth/0004.png"), 2, 1, &[800, 0]).unwrap();
+    write_png_u8(
+        &obj.join("mask/0004.png"),
+        2,
+        1,
+        3,
+        &[255, 255, 255, 255, 0, 255],
+    )
+    .unwrap();
+    let frame = linemod::read_frame(&dir.0, 9, 4, false).unwrap();
+    assert_eq!(frame.mask, vec![true, false]);
+    assert_eq!(frame.depth.millimetres, vec![800, 0]);
+    let seg = dir.0.join("segnet_results/09_label");
+    std::fs::create_dir_all(&seg).unwrap();
+    write_png_u8(&seg.join("0004_label.png"), 2, 1, 1, &[0, 255]).unwrap();
+    assert_eq!(
+        linemod::read_frame(&dir.0, 9, 4, true).unwrap().mask,
+        vec![false, true]
+    );
+    match linemod::read_frame(&dir.0, 9, 5, false) {
+        Err(DataError::Missing { path }) => assert!(path.ends_with("rgb/0005.png")),
+        other => panic!("{other:?}"),
+    }
+    let list = obj.join("test.txt");
+    std::fs::write(&list, "0004\n0010\n").unwrap();
+    assert_eq!(read_frame_list(&list).unwrap(), vec![4, 10]);
+}
