@@ -481,6 +481,16 @@ impl FramePaths {
         }
     }
 
+    /// Replaces the depth file by CAMERA's composed depth (objects over the real background):
+    /// `<root>/camera_full_depths/<relative>_composed.png`, with `relative` the image-list entry
+    /// (`train/00000/0000`).
+    pub fn with_composed_depth(mut self, root: &Path, relative: &str) -> Self {
+        self.depth = root
+            .join("camera_full_depths")
+            .join(format!("{relative}_composed.png"));
+        self
+    }
+
     /// Whether the five per-frame files all exist (the official rule for using an image).
     pub fn complete(&self) -> bool {
         [

@@ -61,6 +61,8 @@ pub struct PrepareJob {
     pub pose_source: PoseSource,
     /// Instance pipeline settings.
     pub pipeline: PipelineSettings,
+    /// Read CAMERA's composed depth (`camera_full_depths/`) instead of the object-only depth.
+    pub composed_depth: bool,
     /// Seed of the sampling and RANSAC generators (one stream per image).
     pub seed: u64,
     /// Records per shard.
@@ -160,7 +162,10 @@ fn prepare_image(
     index: usize,
 ) -> Result<ImageOutcome, DataError> {
     let mut skipped = Skipped::default();
-    let paths = FramePaths::new(&job.style_root().join(&job.images[index]));
+    let mut paths = FramePaths::new(&job.style_root().join(&job.images[index]));
+    if job.composed_depth {
+        paths = paths.with_composed_depth(&job.root, &job.images[index]);
+    }
     if !paths.complete() {
         skipped.incomplete_images = 1;
         return Ok(ImageOutcome {

@@ -41,6 +41,7 @@ fn job(root: &Path, source: PoseSource, threads: usize) -> PrepareJob {
         images: read_image_list(&root.join("CAMERA/train_list.txt")).unwrap(),
         style: Style::Camera,
         pose_source: source,
+        composed_depth: false,
         pipeline: PipelineSettings {
             grid: 16,
             n_points: 128,

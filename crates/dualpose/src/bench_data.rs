@@ -121,6 +121,7 @@ fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Resul
         images: read_image_list(&style_dir.join("train_list.txt"))?,
         style: args.style,
         pose_source: PoseSource::Coord,
+        composed_depth: false,
         pipeline: PipelineSettings {
             grid: args.grid,
             n_points: args.points,

@@ -55,6 +55,10 @@ pub struct SourceSection {
     /// Ground-truth pose source: `coord` (official RANSAC-Umeyama) or `labels` (`_label.pkl`).
     #[serde(default = "default_pose_source")]
     pub pose_source: PoseSource,
+    /// CAMERA only: read `camera_full_depths/<image>_composed.png` (objects over the real
+    /// background, as DPDN and IST-Net train) instead of the object-only depth.
+    #[serde(default)]
+    pub composed_depth: bool,
 }
 
 fn default_pose_source() -> PoseSource {

@@ -92,6 +92,7 @@ fn job(config: &Config, source: &SourceSection) -> Result<PrepareJob> {
         images,
         style: source.style,
         pose_source: source.pose_source,
+        composed_depth: source.composed_depth,
         pipeline: PipelineSettings {
             grid: model.grid,
             n_points: model.n_points,
