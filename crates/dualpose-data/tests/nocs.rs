@@ -151,8 +151,13 @@ fn frames_must_have_one_size_and_all_files() {
     write_frame(&good, 2);
     let paths = FramePaths::new(&good);
     assert!(paths.complete());
-    let composed = paths.clone().with_composed_depth(Path::new("/d"), "train/00001/0002");
-    assert_eq!(composed.depth, Path::new("/d/camera_full_depths/train/00001/0002_composed.png"));
+    let composed = paths
+        .clone()
+        .with_composed_depth(Path::new("/d"), "train/00001/0002");
+    assert_eq!(
+        composed.depth,
+        Path::new("/d/camera_full_depths/train/00001/0002_composed.png")
+    );
     assert!(!composed.complete());
     let frame = Frame::read(&paths).unwrap();
     assert_eq!((frame.width(), frame.height()), (2, 2));

@@ -45,6 +45,9 @@ pub enum ModelError {
     /// An input tensor has the wrong shape.
     #[error("input shape: {0}")]
     Shape(String),
+    /// Saved optimizer state could not be decoded.
+    #[error("optimizer state: {0}")]
+    OptimizerState(String),
     /// Refinement needs the implicit decoder.
     #[error("refinement needs the implicit decoder (the configuration has implicit = false)")]
     NoImplicitDecoder,

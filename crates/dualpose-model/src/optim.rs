@@ -7,6 +7,10 @@ use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 
+use crate::ModelError;
+
+const STATE_MAGIC: &[u8; 8] = b"DPADAM01";
+
 /// Per-parameter moments.
 #[derive(Debug, Clone)]
 struct Moments {
@@ -43,6 +47,83 @@ impl FusedAdam {
             epsilon,
             states: HashMap::new(),
         }
+    }
+
+    /// The state as bytes: `DPADAM01`, the betas and epsilon, then per parameter (sorted by id)
+    /// its id, step count, length, first and second moments (little-endian).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut ids: Vec<&ParamId> = self.states.keys().collect();
+        ids.sort_by_key(|id| id.val());
+        let mut out = Vec::new();
+        out.extend_from_slice(STATE_MAGIC);
+        for v in [self.beta_1, self.beta_2, self.epsilon] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(&(ids.len() as u64).to_le_bytes());
+        for id in ids {
+            let m = &self.states[id];
+            out.extend_from_slice(&id.val().to_le_bytes());
+            out.extend_from_slice(&m.steps.to_le_bytes());
+            out.extend_from_slice(&(m.first.len() as u64).to_le_bytes());
+            for v in m.first.iter().chain(&m.second) {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    /// Restores a state written by [`FusedAdam::to_bytes`]. Parameter ids are those of the model
+    /// the state was saved with (burnpack files keep them).
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, ModelError> {
+        let fail = |m: &str| ModelError::OptimizerState(m.to_string());
+        let mut at = 0usize;
+        let mut take = |n: usize| -> Result<&[u8], ModelError> {
+            let slice = bytes
+                .get(at..at.checked_add(n).ok_or_else(|| fail("length overflow"))?)
+                .ok_or_else(|| fail("truncated"))?;
+            at += n;
+            Ok(slice)
+        };
+        if take(8)? != STATE_MAGIC {
+            return Err(fail("not a FusedAdam state (bad magic)"));
+        }
+        let f32_at = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        let beta_1 = f32_at(take(4)?);
+        let beta_2 = f32_at(take(4)?);
+        let epsilon = f32_at(take(4)?);
+        let u64_at = |b: &[u8]| {
+            let mut a = [0u8; 8];
+            a.copy_from_slice(b);
+            u64::from_le_bytes(a)
+        };
+        let count = u64_at(take(8)?);
+        let mut states = HashMap::new();
+        for _ in 0..count {
+            let id = ParamId::from(u64_at(take(8)?));
+            let s = take(4)?;
+            let steps = i32::from_le_bytes([s[0], s[1], s[2], s[3]]);
+            let len = usize::try_from(u64_at(take(8)?)).map_err(|_| fail("length"))?;
+            let raw = take(len.checked_mul(8).ok_or_else(|| fail("length overflow"))?)?;
+            let values: Vec<f32> = raw.chunks_exact(4).map(f32_at).collect();
+            let (first, second) = values.split_at(len);
+            states.insert(
+                id,
+                Moments {
+                    first: first.to_vec(),
+                    second: second.to_vec(),
+                    steps,
+                },
+            );
+        }
+        if at != bytes.len() {
+            return Err(fail("trailing bytes"));
+        }
+        Ok(Self {
+            beta_1,
+            beta_2,
+            epsilon,
+            states,
+        })
     }
 
     /// One step with learning rate `lr` on every parameter of `module` that has a gradient.
@@ -141,5 +222,43 @@ impl ModuleMapper for Mapper<'_> {
                 updated
             }
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::{Linear, LinearConfig};
+
+    fn weights(layer: &Linear) -> Vec<f32> {
+        layer
+            .weight
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap_or_default()
+    }
+
+    #[test]
+    fn state_round_trips_through_bytes() {
+        let device = Device::flex().autodiff();
+        device.seed(4);
+        let layer = LinearConfig::new(3, 2).init(&device);
+        let x = Tensor::<2>::random([5, 3], burn::tensor::Distribution::Default, &device);
+        let step = |layer: Linear, optimizer: &mut FusedAdam| {
+            let loss = layer.forward(x.clone()).powi_scalar(2).mean();
+            let grads = GradientsParams::from_grads(loss.backward(), &layer);
+            optimizer.step(1e-2, layer, grads)
+        };
+        let mut optimizer = FusedAdam::default();
+        let layer = step(layer, &mut optimizer);
+        let bytes = optimizer.to_bytes();
+        let mut restored = FusedAdam::from_bytes(&bytes).unwrap();
+        assert_eq!(restored.to_bytes(), bytes);
+        let a = step(layer.clone(), &mut optimizer);
+        let b = step(layer, &mut restored);
+        assert_eq!(weights(&a), weights(&b));
+        assert!(FusedAdam::from_bytes(&bytes[..bytes.len() - 1]).is_err());
+        assert!(FusedAdam::from_bytes(b"garbage!").is_err());
     }
 }

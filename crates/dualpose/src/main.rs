@@ -6,11 +6,14 @@ mod bench;
 mod bench_data;
 mod bench_metrics;
 mod bench_model;
+mod checkpoint;
 mod config;
+mod export;
 mod metrics;
 mod prepare;
 mod progress;
 mod synth;
+mod train;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -32,6 +35,10 @@ enum Command {
     },
     /// Evaluate NOCS result pickles: NOCS mAP, the combined metric, per class, with curves.
     Metrics(metrics::MetricsArgs),
+    /// Train DualPoseNet from a TOML configuration.
+    Train(train::TrainArgs),
+    /// Export a checkpoint's weights to safetensors.
+    Export(export::ExportArgs),
     /// Turn the configured datasets into training caches.
     Prepare(prepare::PrepareArgs),
     /// Generate a synthetic dataset in the NOCS CAMERA / REAL file formats.
@@ -45,5 +52,7 @@ fn main() -> Result<()> {
         Command::Metrics(args) => metrics::run(args),
         Command::Synth(args) => synth::run(args),
         Command::Prepare(args) => prepare::run(args),
+        Command::Train(args) => train::run(args),
+        Command::Export(args) => export::run(args),
     }
 }
