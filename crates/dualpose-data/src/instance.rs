@@ -212,23 +212,24 @@ pub struct Targets {
     pub quaternion: [f32; 4],
 }
 
-/// Whether a class is symmetric about its y axis in training (bottle, bowl, can).
+/// Whether a NOCS class is symmetric about its y axis in training (bottle, bowl, can).
 pub fn is_symmetric_class(class_id: u8) -> bool {
     matches!(class_id, 1 | 2 | 4)
 }
 
 /// The targets for an instance from its pose (NOCS coordinates minus 0.5 to the OpenCV camera
 /// frame in metres; from the labels or [`pose_from_coord`]), the model's unit-diagonal extents,
-/// the class, and the centroid of [`Observed`].
+/// whether the rotation is canonicalised about the symmetry axis y (NOCS bottle, bowl, can:
+/// [`is_symmetric_class`]), and the centroid of [`Observed`].
 pub fn targets(
     pose: &dualpose_geometry::similarity::Similarity,
     unit_extents: &Vector3<f64>,
-    class_id: u8,
+    symmetric: bool,
     centroid: &Vector3<f64>,
 ) -> Targets {
     let flipped = pose.flipped();
     let mut r = flipped.rotation.transpose();
-    if is_symmetric_class(class_id) {
+    if symmetric {
         r = dualpose_geometry::rotation::canonicalise_symmetric(&r);
     }
     let q = dualpose_geometry::rotation::matrix_to_quat_wxyz(&r);
@@ -326,7 +327,7 @@ mod tests {
         };
         let extents = Vector3::new(0.6, 0.64, 0.48);
         let centroid = Vector3::new(-0.09, 0.06, 0.82);
-        let t = targets(&pose, &extents, 3, &centroid);
+        let t = targets(&pose, &extents, false, &centroid);
         // Decoding (network-spec 4.5): R = quat2mat(q)^T in the flipped frame, t = t* + c.
         let q = t.quaternion.map(f64::from);
         let r_flipped = quat_wxyz_to_matrix(q).transpose();
@@ -344,8 +345,8 @@ mod tests {
             rotation: rotation * rot_y(1.1),
             ..pose
         };
-        let a = targets(&pose, &extents, 1, &centroid).quaternion;
-        let b = targets(&spun, &extents, 1, &centroid).quaternion;
+        let a = targets(&pose, &extents, true, &centroid).quaternion;
+        let b = targets(&spun, &extents, true, &centroid).quaternion;
         for k in 0..4 {
             assert!((a[k] - b[k]).abs() < 1e-5, "{a:?} vs {b:?}");
         }

@@ -15,7 +15,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::DataError;
 use crate::cache::{CacheWriter, Manifest, Record, Skipped, fingerprint, read_manifest};
-use crate::instance::{PipelineConfig, instance_pixels, observe, pose_from_coord, targets};
+use crate::instance::{
+    PipelineConfig, instance_pixels, is_symmetric_class, observe, pose_from_coord, targets,
+};
 use crate::nocs::{
     BACKGROUND_ID, Frame, FramePaths, ModelRef, Style, read_bbox_extents, read_label,
     read_real_extents,
@@ -47,12 +49,33 @@ impl std::str::FromStr for PoseSource {
     }
 }
 
+/// Which dataset family a job reads.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum DatasetKind {
+    /// NOCS CAMERA / REAL275 (and the synthetic datasets): `style`, `pose_source` and
+    /// `composed_depth` apply.
+    Nocs,
+    /// YCB-Video: images are frame prefixes relative to the root (`data/0048/000001`).
+    Ycb {
+        /// `classes.txt`, relative to the root.
+        classes: PathBuf,
+        /// The folder of `<class>/points.xyz`, relative to the root.
+        models: PathBuf,
+    },
+    /// LineMOD (DenseFusion layout): images are `<object>/<frame>` (`01/0004`).
+    Linemod,
+}
+
 /// What to prepare.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct PrepareJob {
-    /// The data root holding `CAMERA/` or `Real/` and `obj_models/`.
+    /// The data root (NOCS: holding `CAMERA/` or `Real/` and `obj_models/`).
     pub root: PathBuf,
-    /// Frame prefixes relative to the style folder (`train/00000/0000`), as in the image lists.
+    /// Dataset family.
+    pub dataset: DatasetKind,
+    /// Frame prefixes: NOCS relative to the style folder (`train/00000/0000`), YCB relative to the
+    /// root, LineMOD `<object>/<frame>`.
     pub images: Vec<String>,
     /// Dataset conventions.
     #[serde(serialize_with = "display")]
@@ -159,6 +182,251 @@ struct ImageOutcome {
 fn prepare_image(
     job: &PrepareJob,
     extents: &Extents,
+    boxes: &ModelBoxes,
+    index: usize,
+) -> Result<ImageOutcome, DataError> {
+    match &job.dataset {
+        DatasetKind::Nocs => prepare_nocs_image(job, extents, index),
+        DatasetKind::Ycb { .. } => prepare_ycb_image(job, boxes, index),
+        DatasetKind::Linemod => prepare_linemod_image(job, boxes, index),
+    }
+}
+
+/// A model's tight box: centre and extents in the model frame, metres.
+type ModelBox = (Vector3<f64>, Vector3<f64>);
+
+/// Tight boxes of instance-level models (centre and extents in the model frame, metres), read
+/// once per model.
+struct ModelBoxes {
+    known: Mutex<HashMap<String, Option<ModelBox>>>,
+    classes: Vec<String>,
+}
+
+impl ModelBoxes {
+    fn lookup(
+        &self,
+        key: &str,
+        read: impl FnOnce() -> Result<Vec<Vector3<f64>>, DataError>,
+    ) -> Result<Option<ModelBox>, DataError> {
+        if let Ok(known) = self.known.lock()
+            && let Some(found) = known.get(key)
+        {
+            return Ok(*found);
+        }
+        let points = match read() {
+            Ok(p) => p,
+            Err(DataError::Missing { .. }) => Vec::new(),
+            Err(e) => return Err(e),
+        };
+        let found = points.first().map(|first| {
+            let (lo, hi) = points
+                .iter()
+                .fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+            ((lo + hi) / 2.0, hi - lo)
+        });
+        if let Ok(mut known) = self.known.lock() {
+            known.insert(key.to_string(), found);
+        }
+        Ok(found)
+    }
+}
+
+/// A record from an instance-level ground truth (object to OpenCV camera, metres) and the model
+/// box: the pose is moved to the box centre and scaled by the box diagonal, as NOCS poses are.
+#[allow(clippy::too_many_arguments)]
+fn instance_record<R: rand::Rng + ?Sized>(
+    pixels: &crate::instance::InstancePixels,
+    config: &PipelineConfig,
+    rotation: dualpose_geometry::nalgebra::Matrix3<f64>,
+    translation: Vector3<f64>,
+    model_box: ModelBox,
+    class_id: u8,
+    instance_id: u8,
+    index: usize,
+    skipped: &mut Skipped,
+    rng: &mut R,
+) -> Option<Record> {
+    let (centre, extents) = model_box;
+    let diagonal = extents.norm();
+    if diagonal <= 0.0 {
+        skipped.missing_model += 1;
+        return None;
+    }
+    let observed = match observe(pixels, config, rng) {
+        Ok(o) => o,
+        Err(_) => {
+            skipped.too_few_points += 1;
+            return None;
+        }
+    };
+    let pose = Similarity {
+        scale: diagonal,
+        rotation,
+        translation: translation + rotation * centre,
+    };
+    let t = targets(&pose, &(extents / diagonal), false, &observed.centroid);
+    Some(Record {
+        class_id,
+        instance_id,
+        image: index as u32,
+        observed,
+        targets: Some(t),
+    })
+}
+
+fn finish_image(mut records: Vec<Record>, mut skipped: Skipped) -> ImageOutcome {
+    if records.is_empty() {
+        skipped.empty_images = 1;
+        records.clear();
+    }
+    ImageOutcome { records, skipped }
+}
+
+fn prepare_ycb_image(
+    job: &PrepareJob,
+    boxes: &ModelBoxes,
+    index: usize,
+) -> Result<ImageOutcome, DataError> {
+    let DatasetKind::Ycb { models, .. } = &job.dataset else {
+        return Err(DataError::format(&job.root, "not a YCB job"));
+    };
+    let mut skipped = Skipped::default();
+    let prefix = job.root.join(&job.images[index]);
+    if !crate::ycb::frame_paths(&prefix).iter().all(|p| p.is_file()) {
+        skipped.incomplete_images = 1;
+        return Ok(ImageOutcome {
+            records: Vec::new(),
+            skipped,
+        });
+    }
+    let frame = crate::ycb::read_frame(&prefix)?;
+    let video = job.images[index]
+        .split('/')
+        .nth(1)
+        .and_then(|v| v.parse::<u32>().ok())
+        .unwrap_or(0);
+    let intrinsics = frame
+        .meta
+        .intrinsics
+        .unwrap_or_else(|| crate::ycb::camera_of_video(video));
+    let config = PipelineConfig::from(job.pipeline);
+    let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
+    rng.set_stream(index as u64);
+    let mut records = Vec::new();
+    for (k, object) in frame.meta.objects.iter().enumerate() {
+        let Some(name) = boxes.classes.get(object.class_index as usize - 1) else {
+            return Err(DataError::format(
+                &prefix,
+                format!(
+                    "class index {} beyond the {} classes",
+                    object.class_index,
+                    boxes.classes.len()
+                ),
+            ));
+        };
+        let class = object.class_index as u8;
+        if !frame.label.contains(&class) {
+            skipped.not_in_mask += 1;
+            continue;
+        }
+        let points_path = job.root.join(models).join(name).join("points.xyz");
+        let Some(model_box) = boxes.lookup(name, || crate::ycb::read_points_xyz(&points_path))?
+        else {
+            skipped.missing_model += 1;
+            continue;
+        };
+        let pixels = crate::instance::masked_pixels(
+            &frame.color,
+            &frame.depth,
+            |i| frame.label[i] == class,
+            None,
+            &intrinsics,
+        );
+        records.extend(instance_record(
+            &pixels,
+            &config,
+            object.rotation,
+            object.translation,
+            model_box,
+            class,
+            (k + 1) as u8,
+            index,
+            &mut skipped,
+            &mut rng,
+        ));
+    }
+    Ok(finish_image(records, skipped))
+}
+
+fn prepare_linemod_image(
+    job: &PrepareJob,
+    boxes: &ModelBoxes,
+    index: usize,
+) -> Result<ImageOutcome, DataError> {
+    let entry = &job.images[index];
+    let parsed = entry
+        .split_once('/')
+        .and_then(|(o, f)| Some((o.parse::<u32>().ok()?, f.parse::<u32>().ok()?)));
+    let Some((obj, frame_id)) = parsed else {
+        return Err(DataError::format(
+            &job.root,
+            format!("LineMOD image `{entry}` is not <object>/<frame>"),
+        ));
+    };
+    let mut skipped = Skipped::default();
+    let dir = crate::linemod::object_dir(&job.root, obj);
+    let gt_path = dir.join("gt.yml");
+    let gt = crate::linemod::read_gt(&gt_path)?;
+    let Some(pose) = gt
+        .get(&frame_id)
+        .and_then(|p| p.iter().find(|a| a.obj_id == obj))
+    else {
+        return Err(DataError::format(
+            &gt_path,
+            format!("frame {frame_id} has no annotation of object {obj}"),
+        ));
+    };
+    let frame = crate::linemod::read_frame(&job.root, obj, frame_id, false)?;
+    let ply = job.root.join("models").join(format!("obj_{obj:02}.ply"));
+    let key = format!("{obj}");
+    // Model points are in millimetres.
+    let Some(model_box) = boxes.lookup(&key, || {
+        crate::ply::read_ply_vertices(&ply).map(|p| p.into_iter().map(|v| v / 1000.0).collect())
+    })?
+    else {
+        skipped.missing_model += 1;
+        return Ok(finish_image(Vec::new(), skipped));
+    };
+    let config = PipelineConfig::from(job.pipeline);
+    let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
+    rng.set_stream(index as u64);
+    let pixels = crate::instance::masked_pixels(
+        &frame.color,
+        &frame.depth,
+        |i| frame.mask[i],
+        None,
+        &crate::linemod::INTRINSICS,
+    );
+    let records: Vec<Record> = instance_record(
+        &pixels,
+        &config,
+        pose.rotation,
+        pose.translation_mm / 1000.0,
+        model_box,
+        obj as u8,
+        1,
+        index,
+        &mut skipped,
+        &mut rng,
+    )
+    .into_iter()
+    .collect();
+    Ok(finish_image(records, skipped))
+}
+
+fn prepare_nocs_image(
+    job: &PrepareJob,
+    extents: &Extents,
     index: usize,
 ) -> Result<ImageOutcome, DataError> {
     let mut skipped = Skipped::default();
@@ -239,7 +507,12 @@ fn prepare_image(
             skipped.no_alignment += 1;
             continue;
         };
-        let t = targets(&pose, &unit, entry.class_id, &observed.centroid);
+        let t = targets(
+            &pose,
+            &unit,
+            is_symmetric_class(entry.class_id),
+            &observed.centroid,
+        );
         records.push(Record {
             class_id: entry.class_id,
             instance_id: entry.instance_id,
@@ -298,6 +571,14 @@ pub fn prepare(
         style: job.style,
         known: Mutex::new(HashMap::new()),
     };
+    let classes = match &job.dataset {
+        DatasetKind::Ycb { classes, .. } => crate::ycb::read_classes(&job.root.join(classes))?,
+        _ => Vec::new(),
+    };
+    let boxes = ModelBoxes {
+        known: Mutex::new(HashMap::new()),
+        classes,
+    };
     let config = PipelineConfig::from(job.pipeline);
     let mut writer = CacheWriter::create(out, config.grid, config.n_points, job.shard_records)?;
     let total = job.images.len();
@@ -333,7 +614,7 @@ pub fn prepare(
                             };
                         }
                     }
-                    let outcome = prepare_image(job, &extents, index);
+                    let outcome = prepare_image(job, &extents, &boxes, index);
                     if let Ok(mut guard) = pending.lock() {
                         guard.insert(index, outcome);
                     }

@@ -243,3 +243,169 @@ fn linemod_annotations_models_and_frames() {
     std::fs::write(&list, "0004\n0010\n").unwrap();
     assert_eq!(read_frame_list(&list).unwrap(), vec![4, 10]);
 }
+
+fn job(
+    root: &Path,
+    dataset: dualpose_data::prepare::DatasetKind,
+    images: Vec<String>,
+) -> dualpose_data::prepare::PrepareJob {
+    use dualpose_data::prepare::{PipelineSettings, PoseSource, PrepareJob};
+    PrepareJob {
+        root: root.to_path_buf(),
+        dataset,
+        images,
+        style: dualpose_data::nocs::Style::Camera,
+        pose_source: PoseSource::Labels,
+        pipeline: PipelineSettings {
+            grid: 8,
+            n_points: 16,
+            min_points: 64,
+        },
+        composed_depth: false,
+        seed: 0,
+        shard_records: 8,
+        threads: 2,
+    }
+}
+
+/// Checks the targets of a record against the instance-level pose and model box.
+fn check_targets(
+    record: &dualpose_data::cache::Record,
+    rotation: dualpose_geometry::nalgebra::Matrix3<f64>,
+    translation: dualpose_geometry::nalgebra::Vector3<f64>,
+    centre: dualpose_geometry::nalgebra::Vector3<f64>,
+    extents: dualpose_geometry::nalgebra::Vector3<f64>,
+) {
+    use dualpose_geometry::nalgebra::{Matrix3, Vector3};
+    let t = record.targets.unwrap();
+    let f = Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0));
+    let expected_t = f * (translation + rotation * centre) - record.observed.centroid;
+    for k in 0..3 {
+        assert!(
+            (f64::from(t.translation[k]) - expected_t[k]).abs() < 1e-5,
+            "translation {k}"
+        );
+        assert!((f64::from(t.size[k]) - extents[k]).abs() < 1e-5, "size {k}");
+    }
+    let q = t.quaternion.map(f64::from);
+    let r = dualpose_geometry::rotation::quat_wxyz_to_matrix(q);
+    assert!((r - (f * rotation).transpose()).norm() < 1e-5);
+}
+
+#[test]
+fn ycb_and_linemod_prepare_into_caches() {
+    use dualpose_data::cache::Cache;
+    use dualpose_data::prepare::{DatasetKind, prepare};
+    use dualpose_geometry::nalgebra::Vector3;
+
+    let dir = TempDir::new("prep");
+    // YCB: one 16 x 16 frame where object 1 covers a 12 x 12 square; object 5 is not visible.
+    let ycb_root = dir.0.join("ycb");
+    let prefix = ycb_root.join("data/0048/000001");
+    std::fs::create_dir_all(prefix.parent().unwrap()).unwrap();
+    let [color, depth, label, meta_path] = ycb::frame_paths(&prefix);
+    let inside = |i: usize| (2..14).contains(&(i / 16)) && (2..14).contains(&(i % 16));
+    write_png_u8(&color, 16, 16, 3, &[100; 768]).unwrap();
+    write_png_u16(
+        &depth,
+        16,
+        16,
+        &(0..256)
+            .map(|i| if inside(i) { 8100 + i as u16 } else { 0 })
+            .collect::<Vec<_>>(),
+    )
+    .unwrap();
+    write_png_u8(
+        &label,
+        16,
+        16,
+        1,
+        &(0..256).map(|i| u8::from(inside(i))).collect::<Vec<_>>(),
+    )
+    .unwrap();
+    std::fs::copy(fixtures("ycb").join("meta_compressed.mat"), &meta_path).unwrap();
+    std::fs::write(ycb_root.join("classes.txt"), "a\nb\nc\nd\ne\n").unwrap();
+    std::fs::create_dir_all(ycb_root.join("models/a")).unwrap();
+    std::fs::write(
+        ycb_root.join("models/a/points.xyz"),
+        "0.01 0.02 0.03\n0.11 -0.02 0.05\n0.03 0.1 -0.05\n",
+    )
+    .unwrap();
+    let dataset = DatasetKind::Ycb {
+        classes: "classes.txt".into(),
+        models: "models".into(),
+    };
+    let built = prepare(
+        &job(&ycb_root, dataset, vec!["data/0048/000001".into()]),
+        &dir.0.join("ycb-cache"),
+        &|_, _| {},
+    )
+    .unwrap();
+    assert_eq!(built.manifest().len(), 1);
+    assert_eq!(built.manifest().skipped.not_in_mask, 1);
+    let record = Cache::open(&dir.0.join("ycb-cache"))
+        .unwrap()
+        .get(0)
+        .unwrap();
+    assert_eq!(record.class_id, 1);
+    let meta = read_meta(&meta_path).unwrap();
+    check_targets(
+        &record,
+        meta.objects[0].rotation,
+        meta.objects[0].translation,
+        Vector3::new(0.06, 0.04, 0.0),
+        Vector3::new(0.10, 0.12, 0.10),
+    );
+
+    // LineMOD: object 1, frame 0, with the fixture annotation and model (mm).
+    let lm_root = dir.0.join("linemod");
+    let obj = linemod::object_dir(&lm_root, 1);
+    for sub in ["rgb", "depth", "mask"] {
+        std::fs::create_dir_all(obj.join(sub)).unwrap();
+    }
+    std::fs::copy(fixtures("linemod").join("gt.yml"), obj.join("gt.yml")).unwrap();
+    std::fs::create_dir_all(lm_root.join("models")).unwrap();
+    std::fs::copy(
+        fixtures("linemod").join("obj_01.ply"),
+        lm_root.join("models/obj_01.ply"),
+    )
+    .unwrap();
+    write_png_u8(&obj.join("rgb/0000.png"), 16, 16, 3, &[50; 768]).unwrap();
+    write_png_u16(&obj.join("depth/0000.png"), 16, 16, &[1000; 256]).unwrap();
+    let mask: Vec<u8> = (0..256)
+        .flat_map(|i| if inside(i) { [255; 3] } else { [0; 3] })
+        .collect();
+    write_png_u8(&obj.join("mask/0000.png"), 16, 16, 3, &mask).unwrap();
+    let built = prepare(
+        &job(&lm_root, DatasetKind::Linemod, vec!["01/0000".into()]),
+        &dir.0.join("lm-cache"),
+        &|_, _| {},
+    )
+    .unwrap();
+    assert_eq!(built.manifest().len(), 1);
+    let record = Cache::open(&dir.0.join("lm-cache"))
+        .unwrap()
+        .get(0)
+        .unwrap();
+    let gt = read_gt(&fixtures("linemod").join("gt.yml")).unwrap();
+    let points = read_ply_vertices(&fixtures("linemod").join("obj_01.ply")).unwrap();
+    let (lo, hi) = points
+        .iter()
+        .fold((points[0], points[0]), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+    check_targets(
+        &record,
+        gt[&0][0].rotation,
+        gt[&0][0].translation_mm / 1000.0,
+        (lo + hi) / 2000.0,
+        (hi - lo) / 1000.0,
+    );
+    // A frame without an annotation of its object is an error naming gt.yml.
+    let err = prepare(
+        &job(&lm_root, DatasetKind::Linemod, vec!["01/0007".into()]),
+        &dir.0.join("lm2"),
+        &|_, _| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("gt.yml") && err.contains("frame 7"), "{err}");
+}

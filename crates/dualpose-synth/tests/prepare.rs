@@ -4,7 +4,9 @@ use std::path::{Path, PathBuf};
 
 use dualpose_data::cache::{Cache, read_manifest};
 use dualpose_data::nocs::{Style, read_image_list};
-use dualpose_data::prepare::{PipelineSettings, PoseSource, PrepareJob, Prepared, prepare};
+use dualpose_data::prepare::{
+    DatasetKind, PipelineSettings, PoseSource, PrepareJob, Prepared, prepare,
+};
 use dualpose_synth::{SynthConfig, generate};
 
 struct TempDir(PathBuf);
@@ -39,6 +41,7 @@ fn job(root: &Path, source: PoseSource, threads: usize) -> PrepareJob {
     PrepareJob {
         root: root.to_path_buf(),
         images: read_image_list(&root.join("CAMERA/train_list.txt")).unwrap(),
+        dataset: DatasetKind::Nocs,
         style: Style::Camera,
         pose_source: source,
         composed_depth: false,

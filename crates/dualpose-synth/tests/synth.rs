@@ -119,8 +119,9 @@ fn check_poses(root: &Path, style: Style) -> usize {
                 rotation: label.rotation,
                 translation: label.translation,
             };
-            let from_label = targets(&label_pose, &extents, class, &observed.centroid);
-            let from_fit = targets(&fit.similarity, &extents, class, &observed.centroid);
+            let symmetric = dualpose_data::instance::is_symmetric_class(class);
+            let from_label = targets(&label_pose, &extents, symmetric, &observed.centroid);
+            let from_fit = targets(&fit.similarity, &extents, symmetric, &observed.centroid);
             let q_gap = (0..4)
                 .map(|k| (from_label.quaternion[k] - from_fit.quaternion[k]).abs())
                 .fold(0.0f32, f32::max);

@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use dualpose_data::loader::{Augment, EpochSampler, Loader, SamplerState, TrainingSet};
 use dualpose_data::nocs::{Style, read_image_list};
-use dualpose_data::prepare::{PipelineSettings, PoseSource, PrepareJob, prepare};
+use dualpose_data::prepare::{DatasetKind, PipelineSettings, PoseSource, PrepareJob, prepare};
 use dualpose_synth::SynthConfig;
 use serde::Serialize;
 
@@ -119,6 +119,7 @@ fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Resul
     let job = PrepareJob {
         root: data.clone(),
         images: read_image_list(&style_dir.join("train_list.txt"))?,
+        dataset: DatasetKind::Nocs,
         style: args.style,
         pose_source: PoseSource::Coord,
         composed_depth: false,

@@ -45,13 +45,28 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SourceSection {
-    /// Folder holding `CAMERA/` or `Real/` and `obj_models/`.
+    /// `nocs` (CAMERA, REAL275, synthetic; default), `ycb` or `linemod`.
+    #[serde(default = "default_kind")]
+    pub kind: String,
+    /// NOCS: the folder holding `CAMERA/` or `Real/` and `obj_models/`; YCB: the YCB_Video_Dataset
+    /// folder; LineMOD: `Linemod_preprocessed`.
     pub root: PathBuf,
-    /// `camera` or `real`.
-    #[serde(with = "style_serde")]
+    /// NOCS: `camera` or `real`.
+    #[serde(with = "style_serde", default = "default_style")]
     pub style: Style,
-    /// Image list relative to `<root>/CAMERA` or `<root>/Real` (`train_list.txt`).
+    /// NOCS: image list relative to `<root>/CAMERA` or `<root>/Real` (`train_list.txt`); YCB:
+    /// list of frame prefixes relative to the root; LineMOD: `train` or `test` (each object's
+    /// `<split>.txt`).
     pub list: String,
+    /// YCB: `classes.txt` relative to the root.
+    #[serde(default = "default_classes")]
+    pub classes: PathBuf,
+    /// YCB: folder of `<class>/points.xyz` relative to the root.
+    #[serde(default = "default_models")]
+    pub models: PathBuf,
+    /// LineMOD: object ids (default: the 13 evaluated objects).
+    #[serde(default)]
+    pub objects: Vec<u32>,
     /// Ground-truth pose source: `coord` (official RANSAC-Umeyama) or `labels` (`_label.pkl`).
     #[serde(default = "default_pose_source")]
     pub pose_source: PoseSource,
@@ -59,6 +74,19 @@ pub struct SourceSection {
     /// background, as DPDN and IST-Net train) instead of the object-only depth.
     #[serde(default)]
     pub composed_depth: bool,
+}
+
+fn default_kind() -> String {
+    "nocs".into()
+}
+fn default_style() -> Style {
+    Style::Camera
+}
+fn default_classes() -> PathBuf {
+    PathBuf::from("image_sets/classes.txt")
+}
+fn default_models() -> PathBuf {
+    PathBuf::from("models")
 }
 
 fn default_pose_source() -> PoseSource {
@@ -372,6 +400,20 @@ impl Config {
     /// Checks values and the model section.
     pub fn validate(&self) -> Result<()> {
         let d = &self.data;
+        for (k, source) in d.train.iter().chain(d.val.iter()).enumerate() {
+            if !matches!(source.kind.as_str(), "nocs" | "ycb" | "linemod") {
+                bail!(
+                    "data source {k}: kind = `{}`: expected nocs, ycb or linemod",
+                    source.kind
+                );
+            }
+            if source.kind == "linemod" && !matches!(source.list.as_str(), "train" | "test") {
+                bail!(
+                    "data source {k}: a LineMOD list is `train` or `test`, not `{}`",
+                    source.list
+                );
+            }
+        }
         if d.batch_size == 0 {
             bail!("data.batch_size must be at least 1");
         }
@@ -541,6 +583,32 @@ max_steps = 20
         let again = Config::parse(&resolved, &[]).unwrap();
         assert_eq!(again.model_config().unwrap(), c.model_config().unwrap());
         assert_eq!(again.optim, c.optim);
+    }
+
+    #[test]
+    fn the_shipped_configs_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let mut seen = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let c = Config::load(&path, &[])
+                    .unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+                assert!(!c.data.train.is_empty(), "{}", path.display());
+                seen += 1;
+            }
+        }
+        assert_eq!(seen, 5);
+        let real = Config::load(&dir.join("real275.toml"), &[]).unwrap();
+        assert_eq!(real.data.train.len(), 2, "CAMERA + REAL");
+        assert_eq!(real.model_config().unwrap(), DualPoseNetConfig::paper());
+        assert!(
+            err(
+                BASE,
+                &["data.train=[{root = \"r\", list = \"l\", kind = \"kitti\"}]"]
+            )
+            .contains("kind")
+        );
     }
 
     #[test]

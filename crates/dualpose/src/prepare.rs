@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use dualpose_data::nocs::{CLASS_NAMES, read_image_list};
-use dualpose_data::prepare::{PipelineSettings, PrepareJob, Prepared, prepare};
+use dualpose_data::prepare::{DatasetKind, PipelineSettings, PrepareJob, Prepared, prepare};
 use dualpose_synth::SynthConfig;
 
 use crate::config::{Config, SourceSection};
@@ -80,15 +80,47 @@ pub fn cache_dirs(config: &Config, out: &Path) -> (Vec<PathBuf>, Option<PathBuf>
 
 fn job(config: &Config, source: &SourceSection) -> Result<PrepareJob> {
     let model = config.model_config()?;
-    let style_dir = source.root.join(match source.style {
-        dualpose_data::nocs::Style::Camera => "CAMERA",
-        dualpose_data::nocs::Style::Real => "Real",
-    });
-    let list = style_dir.join(&source.list);
-    let images = read_image_list(&list)
-        .with_context(|| format!("reading the image list {}", list.display()))?;
+    let (dataset, images) = match source.kind.as_str() {
+        "ycb" => {
+            let list = source.root.join(&source.list);
+            let images = read_image_list(&list)
+                .with_context(|| format!("reading the frame list {}", list.display()))?;
+            let dataset = DatasetKind::Ycb {
+                classes: source.classes.clone(),
+                models: source.models.clone(),
+            };
+            (dataset, images)
+        }
+        "linemod" => {
+            let objects = if source.objects.is_empty() {
+                dualpose_data::linemod::OBJECTS.to_vec()
+            } else {
+                source.objects.clone()
+            };
+            let mut images = Vec::new();
+            for obj in objects {
+                let list = dualpose_data::linemod::object_dir(&source.root, obj)
+                    .join(format!("{}.txt", source.list));
+                let frames = dualpose_data::linemod::read_frame_list(&list)
+                    .with_context(|| format!("reading {}", list.display()))?;
+                images.extend(frames.into_iter().map(|f| format!("{obj:02}/{f:04}")));
+            }
+            (DatasetKind::Linemod, images)
+        }
+        _ => {
+            let style_dir = source.root.join(match source.style {
+                dualpose_data::nocs::Style::Camera => "CAMERA",
+                dualpose_data::nocs::Style::Real => "Real",
+            });
+            let list = style_dir.join(&source.list);
+            let images = read_image_list(&list)
+                .with_context(|| format!("reading the image list {}", list.display()))?;
+            (DatasetKind::Nocs, images)
+        }
+    };
     Ok(PrepareJob {
         root: source.root.clone(),
+        dataset,
         images,
         style: source.style,
         pose_source: source.pose_source,
@@ -129,20 +161,21 @@ pub fn prepare_all(config: &Config, out: &Path) -> Result<(Vec<PathBuf>, Option<
             )
         })?;
         let seconds = start.elapsed().as_secs_f64();
-        report(dir, &result, seconds);
+        report(dir, &result, seconds, source.kind == "nocs");
     }
     Ok((train_dirs, val_dir))
 }
 
-fn report(dir: &Path, result: &Prepared, seconds: f64) {
+fn report(dir: &Path, result: &Prepared, seconds: f64, nocs: bool) {
     let m = result.manifest();
-    let per_class: Vec<String> = (1..7)
-        .map(|c| {
-            format!(
-                "{} {}",
-                CLASS_NAMES[c],
-                m.classes.get(c).copied().unwrap_or(0)
-            )
+    let per_class: Vec<String> = m
+        .classes
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| **n > 0)
+        .map(|(c, n)| match (nocs, CLASS_NAMES.get(c)) {
+            (true, Some(name)) => format!("{name} {n}"),
+            _ => format!("class {c}: {n}"),
         })
         .collect();
     match result {
