@@ -120,9 +120,9 @@ fn bboxes(dict: &Value, key: &str, n: usize, reference: &str) -> Result<Vec<[i64
 }
 
 impl FrameResult {
-    /// Parses one results dict. Missing optional keys: `gt_handle_visibility` (all visible, as
-    /// DualPoseNet's evaluator), the boxes (zeros), `image_path` (empty).
-    pub fn from_value(dict: &Value) -> Result<Self, String> {
+    /// The image path and the ground truth of a results dict (also of DualPoseNet's
+    /// segmentation-results pickles, which carry the same `gt_*` keys before predictions exist).
+    pub fn ground_truth(dict: &Value) -> Result<(String, Vec<GtObject>), String> {
         if !matches!(dict, Value::Dict(_)) {
             return Err(format!(
                 "expected a results dict, found a {}",
@@ -147,6 +147,22 @@ impl FrameResult {
         check_len("gt_handle_visibility", handles.len(), n, "gt_class_ids")?;
         let gt_boxes = bboxes(dict, "gt_bboxes", n, "gt_class_ids")?;
 
+        let gt = (0..n)
+            .map(|i| GtObject {
+                class_id: gt_classes[i],
+                pose: gt_poses[i],
+                scales: Vector3::from_column_slice(&gt_scales[i]),
+                handle_visible: handles[i] != 0,
+                bbox: gt_boxes[i],
+            })
+            .collect();
+        Ok((image_path, gt))
+    }
+
+    /// Parses one results dict. Missing optional keys: `gt_handle_visibility` (all visible, as
+    /// DualPoseNet's evaluator), the boxes (zeros), `image_path` (empty).
+    pub fn from_value(dict: &Value) -> Result<Self, String> {
+        let (image_path, gt) = Self::ground_truth(dict)?;
         let pred_classes = integers(required(dict, "pred_class_ids")?, "pred_class_ids")?;
         let m = pred_classes.len();
         let scores = numbers(required(dict, "pred_scores")?, "pred_scores")?.0;
@@ -157,15 +173,6 @@ impl FrameResult {
         check_len("pred_scales", pred_scales.len(), m, "pred_class_ids")?;
         let pred_boxes = bboxes(dict, "pred_bboxes", m, "pred_class_ids")?;
 
-        let gt = (0..n)
-            .map(|i| GtObject {
-                class_id: gt_classes[i],
-                pose: gt_poses[i],
-                scales: Vector3::from_column_slice(&gt_scales[i]),
-                handle_visible: handles[i] != 0,
-                bbox: gt_boxes[i],
-            })
-            .collect();
         let predictions = (0..m)
             .map(|i| PredictedObject {
                 class_id: pred_classes[i],

@@ -31,6 +31,15 @@ impl Image {
         }
     }
 
+    /// An image from row-major RGB bytes; `None` when the length does not match.
+    pub fn from_rgb(width: u32, height: u32, pixels: Vec<u8>) -> Option<Self> {
+        (pixels.len() == width as usize * height as usize * 3).then_some(Self {
+            width,
+            height,
+            pixels,
+        })
+    }
+
     /// The colour at (x, y).
     pub fn pixel(&self, x: u32, y: u32) -> [u8; 3] {
         let i = (y as usize * self.width as usize + x as usize) * 3;
@@ -44,7 +53,14 @@ impl Image {
         }
     }
 
-    fn line(&mut self, (x0, y0): (i64, i64), (x1, y1): (i64, i64), colour: [u8; 3], width: u32) {
+    /// Draws a line of `width` pixels from `(x0, y0)` to `(x1, y1)`, clipped to the image.
+    pub fn line(
+        &mut self,
+        (x0, y0): (i64, i64),
+        (x1, y1): (i64, i64),
+        colour: [u8; 3],
+        width: u32,
+    ) {
         let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
         let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
         let (mut x, mut y, mut err) = (x0, y0, dx + dy);
@@ -70,7 +86,8 @@ impl Image {
         }
     }
 
-    fn text(&mut self, text: &str, x: i64, y: i64, colour: [u8; 3]) {
+    /// Writes `text` in the built-in 8x8 font with its top-left corner at `(x, y)`.
+    pub fn text(&mut self, text: &str, x: i64, y: i64, colour: [u8; 3]) {
         for (k, c) in text.chars().enumerate() {
             let glyph = BASIC_LEGACY
                 .get(c as usize)

@@ -107,6 +107,20 @@ mod style_serde {
     }
 }
 
+/// The test split: NOCS frames and a folder of detection pickles (DualPoseNet's segmentation
+/// results, SPD's Mask R-CNN results or the generator's), whose `image_path` names each frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TestSection {
+    /// Folder the `image_path`s (without their leading `data/`) are relative to.
+    pub root: PathBuf,
+    /// `camera` or `real` (intrinsics and depth encoding).
+    #[serde(with = "style_serde")]
+    pub style: Style,
+    /// Folder of the detection pickles, relative to `root`.
+    pub detections: PathBuf,
+}
+
 /// A synthetic dataset to generate when its folder has no `synth.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -142,6 +156,9 @@ pub struct DataSection {
     /// Validation split (evaluation during training).
     #[serde(default)]
     pub val: Option<SourceSection>,
+    /// The test split for `dualpose eval`.
+    #[serde(default)]
+    pub test: Option<TestSection>,
     /// Generate a synthetic dataset first when missing.
     #[serde(default)]
     pub synthesize: Option<SynthesizeSection>,
@@ -186,6 +203,7 @@ impl Default for DataSection {
         Self {
             train: Vec::new(),
             val: None,
+            test: None,
             synthesize: None,
             cache_dir: default_cache_dir(),
             batch_size: default_batch(),

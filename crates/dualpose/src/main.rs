@@ -8,7 +8,9 @@ mod bench_metrics;
 mod bench_model;
 mod checkpoint;
 mod config;
+mod evaluate;
 mod export;
+mod infer;
 mod metrics;
 mod prepare;
 mod progress;
@@ -37,6 +39,10 @@ enum Command {
     Metrics(metrics::MetricsArgs),
     /// Train DualPoseNet from a TOML configuration.
     Train(train::TrainArgs),
+    /// Evaluate a checkpoint on a test split (NOCS metrics, variants, baseline).
+    Eval(evaluate::EvalArgs),
+    /// Poses, sizes and 3D boxes for the masked objects of one RGB-D frame.
+    Infer(infer::InferArgs),
     /// Export a checkpoint's weights to safetensors.
     Export(export::ExportArgs),
     /// Turn the configured datasets into training caches.
@@ -54,5 +60,7 @@ fn main() -> Result<()> {
         Command::Prepare(args) => prepare::run(args),
         Command::Train(args) => train::run(args),
         Command::Export(args) => export::run(args),
+        Command::Eval(args) => evaluate::run(args),
+        Command::Infer(args) => infer::run(args),
     }
 }

@@ -39,6 +39,10 @@ root = "{0}/data"
 style = "real"
 list = "holdout_list.txt"
 pose_source = "labels"
+[data.test]
+root = "{0}/data"
+style = "real"
+detections = "segmentation_results/REAL275"
 [model]
 preset = "small"
 [optim]
@@ -194,5 +198,103 @@ fn training_logs_checkpoints_resumes_exactly_and_stops_on_nan() {
         "{text}"
     );
     assert!(dir.join("m.safetensors.json").is_file());
+
+    // Evaluation: every variant and the baseline, one results pickle per image, reports; a rerun
+    // skips finished images.
+    let eval_dir = dir.join("eval");
+    let eval_args = [
+        "eval",
+        "--config",
+        cfg,
+        "--checkpoint",
+        run_a.to_str().unwrap(),
+        "--images",
+        "3",
+        "--variants",
+        "--refine",
+        "--baseline",
+        "pca",
+        "--set",
+        "refine.max_iters=2",
+        "--out",
+        eval_dir.to_str().unwrap(),
+    ];
+    let (ok, text) = dualpose(&eval_args);
+    assert!(ok, "{text}");
+    for variant in ["explicit", "implicit", "refined", "pca"] {
+        let results = eval_dir.join(variant).join("results");
+        assert_eq!(std::fs::read_dir(&results).unwrap().count(), 3, "{variant}");
+        assert!(eval_dir.join(variant).join("report.json").is_file());
+        assert!(eval_dir.join(variant).join("report.md").is_file());
+        let (ok, metrics) = dualpose(&["metrics", "--results", results.to_str().unwrap()]);
+        assert!(ok && metrics.contains("mean"), "{metrics}");
+    }
+    let summary = std::fs::read_to_string(eval_dir.join("summary.md")).unwrap();
+    assert!(
+        summary.contains("| pca |") && summary.contains("refinement:"),
+        "{summary}"
+    );
+    let (ok, text) = dualpose(&eval_args);
+    assert!(ok && text.contains("already done"), "{text}");
+
+    // Inference on one test frame: JSON and the overlay; mismatched and empty inputs are errors.
+    let prefix = dir.join("data/Real/test/scene_1/0000");
+    let file = |s: &str| format!("{}{s}", prefix.display());
+    let overlay = dir.join("overlay.png");
+    let (color, depth, mask, meta) = (
+        file("_color.png"),
+        file("_depth.png"),
+        file("_mask.png"),
+        file("_meta.txt"),
+    );
+    let infer = |mask: &str| {
+        dualpose(&[
+            "infer",
+            "--checkpoint",
+            run_a.to_str().unwrap(),
+            "--color",
+            &color,
+            "--depth",
+            &depth,
+            "--mask",
+            mask,
+            "--meta",
+            &meta,
+            "--intrinsics",
+            "591.0125,590.16775,322.525,244.11084",
+            "--overlay",
+            overlay.to_str().unwrap(),
+        ])
+    };
+    let (ok, text) = infer(&mask);
+    assert!(ok, "{text}");
+    let json_start = text.find('[').unwrap();
+    let json_end = text.rfind(']').unwrap();
+    let objects: serde_json::Value = serde_json::from_str(&text[json_start..=json_end]).unwrap();
+    assert!(!objects.as_array().unwrap().is_empty());
+    assert_eq!(objects[0]["box_corners"].as_array().unwrap().len(), 8);
+    assert!(objects[0]["class"].is_string());
+    assert!(overlay.is_file());
+    let small_mask = dir.join("small_mask.png");
+    dualpose_data::png_io::write_png_u8(&small_mask, 4, 4, 1, &[1; 16]).unwrap();
+    let (ok, text) = infer(small_mask.to_str().unwrap());
+    assert!(
+        !ok && text.contains("small_mask.png") && text.contains("colour image"),
+        "{text}"
+    );
+    let (ok, text) = dualpose(&[
+        "infer",
+        "--checkpoint",
+        run_a.to_str().unwrap(),
+        "--color",
+        &color,
+        "--depth",
+        &depth,
+        "--mask",
+        &mask,
+        "--intrinsics",
+        "1,2,3",
+    ]);
+    assert!(!ok && text.contains("fx,fy,cx,cy"), "{text}");
     let _ = std::fs::remove_dir_all(&dir);
 }
