@@ -112,13 +112,33 @@ mod style_serde {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TestSection {
-    /// Folder the `image_path`s (without their leading `data/`) are relative to.
+    /// `nocs` (default), `ycb` or `linemod`.
+    #[serde(default = "default_kind")]
+    pub kind: String,
+    /// NOCS: the folder the `image_path`s (without their leading `data/`) are relative to; YCB:
+    /// YCB_Video_Dataset; LineMOD: Linemod_preprocessed.
     pub root: PathBuf,
-    /// `camera` or `real` (intrinsics and depth encoding).
-    #[serde(with = "style_serde")]
+    /// NOCS: `camera` or `real` (intrinsics and depth encoding).
+    #[serde(with = "style_serde", default = "default_style")]
     pub style: Style,
-    /// Folder of the detection pickles, relative to `root`.
+    /// NOCS: folder of the detection pickles, relative to `root`.
+    #[serde(default)]
     pub detections: PathBuf,
+    /// YCB: frame list relative to the root (`image_sets/keyframe.txt`); LineMOD: `test`.
+    #[serde(default)]
+    pub list: String,
+    /// YCB: `classes.txt` relative to the root.
+    #[serde(default = "default_classes")]
+    pub classes: PathBuf,
+    /// YCB: folder of `<class>/points.xyz`.
+    #[serde(default = "default_models")]
+    pub models: PathBuf,
+    /// LineMOD: object ids (default: the 13).
+    #[serde(default)]
+    pub objects: Vec<u32>,
+    /// LineMOD: use the SegNet masks (`segnet_results/`) instead of the ground-truth masks.
+    #[serde(default)]
+    pub segnet: bool,
 }
 
 /// A synthetic dataset to generate when its folder has no `synth.json`.
@@ -430,6 +450,19 @@ impl Config {
                     "data source {k}: a LineMOD list is `train` or `test`, not `{}`",
                     source.list
                 );
+            }
+        }
+        if let Some(t) = &d.test {
+            match t.kind.as_str() {
+                "nocs" if t.detections.as_os_str().is_empty() => {
+                    bail!("data.test.detections is required for a NOCS test split")
+                }
+                "nocs" => {}
+                "ycb" | "linemod" if t.list.is_empty() => {
+                    bail!("data.test.list is required for a {} test split", t.kind)
+                }
+                "ycb" | "linemod" => {}
+                other => bail!("data.test.kind = `{other}`: expected nocs, ycb or linemod"),
             }
         }
         if d.batch_size == 0 {

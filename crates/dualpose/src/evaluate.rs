@@ -207,6 +207,20 @@ pub fn run(args: EvalArgs) -> Result<()> {
             LossKind::Huber
         },
     };
+    if test.kind != "nocs" {
+        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+        let setup = crate::evaluate_instance::Setup {
+            model: &model,
+            model_config: &model_config,
+            device: &base,
+            refine_model: refine_model.as_ref(),
+            infer,
+            refine,
+            limit: args.images,
+            out: &out,
+        };
+        return crate::evaluate_instance::run(test, &setup);
+    }
     let mut variants: Vec<&str> = Vec::new();
     if args.variants || !args.refine {
         variants.push("explicit");

@@ -9,6 +9,7 @@ mod bench_model;
 mod checkpoint;
 mod config;
 mod evaluate;
+mod evaluate_instance;
 mod export;
 mod infer;
 mod metrics;
