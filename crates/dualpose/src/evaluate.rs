@@ -55,6 +55,10 @@ pub struct EvalArgs {
     /// Recompute images whose result files exist.
     #[arg(long)]
     overwrite: bool,
+    /// Use the frames' ground-truth instance masks (`*_mask.png` with the classes of
+    /// `*_meta.txt`, score 1) instead of the detections of the pickles.
+    #[arg(long)]
+    gt_masks: bool,
     /// Evaluate only the first N images.
     #[arg(long)]
     images: Option<usize>,
@@ -298,7 +302,14 @@ pub fn run(args: EvalArgs) -> Result<()> {
         }
         let mut rng = ChaCha8Rng::seed_from_u64(config.optim.seed ^ index as u64);
         let mut per_variant: Vec<Vec<PredictedObject>> = vec![Vec::new(); variants.len()];
-        for det in &detections.detections {
+        let gt_detections;
+        let used = if args.gt_masks {
+            gt_detections = ground_truth_detections(&paths)?;
+            &gt_detections
+        } else {
+            &detections.detections
+        };
+        for det in used {
             let pixels = masked_pixels(&color, &depth, |i| det.mask[i], None, &intrinsics);
             let flipped: Vec<[f32; 3]> = pixels
                 .points
@@ -473,6 +484,32 @@ pub fn run(args: EvalArgs) -> Result<()> {
     )?;
     println!("results and reports in {}", out.display());
     Ok(())
+}
+
+/// The frame's own instances of classes 1 to 6 as detections with score 1.
+fn ground_truth_detections(paths: &FramePaths) -> Result<Vec<dualpose_data::nocs::Detection>> {
+    let mask = dualpose_data::nocs::read_mask(&paths.mask)?;
+    let meta = dualpose_data::nocs::read_meta(&paths.meta)?;
+    let width = mask.width as usize;
+    let mut out = Vec::new();
+    for entry in meta.iter().filter(|e| e.class_id > 0) {
+        let bits: Vec<bool> = mask.ids.iter().map(|&id| id == entry.instance_id).collect();
+        let mut b = [i64::MAX, i64::MAX, i64::MIN, i64::MIN];
+        for (i, _) in bits.iter().enumerate().filter(|(_, on)| **on) {
+            let (y, x) = ((i / width) as i64, (i % width) as i64);
+            b = [b[0].min(y), b[1].min(x), b[2].max(y + 1), b[3].max(x + 1)];
+        }
+        if b[0] == i64::MAX {
+            continue;
+        }
+        out.push(dualpose_data::nocs::Detection {
+            class_id: i64::from(entry.class_id),
+            score: 1.0,
+            bbox: b,
+            mask: bits,
+        });
+    }
+    Ok(out)
 }
 
 fn dir_display(path: &Path) -> String {

@@ -40,6 +40,8 @@ enum Command {
     Metrics(metrics::MetricsArgs),
     /// Train DualPoseNet from a TOML configuration.
     Train(train::TrainArgs),
+    /// Plot the loss curves of a run (also while it trains).
+    Plot(train::PlotArgs),
     /// Evaluate a checkpoint on a test split (NOCS metrics, variants, baseline).
     Eval(evaluate::EvalArgs),
     /// Poses, sizes and 3D boxes for the masked objects of one RGB-D frame.
@@ -60,6 +62,7 @@ fn main() -> Result<()> {
         Command::Synth(args) => synth::run(args),
         Command::Prepare(args) => prepare::run(args),
         Command::Train(args) => train::run(args),
+        Command::Plot(args) => train::plot(args),
         Command::Export(args) => export::run(args),
         Command::Eval(args) => evaluate::run(args),
         Command::Infer(args) => infer::run(args),

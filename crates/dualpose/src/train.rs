@@ -197,6 +197,44 @@ pub fn plot_log(lines: &[LogLine], path: &Path) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
 }
 
+/// Options of `dualpose plot`.
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// A run folder (with `log.jsonl`).
+    #[arg(long)]
+    run: PathBuf,
+    /// Output PNG (default: `<run>/plots/loss.png`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// Runs `dualpose plot`: the loss curves of a run so far (also while it trains).
+pub fn plot(args: PlotArgs) -> Result<()> {
+    let log_path = args.run.join("log.jsonl");
+    if !log_path.is_file() {
+        bail!("{}: no log.jsonl (not a run folder?)", args.run.display());
+    }
+    let lines = read_log(&log_path, usize::MAX)?;
+    if lines.is_empty() {
+        bail!("{}: no logged step yet", log_path.display());
+    }
+    let out = args
+        .out
+        .unwrap_or_else(|| args.run.join("plots").join("loss.png"));
+    if let Some(parent) = out.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
+    }
+    plot_log(&lines, &out)?;
+    println!(
+        "{} logged steps (last {}) plotted to {}",
+        lines.len(),
+        lines[lines.len() - 1].step,
+        out.display()
+    );
+    Ok(())
+}
+
 /// Runs `dualpose train`.
 pub fn run(args: TrainArgs) -> Result<()> {
     let config = Config::load(&args.config, &args.set)?;

@@ -126,6 +126,20 @@ fn training_logs_checkpoints_resumes_exactly_and_stops_on_nan() {
         assert!(run_a.join("checkpoints/step-00000012").join(file).is_file());
     }
     assert!(run_a.join("plots/loss.png").is_file());
+    let plot = dir.join("again.png");
+    let (ok, text) = dualpose(&[
+        "plot",
+        "--run",
+        run_a.to_str().unwrap(),
+        "--out",
+        plot.to_str().unwrap(),
+    ]);
+    assert!(
+        ok && text.contains("6 logged steps") && plot.is_file(),
+        "{text}"
+    );
+    let (ok, text) = dualpose(&["plot", "--run", dir.to_str().unwrap()]);
+    assert!(!ok && text.contains("log.jsonl"), "{text}");
     assert!(
         std::fs::read_to_string(run_a.join("config.toml"))
             .unwrap()
@@ -236,6 +250,37 @@ fn training_logs_checkpoints_resumes_exactly_and_stops_on_nan() {
     );
     let (ok, text) = dualpose(&eval_args);
     assert!(ok && text.contains("already done"), "{text}");
+    // The generator's detections are the ground-truth masks: --gt-masks gives the same results.
+    let gt_dir = dir.join("eval-gt");
+    let (ok, text) = dualpose(&[
+        "eval",
+        "--config",
+        cfg,
+        "--checkpoint",
+        run_a.to_str().unwrap(),
+        "--images",
+        "3",
+        "--gt-masks",
+        "--out",
+        gt_dir.to_str().unwrap(),
+    ]);
+    assert!(ok, "{text}");
+    let names = |d: &Path| {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "pkl"))
+            .collect();
+        v.sort();
+        v
+    };
+    for (a, b) in names(&eval_dir.join("explicit/results"))
+        .iter()
+        .zip(names(&gt_dir.join("explicit/results")).iter())
+    {
+        let same = std::fs::read(a).unwrap() == std::fs::read(b).unwrap();
+        assert!(same, "{} differs", a.display());
+    }
 
     // Inference on one test frame: JSON and the overlay; mismatched and empty inputs are errors.
     let prefix = dir.join("data/Real/test/scene_1/0000");
