@@ -30,6 +30,22 @@ impl InstancePixels {
     pub fn is_empty(&self) -> bool {
         self.pixels.is_empty()
     }
+
+    /// The network's view of the pixels: points in the flipped frame (x, y negated; metres,
+    /// not centred) and colours normalised as `(rgb - mean) / 255`.
+    pub fn network_points(&self) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+        let flipped = self
+            .points
+            .iter()
+            .map(|p| [-p.x as f32, -p.y as f32, p.z as f32])
+            .collect();
+        (flipped, self.colours.iter().map(normalise_colour).collect())
+    }
+}
+
+/// `(rgb - RGB_MEAN) / 255` (network-spec section 3.3).
+pub fn normalise_colour(c: &[u8; 3]) -> [f32; 3] {
+    [0, 1, 2].map(|k| (f32::from(c[k]) - RGB_MEAN[k]) / 255.0)
 }
 
 /// The pixels where the mask equals `instance_id` and the depth is positive.
@@ -166,11 +182,7 @@ pub fn observe<R: Rng + ?Sized>(
             [c.x as f32, c.y as f32, c.z as f32]
         })
         .collect();
-    let colours: Vec<[f32; 3]> = pixels
-        .colours
-        .iter()
-        .map(|c| [0, 1, 2].map(|k| (f32::from(c[k]) - RGB_MEAN[k]) / 255.0))
-        .collect();
+    let colours: Vec<[f32; 3]> = pixels.colours.iter().map(normalise_colour).collect();
     let maps = dualpose_geometry::spherical::bin_points(&centred, &colours, config.grid);
     let points = sample_indices(count, config.n_points, rng)
         .into_iter()

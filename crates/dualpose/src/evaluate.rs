@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use dualpose_data::instance::{RGB_MEAN, masked_pixels};
+use dualpose_data::instance::masked_pixels;
 use dualpose_data::nocs::{FramePaths, read_color, read_depth, read_detections};
 use dualpose_eval::nocs::{EvalOptions, NocsEvaluator};
 use dualpose_eval::report::{Report, write_curves_png};
@@ -311,16 +311,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         };
         for det in used {
             let pixels = masked_pixels(&color, &depth, |i| det.mask[i], None, &intrinsics);
-            let flipped: Vec<[f32; 3]> = pixels
-                .points
-                .iter()
-                .map(|p| [-p.x as f32, -p.y as f32, p.z as f32])
-                .collect();
-            let colours: Vec<[f32; 3]> = pixels
-                .colours
-                .iter()
-                .map(|c| [0, 1, 2].map(|k| (f32::from(c[k]) - RGB_MEAN[k]) / 255.0))
-                .collect();
+            let (flipped, colours) = pixels.network_points();
             let mut estimates = Estimates {
                 explicit: None,
                 implicit: None,

@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
-use dualpose_data::instance::{RGB_MEAN, masked_pixels};
+use dualpose_data::instance::masked_pixels;
 use dualpose_data::nocs::{DepthMap, RgbImage, read_image_list};
 use dualpose_eval::instance::{RigidPose, accuracy_below, add, add_s, adds_auc, linemod_passes};
 use dualpose_geometry::camera::Intrinsics;
@@ -78,16 +78,7 @@ fn predict(
     rng: &mut ChaCha8Rng,
 ) -> Result<(Option<Similarity>, Option<Similarity>)> {
     let pixels = masked_pixels(color, depth, in_mask, None, intrinsics);
-    let flipped: Vec<[f32; 3]> = pixels
-        .points
-        .iter()
-        .map(|p| [-p.x as f32, -p.y as f32, p.z as f32])
-        .collect();
-    let colours: Vec<[f32; 3]> = pixels
-        .colours
-        .iter()
-        .map(|c| [0, 1, 2].map(|k| (f32::from(c[k]) - RGB_MEAN[k]) / 255.0))
-        .collect();
+    let (flipped, colours) = pixels.network_points();
     let prediction = predict_instance(
         setup.model,
         setup.model_config,

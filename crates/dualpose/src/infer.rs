@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use dualpose_data::instance::{RGB_MEAN, masked_pixels};
+use dualpose_data::instance::masked_pixels;
 use dualpose_data::nocs::{CLASS_NAMES, read_color, read_depth, read_mask, read_meta};
 use dualpose_geometry::camera::Intrinsics;
 use dualpose_geometry::iou::transformed_corners;
@@ -127,27 +127,21 @@ pub fn run(args: InferArgs) -> Result<()> {
     let depth = read_depth(&args.depth, true)?;
     let mask = read_mask(&args.mask)?;
     let size = (color.width, color.height);
-    if (depth.width, depth.height) != size {
-        bail!(
-            "{} is {}x{} but the colour image {} is {}x{}",
-            args.depth.display(),
-            depth.width,
-            depth.height,
-            args.color.display(),
-            size.0,
-            size.1
-        );
-    }
-    if (mask.width, mask.height) != size {
-        bail!(
-            "{} is {}x{} but the colour image {} is {}x{}",
-            args.mask.display(),
-            mask.width,
-            mask.height,
-            args.color.display(),
-            size.0,
-            size.1
-        );
+    for (path, other) in [
+        (&args.depth, (depth.width, depth.height)),
+        (&args.mask, (mask.width, mask.height)),
+    ] {
+        if other != size {
+            bail!(
+                "{} is {}x{} but the colour image {} is {}x{}",
+                path.display(),
+                other.0,
+                other.1,
+                args.color.display(),
+                size.0,
+                size.1
+            );
+        }
     }
     let mut ids: Vec<u8> = mask
         .ids
@@ -201,16 +195,7 @@ pub fn run(args: InferArgs) -> Result<()> {
             );
             continue;
         }
-        let flipped: Vec<[f32; 3]> = pixels
-            .points
-            .iter()
-            .map(|p| [-p.x as f32, -p.y as f32, p.z as f32])
-            .collect();
-        let colours: Vec<[f32; 3]> = pixels
-            .colours
-            .iter()
-            .map(|c| [0, 1, 2].map(|j| (f32::from(c[j]) - RGB_MEAN[j]) / 255.0))
-            .collect();
+        let (flipped, colours) = pixels.network_points();
         let mut prediction = predict_instance(
             &model,
             &state.model,
