@@ -189,6 +189,16 @@ fn format_tick(v: f64, step: f64) -> String {
     format!("{v:.decimals$}")
 }
 
+/// The label of a tick at `10^t` on a logarithmic axis: `1e-3` at whole decades, otherwise two
+/// significant digits (`3.2e-4`), so that ticks between decades do not repeat a decade's label.
+fn log_tick_label(t: f64) -> String {
+    if (t - t.round()).abs() < 1e-9 {
+        format!("1e{:.0}", t.round())
+    } else {
+        format!("{:.1e}", 10f64.powf(t))
+    }
+}
+
 pub(crate) fn draw_chart(
     image: &mut Image,
     chart: &Chart,
@@ -281,7 +291,7 @@ pub(crate) fn draw_chart(
         let (_, py) = to_px(x_low, t);
         image.line((left, py), (right, py), GRID, 1);
         let label = if chart.log_y {
-            format!("1e{t:.0}")
+            log_tick_label(t)
         } else {
             format_tick(t, y_step)
         };
@@ -332,6 +342,13 @@ pub(crate) fn draw_chart(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn log_ticks_between_decades_keep_their_value() {
+        assert_eq!(log_tick_label(-3.0), "1e-3");
+        assert_eq!(log_tick_label(-3.5), "3.2e-4");
+        assert_ne!(log_tick_label(-4.0), log_tick_label(-3.5));
+    }
 
     #[test]
     fn ticks_are_nice_and_cover_the_range() {
