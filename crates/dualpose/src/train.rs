@@ -235,6 +235,34 @@ pub fn plot(args: PlotArgs) -> Result<()> {
     Ok(())
 }
 
+/// The first parameter tensor (by its shape) holding a NaN or an infinity, if any.
+fn first_non_finite_parameter(model: &DualPoseNet) -> Option<String> {
+    struct Check(Option<String>);
+    impl burn::module::ModuleVisitor for Check {
+        fn visit_float<const D: usize>(
+            &mut self,
+            param: &burn::module::Param<burn::tensor::Tensor<D>>,
+        ) {
+            if self.0.is_some() {
+                return;
+            }
+            let value = param.val();
+            let shape = value.dims();
+            let finite = value
+                .into_data()
+                .try_to_vec::<f32>()
+                .map(|v| v.iter().all(|x| x.is_finite()))
+                .unwrap_or(true);
+            if !finite {
+                self.0 = Some(format!("shape {shape:?}"));
+            }
+        }
+    }
+    let mut check = Check(None);
+    model.visit(&mut check);
+    check.0
+}
+
 /// Runs `dualpose train`.
 pub fn run(args: TrainArgs) -> Result<()> {
     let config = Config::load(&args.config, &args.set)?;
@@ -429,6 +457,17 @@ fn train(config: &Config, run_dir: &Path, args: &TrainArgs) -> Result<()> {
             window_samples = 0;
         }
         if step % config.checkpoint.every == 0 || step == total {
+            if let Some(bad) = first_non_finite_parameter(&model) {
+                let kept = last_good
+                    .as_ref()
+                    .map_or("none was written yet".to_string(), |d| {
+                        d.display().to_string()
+                    });
+                bail!(
+                    "a parameter of {bad} is not finite at step {step}; training stopped without saving. \
+                     The last good checkpoint is {kept}"
+                );
+            }
             let state = TrainerState {
                 step,
                 sampler: sampler_state,
@@ -459,6 +498,25 @@ fn train(config: &Config, run_dir: &Path, args: &TrainArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn non_finite_parameters_are_found() {
+        use burn::module::{ModuleMapper, Param};
+        use burn::tensor::Tensor;
+        struct Poison;
+        impl ModuleMapper for Poison {
+            fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                param.map(|t| t.mul_scalar(f32::NAN))
+            }
+        }
+        let device = crate::backend::device_for("flex").unwrap();
+        let model = dualpose_model::DualPoseNetConfig::small()
+            .init(&device)
+            .unwrap();
+        assert_eq!(first_non_finite_parameter(&model), None);
+        let poisoned = model.map(&mut Poison);
+        assert!(first_non_finite_parameter(&poisoned).is_some());
+    }
 
     #[test]
     fn schedule_halves_at_the_decay_points_and_stops_at_the_floor() {
