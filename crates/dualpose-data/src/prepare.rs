@@ -450,7 +450,7 @@ fn prepare_nocs_image(
     let config = PipelineConfig::from(job.pipeline);
     let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
     rng.set_stream(index as u64);
-    let (w, h) = (frame.width(), frame.height());
+    let w = frame.width();
     // Boxes of every instance id in the mask; an oversized one drops the image.
     let mut boxes: HashMap<u8, [usize; 4]> = HashMap::new();
     for (i, &id) in frame.mask.ids.iter().enumerate() {
@@ -461,7 +461,6 @@ fn prepare_nocs_image(
         let b = boxes.entry(id).or_insert([y, x, y, x]);
         *b = [b[0].min(y), b[1].min(x), b[2].max(y), b[3].max(x)];
     }
-    let _ = h;
     let mut records = Vec::new();
     let mut oversized = false;
     for entry in &frame.meta {

@@ -161,14 +161,13 @@ struct Parser<'a> {
 }
 
 impl Parser<'_> {
-    fn block(&mut self, indent: usize) -> Result<Yaml, String> {
+    fn block(&mut self) -> Result<Yaml, String> {
         let Some(line) = self.lines.get(self.pos) else {
             return Ok(Yaml::Null);
         };
         if line.text == "-" || line.text.starts_with("- ") {
             self.sequence(line.indent)
         } else {
-            let _ = indent;
             self.mapping(line.indent, None)
         }
     }
@@ -178,7 +177,7 @@ impl Parser<'_> {
             return scalar(rest, line);
         }
         match self.lines.get(self.pos) {
-            Some(next) if next.indent > indent => self.block(next.indent),
+            Some(next) if next.indent > indent => self.block(),
             Some(next)
                 if next.indent == indent && (next.text == "-" || next.text.starts_with("- ")) =>
             {
@@ -235,7 +234,7 @@ impl Parser<'_> {
             self.pos += 1;
             if item.is_empty() {
                 match self.lines.get(self.pos) {
-                    Some(next) if next.indent > indent => items.push(self.block(next.indent)?),
+                    Some(next) if next.indent > indent => items.push(self.block()?),
                     _ => items.push(Yaml::Null),
                 }
             } else if let Some((key, rest)) = key_value(item) {
@@ -270,9 +269,8 @@ pub fn parse_yaml(text: &str) -> Result<Yaml, String> {
     if lines.is_empty() {
         return Ok(Yaml::Null);
     }
-    let indent = lines[0].indent;
     let mut parser = Parser { lines, pos: 0 };
-    let value = parser.block(indent)?;
+    let value = parser.block()?;
     if let Some(line) = parser.lines.get(parser.pos) {
         return Err(format!(
             "line {}: unexpected content `{}`",

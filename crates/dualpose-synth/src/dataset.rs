@@ -806,7 +806,7 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
         .collect();
     let visible = visible_instances(ctx.library, &layout, &frame);
 
-    let (prefix, relative) = frame_prefix(ctx, plan, job.view);
+    let (prefix, _) = frame_prefix(ctx, plan, job.view);
     if let Some(parent) = prefix.parent() {
         create_dir(parent)?;
     }
@@ -897,7 +897,6 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
         );
         write_pickle(&file, &value)?;
     }
-    let _ = relative;
     let mut instances = [0usize; 7];
     for v in &visible {
         if v.pixels > 0 {

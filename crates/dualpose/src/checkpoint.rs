@@ -132,6 +132,20 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(DualPoseNet, TrainerSt
     Ok((model, state))
 }
 
+/// The weights of a checkpoint on the autodiff version of `device`, for test-time refinement
+/// (`None` when `refine` is false).
+pub fn load_for_refinement(
+    dir: &Path,
+    device: &Device,
+    refine: bool,
+) -> Result<Option<(DualPoseNet, Device)>> {
+    if !refine {
+        return Ok(None);
+    }
+    let autodiff = device.clone().autodiff();
+    Ok(Some((load_model(dir, &autodiff)?.0, autodiff)))
+}
+
 /// Loads the optimizer state of a checkpoint.
 pub fn load_optimizer(dir: &Path) -> Result<FusedAdam> {
     let path = dir.join("optim.bin");

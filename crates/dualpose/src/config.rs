@@ -416,6 +416,25 @@ pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<()> {
     Ok(())
 }
 
+/// The `--config FILE` and repeatable `--set key=value` options shared by the commands that read
+/// a configuration.
+#[derive(Debug, clap::Args)]
+pub struct ConfigArgs {
+    /// The TOML configuration.
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Override a configuration value (repeatable), e.g. `--set optim.max_steps=20`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+impl ConfigArgs {
+    /// Loads the configuration with the overrides.
+    pub fn load(&self) -> Result<Config> {
+        Config::load(&self.config, &self.set)
+    }
+}
+
 impl Config {
     /// Reads `path`, applies the `--set` assignments, and validates.
     pub fn load(path: &Path, sets: &[String]) -> Result<Self> {

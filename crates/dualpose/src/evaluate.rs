@@ -24,18 +24,15 @@ use serde::Serialize;
 
 use crate::backend::device_for;
 use crate::checkpoint;
-use crate::config::Config;
+use crate::config::ConfigArgs;
 use crate::progress::Progress;
 
 /// Options of `dualpose eval`.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// The TOML configuration (its `[data.test]`, `[infer]`, `[refine]` and `[eval]`).
-    #[arg(long)]
-    config: PathBuf,
-    /// Override a configuration value (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    /// The configuration and its overrides.
+    #[command(flatten)]
+    config: ConfigArgs,
     /// A checkpoint folder, its `model.bpk`, or a run folder (its newest checkpoint).
     #[arg(long)]
     checkpoint: PathBuf,
@@ -168,11 +165,11 @@ struct VariantSummary {
 
 /// Runs `dualpose eval`.
 pub fn run(args: EvalArgs) -> Result<()> {
-    let config = Config::load(&args.config, &args.set)?;
+    let config = args.config.load()?;
     let Some(test) = &config.data.test else {
         bail!(
             "{}: no [data.test] section (root, style, detections)",
-            args.config.display()
+            args.config.config.display()
         );
     };
     if let Some(b) = &args.baseline
@@ -190,12 +187,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let base = device_for(&args.backend)?;
     let (model, state) = checkpoint::load_model(&dir, &base)?;
     let model_config = state.model.clone();
-    let refine_model = if args.refine {
-        let ad = base.clone().autodiff();
-        Some((checkpoint::load_model(&dir, &ad)?.0, ad))
-    } else {
-        None
-    };
+    let refine_model = checkpoint::load_for_refinement(&dir, &base, args.refine)?;
     let infer = InferConfig {
         passes: config.infer.passes,
         filter_radius: config.infer.filter_radius,
@@ -421,7 +413,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         dualpose_data::write_atomically(&dir.join("report.json"), report.to_json().as_bytes())?;
         let md = format!(
             "# Evaluation: {v}\n\nCheckpoint `{}` (step {}), {} images of `{}`, IoU mode `{}`.\n\n```\n{}```\n",
-            dir_display(&checkpoint::resolve(&args.checkpoint)?),
+            dir.display(),
             state.step,
             frames.len(),
             detections_dir.display(),
@@ -501,8 +493,4 @@ fn ground_truth_detections(paths: &FramePaths) -> Result<Vec<dualpose_data::nocs
         });
     }
     Ok(out)
-}
-
-fn dir_display(path: &Path) -> String {
-    path.display().to_string()
 }

@@ -168,12 +168,7 @@ pub fn run(args: InferArgs) -> Result<()> {
     let dir = checkpoint::resolve(&args.checkpoint)?;
     let base = device_for(&args.backend)?;
     let (model, state) = checkpoint::load_model(&dir, &base)?;
-    let refine_model = if args.refine {
-        let ad = base.clone().autodiff();
-        Some((checkpoint::load_model(&dir, &ad)?.0, ad))
-    } else {
-        None
-    };
+    let refine_model = checkpoint::load_for_refinement(&dir, &base, args.refine)?;
     let infer = InferConfig::default();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut objects = Vec::new();

@@ -10,18 +10,15 @@ use dualpose_data::nocs::{CLASS_NAMES, read_image_list};
 use dualpose_data::prepare::{DatasetKind, PipelineSettings, PrepareJob, Prepared, prepare};
 use dualpose_synth::SynthConfig;
 
-use crate::config::{Config, SourceSection};
+use crate::config::{Config, ConfigArgs, SourceSection};
 use crate::progress::Progress;
 
 /// Options of `dualpose prepare`.
 #[derive(Debug, Args)]
 pub struct PrepareArgs {
-    /// The TOML configuration.
-    #[arg(long)]
-    config: PathBuf,
-    /// Override a configuration value (repeatable), e.g. `--set data.workers=2`.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    /// The configuration and its overrides.
+    #[command(flatten)]
+    config: ConfigArgs,
     /// Cache folder (default: `data.cache_dir`).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -205,7 +202,7 @@ fn report(dir: &Path, result: &Prepared, seconds: f64, nocs: bool) {
 
 /// Runs `dualpose prepare`.
 pub fn run(args: PrepareArgs) -> Result<()> {
-    let config = Config::load(&args.config, &args.set)?;
+    let config = args.config.load()?;
     let out = args.out.unwrap_or_else(|| config.data.cache_dir.clone());
     prepare_all(&config, &out)?;
     let resolved = out.join("config.toml");

@@ -20,19 +20,16 @@ use serde::{Deserialize, Serialize};
 use crate::backend::device_for;
 use crate::batch::to_tensors;
 use crate::checkpoint::{self, TrainerState};
-use crate::config::Config;
+use crate::config::{Config, ConfigArgs};
 use crate::prepare::prepare_all;
 use crate::progress::Progress;
 
 /// Options of `dualpose train`.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// The TOML configuration.
-    #[arg(long)]
-    config: PathBuf,
-    /// Override a configuration value (repeatable), e.g. `--set optim.max_steps=20`.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    set: Vec<String>,
+    /// The configuration and its overrides.
+    #[command(flatten)]
+    config: ConfigArgs,
     /// Run folder (default: `runs/<config file stem>`).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -104,7 +101,7 @@ fn validation_loss(
     device: &Device,
 ) -> Result<f64> {
     let batch = config.data.batch_size.max(1);
-    let mut rng = rand_chacha::ChaCha8Rng::from_seed_zero();
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
     let (mut sum, mut count) = (0.0, 0usize);
     let indices: Vec<usize> = (0..set.len()).collect();
     for chunk in indices.chunks(batch) {
@@ -126,17 +123,6 @@ fn validation_loss(
     } else {
         sum / count as f64
     })
-}
-
-trait SeedZero {
-    fn from_seed_zero() -> Self;
-}
-
-impl SeedZero for rand_chacha::ChaCha8Rng {
-    fn from_seed_zero() -> Self {
-        use rand::SeedableRng;
-        Self::seed_from_u64(0)
-    }
 }
 
 /// Reads `log.jsonl`, keeping the lines up to `last_step`.
@@ -265,8 +251,9 @@ fn first_non_finite_parameter(model: &DualPoseNet) -> Option<String> {
 
 /// Runs `dualpose train`.
 pub fn run(args: TrainArgs) -> Result<()> {
-    let config = Config::load(&args.config, &args.set)?;
+    let config = args.config.load()?;
     let stem = args
+        .config
         .config
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
