@@ -397,6 +397,34 @@ fn outlier_filter_passes_and_pose_decoding() {
     assert!((implicit_pose.translation - pose.translation).norm() < 1e-5);
 }
 
+/// Two copies of the gradients of `module`'s float parameters (the models share parameter ids).
+fn duplicate_grads(
+    module: &impl Module,
+    grads: &GradientsParams,
+) -> (GradientsParams, GradientsParams) {
+    struct Copy<'a> {
+        grads: &'a GradientsParams,
+        first: GradientsParams,
+        second: GradientsParams,
+    }
+    impl burn::module::ModuleVisitor for Copy<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            if let Some(grad) = self.grads.get::<D>(param.id) {
+                self.first.register(param.id, grad.clone());
+                self.second.register(param.id, grad);
+            }
+        }
+    }
+    let mut copy = Copy {
+        grads,
+        first: GradientsParams::new(),
+        second: GradientsParams::new(),
+    };
+    module.visit(&mut copy);
+    assert_eq!(copy.first.len(), grads.len());
+    (copy.first, copy.second)
+}
+
 #[test]
 fn fused_adam_matches_burns_adam() {
     use dualpose_model::optim::FusedAdam;
@@ -418,9 +446,12 @@ fn fused_adam_matches_burns_adam() {
             let out = m.forward(input.clone());
             training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0).total
         };
-        let g_ref = GradientsParams::from_grads(loss(&reference).backward(), &reference);
+        // Both optimizers get the very same gradients: two backward passes of a multi-threaded
+        // backend may differ in rounding, and Adam's first steps amplify that on parameters whose
+        // gradient is pure rounding noise.
+        let grads = GradientsParams::from_grads(loss(&reference).backward(), &reference);
+        let (g_ref, g_fused) = duplicate_grads(&reference, &grads);
         reference = burn_adam.step(1e-3, reference, g_ref);
-        let g_fused = GradientsParams::from_grads(loss(&fused_model).backward(), &fused_model);
         fused_model = fused.step(1e-3, fused_model, g_fused);
     }
     let (a, b) = (params(&reference), params(&fused_model));
@@ -430,7 +461,7 @@ fn fused_adam_matches_burns_adam() {
         .zip(&b)
         .map(|(x, y)| (x - y).abs())
         .fold(0.0f32, f32::max);
-    assert!(worst < 1e-5, "max parameter difference {worst}");
+    assert!(worst < 1e-6, "max parameter difference {worst}");
     // The fused model still trains: its parameters are tracked leaves.
     let out = fused_model.forward(input.clone());
     let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0).total;
