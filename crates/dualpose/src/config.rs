@@ -49,7 +49,9 @@ pub struct SourceSection {
     #[serde(default = "default_kind")]
     pub kind: String,
     /// NOCS: the folder holding `CAMERA/` or `Real/` and `obj_models/`; YCB: the YCB_Video_Dataset
-    /// folder; LineMOD: `Linemod_preprocessed`.
+    /// folder; LineMOD: `Linemod_preprocessed`. Defaults to `data.root`; a relative root is taken
+    /// under `data.root` when that is set.
+    #[serde(default)]
     pub root: PathBuf,
     /// NOCS: `camera` or `real`.
     #[serde(with = "style_serde", default = "default_style")]
@@ -116,7 +118,8 @@ pub struct TestSection {
     #[serde(default = "default_kind")]
     pub kind: String,
     /// NOCS: the folder the `image_path`s (without their leading `data/`) are relative to; YCB:
-    /// YCB_Video_Dataset; LineMOD: Linemod_preprocessed.
+    /// YCB_Video_Dataset; LineMOD: Linemod_preprocessed. Defaults to `data.root`, as a source's.
+    #[serde(default)]
     pub root: PathBuf,
     /// NOCS: `camera` or `real` (intrinsics and depth encoding).
     #[serde(with = "style_serde", default = "default_style")]
@@ -145,7 +148,8 @@ pub struct TestSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SynthesizeSection {
-    /// Output folder (the sources' `root`).
+    /// Output folder (the sources' `root`). Defaults to `data.root`, as a source's.
+    #[serde(default)]
     pub root: PathBuf,
     /// `camera` or `real`.
     #[serde(with = "style_serde")]
@@ -170,6 +174,12 @@ pub struct SynthesizeSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DataSection {
+    /// The dataset root: the default `root` of every source, the test split and the synthetic
+    /// dataset, and the folder their relative roots are taken under (`--set data.root=/mnt/nocs`
+    /// moves a whole config onto another disk). Consumed when the config is loaded: the resolved
+    /// config names every root in full.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub root: Option<PathBuf>,
     /// Training sources, concatenated.
     #[serde(default)]
     pub train: Vec<SourceSection>,
@@ -221,6 +231,7 @@ fn default_shard_records() -> usize {
 impl Default for DataSection {
     fn default() -> Self {
         Self {
+            root: None,
             train: Vec::new(),
             val: None,
             test: None,
@@ -233,6 +244,42 @@ impl Default for DataSection {
             seed: 0,
             augment: Augment::default(),
         }
+    }
+}
+
+impl DataSection {
+    /// Applies `data.root` to every root (empty: `data.root` itself; relative: under it) and
+    /// clears it; without `data.root`, every root must be given.
+    fn resolve_roots(&mut self) -> Result<()> {
+        let base = self.root.take();
+        if base.as_ref().is_some_and(|b| b.as_os_str().is_empty()) {
+            bail!("data.root is empty: name the dataset folder, or leave the key out");
+        }
+        let resolve = |root: &mut PathBuf, key: &str| -> Result<()> {
+            match &base {
+                Some(base) if root.as_os_str().is_empty() => *root = base.clone(),
+                Some(base) if root.is_relative() => *root = base.join(&*root),
+                Some(_) => {}
+                None if root.as_os_str().is_empty() => {
+                    bail!("{key}.root is missing: give it, or a dataset root as data.root")
+                }
+                None => {}
+            }
+            Ok(())
+        };
+        for (k, source) in self.train.iter_mut().enumerate() {
+            resolve(&mut source.root, &format!("data.train[{k}]"))?;
+        }
+        if let Some(val) = &mut self.val {
+            resolve(&mut val.root, "data.val")?;
+        }
+        if let Some(test) = &mut self.test {
+            resolve(&mut test.root, "data.test")?;
+        }
+        if let Some(synth) = &mut self.synthesize {
+            resolve(&mut synth.root, "data.synthesize")?;
+        }
+        Ok(())
     }
 }
 
@@ -449,7 +496,8 @@ impl Config {
         for assignment in sets {
             apply_set(&mut table, assignment)?;
         }
-        let config: Config = table.try_into().context("invalid configuration")?;
+        let mut config: Config = table.try_into().context("invalid configuration")?;
+        config.data.resolve_roots()?;
         config.validate()?;
         Ok(config)
     }
@@ -679,6 +727,38 @@ max_steps = 20
             )
             .contains("kind")
         );
+    }
+
+    #[test]
+    fn data_root_is_the_default_and_the_base_of_relative_roots() {
+        let text = "[data]\nroot = \"/mnt/nocs\"\n\n[[data.train]]\nlist = \"a.txt\"\n\n\
+                    [[data.train]]\nroot = \"Real\"\nstyle = \"real\"\nlist = \"b.txt\"\n\n\
+                    [[data.train]]\nroot = \"/elsewhere\"\nlist = \"c.txt\"\n\n\
+                    [data.test]\ndetections = \"seg\"\n";
+        let c = Config::parse(text, &[]).unwrap();
+        let roots: Vec<&Path> = c.data.train.iter().map(|s| s.root.as_path()).collect();
+        assert_eq!(
+            roots,
+            [
+                Path::new("/mnt/nocs"),
+                Path::new("/mnt/nocs/Real"),
+                Path::new("/elsewhere")
+            ]
+        );
+        assert_eq!(c.data.test.as_ref().unwrap().root, Path::new("/mnt/nocs"));
+        // `--set data.root` moves the whole config; the resolved config names every root in full
+        // and parses back to the same roots.
+        let moved = Config::parse(text, &["data.root=/disk2".into()]).unwrap();
+        assert_eq!(moved.data.train[1].root, Path::new("/disk2/Real"));
+        let again = Config::parse(&moved.resolved_toml().unwrap(), &[]).unwrap();
+        assert_eq!(again.data.train, moved.data.train);
+        assert_eq!(again.data.root, None);
+        // Without data.root every root is required, and the error names the source.
+        assert!(
+            err("[[data.train]]\nlist = \"a.txt\"\n", &[])
+                .contains("data.train[0].root is missing")
+        );
+        assert!(err(text, &["data.root=\"\""]).contains("data.root is empty"));
     }
 
     #[test]

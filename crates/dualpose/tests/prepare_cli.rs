@@ -19,21 +19,19 @@ fn prepare_generates_the_data_and_builds_up_to_date_caches() {
         format!(
             r#"
 [data]
+root = "{0}/data"
 cache_dir = "{0}/cache"
 workers = 2
 [data.synthesize]
-root = "{0}/data"
 style = "real"
 images = 40
 views_per_scene = 4
 seed = 3
 [[data.train]]
-root = "{0}/data"
 style = "real"
 list = "train_list.txt"
 pose_source = "labels"
 [data.val]
-root = "{0}/data"
 style = "real"
 list = "holdout_list.txt"
 [model]
