@@ -2,10 +2,10 @@
 //! trains on CAMERA + REAL), in a seeded order that can be resumed exactly, with optional
 //! augmentation, prefetched on a background thread.
 //!
-//! Batches are flat `f32` arrays (Burn-free); the trainer turns them into tensors.
+//! Burn-free: records are stacked into flat `f32` arrays; the trainer's Burn `Dataset` and
+//! `Batcher` (in the binary) wrap [`TrainingSet`] and [`stack`] and run inside [`Loader`].
 
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 
 use rand::{Rng, SeedableRng};
@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::DataError;
-use crate::cache::{Cache, decode_record};
+use crate::cache::{Cache, Record, decode_record};
 
 /// Several caches read as one sequence of records.
 #[derive(Debug)]
@@ -91,7 +91,7 @@ impl TrainingSet {
     }
 
     /// Record `index` over the concatenation.
-    pub fn get(&self, index: usize) -> Option<crate::cache::Record> {
+    pub fn get(&self, index: usize) -> Option<Record> {
         self.bytes(index)
             .map(|b| decode_record(b, self.grid, self.n_points))
     }
@@ -142,56 +142,74 @@ fn gaussian<R: Rng + ?Sized>(rng: &mut R) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
-/// Gathers records into a batch; records without targets get zero targets.
-pub fn gather<R: Rng + ?Sized>(
-    set: &TrainingSet,
-    indices: &[usize],
-    augment: &Augment,
-    rng: &mut R,
-) -> Result<BatchArrays, DataError> {
-    let (n, p) = (set.grid, set.n_points);
-    let b = indices.len();
+/// Applies the augmentation to one record's network input (the targets are left alone).
+pub fn augment_record<R: Rng + ?Sized>(record: &mut Record, augment: &Augment, rng: &mut R) {
+    let o = &mut record.observed;
+    if augment.point_jitter > 0.0 {
+        let sigma = augment.point_jitter;
+        for d in o.dis.iter_mut().filter(|d| **d > 0.0) {
+            *d = (*d + (sigma * gaussian(rng)) as f32).max(1e-6);
+        }
+        for q in o.points.iter_mut().flatten() {
+            *q += (sigma * gaussian(rng)) as f32;
+        }
+    }
+    if augment.colour_jitter > 0.0 {
+        let shift: Vec<f32> = (0..3)
+            .map(|_| rng.random_range(-augment.colour_jitter..=augment.colour_jitter) as f32)
+            .collect();
+        for (cell, d) in o.dis.iter().enumerate() {
+            if *d > 0.0 {
+                for (value, offset) in o.rgb[3 * cell..3 * cell + 3].iter_mut().zip(&shift) {
+                    *value += offset;
+                }
+            }
+        }
+    }
+}
+
+/// Stacks records of one grid and point count into a batch; records without targets get zero
+/// targets (identity rotation). `indices` are the records' positions, kept for the caller.
+pub fn stack(records: &[Record], indices: Vec<usize>) -> Result<BatchArrays, DataError> {
+    let Some(first) = records.first() else {
+        return Err(DataError::format(
+            &PathBuf::from("."),
+            "an empty batch cannot be stacked",
+        ));
+    };
+    let (cells, p) = (first.observed.dis.len(), first.observed.points.len());
+    let grid = (cells as f64).sqrt().round() as usize;
+    let b = records.len();
     let mut out = BatchArrays {
         batch: b,
-        grid: n,
+        grid,
         n_points: p,
-        dis: Vec::with_capacity(b * n * n),
-        rgb: Vec::with_capacity(b * n * n * 3),
+        dis: Vec::with_capacity(b * cells),
+        rgb: Vec::with_capacity(b * cells * 3),
         points: Vec::with_capacity(b * p * 3),
         quaternion: Vec::with_capacity(b * 4),
         translation: Vec::with_capacity(b * 3),
         size: Vec::with_capacity(b * 3),
         classes: Vec::with_capacity(b),
-        indices: indices.to_vec(),
+        indices,
     };
-    for &index in indices {
-        let record = set.get(index).ok_or_else(|| {
-            DataError::format(
+    for record in records {
+        let o = &record.observed;
+        if grid * grid != cells
+            || o.dis.len() != cells
+            || o.rgb.len() != 3 * cells
+            || o.points.len() != p
+        {
+            return Err(DataError::format(
                 &PathBuf::from("."),
-                format!("record {index} is past the end ({})", set.len()),
-            )
-        })?;
-        let mut o = record.observed;
-        if augment.point_jitter > 0.0 {
-            let sigma = augment.point_jitter;
-            for d in o.dis.iter_mut().filter(|d| **d > 0.0) {
-                *d = (*d + (sigma * gaussian(rng)) as f32).max(1e-6);
-            }
-            for q in o.points.iter_mut().flatten() {
-                *q += (sigma * gaussian(rng)) as f32;
-            }
-        }
-        if augment.colour_jitter > 0.0 {
-            let shift: Vec<f32> = (0..3)
-                .map(|_| rng.random_range(-augment.colour_jitter..=augment.colour_jitter) as f32)
-                .collect();
-            for (cell, d) in o.dis.iter().enumerate() {
-                if *d > 0.0 {
-                    for (value, offset) in o.rgb[3 * cell..3 * cell + 3].iter_mut().zip(&shift) {
-                        *value += offset;
-                    }
-                }
-            }
+                format!(
+                    "record of image {} instance {} has {} cells / {} points; the batch has {cells} / {p}",
+                    record.image,
+                    record.instance_id,
+                    o.dis.len(),
+                    o.points.len()
+                ),
+            ));
         }
         out.dis.extend_from_slice(&o.dis);
         out.rgb.extend_from_slice(&o.rgb);
@@ -207,6 +225,32 @@ pub fn gather<R: Rng + ?Sized>(
         out.classes.push(record.class_id);
     }
     Ok(out)
+}
+
+/// Record `index` of `set`, or an error naming the index past the end.
+pub fn fetch(set: &TrainingSet, index: usize) -> Result<Record, DataError> {
+    set.get(index).ok_or_else(|| {
+        DataError::format(
+            &PathBuf::from("."),
+            format!("record {index} is past the end ({})", set.len()),
+        )
+    })
+}
+
+/// Fetches, augments (in index order, from `rng`) and stacks the records `indices` of `set`.
+pub fn gather<R: Rng + ?Sized>(
+    set: &TrainingSet,
+    indices: &[usize],
+    augment: &Augment,
+    rng: &mut R,
+) -> Result<BatchArrays, DataError> {
+    let mut records = Vec::with_capacity(indices.len());
+    for &index in indices {
+        let mut record = fetch(set, index)?;
+        augment_record(&mut record, augment, rng);
+        records.push(record);
+    }
+    stack(&records, indices.to_vec())
 }
 
 /// Where the sampler stands: the state a checkpoint stores to resume the data order exactly.
@@ -277,37 +321,59 @@ impl EpochSampler {
 }
 
 /// A batch with the sampler state after it (what a checkpoint taken after this step stores).
-pub type LoadedBatch = (Result<BatchArrays, DataError>, SamplerState);
+pub type LoadedBatch<B> = (Result<B, DataError>, SamplerState);
 
-/// Gathers batches on a background thread, `depth` ahead of the consumer.
-pub struct Loader {
-    receiver: Receiver<LoadedBatch>,
+/// The batch generator of the augmentation at a sampler state: a resumed run augments exactly as
+/// an uninterrupted one.
+fn augmentation_rng(state: SamplerState) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(state.seed ^ 0x5eed_a06e_0000_0000);
+    rng.set_stream(
+        state
+            .epoch
+            .wrapping_mul(1 << 32)
+            .wrapping_add(state.position as u64),
+    );
+    rng
+}
+
+/// Loads batches on a background thread, `depth` ahead of the consumer: the sampler's indices,
+/// each record from `fetch` (a dataset's `get`), augmented, then the whole batch through `batch`
+/// (a batcher). The same contract as a Burn data loader over a `Dataset` and a `Batcher`, with a
+/// data order that resumes exactly.
+pub struct Loader<B> {
+    receiver: Receiver<LoadedBatch<B>>,
     worker: Option<std::thread::JoinHandle<()>>,
 }
 
-impl Loader {
-    /// Starts loading from `sampler`; the augmentation generator of each batch is seeded by the
-    /// sampler state, so a resumed run augments exactly as an uninterrupted one.
-    pub fn start(
-        set: Arc<TrainingSet>,
+impl<B: Send + 'static> Loader<B> {
+    /// Starts loading from `sampler`.
+    pub fn start<F, S>(
+        fetch: F,
+        batch: S,
         mut sampler: EpochSampler,
         augment: Augment,
         depth: usize,
-    ) -> Self {
-        let (sender, receiver): (SyncSender<LoadedBatch>, _) = sync_channel(depth.max(1));
+    ) -> Self
+    where
+        F: Fn(usize) -> Result<Record, DataError> + Send + 'static,
+        S: Fn(Vec<Record>, Vec<usize>) -> Result<B, DataError> + Send + 'static,
+    {
+        let (sender, receiver): (SyncSender<LoadedBatch<B>>, _) = sync_channel(depth.max(1));
         let worker = std::thread::spawn(move || {
             loop {
                 let before = sampler.state();
                 let indices = sampler.next_batch();
-                let mut rng = ChaCha8Rng::seed_from_u64(before.seed ^ 0x5eed_a06e_0000_0000);
-                rng.set_stream(
-                    before
-                        .epoch
-                        .wrapping_mul(1 << 32)
-                        .wrapping_add(before.position as u64),
-                );
-                let batch = gather(&set, &indices, &augment, &mut rng);
-                if sender.send((batch, sampler.state())).is_err() {
+                let mut rng = augmentation_rng(before);
+                let records: Result<Vec<Record>, DataError> = indices
+                    .iter()
+                    .map(|&i| {
+                        let mut record = fetch(i)?;
+                        augment_record(&mut record, &augment, &mut rng);
+                        Ok(record)
+                    })
+                    .collect();
+                let loaded = records.and_then(|records| batch(records, indices));
+                if sender.send((loaded, sampler.state())).is_err() {
                     break;
                 }
             }
@@ -319,15 +385,15 @@ impl Loader {
     }
 
     /// The next batch (blocks until it is ready).
-    pub fn next_batch(&self) -> Option<LoadedBatch> {
+    pub fn next_batch(&self) -> Option<LoadedBatch<B>> {
         self.receiver.recv().ok()
     }
 }
 
-impl Drop for Loader {
+impl<B> Drop for Loader<B> {
     fn drop(&mut self) {
         // Dropping the receiver ends the worker at its next send.
-        let (_, empty) = sync_channel::<LoadedBatch>(1);
+        let (_, empty) = sync_channel::<LoadedBatch<B>>(1);
         let receiver = std::mem::replace(&mut self.receiver, empty);
         drop(receiver);
         if let Some(worker) = self.worker.take() {

@@ -174,7 +174,9 @@ fn broken_frames_are_errors_naming_the_file() {
 
 #[test]
 fn caches_concatenate_into_resumable_batches() {
-    use dualpose_data::loader::{Augment, EpochSampler, Loader, SamplerState, TrainingSet, gather};
+    use dualpose_data::loader::{
+        Augment, EpochSampler, Loader, SamplerState, TrainingSet, fetch, gather, stack,
+    };
     use rand::SeedableRng;
     use std::sync::Arc;
 
@@ -223,21 +225,27 @@ fn caches_concatenate_into_resumable_batches() {
         epoch: 0,
         position: 0,
     };
-    let loader = Loader::start(
-        set.clone(),
-        EpochSampler::new(set.len(), 4, start).unwrap(),
-        jitter,
-        2,
-    );
+    let start_loader = |state: SamplerState| {
+        let set = set.clone();
+        Loader::start(
+            move |i| fetch(&set, i),
+            |records, indices| stack(&records, indices),
+            EpochSampler::new(2 * single, 4, state).unwrap(),
+            jitter,
+            2,
+        )
+    };
+    let loader = start_loader(start);
     let batches: Vec<_> = (0..5).map(|_| loader.next_batch().unwrap()).collect();
     drop(loader);
     let resume_state = batches[1].1;
-    let resumed = Loader::start(
-        set.clone(),
-        EpochSampler::new(set.len(), 4, resume_state).unwrap(),
-        jitter,
-        2,
-    );
+    let resumed = start_loader(resume_state);
+    // What the loader delivers is what gather gives for the sampler's indices.
+    let first = batches[0].0.as_ref().unwrap();
+    let mut sampler = EpochSampler::new(2 * single, 4, start).unwrap();
+    let indices = sampler.next_batch();
+    assert_eq!(first.indices, indices);
+    assert_eq!(first.dis.len(), 4 * 16 * 16);
     for expected in &batches[2..] {
         let (batch, state) = resumed.next_batch().unwrap();
         assert_eq!(batch.unwrap(), *expected.0.as_ref().unwrap());

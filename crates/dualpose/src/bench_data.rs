@@ -5,15 +5,18 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use burn::data::dataset::Dataset;
 use clap::Args;
-use dualpose_data::loader::{Augment, EpochSampler, Loader, SamplerState, TrainingSet};
+use dualpose_data::loader::{
+    Augment, EpochSampler, Loader, SamplerState, TrainingSet, fetch, stack,
+};
 use dualpose_data::nocs::{Style, read_image_list};
 use dualpose_data::prepare::{DatasetKind, PipelineSettings, PoseSource, PrepareJob, prepare};
 use dualpose_synth::SynthConfig;
 use serde::Serialize;
 
 use crate::backend::device_for;
-use crate::batch::to_tensors;
+use crate::batch::{CacheDataset, PoseBatcher};
 
 /// Options of `dualpose bench data`.
 #[derive(Debug, Args)]
@@ -146,7 +149,17 @@ fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Resul
     };
     let batch = args.batch.min(set.len());
     let sampler = EpochSampler::new(set.len(), batch, state).map_err(anyhow::Error::msg)?;
-    let loader = Loader::start(set.clone(), sampler.clone(), Augment::default(), 4);
+    // The loader alone: records fetched, stacked into flat arrays.
+    let loader = {
+        let set = set.clone();
+        Loader::start(
+            move |i| fetch(&set, i),
+            |records, indices| stack(&records, indices),
+            sampler.clone(),
+            Augment::default(),
+            4,
+        )
+    };
     let _ = loader.next_batch();
     let start = Instant::now();
     for _ in 0..args.batches {
@@ -156,15 +169,24 @@ fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Resul
     let loader_seconds = start.elapsed().as_secs_f64();
     drop(loader);
 
+    // What the trainer runs: the Burn dataset and batcher, up to tensors on the device.
     let device = device_for(&args.backend)?;
-    let loader = Loader::start(set, sampler, Augment::default(), 4);
+    let loader = {
+        let (dataset, device) = (CacheDataset::new(set), device.clone());
+        Loader::start(
+            move |i| dataset.get(i),
+            move |records, indices| PoseBatcher.stack(records, indices, &device),
+            sampler,
+            Augment::default(),
+            4,
+        )
+    };
     let _ = loader.next_batch();
     let start = Instant::now();
     for _ in 0..args.batches {
         let (b, _) = loader.next_batch().context("loader stopped")?;
-        let (input, _) = to_tensors(b?, &device);
         // Wait for the copy to finish.
-        let _ = input.points.sum().into_scalar::<f32>();
+        let _ = b?.input.points.sum().into_scalar::<f32>();
     }
     let device_seconds = start.elapsed().as_secs_f64();
     Ok(DataRecord {

@@ -7,18 +7,19 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
+use burn::data::dataset::Dataset;
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::Device;
 use clap::Args;
-use dualpose_data::loader::{EpochSampler, Loader, SamplerState, TrainingSet, gather};
+use dualpose_data::loader::{EpochSampler, Loader, SamplerState, TrainingSet};
 use dualpose_model::DualPoseNet;
 use dualpose_model::loss::{LossKind, training_loss};
 use dualpose_model::optim::FusedAdam;
 use serde::{Deserialize, Serialize};
 
 use crate::backend::device_for;
-use crate::batch::to_tensors;
+use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
 use crate::checkpoint::{self, TrainerState};
 use crate::config::{Config, ConfigArgs};
 use crate::prepare::prepare_all;
@@ -96,17 +97,17 @@ fn loss_kind(config: &Config) -> LossKind {
 /// Mean total loss over the validation cache (batches of the training size, no gradients).
 fn validation_loss(
     model: &DualPoseNet,
-    set: &TrainingSet,
+    dataset: &CacheDataset,
     config: &Config,
     device: &Device,
 ) -> Result<f64> {
     let batch = config.data.batch_size.max(1);
-    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
     let (mut sum, mut count) = (0.0, 0usize);
-    let indices: Vec<usize> = (0..set.len()).collect();
+    let indices: Vec<usize> = (0..dataset.len()).collect();
     for chunk in indices.chunks(batch) {
-        let arrays = gather(set, chunk, &Default::default(), &mut rng)?;
-        let (input, targets) = to_tensors(arrays, device);
+        let records = dataset.get_many(chunk.to_vec())?;
+        let TrainingBatch { input, targets, .. } =
+            PoseBatcher.stack(records, chunk.to_vec(), device)?;
         let out = model.forward(input.clone());
         let terms = training_loss(
             &out,
@@ -306,7 +307,8 @@ fn train(config: &Config, run_dir: &Path, args: &TrainArgs) -> Result<()> {
         .as_ref()
         .map(|d| TrainingSet::open(std::slice::from_ref(d)))
         .transpose()?
-        .filter(|s| !s.is_empty());
+        .filter(|s| !s.is_empty())
+        .map(|s| CacheDataset::new(Arc::new(s)));
 
     let base = device_for(&args.backend)?;
     let device = base.clone().autodiff();
@@ -360,7 +362,16 @@ fn train(config: &Config, run_dir: &Path, args: &TrainArgs) -> Result<()> {
             set.len()
         )
     })?;
-    let loader = Loader::start(set.clone(), sampler, config.data.augment, 4);
+    let loader = {
+        let (dataset, device) = (CacheDataset::new(set.clone()), device.clone());
+        Loader::start(
+            move |index| dataset.get(index),
+            move |records, indices| PoseBatcher.stack(records, indices, &device),
+            sampler,
+            config.data.augment,
+            4,
+        )
+    };
     let kind = loss_kind(config);
     let total = o.max_steps;
     println!(
@@ -375,8 +386,12 @@ fn train(config: &Config, run_dir: &Path, args: &TrainArgs) -> Result<()> {
     let mut window_start = Instant::now();
     let mut window_samples = 0usize;
     while step < total {
-        let (arrays, state_after) = loader.next_batch().context("the data loader stopped")?;
-        let (input, targets) = to_tensors(arrays?, &device);
+        let (loaded, state_after) = loader.next_batch().context("the data loader stopped")?;
+        let TrainingBatch {
+            input,
+            targets,
+            indices,
+        } = loaded?;
         let out = model.forward(input.clone());
         let terms = training_loss(
             &out,
@@ -395,10 +410,13 @@ fn train(config: &Config, run_dir: &Path, args: &TrainArgs) -> Result<()> {
                 .map_or("none was written yet".to_string(), |d| {
                     d.display().to_string()
                 });
+            let shown: Vec<String> = indices.iter().take(8).map(|i| i.to_string()).collect();
+            let more = if indices.len() > 8 { ", ..." } else { "" };
             bail!(
-                "the loss became {loss} at step {}; training stopped without saving. The last good checkpoint is {kept}; \
-                 lower optim.lr or check the data, then continue with --resume",
-                step + 1
+                "the loss became {loss} at step {} (batch of cache records {}{more}); training stopped without saving. \
+                 The last good checkpoint is {kept}; lower optim.lr or check the data, then continue with --resume",
+                step + 1,
+                shown.join(", ")
             );
         }
         let loss_exp = f64::from(terms.explicit.clone().into_scalar::<f32>());

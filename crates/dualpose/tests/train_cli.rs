@@ -191,7 +191,7 @@ fn training_logs_checkpoints_resumes_exactly_and_stops_on_nan() {
     ]);
     assert!(!ok, "{text}");
     assert!(
-        text.contains("at step 6") && text.contains("step-00000004"),
+        text.contains("at step 6 (batch of cache records ") && text.contains("step-00000004"),
         "{text}"
     );
     assert!(!run_c.join("checkpoints/step-00000006").exists());
