@@ -3,6 +3,8 @@
 
 - tests/fixtures/ycb/meta_compressed.mat, meta_plain.mat: scipy.io.savemat (MAT v5) with the
   variables of YCB-Video's -meta.mat, plus a string, a cell and a struct the reader must skip;
+- tests/fixtures/ycb/posecnn_000000.mat: a 48 x 48 PoseCNN results file (results_PoseCNN_RSS2018
+  layout: uint8 `labels`, float32 `rois` [batch, class, x1, y1, x2, y2], `poses`);
 - tests/fixtures/linemod/{gt,info,models_info}.yml: PyYAML in DenseFusion's layout
   (gt.yml block lists with flow sequences, models_info.yml flow mappings);
 - tests/fixtures/linemod/obj_01.ply (ASCII with normals and colours), obj_02.ply (binary);
@@ -67,6 +69,21 @@ def ycb():
         json.dump(expected, f, indent=1)
 
 
+def posecnn():
+    out = os.path.join(ROOT, "ycb")
+    labels = np.zeros((48, 48), dtype=np.uint8)
+    labels[8:40, 8:40] = 1
+    labels[0:4, 40:48] = 3
+    rois = np.array([[0, 1, 8, 8, 40, 40], [0, 3, 40, 0, 48, 4]], dtype=np.float32)
+    poses = np.zeros((2, 7), dtype=np.float32)
+    poses[:, 0] = 1.0
+    scipy.io.savemat(
+        os.path.join(out, "posecnn_000000.mat"),
+        {"labels": labels, "rois": rois, "poses": poses},
+        do_compression=True,
+    )
+
+
 def linemod():
     out = os.path.join(ROOT, "linemod")
     os.makedirs(out, exist_ok=True)
@@ -123,4 +140,5 @@ def linemod():
 
 if __name__ == "__main__":
     ycb()
+    posecnn()
     linemod()

@@ -203,6 +203,84 @@ pub fn read_frame(prefix: &Path) -> Result<YcbFrame, DataError> {
     })
 }
 
+/// PoseCNN's segmentation of one keyframe (`YCB_Video_toolbox/results_PoseCNN_RSS2018/NNNNNN.mat`,
+/// the detections DenseFusion and DualPoseNet evaluate with).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PosecnnSegmentation {
+    /// Per-pixel class index, row-major `[height, width]` (0 background).
+    pub label: Vec<u8>,
+    /// Classes PoseCNN detected, in `rois` order (column 2 of each row).
+    pub classes: Vec<u32>,
+}
+
+/// Reads a PoseCNN results file: `labels` (`height x width` class indices) and `rois` (one row
+/// per detection, `[batch, class, x1, y1, x2, y2, ...]`); the labels must match the frame size.
+pub fn read_posecnn(
+    path: &Path,
+    width: usize,
+    height: usize,
+) -> Result<PosecnnSegmentation, DataError> {
+    let vars = read_mat(path)?;
+    let get = |name: &str| {
+        vars.get(name)
+            .ok_or_else(|| DataError::format(path, format!("missing variable `{name}`")))
+    };
+    let labels = get("labels")?;
+    if labels.dims.get(..2) != Some(&[height, width][..])
+        || labels.dims.iter().skip(2).any(|&d| d != 1)
+    {
+        return Err(DataError::format(
+            path,
+            format!(
+                "`labels` has dimensions {:?}; the frame is {height} x {width}",
+                labels.dims
+            ),
+        ));
+    }
+    let mut label = Vec::with_capacity(width * height);
+    for row in 0..height {
+        for col in 0..width {
+            let v = labels.at(&[row, col]).unwrap_or(f64::NAN);
+            if !(0.0..=255.0).contains(&v) || v.fract() != 0.0 {
+                return Err(DataError::format(
+                    path,
+                    format!("`labels` value {v} at row {row}, column {col} is not a class index"),
+                ));
+            }
+            label.push(v as u8);
+        }
+    }
+    let rois = get("rois")?;
+    let rows = rois.dims.first().copied().unwrap_or(0);
+    let classes = if rows == 0 || rois.data.is_empty() {
+        Vec::new()
+    } else {
+        if rois.dims.len() != 2 || rois.dims[1] < 2 {
+            return Err(DataError::format(
+                path,
+                format!(
+                    "`rois` has dimensions {:?}, expected N x 6 (batch, class, box)",
+                    rois.dims
+                ),
+            ));
+        }
+        (0..rows)
+            .map(|r| {
+                let c = rois.at(&[r, 1]).unwrap_or(f64::NAN);
+                if (1.0..=255.0).contains(&c) && c.fract() == 0.0 {
+                    Ok(c as u32)
+                } else {
+                    Err(DataError::format(
+                        path,
+                        format!("`rois` row {r}: class {c} is not a class index"),
+                    ))
+                }
+            })
+            .collect::<Result<_, _>>()?
+    };
+    Ok(PosecnnSegmentation { label, classes })
+}
+
 /// `classes.txt`: one class name per line (index + 1 is the label value).
 pub fn read_classes(path: &Path) -> Result<Vec<String>, DataError> {
     let names: Vec<String> = read_text(path)?

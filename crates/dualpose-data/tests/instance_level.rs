@@ -8,7 +8,7 @@ use dualpose_data::linemod::{self, read_frame_list, read_gt, read_info, read_mod
 use dualpose_data::mat::{parse_mat, read_mat};
 use dualpose_data::ply::read_ply_vertices;
 use dualpose_data::png_io::{write_png_u8, write_png_u16};
-use dualpose_data::ycb::{self, read_classes, read_meta, read_points_xyz};
+use dualpose_data::ycb::{self, read_classes, read_meta, read_points_xyz, read_posecnn};
 
 fn fixtures(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -110,6 +110,27 @@ fn bad_mat_files_are_errors() {
         err.contains("x-meta.mat") && err.contains("cls_indexes"),
         "{err}"
     );
+}
+
+#[test]
+fn posecnn_segmentations_read_row_major_and_refuse_other_sizes() {
+    let path = fixtures("ycb").join("posecnn_000000.mat");
+    let seg = read_posecnn(&path, 48, 48).unwrap();
+    assert_eq!(seg.classes, [1, 3]);
+    assert_eq!(seg.label.len(), 48 * 48);
+    // Class 3 fills rows 0..4 of columns 40..48: the MATLAB column-major order is undone.
+    assert_eq!(seg.label[2 * 48 + 45], 3);
+    assert_eq!(seg.label[45 * 48 + 2], 0);
+    assert_eq!(seg.label[20 * 48 + 20], 1);
+    assert_eq!(seg.label.iter().filter(|&&v| v == 1).count(), 32 * 32);
+    let err = read_posecnn(&path, 640, 480).unwrap_err().to_string();
+    assert!(
+        err.contains("posecnn_000000.mat") && err.contains("480 x 640"),
+        "{err}"
+    );
+    let meta = fixtures("ycb").join("meta_plain.mat");
+    let err = read_posecnn(&meta, 48, 48).unwrap_err().to_string();
+    assert!(err.contains("missing variable `labels`"), "{err}");
 }
 
 #[test]

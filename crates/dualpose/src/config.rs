@@ -142,6 +142,12 @@ pub struct TestSection {
     /// LineMOD: use the SegNet masks (`segnet_results/`) instead of the ground-truth masks.
     #[serde(default)]
     pub segnet: bool,
+    /// YCB: folder of PoseCNN's results (`YCB_Video_toolbox/results_PoseCNN_RSS2018`, one
+    /// `NNNNNN.mat` per keyframe by list position) relative to the root; when set, masks come from
+    /// PoseCNN's segmentation, as DenseFusion and DualPoseNet evaluate, and an object whose class
+    /// PoseCNN did not detect is a miss. Empty (default): the ground-truth label images.
+    #[serde(default)]
+    pub posecnn: PathBuf,
 }
 
 /// A synthetic dataset to generate when its folder has no `synth.json`.
@@ -531,6 +537,18 @@ impl Config {
                 "ycb" | "linemod" => {}
                 other => bail!("data.test.kind = `{other}`: expected nocs, ycb or linemod"),
             }
+            if t.kind != "ycb" && !t.posecnn.as_os_str().is_empty() {
+                bail!(
+                    "data.test.posecnn is for YCB-Video test splits, not `{}`",
+                    t.kind
+                );
+            }
+            if t.kind != "linemod" && t.segnet {
+                bail!(
+                    "data.test.segnet is for LineMOD test splits, not `{}`",
+                    t.kind
+                );
+            }
         }
         if d.batch_size == 0 {
             bail!("data.batch_size must be at least 1");
@@ -783,5 +801,9 @@ max_steps = 20
         assert!(err("[data", &[]).contains("invalid TOML"));
         assert!(err("[weird]\n", &[]).contains("unknown field `weird`"));
         assert!(err(BASE, &["eval.iou_mode=strange"]).contains("eval.iou_mode"));
+        let nocs_test = "data.test={root = \"r\", detections = \"d\", posecnn = \"p\"}";
+        assert!(err(BASE, &[nocs_test]).contains("data.test.posecnn is for YCB-Video"));
+        let ycb_test = "data.test={kind = \"ycb\", root = \"r\", list = \"k\", segnet = true}";
+        assert!(err(BASE, &[ycb_test]).contains("data.test.segnet is for LineMOD"));
     }
 }

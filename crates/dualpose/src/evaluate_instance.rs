@@ -314,6 +314,14 @@ pub fn run(test: &TestSection, setup: &Setup) -> Result<()> {
                 format!("frame `{entry}` not found under {}", test.root.display())
             })?;
             let frame = dualpose_data::ycb::read_frame(&prefix)?;
+            // PoseCNN's segmentation of keyframe k is `NNNNNN.mat` by position in the list.
+            let segmentation = if test.posecnn.as_os_str().is_empty() {
+                None
+            } else {
+                let path = test.root.join(&test.posecnn).join(format!("{k:06}.mat"));
+                let (w, h) = (frame.color.width as usize, frame.color.height as usize);
+                Some(dualpose_data::ycb::read_posecnn(&path, w, h)?)
+            };
             let video = entry
                 .trim_start_matches("data/")
                 .split('/')
@@ -342,14 +350,26 @@ pub fn run(test: &TestSection, setup: &Setup) -> Result<()> {
                     translation: object.translation,
                 };
                 let label = c as u8;
-                let (e, r) = predict(
-                    setup,
-                    &frame.color,
-                    &frame.depth,
-                    |i| frame.label[i] == label,
-                    &intrinsics,
-                    &mut rng,
-                )?;
+                let (e, r) = match &segmentation {
+                    // A class PoseCNN did not detect is a miss.
+                    Some(seg) if !seg.classes.contains(&object.class_index) => (None, None),
+                    Some(seg) => predict(
+                        setup,
+                        &frame.color,
+                        &frame.depth,
+                        |i| seg.label[i] == label,
+                        &intrinsics,
+                        &mut rng,
+                    )?,
+                    None => predict(
+                        setup,
+                        &frame.color,
+                        &frame.depth,
+                        |i| frame.label[i] == label,
+                        &intrinsics,
+                        &mut rng,
+                    )?,
+                };
                 let symmetric = dualpose_data::ycb::SYMMETRIC.contains(&(c - 1));
                 record(&mut explicit, name, &models[&c], &gt, e, symmetric, None);
                 if setup.refine_model.is_some() {
@@ -452,6 +472,35 @@ mod tests {
         // Object 5 is listed but not visible: a failure, not a skip.
         assert_eq!(report["e"]["failed"], 1);
         assert!(report["mean"]["adds_auc"].as_f64().unwrap() >= 0.0);
+
+        // The same keyframe with PoseCNN's segmentation: class 1 is segmented as in the labels
+        // (the same prediction), class 5 is not detected (a miss), class 3 is not in the frame.
+        let posecnn = ycb.join("results_PoseCNN_RSS2018");
+        std::fs::create_dir_all(&posecnn).unwrap();
+        std::fs::copy(
+            fixtures("ycb").join("posecnn_000000.mat"),
+            posecnn.join("000000.mat"),
+        )
+        .unwrap();
+        let with_posecnn = TestSection {
+            posecnn: "results_PoseCNN_RSS2018".into(),
+            ..test.clone()
+        };
+        let posecnn_setup = Setup {
+            out: &dir.join("ycb-posecnn"),
+            ..setup
+        };
+        run(&with_posecnn, &posecnn_setup).unwrap();
+        let again: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("ycb-posecnn/explicit/report.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(again["can"], report["can"]);
+        assert_eq!(again["e"]["failed"], 1);
+        // A keyframe without its results file is an error naming the file.
+        std::fs::remove_file(posecnn.join("000000.mat")).unwrap();
+        let err = format!("{:#}", run(&with_posecnn, &posecnn_setup).unwrap_err());
+        assert!(err.contains("000000.mat"), "{err}");
 
         // LineMOD: object 1, frame 0.
         let lm = dir.join("linemod");
