@@ -175,16 +175,20 @@ impl ModuleMapper for Mapper<'_> {
         let lr = self.lr;
         param.map(|tensor| {
             let device = tensor.device();
-            let shape = tensor.shape();
             let tracked = tensor.is_require_grad();
-            let (Ok(mut p), Ok(g)) = (
-                tensor.clone().into_data().try_into_vec::<f32>(),
-                grad.into_data().try_into_vec::<f32>(),
-            ) else {
-                return tensor;
+            // The parameter's buffer is taken, updated in place and handed back: on the CPU
+            // backends neither step copies a uniquely owned tensor.
+            let mut data = tensor.into_data();
+            let grad = grad.into_data();
+            let rebuilt = |data: TensorData| {
+                let t = Tensor::<D>::from_data(data, &device);
+                if tracked { t.require_grad() } else { t }
+            };
+            let (Ok(p), Ok(g)) = (data.as_mut_slice::<f32>(), grad.as_slice::<f32>()) else {
+                return rebuilt(data);
             };
             if p.len() != g.len() {
-                return tensor;
+                return rebuilt(data);
             }
             let state = optimizer.states.entry(id).or_insert_with(|| Moments {
                 first: vec![0.0; p.len()],
@@ -204,7 +208,20 @@ impl ModuleMapper for Mapper<'_> {
                     .map(usize::from)
                     .unwrap_or(1)
             };
-            let chunk = p.len().div_ceil(threads.max(1)).max(1);
+            if threads <= 1 {
+                update(
+                    p,
+                    g,
+                    &mut state.first,
+                    &mut state.second,
+                    beta_1,
+                    beta_2,
+                    step_size,
+                    eps,
+                );
+                return rebuilt(data);
+            }
+            let chunk = p.len().div_ceil(threads).max(1);
             std::thread::scope(|scope| {
                 for (((pc, gc), mc), vc) in p
                     .chunks_mut(chunk)
@@ -215,12 +232,7 @@ impl ModuleMapper for Mapper<'_> {
                     scope.spawn(move || update(pc, gc, mc, vc, beta_1, beta_2, step_size, eps));
                 }
             });
-            let updated = Tensor::<D>::from_data(TensorData::new(p, shape), &device);
-            if tracked {
-                updated.require_grad()
-            } else {
-                updated
-            }
+            rebuilt(data)
         })
     }
 }

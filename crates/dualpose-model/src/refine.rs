@@ -126,6 +126,8 @@ pub fn refine_network(
             break;
         }
         let grads = GradientsParams::from_grads(loss.backward(), &network);
+        // Nothing else may hold the encoder's buffers while Adam updates them in place.
+        drop((output, loss));
         network = optimizer.step(config.lr, network, grads);
         steps += 1;
     }

@@ -105,7 +105,7 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
     let base = backend::device_for(&args.backend)?;
     let device = base.clone().autodiff();
     device.seed(0);
-    let mut model = config.init(&device)?;
+    let model = config.init(&device)?;
     let params = model.num_params();
 
     // Training: forward, loss, backward, Adam step.
@@ -129,24 +129,35 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         Ok(())
     })?;
     let mut burn_adam = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut slot = Some(model);
     let burn_step_s = median_seconds(args.iters, || {
+        let model = slot.as_ref().context("the model")?;
         let out = model.forward(input.clone());
         let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
-        let grads = GradientsParams::from_grads(loss.total.backward(), &model);
-        model = burn_adam.step(1e-4, model.clone(), grads);
+        let grads = GradientsParams::from_grads(loss.total.backward(), model);
+        // The step takes the model itself, not a clone: a shared parameter buffer would be
+        // copied, which the trainer never does.
+        let owned = slot.take().context("the model")?;
+        slot = Some(burn_adam.step(1e-4, owned, grads));
         // Reading the loss synchronises the device.
         let _ = loss.total.into_data();
         Ok(())
     })?;
     let mut fused_adam = FusedAdam::default();
     let train_step_s = median_seconds(args.iters, || {
+        let model = slot.as_ref().context("the model")?;
         let out = model.forward(input.clone());
         let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
-        let grads = GradientsParams::from_grads(loss.total.backward(), &model);
-        model = fused_adam.step(1e-4, model.clone(), grads);
+        let grads = GradientsParams::from_grads(loss.total.backward(), model);
+        // The step takes the model itself, not a clone: a shared parameter buffer would be
+        // copied, which the trainer never does.
+        let owned = slot.take().context("the model")?;
+        slot = Some(fused_adam.step(1e-4, owned, grads));
         let _ = loss.total.into_data();
         Ok(())
     })?;
+
+    let model = slot.context("the model")?;
 
     // Inference: batch 1 forward without autodiff.
     let inference = model.valid();
