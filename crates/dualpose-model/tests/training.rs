@@ -209,11 +209,36 @@ fn refinement_lowers_the_consistency_loss_and_only_moves_the_encoder() {
         "the encoder moved"
     );
 
-    // Each instance starts from the trained weights: refining 0 then 1 equals refining 1 alone.
+    // Each instance starts from the trained weights: refining 0 then 1 equals refining 1 alone
+    // (to threaded-reduction rounding), while refining 1 from the weights refined on 0, as a
+    // refinement that did not restore them would, gives a clearly different result.
     let alone = refine_instance(&model, &single(1), &settings).expect("refine");
     let _ = refine_instance(&model, &single(0), &settings).expect("refine");
     let after = refine_instance(&model, &single(1), &settings).expect("refine");
-    assert_eq!(alone, after);
+    let not_restored = refine_instance(&network, &single(1), &settings).expect("refine");
+    let gap = |a: &dualpose_model::refine::Refined, b: &dualpose_model::refine::Refined| {
+        let fields = |r: &dualpose_model::refine::Refined| -> Vec<f32> {
+            let mut v = r.quaternion.to_vec();
+            v.extend(r.translation);
+            v.extend(r.size);
+            v.extend([r.initial_loss, r.best_loss]);
+            v
+        };
+        fields(a)
+            .iter()
+            .zip(fields(b))
+            .map(|(x, y)| (x - y).abs() / x.abs().max(1e-3))
+            .fold(0.0f32, f32::max)
+    };
+    assert_eq!(alone.steps, after.steps);
+    assert!(
+        gap(&alone, &after) < 1e-4,
+        "restored: {alone:?} vs {after:?}"
+    );
+    assert!(
+        gap(&alone, &not_restored) > 1e-2,
+        "not restored: {alone:?} vs {not_restored:?}"
+    );
 
     // An epsilon above the initial loss takes no step.
     let lazy = refine_instance(
@@ -287,9 +312,10 @@ fn outlier_filter_passes_and_pose_decoding() {
     );
     let again = run(21);
     assert_eq!(
-        (again.passes, again.points_used, again.pose.to_matrix()),
-        (prediction.passes, prediction.points_used, m)
+        (again.passes, again.points_used),
+        (prediction.passes, prediction.points_used)
     );
+    assert!((again.pose.to_matrix() - m).abs().max() < 1e-6);
     // One pass only: no filtering happens.
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     let single = predict_instance(

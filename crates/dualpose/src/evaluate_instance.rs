@@ -495,7 +495,10 @@ mod tests {
             &std::fs::read_to_string(dir.join("ycb-posecnn/explicit/report.json")).unwrap(),
         )
         .unwrap();
-        assert_eq!(again["can"], report["can"]);
+        assert_eq!(again["can"]["instances"], report["can"]["instances"]);
+        assert_eq!(again["can"]["failed"], report["can"]["failed"]);
+        let auc = |r: &serde_json::Value| r["can"]["adds_auc"].as_f64().unwrap();
+        assert!((auc(&again) - auc(&report)).abs() < 1e-6);
         assert_eq!(again["e"]["failed"], 1);
         // A keyframe without its results file is an error naming the file.
         std::fs::remove_file(posecnn.join("000000.mat")).unwrap();
