@@ -179,6 +179,15 @@ pub fn stack(records: &[Record], indices: Vec<usize>) -> Result<BatchArrays, Dat
     };
     let (cells, p) = (first.observed.dis.len(), first.observed.points.len());
     let grid = (cells as f64).sqrt().round() as usize;
+    if grid * grid != cells {
+        return Err(DataError::format(
+            &PathBuf::from("."),
+            format!(
+                "record of image {} instance {} has {cells} map cells, not a square grid",
+                first.image, first.instance_id
+            ),
+        ));
+    }
     let b = records.len();
     let mut out = BatchArrays {
         batch: b,
@@ -195,11 +204,7 @@ pub fn stack(records: &[Record], indices: Vec<usize>) -> Result<BatchArrays, Dat
     };
     for record in records {
         let o = &record.observed;
-        if grid * grid != cells
-            || o.dis.len() != cells
-            || o.rgb.len() != 3 * cells
-            || o.points.len() != p
-        {
+        if o.dis.len() != cells || o.rgb.len() != 3 * cells || o.points.len() != p {
             return Err(DataError::format(
                 &PathBuf::from("."),
                 format!(
@@ -237,6 +242,23 @@ pub fn fetch(set: &TrainingSet, index: usize) -> Result<Record, DataError> {
     })
 }
 
+/// The records `indices` from `fetch`, each augmented in index order from `rng`.
+fn fetch_augmented<R: Rng + ?Sized>(
+    indices: &[usize],
+    fetch: impl Fn(usize) -> Result<Record, DataError>,
+    augment: &Augment,
+    rng: &mut R,
+) -> Result<Vec<Record>, DataError> {
+    indices
+        .iter()
+        .map(|&index| {
+            let mut record = fetch(index)?;
+            augment_record(&mut record, augment, rng);
+            Ok(record)
+        })
+        .collect()
+}
+
 /// Fetches, augments (in index order, from `rng`) and stacks the records `indices` of `set`.
 pub fn gather<R: Rng + ?Sized>(
     set: &TrainingSet,
@@ -244,12 +266,7 @@ pub fn gather<R: Rng + ?Sized>(
     augment: &Augment,
     rng: &mut R,
 ) -> Result<BatchArrays, DataError> {
-    let mut records = Vec::with_capacity(indices.len());
-    for &index in indices {
-        let mut record = fetch(set, index)?;
-        augment_record(&mut record, augment, rng);
-        records.push(record);
-    }
+    let records = fetch_augmented(indices, |i| fetch(set, i), augment, rng)?;
     stack(&records, indices.to_vec())
 }
 
@@ -364,15 +381,8 @@ impl<B: Send + 'static> Loader<B> {
                 let before = sampler.state();
                 let indices = sampler.next_batch();
                 let mut rng = augmentation_rng(before);
-                let records: Result<Vec<Record>, DataError> = indices
-                    .iter()
-                    .map(|&i| {
-                        let mut record = fetch(i)?;
-                        augment_record(&mut record, &augment, &mut rng);
-                        Ok(record)
-                    })
-                    .collect();
-                let loaded = records.and_then(|records| batch(records, indices));
+                let loaded = fetch_augmented(&indices, &fetch, &augment, &mut rng)
+                    .and_then(|records| batch(records, indices));
                 if sender.send((loaded, sampler.state())).is_err() {
                     break;
                 }

@@ -208,28 +208,21 @@ impl ModuleMapper for Mapper<'_> {
                     .map(usize::from)
                     .unwrap_or(1)
             };
-            if threads <= 1 {
-                update(
-                    p,
-                    g,
-                    &mut state.first,
-                    &mut state.second,
-                    beta_1,
-                    beta_2,
-                    step_size,
-                    eps,
-                );
-                return rebuilt(data);
-            }
-            let chunk = p.len().div_ceil(threads).max(1);
+            // Chunks for the other threads; the last one runs on this thread (one chunk: no spawn).
+            let chunk = p.len().div_ceil(threads.max(1)).max(1);
+            let mut parts: Vec<_> = p
+                .chunks_mut(chunk)
+                .zip(g.chunks(chunk))
+                .zip(state.first.chunks_mut(chunk))
+                .zip(state.second.chunks_mut(chunk))
+                .collect();
+            let own = parts.pop();
             std::thread::scope(|scope| {
-                for (((pc, gc), mc), vc) in p
-                    .chunks_mut(chunk)
-                    .zip(g.chunks(chunk))
-                    .zip(state.first.chunks_mut(chunk))
-                    .zip(state.second.chunks_mut(chunk))
-                {
+                for (((pc, gc), mc), vc) in parts {
                     scope.spawn(move || update(pc, gc, mc, vc, beta_1, beta_2, step_size, eps));
+                }
+                if let Some((((pc, gc), mc), vc)) = own {
+                    update(pc, gc, mc, vc, beta_1, beta_2, step_size, eps);
                 }
             });
             rebuilt(data)

@@ -14,7 +14,7 @@ use dualpose_eval::results::write_atomically;
 use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
 use dualpose_model::optim::FusedAdam;
 use dualpose_model::refine::{RefineConfig, refine_instance};
-use dualpose_model::{DualPoseNetConfig, PoseInput};
+use dualpose_model::{DualPoseNet, DualPoseNetConfig, PoseInput};
 use serde::Serialize;
 
 use crate::backend;
@@ -96,6 +96,31 @@ fn random_input(config: &DualPoseNetConfig, batch: usize, device: &Device) -> Po
     }
 }
 
+/// Median seconds of a whole training step (forward, Huber loss, backward, then `step`), and the
+/// trained model. The step takes the model itself, not a clone: a clone shares the parameter
+/// buffers, which would force a copy the trainer never makes.
+fn timed_training_steps(
+    iters: usize,
+    model: DualPoseNet,
+    input: &PoseInput,
+    targets: &PoseTargets,
+    mut step: impl FnMut(DualPoseNet, GradientsParams) -> DualPoseNet,
+) -> Result<(f64, DualPoseNet)> {
+    let mut slot = Some(model);
+    let seconds = median_seconds(iters, || {
+        let model = slot.take().context("the model")?;
+        let out = model.forward(input.clone());
+        let loss = training_loss(&out, targets, input.points.clone(), LossKind::Huber, 10.0);
+        let grads = GradientsParams::from_grads(loss.total.backward(), &model);
+        // Reading the loss synchronises the device; the graph is gone before the step.
+        let _ = loss.total.into_data();
+        drop(out);
+        slot = Some(step(model, grads));
+        Ok(())
+    })?;
+    Ok((seconds, slot.context("the model")?))
+}
+
 /// Runs the benchmark.
 pub fn run(args: &ModelBenchArgs) -> Result<()> {
     if args.batch == 0 {
@@ -129,35 +154,15 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         Ok(())
     })?;
     let mut burn_adam = AdamConfig::new().with_epsilon(1e-8).init();
-    let mut slot = Some(model);
-    let burn_step_s = median_seconds(args.iters, || {
-        let model = slot.as_ref().context("the model")?;
-        let out = model.forward(input.clone());
-        let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
-        let grads = GradientsParams::from_grads(loss.total.backward(), model);
-        // The step takes the model itself, not a clone: a shared parameter buffer would be
-        // copied, which the trainer never does.
-        let owned = slot.take().context("the model")?;
-        slot = Some(burn_adam.step(1e-4, owned, grads));
-        // Reading the loss synchronises the device.
-        let _ = loss.total.into_data();
-        Ok(())
-    })?;
+    let (burn_step_s, model) =
+        timed_training_steps(args.iters, model, &input, &targets, |m, grads| {
+            burn_adam.step(1e-4, m, grads)
+        })?;
     let mut fused_adam = FusedAdam::default();
-    let train_step_s = median_seconds(args.iters, || {
-        let model = slot.as_ref().context("the model")?;
-        let out = model.forward(input.clone());
-        let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
-        let grads = GradientsParams::from_grads(loss.total.backward(), model);
-        // The step takes the model itself, not a clone: a shared parameter buffer would be
-        // copied, which the trainer never does.
-        let owned = slot.take().context("the model")?;
-        slot = Some(fused_adam.step(1e-4, owned, grads));
-        let _ = loss.total.into_data();
-        Ok(())
-    })?;
-
-    let model = slot.context("the model")?;
+    let (train_step_s, model) =
+        timed_training_steps(args.iters, model, &input, &targets, |m, grads| {
+            fused_adam.step(1e-4, m, grads)
+        })?;
 
     // Inference: batch 1 forward without autodiff.
     let inference = model.valid();

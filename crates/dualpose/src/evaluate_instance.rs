@@ -350,25 +350,23 @@ pub fn run(test: &TestSection, setup: &Setup) -> Result<()> {
                     translation: object.translation,
                 };
                 let label = c as u8;
-                let (e, r) = match &segmentation {
-                    // A class PoseCNN did not detect is a miss.
-                    Some(seg) if !seg.classes.contains(&object.class_index) => (None, None),
-                    Some(seg) => predict(
+                // The mask from PoseCNN's label image when given, else the ground truth's; a
+                // class PoseCNN did not detect is a miss.
+                let labels = segmentation.as_ref().map_or(&frame.label, |seg| &seg.label);
+                let detected = segmentation
+                    .as_ref()
+                    .is_none_or(|seg| seg.classes.contains(&object.class_index));
+                let (e, r) = if detected {
+                    predict(
                         setup,
                         &frame.color,
                         &frame.depth,
-                        |i| seg.label[i] == label,
+                        |i| labels[i] == label,
                         &intrinsics,
                         &mut rng,
-                    )?,
-                    None => predict(
-                        setup,
-                        &frame.color,
-                        &frame.depth,
-                        |i| frame.label[i] == label,
-                        &intrinsics,
-                        &mut rng,
-                    )?,
+                    )?
+                } else {
+                    (None, None)
                 };
                 let symmetric = dualpose_data::ycb::SYMMETRIC.contains(&(c - 1));
                 record(&mut explicit, name, &models[&c], &gt, e, symmetric, None);
@@ -400,6 +398,12 @@ mod tests {
         Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../tests/fixtures")
             .join(name)
+    }
+
+    /// The explicit variant's `report.json` under an output folder.
+    fn read_report(out: &Path) -> serde_json::Value {
+        let text = std::fs::read_to_string(out.join("explicit/report.json")).unwrap();
+        serde_json::from_str(&text).unwrap()
     }
 
     #[test]
@@ -464,10 +468,7 @@ mod tests {
             out: &dir.join("ycb-out"),
         };
         run(&test, &setup).unwrap();
-        let report: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(dir.join("ycb-out/explicit/report.json")).unwrap(),
-        )
-        .unwrap();
+        let report = read_report(&dir.join("ycb-out"));
         assert_eq!(report["can"]["instances"], 1);
         // Object 5 is listed but not visible: a failure, not a skip.
         assert_eq!(report["e"]["failed"], 1);
@@ -491,10 +492,7 @@ mod tests {
             ..setup
         };
         run(&with_posecnn, &posecnn_setup).unwrap();
-        let again: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(dir.join("ycb-posecnn/explicit/report.json")).unwrap(),
-        )
-        .unwrap();
+        let again = read_report(&dir.join("ycb-posecnn"));
         assert_eq!(again["can"]["instances"], report["can"]["instances"]);
         assert_eq!(again["can"]["failed"], report["can"]["failed"]);
         let auc = |r: &serde_json::Value| r["can"]["adds_auc"].as_f64().unwrap();
@@ -540,10 +538,7 @@ mod tests {
             ..setup
         };
         run(&test, &setup).unwrap();
-        let report: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(dir.join("lm-out/explicit/report.json")).unwrap(),
-        )
-        .unwrap();
+        let report = read_report(&dir.join("lm-out"));
         assert_eq!(report["01"]["instances"], 1);
         // An untrained network does not pass the 10 % rule.
         assert_eq!(report["01"]["accuracy"], 0.0);

@@ -250,6 +250,13 @@ fn first_non_finite_parameter(model: &DualPoseNet) -> Option<String> {
     check.0
 }
 
+/// The last good checkpoint for an error message.
+fn describe_checkpoint(dir: Option<&Path>) -> String {
+    dir.map_or("none was written yet".to_string(), |d| {
+        d.display().to_string()
+    })
+}
+
 /// Runs `dualpose train`.
 pub fn run(args: TrainArgs) -> Result<()> {
     let config = args.config.load()?;
@@ -405,11 +412,7 @@ fn train(config: &Config, run_dir: &Path, args: &TrainArgs) -> Result<()> {
             loss = f64::NAN;
         }
         if !loss.is_finite() {
-            let kept = last_good
-                .as_ref()
-                .map_or("none was written yet".to_string(), |d| {
-                    d.display().to_string()
-                });
+            let kept = describe_checkpoint(last_good.as_deref());
             let shown: Vec<String> = indices.iter().take(8).map(|i| i.to_string()).collect();
             let more = if indices.len() > 8 { ", ..." } else { "" };
             bail!(
@@ -463,11 +466,7 @@ fn train(config: &Config, run_dir: &Path, args: &TrainArgs) -> Result<()> {
         }
         if step % config.checkpoint.every == 0 || step == total {
             if let Some(bad) = first_non_finite_parameter(&model) {
-                let kept = last_good
-                    .as_ref()
-                    .map_or("none was written yet".to_string(), |d| {
-                        d.display().to_string()
-                    });
+                let kept = describe_checkpoint(last_good.as_deref());
                 bail!(
                     "a parameter of {bad} is not finite at step {step}; training stopped without saving. \
                      The last good checkpoint is {kept}"
