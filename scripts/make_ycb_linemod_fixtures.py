@@ -55,6 +55,9 @@ def ycb():
         "factor_depth": np.array([[10000]], dtype=np.int32),
     }
     scipy.io.savemat(os.path.join(out, "meta_plain.mat"), single, do_compression=False)
+    # A class index no 8-bit label image can hold.
+    beyond = dict(single, cls_indexes=np.array([[300]], dtype=np.float64))
+    scipy.io.savemat(os.path.join(out, "meta_class300.mat"), beyond, do_compression=False)
     expected = {
         "compressed": {
             "classes": [1, 5],
@@ -112,10 +115,11 @@ def linemod():
         10: {"diameter": 164.62758, "min_x": -53.2, "min_y": -70.1, "min_z": -30.5,
              "size_x": 106.4, "size_y": 140.2, "size_z": 61.0},
     }
+    # PyYAML's default dump (block style, 80 columns), as any tool writing these files would.
     with open(os.path.join(out, "gt.yml"), "w") as f:
-        yaml.dump(gt, f, default_flow_style=None, width=10000)
+        yaml.dump(gt, f)
     with open(os.path.join(out, "info.yml"), "w") as f:
-        yaml.dump(info, f, default_flow_style=None, width=10000)
+        yaml.dump(info, f)
     with open(os.path.join(out, "models_info.yml"), "w") as f:
         for key, value in models.items():
             f.write(f"{key}: " + yaml.dump(value, default_flow_style=True, width=10000))

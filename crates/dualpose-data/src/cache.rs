@@ -14,6 +14,7 @@
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use memmap2::Mmap;
 use serde::{Deserialize, Serialize};
@@ -170,6 +171,10 @@ pub struct ShardInfo {
     pub file: String,
     /// Records in it.
     pub records: usize,
+    /// XXH3-64 of the whole shard file ([`dualpose_io::checksum`]), checked when the shard is
+    /// first read.
+    #[serde(default)]
+    pub checksum: String,
 }
 
 /// The manifest of a complete cache (`manifest.json`).
@@ -359,9 +364,11 @@ impl CacheWriter {
         let name = format!("shard-{:05}.bin", self.shards.len());
         let path = self.dir.join(&name);
         std::fs::rename(&temporary, &path).map_err(|e| DataError::io(&path, e))?;
+        let checksum = dualpose_io::file_checksum(&path).map_err(|e| DataError::io(&path, e))?;
         self.shards.push(ShardInfo {
             file: name,
             records: count,
+            checksum,
         });
         Ok(())
     }
@@ -384,10 +391,15 @@ impl CacheWriter {
     }
 }
 
-/// A complete cache, memory-mapped.
+/// A complete cache, memory-mapped. Each shard's checksum is verified the first time one of its
+/// records is read (so that opening a large cache stays fast), or all at once by
+/// [`Cache::verify`].
 pub struct Cache {
+    dir: PathBuf,
     manifest: Manifest,
     maps: Vec<Mmap>,
+    /// Per shard: the outcome of its checksum verification, once done.
+    verified: Vec<OnceLock<Result<(), String>>>,
     /// Cumulative record counts: shard `k` holds records `starts[k]..starts[k + 1]`.
     starts: Vec<usize>,
 }
@@ -424,6 +436,15 @@ impl Cache {
         let mut starts = vec![0];
         for shard in &manifest.shards {
             let path = dir.join(&shard.file);
+            if shard.checksum.is_empty() {
+                return Err(DataError::format(
+                    &manifest_path(dir),
+                    format!(
+                        "{} has no checksum (a cache made by an older dualpose); run `dualpose prepare` again",
+                        shard.file
+                    ),
+                ));
+            }
             let file = File::open(&path).map_err(|e| DataError::io(&path, e))?;
             // SAFETY: the shard is a finished, renamed file that nothing writes to; a concurrent
             // `prepare` into the same folder removes the manifest first and writes new names.
@@ -452,11 +473,38 @@ impl Cache {
             starts.push(starts[starts.len() - 1] + shard.records);
             maps.push(map);
         }
+        let verified = (0..maps.len()).map(|_| OnceLock::new()).collect();
         Ok(Self {
+            dir: dir.to_path_buf(),
             manifest,
             maps,
+            verified,
             starts,
         })
+    }
+
+    /// Checks shard `k` against its checksum (once; later calls return the first outcome).
+    fn verify_shard(&self, k: usize) -> Result<(), DataError> {
+        let shard = &self.manifest.shards[k];
+        let outcome = self.verified[k].get_or_init(|| {
+            let actual = dualpose_io::checksum(&self.maps[k]);
+            if actual == shard.checksum {
+                Ok(())
+            } else {
+                Err(format!(
+                    "checksum {actual} differs from the manifest's {}: the shard is corrupted; run `dualpose prepare` again",
+                    shard.checksum
+                ))
+            }
+        });
+        outcome
+            .clone()
+            .map_err(|message| DataError::format(&self.dir.join(&shard.file), message))
+    }
+
+    /// Checks every shard against its checksum; the error names the first corrupted shard.
+    pub fn verify(&self) -> Result<(), DataError> {
+        (0..self.maps.len()).try_for_each(|k| self.verify_shard(k))
     }
 
     /// The manifest.
@@ -474,25 +522,35 @@ impl Cache {
         self.len() == 0
     }
 
-    /// The raw bytes of record `index`, `None` past the end.
-    pub fn bytes(&self, index: usize) -> Option<&[u8]> {
+    /// The raw bytes of record `index` (its shard verified first); past the end, an error
+    /// naming the index.
+    pub fn bytes(&self, index: usize) -> Result<&[u8], DataError> {
+        let past_end = || {
+            DataError::format(
+                &self.dir,
+                format!("record {index} is past the end ({} records)", self.len()),
+            )
+        };
         if index >= self.len() {
-            return None;
+            return Err(past_end());
         }
         let shard = self.starts.partition_point(|&s| s <= index) - 1;
+        self.verify_shard(shard)?;
         let size = self.manifest.record_bytes;
         let offset = HEADER_BYTES + (index - self.starts[shard]) * size;
-        self.maps[shard].get(offset..offset + size)
+        self.maps[shard]
+            .get(offset..offset + size)
+            .ok_or_else(past_end)
     }
 
-    /// Record `index`, `None` past the end.
-    pub fn get(&self, index: usize) -> Option<Record> {
+    /// Record `index`.
+    pub fn get(&self, index: usize) -> Result<Record, DataError> {
         self.bytes(index)
             .map(|b| decode_record(b, self.manifest.grid, self.manifest.n_points))
     }
 
     /// The class id of record `index` (without decoding the rest).
-    pub fn class_of(&self, index: usize) -> Option<u8> {
+    pub fn class_of(&self, index: usize) -> Result<u8, DataError> {
         self.bytes(index).map(|b| b[0])
     }
 }

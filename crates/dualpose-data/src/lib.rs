@@ -17,7 +17,6 @@ pub mod nocs;
 pub mod ply;
 pub mod png_io;
 pub mod prepare;
-pub mod yaml;
 pub mod ycb;
 
 use std::path::{Path, PathBuf};
@@ -73,21 +72,10 @@ impl DataError {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so that a
-/// reader never sees a partly written file.
+/// Writes `bytes` to `path` atomically ([`dualpose_io::write_atomically`]), naming the file in
+/// the error.
 pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let thread = format!("{:?}", std::thread::current().id());
-    let digits: String = thread.chars().filter(char::is_ascii_digit).collect();
-    let temporary = path.with_file_name(format!(".{file_name}.tmp{}-{digits}", std::process::id()));
-    std::fs::write(&temporary, bytes).map_err(|e| DataError::io(&temporary, e))?;
-    std::fs::rename(&temporary, path).map_err(|e| {
-        let _ = std::fs::remove_file(&temporary);
-        DataError::io(path, e)
-    })
+    dualpose_io::write_atomically(path, bytes).map_err(|e| DataError::io(path, e))
 }
 
 /// Reads a whole file, naming it in the error.

@@ -10,7 +10,6 @@ use dualpose_geometry::nalgebra::{Matrix3, Vector3};
 
 use crate::nocs::{DepthMap, RgbImage, read_color};
 use crate::png_io::{Samples, read_png};
-use crate::yaml::{Yaml, parse_yaml};
 use crate::{DataError, read_text};
 
 /// The 13 evaluated objects.
@@ -33,70 +32,61 @@ pub struct LinemodPose {
     pub bbox: [i64; 4],
 }
 
-fn yaml_file(path: &Path) -> Result<Yaml, DataError> {
-    parse_yaml(&read_text(path)?).map_err(|m| DataError::format(path, m))
+/// Parses a YAML file (any style `yaml.dump` writes) into `T`, naming the file in errors.
+fn yaml_file<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, DataError> {
+    serde_saphyr::from_str(&read_text(path)?).map_err(|e| DataError::format(path, e.to_string()))
 }
 
-fn frames<'a>(path: &Path, doc: &'a Yaml) -> Result<Vec<(u32, &'a Yaml)>, DataError> {
-    let Yaml::Map(items) = doc else {
-        return Err(DataError::format(path, "expected a mapping of frame ids"));
-    };
-    items
-        .iter()
-        .map(|(k, v)| {
-            k.parse::<u32>()
-                .map(|id| (id, v))
-                .map_err(|_| DataError::format(path, format!("key `{k}` is not a frame id")))
-        })
-        .collect()
-}
-
-fn numbers_of(
+/// `n` finite numbers, or an error naming the key and the frame.
+fn exactly<const N: usize>(
     path: &Path,
-    item: &Yaml,
+    values: &[f64],
     key: &str,
-    n: usize,
     frame: u32,
-) -> Result<Vec<f64>, DataError> {
-    item.get(key)
-        .and_then(Yaml::numbers)
-        .filter(|v| v.len() == n && v.iter().all(|x| x.is_finite()))
+) -> Result<[f64; N], DataError> {
+    <[f64; N]>::try_from(values)
+        .ok()
+        .filter(|v| v.iter().all(|x| x.is_finite()))
         .ok_or_else(|| {
             DataError::format(
                 path,
-                format!("frame {frame}: `{key}` must hold {n} numbers"),
+                format!("frame {frame}: `{key}` must hold {N} numbers, all finite"),
             )
         })
 }
 
+/// One annotation as `gt.yml` writes it.
+#[derive(serde::Deserialize)]
+struct GtEntry {
+    #[serde(rename = "cam_R_m2c")]
+    rotation: Vec<f64>,
+    #[serde(rename = "cam_t_m2c")]
+    translation: Vec<f64>,
+    obj_bb: Vec<f64>,
+    obj_id: u32,
+}
+
 /// Reads `gt.yml`: frame id to its annotations.
 pub fn read_gt(path: &Path) -> Result<BTreeMap<u32, Vec<LinemodPose>>, DataError> {
-    let doc = yaml_file(path)?;
+    let doc: BTreeMap<u32, Vec<GtEntry>> = yaml_file(path)?;
     let mut out = BTreeMap::new();
-    for (frame, value) in frames(path, &doc)? {
-        let Yaml::Seq(items) = value else {
-            return Err(DataError::format(
-                path,
-                format!("frame {frame}: expected a list"),
-            ));
-        };
+    for (frame, items) in doc {
         let mut poses = Vec::with_capacity(items.len());
         for item in items {
-            let r = numbers_of(path, item, "cam_R_m2c", 9, frame)?;
-            let t = numbers_of(path, item, "cam_t_m2c", 3, frame)?;
-            let bb = numbers_of(path, item, "obj_bb", 4, frame)?;
-            let obj_id = item
-                .get("obj_id")
-                .and_then(Yaml::as_f64)
-                .filter(|v| *v >= 1.0 && v.fract() == 0.0)
-                .ok_or_else(|| {
-                    DataError::format(path, format!("frame {frame}: `obj_id` missing"))
-                })?;
+            let r = exactly::<9>(path, &item.rotation, "cam_R_m2c", frame)?;
+            let t = exactly::<3>(path, &item.translation, "cam_t_m2c", frame)?;
+            let bb = exactly::<4>(path, &item.obj_bb, "obj_bb", frame)?;
+            if item.obj_id == 0 {
+                return Err(DataError::format(
+                    path,
+                    format!("frame {frame}: `obj_id` 0 (objects are numbered from 1)"),
+                ));
+            }
             poses.push(LinemodPose {
-                obj_id: obj_id as u32,
+                obj_id: item.obj_id,
                 rotation: Matrix3::from_row_slice(&r),
                 translation_mm: Vector3::new(t[0], t[1], t[2]),
-                bbox: [bb[0] as i64, bb[1] as i64, bb[2] as i64, bb[3] as i64],
+                bbox: bb.map(|v| v as i64),
             });
         }
         out.insert(frame, poses);
@@ -104,28 +94,32 @@ pub fn read_gt(path: &Path) -> Result<BTreeMap<u32, Vec<LinemodPose>>, DataError
     Ok(out)
 }
 
+/// One frame of `info.yml`.
+#[derive(serde::Deserialize)]
+struct InfoEntry {
+    #[serde(rename = "cam_K")]
+    camera: Vec<f64>,
+    #[serde(default = "unit_scale")]
+    depth_scale: f64,
+}
+
+fn unit_scale() -> f64 {
+    1.0
+}
+
 /// Reads `info.yml`: frame id to `(intrinsics from cam_K, depth_scale)`.
 pub fn read_info(path: &Path) -> Result<BTreeMap<u32, (Intrinsics, f64)>, DataError> {
-    let doc = yaml_file(path)?;
+    let doc: BTreeMap<u32, InfoEntry> = yaml_file(path)?;
     let mut out = BTreeMap::new();
-    for (frame, value) in frames(path, &doc)? {
-        let k = numbers_of(path, value, "cam_K", 9, frame)?;
-        let scale = value
-            .get("depth_scale")
-            .and_then(Yaml::as_f64)
-            .unwrap_or(1.0);
-        out.insert(
-            frame,
-            (
-                Intrinsics {
-                    fx: k[0],
-                    fy: k[4],
-                    cx: k[2],
-                    cy: k[5],
-                },
-                scale,
-            ),
-        );
+    for (frame, entry) in doc {
+        let k = exactly::<9>(path, &entry.camera, "cam_K", frame)?;
+        let intrinsics = Intrinsics {
+            fx: k[0],
+            fy: k[4],
+            cx: k[2],
+            cy: k[5],
+        };
+        out.insert(frame, (intrinsics, entry.depth_scale));
     }
     Ok(out)
 }
@@ -141,30 +135,35 @@ pub struct ModelInfo {
     pub size: Vector3<f64>,
 }
 
+/// One model as `models_info.yml` writes it.
+#[derive(serde::Deserialize)]
+struct ModelEntry {
+    diameter: f64,
+    min_x: f64,
+    min_y: f64,
+    min_z: f64,
+    size_x: f64,
+    size_y: f64,
+    size_z: f64,
+}
+
 /// Reads `models_info.yml`.
 pub fn read_models_info(path: &Path) -> Result<BTreeMap<u32, ModelInfo>, DataError> {
-    let doc = yaml_file(path)?;
+    let doc: BTreeMap<u32, ModelEntry> = yaml_file(path)?;
     let mut out = BTreeMap::new();
-    for (id, value) in frames(path, &doc)? {
-        let get = |key: &str| {
-            value
-                .get(key)
-                .and_then(Yaml::as_f64)
-                .ok_or_else(|| DataError::format(path, format!("model {id}: `{key}` missing")))
-        };
-        let diameter = get("diameter")?;
-        if diameter <= 0.0 {
+    for (id, m) in doc {
+        if !(m.diameter > 0.0 && m.diameter.is_finite()) {
             return Err(DataError::format(
                 path,
-                format!("model {id}: diameter {diameter}"),
+                format!("model {id}: diameter {}", m.diameter),
             ));
         }
         out.insert(
             id,
             ModelInfo {
-                diameter,
-                min: Vector3::new(get("min_x")?, get("min_y")?, get("min_z")?),
-                size: Vector3::new(get("size_x")?, get("size_y")?, get("size_z")?),
+                diameter: m.diameter,
+                min: Vector3::new(m.min_x, m.min_y, m.min_z),
+                size: Vector3::new(m.size_x, m.size_y, m.size_z),
             },
         );
     }

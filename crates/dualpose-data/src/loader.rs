@@ -81,19 +81,27 @@ impl TrainingSet {
         self.n_points
     }
 
-    /// The raw bytes of record `index`.
-    fn bytes(&self, index: usize) -> Option<&[u8]> {
-        let k = self
+    /// Record `index` over the concatenation; past the end, an error naming the index.
+    pub fn get(&self, index: usize) -> Result<Record, DataError> {
+        let cache = self
             .starts
             .partition_point(|&s| s <= index)
-            .checked_sub(1)?;
-        self.caches.get(k)?.bytes(index - self.starts[k])
+            .checked_sub(1)
+            .and_then(|k| Some((k, self.caches.get(k)?)));
+        match cache {
+            Some((k, cache)) => cache
+                .bytes(index - self.starts[k])
+                .map(|b| decode_record(b, self.grid, self.n_points)),
+            None => Err(DataError::format(
+                &PathBuf::from("."),
+                format!("record {index} is past the end ({})", self.len()),
+            )),
+        }
     }
 
-    /// Record `index` over the concatenation.
-    pub fn get(&self, index: usize) -> Option<Record> {
-        self.bytes(index)
-            .map(|b| decode_record(b, self.grid, self.n_points))
+    /// Checks every shard of every cache against its checksum.
+    pub fn verify(&self) -> Result<(), DataError> {
+        self.caches.iter().try_for_each(Cache::verify)
     }
 }
 
@@ -234,12 +242,7 @@ pub fn stack(records: &[Record], indices: Vec<usize>) -> Result<BatchArrays, Dat
 
 /// Record `index` of `set`, or an error naming the index past the end.
 pub fn fetch(set: &TrainingSet, index: usize) -> Result<Record, DataError> {
-    set.get(index).ok_or_else(|| {
-        DataError::format(
-            &PathBuf::from("."),
-            format!("record {index} is past the end ({})", set.len()),
-        )
-    })
+    set.get(index)
 }
 
 /// The records `indices` from `fetch`, each augmented in index order from `rng`.

@@ -752,3 +752,63 @@ pub fn read_image_list(path: &Path) -> Result<Vec<String>, DataError> {
         .map(str::to_string)
         .collect())
 }
+
+/// The frame prefix of a detection pickle's `image_path` (`data/CAMERA/val/00000/0000`) under
+/// `root`: without the leading `data/`, matching the first folder case-insensitively
+/// (DualPoseNet writes `camera/`). `None` when no such frame has a colour image.
+pub fn find_frame(root: &Path, image_path: &str) -> Option<PathBuf> {
+    let relative = image_path.strip_prefix("data/").unwrap_or(image_path);
+    let direct = root.join(relative);
+    if FramePaths::new(&direct).color.is_file() {
+        return Some(direct);
+    }
+    let (first, rest) = relative.split_once('/')?;
+    let entries = std::fs::read_dir(root).ok()?;
+    entries.flatten().find_map(|entry| {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let candidate = root.join(name.as_str()).join(rest);
+        (name.eq_ignore_ascii_case(first) && FramePaths::new(&candidate).color.is_file())
+            .then_some(candidate)
+    })
+}
+
+/// The frame's own instances of classes 1 to 6 (from `*_mask.png` and `*_meta.txt`) as
+/// detections with score 1 and tight boxes, for evaluating with ground-truth masks. The mask must
+/// be `width` x `height` (the colour image's size); otherwise the error names the mask file.
+pub fn ground_truth_detections(
+    paths: &FramePaths,
+    width: u32,
+    height: u32,
+) -> Result<Vec<Detection>, DataError> {
+    let mask = read_mask(&paths.mask)?;
+    if (mask.width, mask.height) != (width, height) {
+        return Err(DataError::format(
+            &paths.mask,
+            format!(
+                "the mask is {}x{} but the colour image is {width}x{height}",
+                mask.width, mask.height
+            ),
+        ));
+    }
+    let meta = read_meta(&paths.meta)?;
+    let columns = mask.width as usize;
+    let mut out = Vec::new();
+    for entry in meta.iter().filter(|e| e.class_id > 0) {
+        let bits: Vec<bool> = mask.ids.iter().map(|&id| id == entry.instance_id).collect();
+        let mut b = [i64::MAX, i64::MAX, i64::MIN, i64::MIN];
+        for (i, _) in bits.iter().enumerate().filter(|(_, on)| **on) {
+            let (y, x) = ((i / columns) as i64, (i % columns) as i64);
+            b = [b[0].min(y), b[1].min(x), b[2].max(y + 1), b[3].max(x + 1)];
+        }
+        if b[0] == i64::MAX {
+            continue;
+        }
+        out.push(Detection {
+            class_id: i64::from(entry.class_id),
+            score: 1.0,
+            bbox: b,
+            mask: bits,
+        });
+    }
+    Ok(out)
+}

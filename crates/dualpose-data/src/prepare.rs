@@ -4,13 +4,13 @@
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Condvar, Mutex};
+use std::sync::Mutex;
 
 use dualpose_geometry::nalgebra::Vector3;
 use dualpose_geometry::similarity::Similarity;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::DataError;
@@ -300,21 +300,13 @@ fn prepare_ycb_image(
         });
     }
     let frame = crate::ycb::read_frame(&prefix)?;
-    let video = job.images[index]
-        .split('/')
-        .nth(1)
-        .and_then(|v| v.parse::<u32>().ok())
-        .unwrap_or(0);
-    let intrinsics = frame
-        .meta
-        .intrinsics
-        .unwrap_or_else(|| crate::ycb::camera_of_video(video));
+    let intrinsics = crate::ycb::frame_intrinsics(&frame.meta, &job.images[index], &prefix)?;
     let config = PipelineConfig::from(job.pipeline);
     let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
     rng.set_stream(index as u64);
     let mut records = Vec::new();
     for (k, object) in frame.meta.objects.iter().enumerate() {
-        let Some(name) = boxes.classes.get(object.class_index as usize - 1) else {
+        let Some(name) = boxes.classes.get(usize::from(object.class_index) - 1) else {
             return Err(DataError::format(
                 &prefix,
                 format!(
@@ -324,7 +316,7 @@ fn prepare_ycb_image(
                 ),
             ));
         };
-        let class = object.class_index as u8;
+        let class = object.class_index;
         if !frame.label.contains(&class) {
             skipped.not_in_mask += 1;
             continue;
@@ -349,7 +341,7 @@ fn prepare_ycb_image(
             object.translation,
             model_box,
             class,
-            (k + 1) as u8,
+            u8::try_from(k + 1).unwrap_or(u8::MAX),
             index,
             &mut skipped,
             &mut rng,
@@ -366,13 +358,14 @@ fn prepare_linemod_image(
     let entry = &job.images[index];
     let parsed = entry
         .split_once('/')
-        .and_then(|(o, f)| Some((o.parse::<u32>().ok()?, f.parse::<u32>().ok()?)));
-    let Some((obj, frame_id)) = parsed else {
+        .and_then(|(o, f)| Some((o.parse::<u8>().ok()?, f.parse::<u32>().ok()?)));
+    let Some((obj_id, frame_id)) = parsed else {
         return Err(DataError::format(
             &job.root,
-            format!("LineMOD image `{entry}` is not <object>/<frame>"),
+            format!("LineMOD image `{entry}` is not <object 1-255>/<frame>"),
         ));
     };
+    let obj = u32::from(obj_id);
     let mut skipped = Skipped::default();
     let dir = crate::linemod::object_dir(&job.root, obj);
     let gt_path = dir.join("gt.yml");
@@ -413,7 +406,7 @@ fn prepare_linemod_image(
         pose.rotation,
         pose.translation_mm / 1000.0,
         model_box,
-        obj as u8,
+        obj_id,
         1,
         index,
         &mut skipped,
@@ -581,78 +574,43 @@ pub fn prepare(
     let config = PipelineConfig::from(job.pipeline);
     let mut writer = CacheWriter::create(out, config.grid, config.n_points, job.shard_records)?;
     let total = job.images.len();
-    let next = AtomicUsize::new(0);
-    let failed = AtomicBool::new(false);
-    // Finished images waiting to be written in order, bounded to keep memory flat.
-    let pending: Mutex<HashMap<usize, Result<ImageOutcome, DataError>>> =
-        Mutex::new(HashMap::new());
-    let ready = Condvar::new();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(job.threads.max(1))
+        .build()
+        .map_err(|e| DataError::format(out, format!("starting {} threads: {e}", job.threads)))?;
+    // Images in windows of a few per thread: a window is computed in parallel while the previous
+    // one is written in image order, so memory stays flat and the output does not depend on the
+    // thread count (each image has its own random stream).
     let window = 4 * job.threads.max(1);
-    let written = AtomicUsize::new(0);
+    let compute = |range: std::ops::Range<usize>| -> Vec<Result<ImageOutcome, DataError>> {
+        range
+            .into_par_iter()
+            .map(|index| prepare_image(job, &extents, &boxes, index))
+            .collect()
+    };
     let mut skipped = Skipped::default();
-    let mut first_error: Option<DataError> = None;
-    std::thread::scope(|scope| {
-        for _ in 0..job.threads.max(1).min(total.max(1)) {
-            scope.spawn(|| {
-                loop {
-                    if failed.load(Ordering::Relaxed) {
-                        break;
-                    }
-                    let index = next.fetch_add(1, Ordering::Relaxed);
-                    if index >= total {
-                        break;
-                    }
-                    // Wait while too far ahead of the writer.
-                    if let Ok(mut guard) = pending.lock() {
-                        while index >= written.load(Ordering::Relaxed) + window
-                            && !failed.load(Ordering::Relaxed)
-                        {
-                            guard = match ready.wait(guard) {
-                                Ok(g) => g,
-                                Err(_) => return,
-                            };
-                        }
-                    }
-                    let outcome = prepare_image(job, &extents, &boxes, index);
-                    if let Ok(mut guard) = pending.lock() {
-                        guard.insert(index, outcome);
-                    }
-                    ready.notify_all();
-                }
-            });
+    let mut write = |start: usize, outcomes: Vec<Result<ImageOutcome, DataError>>| {
+        for (k, outcome) in outcomes.into_iter().enumerate() {
+            let o = outcome?;
+            skipped.add(&o.skipped);
+            o.records.iter().try_for_each(|r| writer.push(r))?;
+            progress(start + k + 1, total);
         }
-        // The writer: this thread, in image order.
-        for index in 0..total {
-            let outcome = {
-                let Ok(mut guard) = pending.lock() else { break };
-                loop {
-                    if let Some(o) = guard.remove(&index) {
-                        break o;
-                    }
-                    guard = match ready.wait(guard) {
-                        Ok(g) => g,
-                        Err(_) => return,
-                    };
-                }
-            };
-            let result = outcome.and_then(|o| {
-                skipped.add(&o.skipped);
-                o.records.iter().try_for_each(|r| writer.push(r))
-            });
-            written.store(index + 1, Ordering::Relaxed);
-            ready.notify_all();
-            if let Err(e) = result {
-                first_error = Some(e);
-                failed.store(true, Ordering::Relaxed);
-                ready.notify_all();
-                break;
-            }
-            progress(index + 1, total);
+        Ok::<(), DataError>(())
+    };
+    pool.install(|| {
+        let mut current = compute(0..window.min(total));
+        let mut start = 0;
+        while start < total {
+            let next = (start + window).min(total);
+            let upcoming = next..(next + window).min(total);
+            let (computed, written) = rayon::join(|| compute(upcoming), || write(start, current));
+            written?;
+            current = computed;
+            start = next;
         }
-    });
-    if let Some(e) = first_error {
-        return Err(e);
-    }
+        Ok::<(), DataError>(())
+    })?;
     let manifest = Manifest {
         format: 0,
         config_hash: hash,

@@ -31,11 +31,37 @@ pub fn camera_of_video(video: u32) -> Intrinsics {
     if video < 60 { CAMERA_1 } else { CAMERA_2 }
 }
 
+/// The intrinsics of the frame `entry` (a list entry such as `data/0048/000001`): the meta's
+/// `intrinsic_matrix` when present, else the camera of the video the entry names. An entry that
+/// names no video (`data_syn/000001`) without intrinsics in its meta is an error naming `prefix`.
+pub fn frame_intrinsics(
+    meta: &YcbMeta,
+    entry: &str,
+    prefix: &Path,
+) -> Result<Intrinsics, DataError> {
+    if let Some(k) = meta.intrinsics {
+        return Ok(k);
+    }
+    let video = entry
+        .trim_start_matches("data/")
+        .split('/')
+        .next()
+        .and_then(|v| v.parse::<u32>().ok());
+    video.map(camera_of_video).ok_or_else(|| {
+        DataError::format(
+            prefix,
+            format!(
+                "the meta has no intrinsic_matrix and `{entry}` names no video (NNNN/) to take the camera from"
+            ),
+        )
+    })
+}
+
 /// One object of a frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct YcbObject {
     /// 1-based class index into `classes.txt` (the label value).
-    pub class_index: u32,
+    pub class_index: u8,
     /// Rotation, object to camera.
     pub rotation: Matrix3<f64>,
     /// Translation, metres.
@@ -80,10 +106,10 @@ pub fn read_meta(path: &Path) -> Result<YcbMeta, DataError> {
     }
     let mut objects = Vec::with_capacity(n);
     for (k, &c) in classes.data.iter().enumerate() {
-        if c < 1.0 || c.fract() != 0.0 {
+        if !(1.0..=255.0).contains(&c) || c.fract() != 0.0 {
             return Err(DataError::format(
                 path,
-                format!("class index {c} of object {k}"),
+                format!("class index {c} of object {k} (label images hold the classes 1 to 255)"),
             ));
         }
         let at = |r: usize, col: usize| poses.at(&[r, col, k]).unwrap_or(f64::NAN);
@@ -100,7 +126,7 @@ pub fn read_meta(path: &Path) -> Result<YcbMeta, DataError> {
             ));
         }
         objects.push(YcbObject {
-            class_index: c as u32,
+            class_index: c as u8,
             rotation,
             translation,
         });

@@ -8,7 +8,9 @@ use dualpose_data::linemod::{self, read_frame_list, read_gt, read_info, read_mod
 use dualpose_data::mat::{parse_mat, read_mat};
 use dualpose_data::ply::read_ply_vertices;
 use dualpose_data::png_io::{write_png_u8, write_png_u16};
-use dualpose_data::ycb::{self, read_classes, read_meta, read_points_xyz, read_posecnn};
+use dualpose_data::ycb::{
+    self, frame_intrinsics, read_classes, read_meta, read_points_xyz, read_posecnn,
+};
 
 fn fixtures(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -80,6 +82,36 @@ fn scipy_mat_files_compressed_and_plain() {
     let r = matrix(&e["plain"]["rotation_0"]);
     assert!((plain.objects[0].rotation[(2, 1)] - r[7]).abs() < 1e-12);
     assert!(plain.intrinsics.is_none());
+    // A class index no 8-bit label image holds is an error naming the file.
+    let err = read_meta(&fixtures("ycb").join("meta_class300.mat"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("meta_class300.mat") && err.contains("class index 300"),
+        "{err}"
+    );
+    // Without intrinsics in the meta, the camera comes from the video the entry names; an entry
+    // that names none is an error naming the frame, never a silent camera 1.
+    let prefix = Path::new("/ycb/data_syn/000001");
+    let k = frame_intrinsics(&plain, "data/0048/000001", prefix).unwrap();
+    assert_eq!(k, dualpose_data::ycb::CAMERA_1);
+    let k = frame_intrinsics(&plain, "0072/000001", prefix).unwrap();
+    assert_eq!(k, dualpose_data::ycb::CAMERA_2);
+    let err = frame_intrinsics(&plain, "data_syn/000001", prefix)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("/ycb/data_syn/000001") && err.contains("intrinsic_matrix"),
+        "{err}"
+    );
+    assert_eq!(
+        frame_intrinsics(&meta, "data_syn/000001", prefix).unwrap(),
+        k_of(&meta)
+    );
+}
+
+fn k_of(meta: &dualpose_data::ycb::YcbMeta) -> dualpose_geometry::camera::Intrinsics {
+    meta.intrinsics.expect("the fixture has intrinsic_matrix")
 }
 
 #[test]
@@ -223,13 +255,17 @@ fn linemod_annotations_models_and_frames() {
         err.contains("gt.yml") && err.contains("cam_R_m2c") && err.contains("9 numbers"),
         "{err}"
     );
+    // A key that is not a frame id, and the flow style of the original files.
     std::fs::write(&bad, "x:\n  cam_K: [1]\n").unwrap();
-    assert!(
-        read_info(&bad)
-            .unwrap_err()
-            .to_string()
-            .contains("frame id")
-    );
+    let err = read_info(&bad).unwrap_err().to_string();
+    assert!(err.contains("gt.yml") && err.contains('x'), "{err}");
+    std::fs::write(
+        &bad,
+        "0: {cam_K: [1, 0, 2, 0, 3, 4, 0, 0, 1], depth_scale: 0.5}\n",
+    )
+    .unwrap();
+    let flow = read_info(&bad).unwrap();
+    assert_eq!((flow[&0].0.fy, flow[&0].0.cy, flow[&0].1), (3.0, 4.0, 0.5));
 
     // A frame folder: rgb, depth, mask (255 on all channels), the SegNet label.
     let obj = linemod::object_dir(&dir.0, 9);

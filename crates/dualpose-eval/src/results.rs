@@ -325,20 +325,8 @@ fn write_value_atomically(path: &Path, value: &Value) -> Result<(), EvalError> {
         path: name.clone(),
         source,
     })?;
-    write_atomically(path, &bytes).map_err(|source| EvalError::Io { path: name, source })
-}
-
-/// Writes through a temporary file in the same folder and renames it into place.
-pub fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let file_name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let temporary = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
-    std::fs::write(&temporary, bytes)?;
-    std::fs::rename(&temporary, path).inspect_err(|_| {
-        let _ = std::fs::remove_file(&temporary);
-    })
+    dualpose_io::write_atomically(path, &bytes)
+        .map_err(|source| EvalError::Io { path: name, source })
 }
 
 /// Every `*.pkl` under `dir` (recursively), sorted by path.

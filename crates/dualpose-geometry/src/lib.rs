@@ -7,12 +7,14 @@
 //! - [`camera`]: pinhole intrinsics and back-projection.
 //! - [`umeyama`]: Umeyama similarity alignment and its RANSAC variant.
 //! - [`iou`]: box corners and NOCS 3D IoU (`legacy` and `fixed`), with the symmetric maximum.
+//! - [`pca`]: the principal-axes box of a point cloud (the non-learned pose baseline).
 //! - [`spherical`]: distance and colour maps of a centred point cloud on the Driscoll-Healy grid.
 //!
 //! All arithmetic is `f64`; `nalgebra` is re-exported so that callers use the same version.
 
 pub mod camera;
 pub mod iou;
+pub mod pca;
 pub mod rotation;
 pub mod similarity;
 pub mod spherical;

@@ -6,10 +6,18 @@ use std::collections::HashMap;
 use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
+use rayon::prelude::*;
 
 use crate::ModelError;
 
 const STATE_MAGIC: &[u8; 8] = b"DPADAM01";
+/// Tensors smaller than this are updated on the calling thread.
+const PARALLEL_MIN: usize = 1 << 16;
+/// Values per parallel task.
+const CHUNK: usize = 1 << 15;
+
+/// One chunk of a parameter, its gradient and both moments, as the zipped iterators yield it.
+type ChunkSet<'a> = (((&'a mut [f32], &'a [f32]), &'a mut [f32]), &'a mut [f32]);
 
 /// Per-parameter moments.
 #[derive(Debug, Clone)]
@@ -21,7 +29,7 @@ struct Moments {
 
 /// Adam with the update of `burn::optim::Adam` (PyTorch's form):
 /// `p -= lr * m * sqrt(1 - b2^t) / (1 - b1^t) / (sqrt(v) + eps * sqrt(1 - b2^t))`, computed on the
-/// host in one fused, multi-threaded pass per tensor. Parameters without a gradient are left
+/// host in one fused pass per tensor (split over rayon's threads for large tensors). Parameters without a gradient are left
 /// untouched; the state is keyed by parameter id, so one instance serves a whole model.
 #[derive(Debug, Clone)]
 pub struct FusedAdam {
@@ -127,13 +135,25 @@ impl FusedAdam {
     }
 
     /// One step with learning rate `lr` on every parameter of `module` that has a gradient.
-    pub fn step<M: Module>(&mut self, lr: f64, module: M, mut grads: GradientsParams) -> M {
+    /// A parameter that is not `f32` (or whose gradient is not, or differs in size) is an
+    /// error: nothing is skipped silently. The parameters before the offending one are updated.
+    pub fn step<M: Module>(
+        &mut self,
+        lr: f64,
+        module: M,
+        mut grads: GradientsParams,
+    ) -> Result<M, ModelError> {
         let mut mapper = Mapper {
             optimizer: self,
             grads: &mut grads,
             lr: lr as f32,
+            error: None,
         };
-        module.map(&mut mapper)
+        let module = module.map(&mut mapper);
+        match mapper.error {
+            Some(e) => Err(e),
+            None => Ok(module),
+        }
     }
 }
 
@@ -141,6 +161,8 @@ struct Mapper<'a> {
     optimizer: &'a mut FusedAdam,
     grads: &'a mut GradientsParams,
     lr: f32,
+    /// The first parameter that could not be updated.
+    error: Option<ModelError>,
 }
 
 /// The fused update of one chunk.
@@ -173,6 +195,7 @@ impl ModuleMapper for Mapper<'_> {
         };
         let optimizer = &mut *self.optimizer;
         let lr = self.lr;
+        let error = &mut self.error;
         param.map(|tensor| {
             let device = tensor.device();
             let tracked = tensor.is_require_grad();
@@ -184,10 +207,21 @@ impl ModuleMapper for Mapper<'_> {
                 let t = Tensor::<D>::from_data(data, &device);
                 if tracked { t.require_grad() } else { t }
             };
+            let (dtype, grad_dtype) = (data.dtype(), grad.dtype());
             let (Ok(p), Ok(g)) = (data.as_mut_slice::<f32>(), grad.as_slice::<f32>()) else {
+                error.get_or_insert(ModelError::OptimizerState(format!(
+                    "parameter {} is {dtype:?} with a {grad_dtype:?} gradient; the fused Adam updates f32 parameters only",
+                    id.val()
+                )));
                 return rebuilt(data);
             };
             if p.len() != g.len() {
+                error.get_or_insert(ModelError::OptimizerState(format!(
+                    "parameter {} has {} values but its gradient {}",
+                    id.val(),
+                    p.len(),
+                    g.len()
+                )));
                 return rebuilt(data);
             }
             let state = optimizer.states.entry(id).or_insert_with(|| Moments {
@@ -201,30 +235,19 @@ impl ModuleMapper for Mapper<'_> {
             let step_size = lr * bias_2_sqrt / bias_1;
             let eps = optimizer.epsilon * bias_2_sqrt;
             let (beta_1, beta_2) = (optimizer.beta_1, optimizer.beta_2);
-            let threads = if p.len() < 1 << 16 {
-                1
-            } else {
-                std::thread::available_parallelism()
-                    .map(usize::from)
-                    .unwrap_or(1)
+            let apply = |(((pc, gc), mc), vc): ChunkSet| {
+                update(pc, gc, mc, vc, beta_1, beta_2, step_size, eps)
             };
-            // Chunks for the other threads; the last one runs on this thread (one chunk: no spawn).
-            let chunk = p.len().div_ceil(threads.max(1)).max(1);
-            let mut parts: Vec<_> = p
-                .chunks_mut(chunk)
-                .zip(g.chunks(chunk))
-                .zip(state.first.chunks_mut(chunk))
-                .zip(state.second.chunks_mut(chunk))
-                .collect();
-            let own = parts.pop();
-            std::thread::scope(|scope| {
-                for (((pc, gc), mc), vc) in parts {
-                    scope.spawn(move || update(pc, gc, mc, vc, beta_1, beta_2, step_size, eps));
-                }
-                if let Some((((pc, gc), mc), vc)) = own {
-                    update(pc, gc, mc, vc, beta_1, beta_2, step_size, eps);
-                }
-            });
+            if p.len() < PARALLEL_MIN {
+                apply((((p, g), &mut state.first[..]), &mut state.second[..]));
+            } else {
+                // Element-wise: the chunking does not change any value.
+                p.par_chunks_mut(CHUNK)
+                    .zip(g.par_chunks(CHUNK))
+                    .zip(state.first.par_chunks_mut(CHUNK))
+                    .zip(state.second.par_chunks_mut(CHUNK))
+                    .for_each(apply);
+            }
             rebuilt(data)
         })
     }
@@ -253,7 +276,7 @@ mod tests {
         let step = |layer: Linear, optimizer: &mut FusedAdam| {
             let loss = layer.forward(x.clone()).powi_scalar(2).mean();
             let grads = GradientsParams::from_grads(loss.backward(), &layer);
-            optimizer.step(1e-2, layer, grads)
+            optimizer.step(1e-2, layer, grads).unwrap()
         };
         let mut optimizer = FusedAdam::default();
         let layer = step(layer, &mut optimizer);
@@ -265,5 +288,31 @@ mod tests {
         assert_eq!(weights(&a), weights(&b));
         assert!(FusedAdam::from_bytes(&bytes[..bytes.len() - 1]).is_err());
         assert!(FusedAdam::from_bytes(b"garbage!").is_err());
+    }
+
+    #[test]
+    fn parameters_that_are_not_f32_are_an_error_not_skipped() {
+        use burn::module::ModuleMapper;
+        use burn::tensor::DType;
+        struct ToF64;
+        impl ModuleMapper for ToF64 {
+            fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                param.map(|t| t.cast(DType::F64).detach().require_grad())
+            }
+        }
+        let device = Device::flex().autodiff();
+        let layer = LinearConfig::new(3, 2).init(&device).map(&mut ToF64);
+        let x = Tensor::<2>::random([5, 3], burn::tensor::Distribution::Default, &device)
+            .cast(DType::F64);
+        let loss = layer.forward(x).powi_scalar(2).mean();
+        let grads = GradientsParams::from_grads(loss.backward(), &layer);
+        let err = FusedAdam::default()
+            .step(1e-2, layer, grads)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("F64") && err.contains("f32 parameters only"),
+            "{err}"
+        );
     }
 }

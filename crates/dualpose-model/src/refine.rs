@@ -128,7 +128,7 @@ pub fn refine_network(
         let grads = GradientsParams::from_grads(loss.backward(), &network);
         // Nothing else may hold the encoder's buffers while Adam updates them in place.
         drop((output, loss));
-        network = optimizer.step(config.lr, network, grads);
+        network = optimizer.step(config.lr, network, grads)?;
         steps += 1;
     }
     let mut result = best.ok_or(ModelError::NoImplicitDecoder)?;

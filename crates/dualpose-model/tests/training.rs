@@ -478,7 +478,7 @@ fn fused_adam_matches_burns_adam() {
         let grads = GradientsParams::from_grads(loss(&reference).backward(), &reference);
         let (g_ref, g_fused) = duplicate_grads(&reference, &grads);
         reference = burn_adam.step(1e-3, reference, g_ref);
-        fused_model = fused.step(1e-3, fused_model, g_fused);
+        fused_model = fused.step(1e-3, fused_model, g_fused).unwrap();
     }
     let (a, b) = (params(&reference), params(&fused_model));
     assert_eq!(a.len(), b.len());

@@ -142,17 +142,8 @@ impl Image {
             path: name.clone(),
             message,
         })?;
-        let file_name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let temporary = path.with_file_name(format!(".{file_name}.tmp{}", std::process::id()));
-        std::fs::write(&temporary, &bytes)
-            .and_then(|()| std::fs::rename(&temporary, path))
-            .map_err(|source| {
-                let _ = std::fs::remove_file(&temporary);
-                PlotError::Io { path: name, source }
-            })
+        dualpose_io::write_atomically(path, &bytes)
+            .map_err(|source| PlotError::Io { path: name, source })
     }
 }
 

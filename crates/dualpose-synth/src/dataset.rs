@@ -16,9 +16,10 @@
 //! the holdout split has training instances in new scenes, for validation during training.
 
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
+
+use rayon::prelude::*;
 
 use dualpose_data::nocs::{
     CAMERA_DEPTH_SENTINEL, CLASS_NAMES, CLASS_SYNSETS, MetaEntry, ModelRef, Style,
@@ -963,43 +964,21 @@ pub fn generate(
         library: &library,
         scenes: &scenes,
     };
-    let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
-    let failed = AtomicBool::new(false);
-    let first_error: Mutex<Option<SynthError>> = Mutex::new(None);
-    let stats: Mutex<Vec<ImageStats>> = Mutex::new(Vec::with_capacity(jobs.len()));
-    std::thread::scope(|scope| {
-        for _ in 0..config.threads.min(jobs.len()) {
-            scope.spawn(|| {
-                loop {
-                    if failed.load(Ordering::Relaxed) {
-                        break;
-                    }
-                    let index = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(job) = jobs.get(index) else { break };
-                    match generate_image(&ctx, job) {
-                        Ok(s) => {
-                            if let Ok(mut all) = stats.lock() {
-                                all.push(s);
-                            }
-                            progress(done.fetch_add(1, Ordering::Relaxed) + 1, jobs.len());
-                        }
-                        Err(e) => {
-                            failed.store(true, Ordering::Relaxed);
-                            if let Ok(mut slot) = first_error.lock() {
-                                slot.get_or_insert(e);
-                            }
-                            break;
-                        }
-                    }
-                }
-            });
-        }
-    });
-    if let Some(e) = first_error.into_inner().ok().flatten() {
-        return Err(e);
-    }
-    let stats = stats.into_inner().unwrap_or_default();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.threads.max(1))
+        .build()
+        .map_err(|e| SynthError::Config(format!("starting {} threads: {e}", config.threads)))?;
+    // Images in parallel; the first error stops the others (rayon's short-circuiting collect).
+    let stats: Vec<ImageStats> = pool.install(|| {
+        jobs.par_iter()
+            .map(|job| {
+                let s = generate_image(&ctx, job)?;
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, jobs.len());
+                Ok(s)
+            })
+            .collect::<Result<_, SynthError>>()
+    })?;
     let mut summary = SynthSummary {
         images: [0; 3],
         instances: [0; 7],

@@ -85,9 +85,16 @@ fn prepare_builds_a_complete_deterministic_cache_and_redoes_an_interrupted_one()
         // The size target is the metric extents: its norm is the box diagonal of a real object.
         let s = t.size.iter().map(|v| v * v).sum::<f32>().sqrt();
         assert!((0.1..0.6).contains(&s), "size norm {s}");
-        assert!(cache.class_of(i) == Some(r.class_id));
+        assert_eq!(cache.class_of(i).unwrap(), r.class_id);
     }
-    assert!(cache.get(cache.len()).is_none());
+    assert!(
+        cache
+            .get(cache.len())
+            .unwrap_err()
+            .to_string()
+            .contains("past the end")
+    );
+    cache.verify().unwrap();
 
     // Labels give the same targets as the coordinate-map alignment, to alignment accuracy.
     let out_l = dir.0.join("cache-l");
@@ -140,6 +147,31 @@ fn prepare_builds_a_complete_deterministic_cache_and_redoes_an_interrupted_one()
         err.contains("shard-00000.bin") && err.contains("bytes"),
         "{err}"
     );
+    // One flipped byte inside a shard's records opens (the sizes agree) but is caught the first
+    // time the shard is read, and by a whole-cache verification, naming the shard.
+    assert!(matches!(
+        prepare(&coord, &out_a, &|_, _| {}).unwrap(),
+        Prepared::Built(_)
+    ));
+    let mut bytes = std::fs::read(&shard).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x10;
+    std::fs::write(&shard, &bytes).unwrap();
+    let damaged = Cache::open(&out_a).unwrap();
+    let err = damaged.get(0).unwrap_err().to_string();
+    assert!(
+        err.contains("shard-00000.bin") && err.contains("corrupted"),
+        "{err}"
+    );
+    assert!(
+        damaged
+            .verify()
+            .unwrap_err()
+            .to_string()
+            .contains("shard-00000.bin")
+    );
+    // Records of an intact shard still read.
+    assert!(damaged.get(damaged.len() - 1).is_ok());
     // A changed setting rebuilds.
     let mut other = coord.clone();
     other.seed = 6;
