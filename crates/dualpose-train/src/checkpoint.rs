@@ -1,0 +1,285 @@
+//! Checkpoints: `checkpoints/step-<N>/` holding `model.bpk` (burnpack, which keeps parameter
+//! ids), `optim.bin` (the fused Adam moments) and `state.json` (step, data order, the model
+//! configuration and the checksum of each of the other two files). A checkpoint is written into
+//! a temporary folder and renamed, so a folder named `step-<N>` is always complete; the
+//! checksums are verified on every load, so a corrupted file is an error naming it.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::tensor::Device;
+use dualpose_data::loader::SamplerState;
+use dualpose_model::optim::FusedAdam;
+use dualpose_model::{DualPoseNet, DualPoseNetConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Context, Result, TrainError, fail};
+
+/// The weights file of a checkpoint.
+pub const MODEL_FILE: &str = "model.bpk";
+/// The optimizer state file of a checkpoint.
+pub const OPTIMIZER_FILE: &str = "optim.bin";
+/// The state file of a checkpoint.
+pub const STATE_FILE: &str = "state.json";
+
+/// `state.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainerState {
+    /// Steps completed.
+    pub step: usize,
+    /// Data order after those steps.
+    pub sampler: SamplerState,
+    /// The network configuration of the weights.
+    pub model: DualPoseNetConfig,
+    /// XXH3-64 of `model.bpk` and `optim.bin` by file name (checkpoints written before checksums
+    /// existed have none and load unverified).
+    #[serde(default)]
+    pub checksums: BTreeMap<String, String>,
+}
+
+/// The folder of the checkpoint at `step`.
+pub fn step_dir(checkpoints: &Path, step: usize) -> PathBuf {
+    checkpoints.join(format!("step-{step:08}"))
+}
+
+/// Complete checkpoints (folders `step-<N>` with a `state.json`), oldest first.
+pub fn list(checkpoints: &Path) -> Result<Vec<(usize, PathBuf)>> {
+    let mut found = Vec::new();
+    let entries = match std::fs::read_dir(checkpoints) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(found),
+        Err(e) => return Err(e).with_context(|| format!("listing {}", checkpoints.display())),
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if let Some(step) = name
+            .strip_prefix("step-")
+            .and_then(|s| s.parse::<usize>().ok())
+            && entry.path().join(STATE_FILE).is_file()
+        {
+            found.push((step, entry.path()));
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// Writes a checkpoint atomically (with the checksums of its files in `state.json`) and keeps
+/// only the newest `keep`. `state.checksums` is filled in here.
+pub fn save(
+    checkpoints: &Path,
+    model: &DualPoseNet,
+    optimizer: &FusedAdam,
+    state: &TrainerState,
+    keep: usize,
+) -> Result<PathBuf> {
+    std::fs::create_dir_all(checkpoints)
+        .with_context(|| format!("creating {}", checkpoints.display()))?;
+    let target = step_dir(checkpoints, state.step);
+    let temporary = tempfile::Builder::new()
+        .prefix(&format!(".step-{:08}.", state.step))
+        .tempdir_in(checkpoints)
+        .with_context(|| format!("creating a temporary folder in {}", checkpoints.display()))?;
+    let model_path = temporary.path().join(MODEL_FILE);
+    model
+        .clone()
+        .save_file(model_path.clone())
+        .map_err(|e| TrainError::invalid(format!("writing {}: {e:?}", model_path.display())))?;
+    let optim_path = temporary.path().join(OPTIMIZER_FILE);
+    std::fs::write(&optim_path, optimizer.to_bytes())
+        .with_context(|| format!("writing {}", optim_path.display()))?;
+    let mut state = state.clone();
+    state.checksums.clear();
+    for (name, path) in [(MODEL_FILE, &model_path), (OPTIMIZER_FILE, &optim_path)] {
+        let sum = dualpose_io::file_checksum(path)
+            .with_context(|| format!("reading back {}", path.display()))?;
+        state.checksums.insert(name.to_string(), sum);
+    }
+    let state_path = temporary.path().join(STATE_FILE);
+    std::fs::write(&state_path, serde_json::to_string_pretty(&state)?)
+        .with_context(|| format!("writing {}", state_path.display()))?;
+    if target.exists() {
+        std::fs::remove_dir_all(&target)
+            .with_context(|| format!("replacing {}", target.display()))?;
+    }
+    let written = temporary.keep();
+    std::fs::rename(&written, &target)
+        .with_context(|| format!("renaming {} to {}", written.display(), target.display()))?;
+    let all = list(checkpoints)?;
+    if all.len() > keep {
+        for (_, old) in &all[..all.len() - keep] {
+            let _ = std::fs::remove_dir_all(old);
+        }
+    }
+    Ok(target)
+}
+
+/// Reads `state.json` of a checkpoint folder.
+pub fn read_state(dir: &Path) -> Result<TrainerState> {
+    let path = dir.join(STATE_FILE);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("reading {} (is this a checkpoint folder?)", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// Checks the file `name` of the checkpoint `dir` against the checksum in its state.
+fn verify(dir: &Path, state: &TrainerState, name: &str) -> Result<()> {
+    let Some(expected) = state.checksums.get(name) else {
+        return Ok(());
+    };
+    let path = dir.join(name);
+    let actual =
+        dualpose_io::file_checksum(&path).with_context(|| format!("reading {}", path.display()))?;
+    if &actual != expected {
+        fail!(
+            "{}: checksum {actual} differs from {expected} in {STATE_FILE}: the file is corrupted (use an earlier checkpoint)",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// The checkpoint folder of a path: the folder itself, a run folder (its newest checkpoint), or
+/// a `model.bpk` inside a checkpoint.
+pub fn resolve(path: &Path) -> Result<PathBuf> {
+    if path.join(STATE_FILE).is_file() {
+        return Ok(path.to_path_buf());
+    }
+    if path.file_name().is_some_and(|n| n == MODEL_FILE)
+        && let Some(parent) = path.parent()
+        && parent.join(STATE_FILE).is_file()
+    {
+        return Ok(parent.to_path_buf());
+    }
+    match list(&path.join("checkpoints"))?.pop() {
+        Some((_, dir)) => Ok(dir),
+        None => fail!(
+            "{}: not a checkpoint (no state.json) nor a run folder with checkpoints",
+            path.display()
+        ),
+    }
+}
+
+/// The run folder a checkpoint folder belongs to: the parent of its `checkpoints/` folder, or,
+/// for a checkpoint kept elsewhere, the folder holding it.
+pub fn run_folder(checkpoint: &Path) -> PathBuf {
+    let parent = checkpoint.parent().filter(|p| !p.as_os_str().is_empty());
+    match parent {
+        Some(p) if p.file_name().is_some_and(|n| n == "checkpoints") => p
+            .parent()
+            .filter(|r| !r.as_os_str().is_empty())
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
+        Some(p) => p.to_path_buf(),
+        None => PathBuf::from("."),
+    }
+}
+
+/// Loads the weights of a checkpoint onto `device`, after verifying them.
+pub fn load_model(dir: &Path, device: &Device) -> Result<(DualPoseNet, TrainerState)> {
+    let state = read_state(dir)?;
+    verify(dir, &state, MODEL_FILE)?;
+    let path = dir.join(MODEL_FILE);
+    let model = state
+        .model
+        .init(device)
+        .context("building the network of the checkpoint")?
+        .try_load_file(path.clone())
+        .map_err(|e| TrainError::invalid(format!("loading {}: {e:?}", path.display())))?;
+    Ok((model, state))
+}
+
+/// Loads the optimizer state of a checkpoint, after verifying it.
+pub fn load_optimizer(dir: &Path) -> Result<FusedAdam> {
+    let state = read_state(dir)?;
+    verify(dir, &state, OPTIMIZER_FILE)?;
+    let path = dir.join(OPTIMIZER_FILE);
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    FusedAdam::from_bytes(&bytes).with_context(|| format!("decoding {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn saved(dir: &Path) -> (DualPoseNet, PathBuf) {
+        let device = Device::flex();
+        device.seed(3);
+        let config = DualPoseNetConfig::small();
+        let model = config.init(&device).unwrap();
+        let state = TrainerState {
+            step: 7,
+            sampler: SamplerState {
+                seed: 0,
+                epoch: 0,
+                position: 0,
+            },
+            model: config,
+            checksums: BTreeMap::new(),
+        };
+        let path = save(
+            &dir.join("checkpoints"),
+            &model,
+            &FusedAdam::default(),
+            &state,
+            2,
+        )
+        .unwrap();
+        (model, path)
+    }
+
+    #[test]
+    fn one_flipped_byte_in_either_file_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let (model, path) = saved(dir.path());
+        let state = read_state(&path).unwrap();
+        assert_eq!(state.checksums.len(), 2);
+        let (loaded, _) = load_model(&path, &Device::flex()).unwrap();
+        assert_eq!(loaded.num_params(), model.num_params());
+        load_optimizer(&path).unwrap();
+        assert!(
+            !std::fs::read_dir(dir.path().join("checkpoints"))
+                .unwrap()
+                .any(|e| e.unwrap().file_name().to_string_lossy().starts_with('.')),
+            "no temporary folder left"
+        );
+
+        for name in [MODEL_FILE, OPTIMIZER_FILE] {
+            let file = path.join(name);
+            let original = std::fs::read(&file).unwrap();
+            let mut bytes = original.clone();
+            // Past any header: inside the tensor data or the moments.
+            let at = bytes.len() * 3 / 4;
+            bytes[at] ^= 0x01;
+            std::fs::write(&file, &bytes).unwrap();
+            let err = if name == MODEL_FILE {
+                load_model(&path, &Device::flex()).map(|_| ()).unwrap_err()
+            } else {
+                load_optimizer(&path).map(|_| ()).unwrap_err()
+            }
+            .to_string();
+            assert!(err.contains(name) && err.contains("corrupted"), "{err}");
+            std::fs::write(&file, &original).unwrap();
+        }
+    }
+
+    #[test]
+    fn run_folders_and_paths_resolve() {
+        let dir = tempfile::tempdir().unwrap();
+        let (_, path) = saved(dir.path());
+        assert_eq!(resolve(dir.path()).unwrap(), path);
+        assert_eq!(resolve(&path.join(MODEL_FILE)).unwrap(), path);
+        assert_eq!(run_folder(&path), dir.path());
+        // A checkpoint kept outside a run: its own parent; a bare relative name: here.
+        assert_eq!(run_folder(Path::new("/x/ckpt")), Path::new("/x"));
+        assert_eq!(run_folder(Path::new("ckpt")), Path::new("."));
+        assert_eq!(
+            run_folder(Path::new("checkpoints/step-00000004")),
+            Path::new(".")
+        );
+        let err = resolve(&dir.path().join("nothing"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("not a checkpoint"), "{err}");
+    }
+}

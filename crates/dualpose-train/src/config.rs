@@ -1,0 +1,793 @@
+//! The TOML configuration of training, preparation, evaluation and inference, with `--set`
+//! overrides. Unknown keys and invalid values are errors that name the key; every dataset
+//! section is tagged by `kind` (`nocs` when absent) and takes exactly its own keys.
+
+use std::path::{Path, PathBuf};
+
+use dualpose_data::loader::Augment;
+use dualpose_data::nocs::Style;
+use dualpose_data::prepare::PoseSource;
+use dualpose_geometry::iou::IouMode;
+use dualpose_model::DualPoseNetConfig;
+use dualpose_model::infer::InferConfig;
+use dualpose_model::loss::LossKind;
+use dualpose_model::refine::RefineConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Context, Result, TrainError, fail};
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Datasets, caches and batching.
+    #[serde(default)]
+    pub data: DataSection,
+    /// The network: a preset plus any `DualPoseNetConfig` field.
+    #[serde(default)]
+    pub model: toml::Table,
+    /// Optimisation.
+    #[serde(default)]
+    pub optim: OptimSection,
+    /// Checkpointing.
+    #[serde(default)]
+    pub checkpoint: CheckpointSection,
+    /// Logging.
+    #[serde(default)]
+    pub log: LogSection,
+    /// Evaluation.
+    #[serde(default)]
+    pub eval: EvalSection,
+    /// Test-time refinement.
+    #[serde(default)]
+    pub refine: RefineSection,
+    /// Inference.
+    #[serde(default)]
+    pub infer: InferSection,
+}
+
+/// Serde for the types that read and write themselves as text (`Style`, `IouMode`).
+mod as_text {
+    use std::fmt::Display;
+    use std::str::FromStr;
+
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<T: Display, S: Serializer>(value: &T, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&value.to_string())
+    }
+
+    pub fn deserialize<'de, T, D>(d: D) -> Result<T, D::Error>
+    where
+        T: FromStr<Err: Display>,
+        D: Deserializer<'de>,
+    {
+        String::deserialize(d)?
+            .parse()
+            .map_err(serde::de::Error::custom)
+    }
+}
+
+fn default_style() -> Style {
+    Style::Camera
+}
+fn default_classes() -> PathBuf {
+    PathBuf::from("image_sets/classes.txt")
+}
+fn default_models() -> PathBuf {
+    PathBuf::from("models")
+}
+fn default_pose_source() -> PoseSource {
+    PoseSource::Coord
+}
+
+/// A LineMOD split: each object's `train.txt` or `test.txt`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LinemodSplit {
+    /// `train.txt`.
+    Train,
+    /// `test.txt`.
+    #[default]
+    Test,
+}
+
+impl LinemodSplit {
+    /// The list file name of the split.
+    pub fn file_name(self) -> &'static str {
+        match self {
+            Self::Train => "train.txt",
+            Self::Test => "test.txt",
+        }
+    }
+}
+
+/// A NOCS-format training or validation split (CAMERA, REAL275, the generated datasets).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NocsSource {
+    /// The folder holding `CAMERA/` or `Real/` and `obj_models/`. Defaults to `data.root`; a
+    /// relative root is taken under `data.root` when that is set.
+    #[serde(default)]
+    pub root: PathBuf,
+    /// `camera` or `real`.
+    #[serde(with = "as_text", default = "default_style")]
+    pub style: Style,
+    /// Image list relative to `<root>/CAMERA` or `<root>/Real` (`train_list.txt`).
+    pub list: String,
+    /// Ground-truth pose source: `coord` (official RANSAC-Umeyama) or `labels` (`_label.pkl`).
+    #[serde(default = "default_pose_source")]
+    pub pose_source: PoseSource,
+    /// CAMERA only: read `camera_full_depths/<image>_composed.png` (objects over the real
+    /// background, as DPDN and IST-Net train) instead of the object-only depth.
+    #[serde(default)]
+    pub composed_depth: bool,
+}
+
+/// A YCB-Video training split (DenseFusion's layout).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct YcbSource {
+    /// The `YCB_Video_Dataset` folder (default `data.root`).
+    #[serde(default)]
+    pub root: PathBuf,
+    /// List of frame prefixes relative to the root (`image_sets/train.txt`).
+    pub list: String,
+    /// `classes.txt` relative to the root.
+    #[serde(default = "default_classes")]
+    pub classes: PathBuf,
+    /// Folder of `<class>/points.xyz` relative to the root.
+    #[serde(default = "default_models")]
+    pub models: PathBuf,
+}
+
+/// A LineMOD training split (DenseFusion's `Linemod_preprocessed`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinemodSource {
+    /// The `Linemod_preprocessed` folder (default `data.root`).
+    #[serde(default)]
+    pub root: PathBuf,
+    /// `train` or `test`: each object's list.
+    pub list: LinemodSplit,
+    /// Object ids (default: the 13 evaluated objects).
+    #[serde(default)]
+    pub objects: Vec<u32>,
+}
+
+/// One dataset split for training or validation, tagged by `kind`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum SourceSection {
+    /// NOCS CAMERA / REAL275 / generated.
+    Nocs(NocsSource),
+    /// YCB-Video.
+    Ycb(YcbSource),
+    /// LineMOD.
+    Linemod(LinemodSource),
+}
+
+impl SourceSection {
+    /// The data root.
+    pub fn root(&self) -> &Path {
+        match self {
+            Self::Nocs(s) => &s.root,
+            Self::Ycb(s) => &s.root,
+            Self::Linemod(s) => &s.root,
+        }
+    }
+
+    fn root_mut(&mut self) -> &mut PathBuf {
+        match self {
+            Self::Nocs(s) => &mut s.root,
+            Self::Ycb(s) => &mut s.root,
+            Self::Linemod(s) => &mut s.root,
+        }
+    }
+
+    /// The list the split reads, for messages.
+    pub fn list_name(&self) -> String {
+        match self {
+            Self::Nocs(s) => s.list.clone(),
+            Self::Ycb(s) => s.list.clone(),
+            Self::Linemod(s) => s.list.file_name().to_string(),
+        }
+    }
+}
+
+/// A NOCS-format test split: frames and a folder of detection pickles (DualPoseNet's
+/// segmentation results, SPD's Mask R-CNN results or the generator's), whose `image_path` names
+/// each frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NocsTest {
+    /// The folder the `image_path`s (without their leading `data/`) are relative to (default
+    /// `data.root`).
+    #[serde(default)]
+    pub root: PathBuf,
+    /// `camera` or `real` (intrinsics and depth encoding).
+    #[serde(with = "as_text", default = "default_style")]
+    pub style: Style,
+    /// Folder of the detection pickles, relative to `root`.
+    pub detections: PathBuf,
+}
+
+/// A YCB-Video test split.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct YcbTest {
+    /// The `YCB_Video_Dataset` folder (default `data.root`).
+    #[serde(default)]
+    pub root: PathBuf,
+    /// Frame list relative to the root (`image_sets/keyframe.txt`).
+    pub list: String,
+    /// `classes.txt` relative to the root.
+    #[serde(default = "default_classes")]
+    pub classes: PathBuf,
+    /// Folder of `<class>/points.xyz`.
+    #[serde(default = "default_models")]
+    pub models: PathBuf,
+    /// Folder of PoseCNN's results (`YCB_Video_toolbox/results_PoseCNN_RSS2018`, one
+    /// `NNNNNN.mat` per keyframe by list position) relative to the root; when set, masks come from
+    /// PoseCNN's segmentation, as DenseFusion and DualPoseNet evaluate, and an object whose class
+    /// PoseCNN did not detect is a miss. Empty (default): the ground-truth label images.
+    #[serde(default)]
+    pub posecnn: PathBuf,
+}
+
+/// A LineMOD test split.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinemodTest {
+    /// The `Linemod_preprocessed` folder (default `data.root`).
+    #[serde(default)]
+    pub root: PathBuf,
+    /// `test` (default) or `train`.
+    #[serde(default)]
+    pub list: LinemodSplit,
+    /// Object ids (default: the 13).
+    #[serde(default)]
+    pub objects: Vec<u32>,
+    /// Use the SegNet masks (`segnet_results/`) instead of the ground-truth masks.
+    #[serde(default)]
+    pub segnet: bool,
+}
+
+/// The test split of `dualpose eval`, tagged by `kind`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum TestSection {
+    /// NOCS frames with detection pickles.
+    Nocs(NocsTest),
+    /// YCB-Video keyframes.
+    Ycb(YcbTest),
+    /// LineMOD test frames.
+    Linemod(LinemodTest),
+}
+
+impl TestSection {
+    fn root_mut(&mut self) -> &mut PathBuf {
+        match self {
+            Self::Nocs(s) => &mut s.root,
+            Self::Ycb(s) => &mut s.root,
+            Self::Linemod(s) => &mut s.root,
+        }
+    }
+}
+
+/// A synthetic dataset to generate when its folder has no `synth.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SynthesizeSection {
+    /// Output folder (the sources' `root`). Defaults to `data.root`, as a source's.
+    #[serde(default)]
+    pub root: PathBuf,
+    /// `camera` or `real`.
+    #[serde(with = "as_text")]
+    pub style: Style,
+    /// Images over all splits.
+    pub images: usize,
+    /// Seed.
+    #[serde(default)]
+    pub seed: u64,
+    /// Camera views per scene (default 10).
+    #[serde(default)]
+    pub views_per_scene: Option<usize>,
+    /// Training shape instances per class (default 6).
+    #[serde(default)]
+    pub train_models: Option<usize>,
+    /// Unseen test shape instances per class (default 2).
+    #[serde(default)]
+    pub test_models: Option<usize>,
+}
+
+/// `[data]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataSection {
+    /// The dataset root: the default `root` of every source, the test split and the synthetic
+    /// dataset, and the folder their relative roots are taken under (`--set data.root=/mnt/nocs`
+    /// moves a whole config onto another disk). Consumed when the config is loaded: the resolved
+    /// config names every root in full.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub root: Option<PathBuf>,
+    /// Training sources, concatenated.
+    #[serde(default)]
+    pub train: Vec<SourceSection>,
+    /// Validation split (evaluation during training).
+    #[serde(default)]
+    pub val: Option<SourceSection>,
+    /// The test split for `dualpose eval`.
+    #[serde(default)]
+    pub test: Option<TestSection>,
+    /// Generate a synthetic dataset first when missing.
+    #[serde(default)]
+    pub synthesize: Option<SynthesizeSection>,
+    /// Where the caches go (`<cache_dir>/train-<k>`, `<cache_dir>/val`).
+    #[serde(default = "default_cache_dir")]
+    pub cache_dir: PathBuf,
+    /// Instances per batch.
+    #[serde(default = "default_batch")]
+    pub batch_size: usize,
+    /// Threads for preparation (0 = all cores).
+    #[serde(default)]
+    pub workers: usize,
+    /// Instances with fewer pixels are skipped.
+    #[serde(default = "default_min_points")]
+    pub min_points: usize,
+    /// Records per cache shard.
+    #[serde(default = "default_shard_records")]
+    pub shard_records: usize,
+    /// Seed of point sampling and RANSAC in preparation.
+    #[serde(default)]
+    pub seed: u64,
+    /// Training augmentation (off by default).
+    #[serde(default)]
+    pub augment: Augment,
+}
+
+fn default_cache_dir() -> PathBuf {
+    PathBuf::from("cache")
+}
+fn default_batch() -> usize {
+    64
+}
+fn default_min_points() -> usize {
+    64
+}
+fn default_shard_records() -> usize {
+    4096
+}
+
+impl Default for DataSection {
+    fn default() -> Self {
+        Self {
+            root: None,
+            train: Vec::new(),
+            val: None,
+            test: None,
+            synthesize: None,
+            cache_dir: default_cache_dir(),
+            batch_size: default_batch(),
+            workers: 0,
+            min_points: default_min_points(),
+            shard_records: default_shard_records(),
+            seed: 0,
+            augment: Augment::default(),
+        }
+    }
+}
+
+impl DataSection {
+    /// Applies `data.root` to every root (empty: `data.root` itself; relative: under it) and
+    /// clears it; without `data.root`, every root must be given.
+    fn resolve_roots(&mut self) -> Result<()> {
+        let base = self.root.take();
+        if base.as_ref().is_some_and(|b| b.as_os_str().is_empty()) {
+            fail!("data.root is empty: name the dataset folder, or leave the key out");
+        }
+        let resolve = |root: &mut PathBuf, key: &str| -> Result<()> {
+            match &base {
+                Some(base) if root.as_os_str().is_empty() => *root = base.clone(),
+                Some(base) if root.is_relative() => *root = base.join(&*root),
+                Some(_) => {}
+                None if root.as_os_str().is_empty() => {
+                    fail!("{key}.root is missing: give it, or a dataset root as data.root")
+                }
+                None => {}
+            }
+            Ok(())
+        };
+        for (k, source) in self.train.iter_mut().enumerate() {
+            resolve(source.root_mut(), &format!("data.train[{k}]"))?;
+        }
+        if let Some(val) = &mut self.val {
+            resolve(val.root_mut(), "data.val")?;
+        }
+        if let Some(test) = &mut self.test {
+            resolve(test.root_mut(), "data.test")?;
+        }
+        if let Some(synth) = &mut self.synthesize {
+            resolve(&mut synth.root, "data.synthesize")?;
+        }
+        Ok(())
+    }
+}
+
+/// `[optim]`: Adam and the step schedule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimSection {
+    /// Initial learning rate.
+    pub lr: f64,
+    /// Adam betas.
+    pub betas: [f64; 2],
+    /// Adam epsilon.
+    pub eps: f64,
+    /// Steps between learning-rate decays.
+    pub lr_decay_steps: usize,
+    /// Factor of each decay.
+    pub lr_decay_rate: f64,
+    /// Learning-rate floor.
+    pub lr_floor: f64,
+    /// Training steps.
+    pub max_steps: usize,
+    /// `huber` (official) or `l2` (the paper's equations).
+    pub loss: LossKind,
+    /// Weight of the implicit loss.
+    pub lambda_implicit: f64,
+    /// Seed of initialisation and data order.
+    pub seed: u64,
+}
+
+impl Default for OptimSection {
+    fn default() -> Self {
+        Self {
+            lr: 1e-4,
+            betas: [0.9, 0.999],
+            eps: 1e-8,
+            lr_decay_steps: 50_000,
+            lr_decay_rate: 0.5,
+            lr_floor: 1e-6,
+            max_steps: 300_000,
+            loss: LossKind::Huber,
+            lambda_implicit: 10.0,
+            seed: 0,
+        }
+    }
+}
+
+/// `[checkpoint]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CheckpointSection {
+    /// Steps between checkpoints.
+    pub every: usize,
+    /// Checkpoints kept.
+    pub keep: usize,
+}
+
+impl Default for CheckpointSection {
+    fn default() -> Self {
+        Self {
+            every: 5000,
+            keep: 3,
+        }
+    }
+}
+
+/// `[log]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LogSection {
+    /// Steps between log lines.
+    pub every: usize,
+    /// Whether to draw loss plots.
+    pub plots: bool,
+}
+
+impl Default for LogSection {
+    fn default() -> Self {
+        Self {
+            every: 50,
+            plots: true,
+        }
+    }
+}
+
+/// `[eval]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalSection {
+    /// Steps between validations during training (0 = never).
+    pub every: usize,
+    /// `legacy` or `fixed` 3D IoU.
+    #[serde(with = "as_text")]
+    pub iou_mode: IouMode,
+}
+
+impl Default for EvalSection {
+    fn default() -> Self {
+        Self {
+            every: 0,
+            iou_mode: IouMode::Legacy,
+        }
+    }
+}
+
+/// `[refine]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RefineSection {
+    /// Learning rate.
+    pub lr: f64,
+    /// Stop when the consistency loss falls below this.
+    pub epsilon: f64,
+    /// Iterations at most.
+    pub max_iters: usize,
+}
+
+impl Default for RefineSection {
+    fn default() -> Self {
+        Self {
+            lr: 1e-6,
+            epsilon: 5e-5,
+            max_iters: 50,
+        }
+    }
+}
+
+/// `[infer]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InferSection {
+    /// Passes of the outlier-filtered inference.
+    pub passes: usize,
+    /// Canonical radius of the filter.
+    pub filter_radius: f64,
+    /// Points needed to filter.
+    pub min_points: usize,
+}
+
+impl Default for InferSection {
+    fn default() -> Self {
+        Self {
+            passes: 3,
+            filter_radius: 0.6,
+            min_points: 32,
+        }
+    }
+}
+
+/// Applies `key=value` (dotted path; the value parsed as TOML, or taken as a string) to `table`.
+pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<()> {
+    let Some((key, raw)) = assignment.split_once('=') else {
+        fail!("--set `{assignment}`: expected key=value");
+    };
+    let key = key.trim();
+    let path: Vec<&str> = key.split('.').collect();
+    if path.iter().any(|p| p.is_empty()) {
+        fail!("--set `{assignment}`: empty key segment");
+    }
+    let value = match toml::from_str::<toml::Table>(&format!("v = {}", raw.trim())) {
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or(toml::Value::String(raw.to_string())),
+        Err(_) => toml::Value::String(raw.trim().to_string()),
+    };
+    let mut node = table;
+    for (depth, segment) in path.iter().enumerate() {
+        if depth == path.len() - 1 {
+            node.insert((*segment).to_string(), value);
+            return Ok(());
+        }
+        let entry = node
+            .entry((*segment).to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        node = match entry {
+            toml::Value::Table(t) => t,
+            toml::Value::Array(_) => {
+                fail!("--set `{key}`: `{segment}` is a list; set it whole, e.g. {segment}=[...]")
+            }
+            _ => fail!("--set `{key}`: `{segment}` is not a table"),
+        };
+    }
+    Ok(())
+}
+
+/// Gives every dataset section without a `kind` the default `nocs`, then checks each one alone
+/// so that an error names its key (`data.train[1]`, `data.test`).
+fn check_dataset_sections(table: &mut toml::Table) -> Result<()> {
+    let Some(toml::Value::Table(data)) = table.get_mut("data") else {
+        return Ok(());
+    };
+    let with_kind = |value: &mut toml::Value| {
+        if let toml::Value::Table(t) = value {
+            t.entry("kind")
+                .or_insert_with(|| toml::Value::String("nocs".into()));
+        }
+    };
+    if let Some(toml::Value::Array(train)) = data.get_mut("train") {
+        for (k, source) in train.iter_mut().enumerate() {
+            with_kind(source);
+            source
+                .clone()
+                .try_into::<SourceSection>()
+                .map_err(|e| TrainError::invalid(format!("data.train[{k}]: {}", e.message())))?;
+        }
+    }
+    if let Some(val) = data.get_mut("val") {
+        with_kind(val);
+        val.clone()
+            .try_into::<SourceSection>()
+            .map_err(|e| TrainError::invalid(format!("data.val: {}", e.message())))?;
+    }
+    if let Some(test) = data.get_mut("test") {
+        with_kind(test);
+        test.clone()
+            .try_into::<TestSection>()
+            .map_err(|e| TrainError::invalid(format!("data.test: {}", e.message())))?;
+    }
+    Ok(())
+}
+
+impl Config {
+    /// Reads `path`, applies the `--set` assignments, and validates.
+    pub fn load(path: &Path, sets: &[String]) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the config {}", path.display()))?;
+        Self::parse(&text, sets).with_context(|| format!("in the config {}", path.display()))
+    }
+
+    /// Parses TOML text with overrides and validates.
+    pub fn parse(text: &str, sets: &[String]) -> Result<Self> {
+        let mut table: toml::Table =
+            toml::from_str(text).map_err(|e| TrainError::invalid(format!("invalid TOML: {e}")))?;
+        for assignment in sets {
+            apply_set(&mut table, assignment)?;
+        }
+        check_dataset_sections(&mut table)?;
+        let mut config: Config = table
+            .try_into()
+            .map_err(|e| TrainError::invalid(format!("invalid configuration: {e}")))?;
+        config.data.resolve_roots()?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks values and the model section.
+    pub fn validate(&self) -> Result<()> {
+        let d = &self.data;
+        if d.batch_size == 0 {
+            fail!("data.batch_size must be at least 1");
+        }
+        if d.shard_records == 0 {
+            fail!("data.shard_records must be at least 1");
+        }
+        if [d.augment.point_jitter, d.augment.colour_jitter]
+            .iter()
+            .any(|v| !v.is_finite() || *v < 0.0)
+        {
+            fail!("data.augment values must be >= 0");
+        }
+        let o = &self.optim;
+        let positive = [
+            ("optim.lr", o.lr),
+            ("optim.eps", o.eps),
+            ("optim.lr_decay_rate", o.lr_decay_rate),
+        ];
+        for (key, v) in positive {
+            if !(v > 0.0 && v.is_finite()) {
+                fail!("{key} = {v} must be a positive number");
+            }
+        }
+        if !(o.lr_floor.is_finite() && o.lr_floor >= 0.0)
+            || o.betas.iter().any(|b| !(0.0..1.0).contains(b))
+        {
+            fail!("optim.lr_floor must be >= 0 and optim.betas in [0, 1)");
+        }
+        if o.lr_decay_steps == 0 {
+            fail!("optim.lr_decay_steps must be at least 1");
+        }
+        if !(o.lambda_implicit.is_finite() && o.lambda_implicit >= 0.0) {
+            fail!("optim.lambda_implicit must be >= 0");
+        }
+        if self.checkpoint.every == 0 || self.checkpoint.keep == 0 {
+            fail!("checkpoint.every and checkpoint.keep must be at least 1");
+        }
+        if self.log.every == 0 {
+            fail!("log.every must be at least 1");
+        }
+        self.model_config()?;
+        Ok(())
+    }
+
+    /// The network configuration: `model.preset` (`paper` or `small`, default paper), then
+    /// `model.variant` (`full`, `no_implicit`, `early_fusion`, `late_fusion`), then any
+    /// `DualPoseNetConfig` field.
+    pub fn model_config(&self) -> Result<DualPoseNetConfig> {
+        let mut base = match self.model.get("preset").map(|v| v.as_str()) {
+            None | Some(Some("paper")) => DualPoseNetConfig::paper(),
+            Some(Some("small")) => DualPoseNetConfig::small(),
+            Some(other) => fail!("model.preset = {other:?}: expected \"paper\" or \"small\""),
+        };
+        match self.model.get("variant").map(|v| v.as_str()) {
+            None | Some(Some("full")) => {}
+            Some(Some("no_implicit")) => base.implicit = false,
+            Some(Some("early_fusion")) => {
+                base.encoder = dualpose_model::EncoderVariant::EarlyFusion
+            }
+            Some(Some("late_fusion")) => base.encoder = dualpose_model::EncoderVariant::LateFusion,
+            Some(other) => fail!(
+                "model.variant = {other:?}: expected full, no_implicit, early_fusion or late_fusion"
+            ),
+        }
+        let mut json = serde_json::to_value(&base).context("serialising the model preset")?;
+        let fields = json
+            .as_object_mut()
+            .context("the model configuration is not a table")?;
+        for (key, value) in &self.model {
+            if key == "preset" || key == "variant" {
+                continue;
+            }
+            if !fields.contains_key(key) {
+                let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
+                known.sort();
+                fail!(
+                    "unknown key model.{key}; known: preset, variant, {}",
+                    known.join(", ")
+                );
+            }
+            let v = serde_json::to_value(value).with_context(|| format!("model.{key}"))?;
+            fields.insert(key.clone(), v);
+        }
+        let config: DualPoseNetConfig =
+            serde_json::from_value(json).context("invalid value in [model]")?;
+        config
+            .plan()
+            .map_err(|e| TrainError::invalid(format!("[model]: {e}")))?;
+        Ok(config)
+    }
+
+    /// The resolved configuration as TOML (the model section expanded to every field).
+    pub fn resolved_toml(&self) -> Result<String> {
+        let mut resolved = self.clone();
+        let model = serde_json::to_value(self.model_config()?)?;
+        resolved.model = toml::Table::try_from(model)
+            .map_err(|e| TrainError::invalid(format!("model section as TOML: {e}")))?;
+        toml::to_string_pretty(&resolved)
+            .map_err(|e| TrainError::invalid(format!("writing the resolved configuration: {e}")))
+    }
+
+    /// Threads for preparation.
+    pub fn workers(&self) -> usize {
+        if self.data.workers == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            self.data.workers
+        }
+    }
+
+    /// The outlier-filtered inference settings of `[infer]`.
+    pub fn infer_config(&self) -> InferConfig {
+        InferConfig {
+            passes: self.infer.passes,
+            filter_radius: self.infer.filter_radius,
+            min_points: self.infer.min_points,
+        }
+    }
+
+    /// The refinement settings of `[refine]`, with the loss kind of `loss` (a checkpoint's
+    /// training loss).
+    pub fn refine_config(&self, loss: LossKind) -> RefineConfig {
+        RefineConfig {
+            lr: self.refine.lr,
+            epsilon: self.refine.epsilon,
+            max_iters: self.refine.max_iters,
+            loss,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,188 @@
+use super::*;
+
+const BASE: &str = r#"
+[data]
+batch_size = 8
+cache_dir = "c"
+
+[[data.train]]
+root = "data/synth"
+style = "camera"
+list = "train_list.txt"
+
+[model]
+preset = "small"
+n_points = 32
+
+[optim]
+max_steps = 20
+"#;
+
+fn err(text: &str, sets: &[&str]) -> String {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    match Config::parse(text, &sets) {
+        Ok(_) => panic!("accepted {sets:?}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn parses_defaults_presets_and_overrides() {
+    let c = Config::parse(BASE, &["optim.lr=0.001".into(), "data.batch_size=4".into()]).unwrap();
+    assert_eq!(c.data.batch_size, 4);
+    assert_eq!(c.optim.lr, 0.001);
+    assert_eq!(c.optim.lr_decay_steps, 50_000);
+    let SourceSection::Nocs(source) = &c.data.train[0] else {
+        panic!("a source without kind is nocs");
+    };
+    assert_eq!(source.pose_source, PoseSource::Coord);
+    let m = c.model_config().unwrap();
+    assert_eq!((m.grid, m.n_points), (32, 32));
+    let paper = Config::parse("", &[]).unwrap().model_config().unwrap();
+    assert_eq!(paper, DualPoseNetConfig::paper());
+    let c = Config::parse(BASE, &["model.variant=no_implicit".into()]).unwrap();
+    assert!(!c.model_config().unwrap().implicit);
+    // --set of a new string value and of a nested new table.
+    let c = Config::parse(BASE, &["eval.iou_mode=fixed".into()]).unwrap();
+    assert_eq!(c.eval.iou_mode, IouMode::Fixed);
+    let c = Config::parse(BASE, &["optim.loss=l2".into()]).unwrap();
+    assert_eq!(c.optim.loss, LossKind::L2);
+    // The resolved TOML parses back to the same configuration.
+    let resolved = c.resolved_toml().unwrap();
+    let again = Config::parse(&resolved, &[]).unwrap();
+    assert_eq!(again.model_config().unwrap(), c.model_config().unwrap());
+    assert_eq!(again.optim, c.optim);
+    assert_eq!(again.data, c.data);
+}
+
+#[test]
+fn the_shipped_configs_parse() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    let mut seen = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let c = Config::load(&path, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert!(!c.data.train.is_empty(), "{}", path.display());
+            seen += 1;
+        }
+    }
+    assert_eq!(seen, 5);
+    let real = Config::load(&dir.join("real275.toml"), &[]).unwrap();
+    assert_eq!(real.data.train.len(), 2, "CAMERA + REAL");
+    assert_eq!(real.model_config().unwrap(), DualPoseNetConfig::paper());
+    let ycb = Config::load(&dir.join("ycb_video.toml"), &[]).unwrap();
+    assert!(matches!(ycb.data.train[0], SourceSection::Ycb(_)));
+    assert!(matches!(ycb.data.test, Some(TestSection::Ycb(_))));
+    let linemod = Config::load(&dir.join("linemod.toml"), &[]).unwrap();
+    assert!(matches!(linemod.data.test, Some(TestSection::Linemod(_))));
+}
+
+#[test]
+fn data_root_is_the_default_and_the_base_of_relative_roots() {
+    let text = "[data]\nroot = \"/mnt/nocs\"\n\n[[data.train]]\nlist = \"a.txt\"\n\n\
+                [[data.train]]\nroot = \"Real\"\nstyle = \"real\"\nlist = \"b.txt\"\n\n\
+                [[data.train]]\nroot = \"/elsewhere\"\nlist = \"c.txt\"\n\n\
+                [data.test]\ndetections = \"seg\"\n";
+    let c = Config::parse(text, &[]).unwrap();
+    let roots: Vec<&Path> = c.data.train.iter().map(|s| s.root()).collect();
+    assert_eq!(
+        roots,
+        [
+            Path::new("/mnt/nocs"),
+            Path::new("/mnt/nocs/Real"),
+            Path::new("/elsewhere")
+        ]
+    );
+    let Some(TestSection::Nocs(test)) = &c.data.test else {
+        panic!("a NOCS test split");
+    };
+    assert_eq!(test.root, Path::new("/mnt/nocs"));
+    // `--set data.root` moves the whole config; the resolved config names every root in full
+    // and parses back to the same roots.
+    let moved = Config::parse(text, &["data.root=/disk2".into()]).unwrap();
+    assert_eq!(moved.data.train[1].root(), Path::new("/disk2/Real"));
+    let again = Config::parse(&moved.resolved_toml().unwrap(), &[]).unwrap();
+    assert_eq!(again.data.train, moved.data.train);
+    assert_eq!(again.data.root, None);
+    // Without data.root every root is required, and the error names the source.
+    assert!(
+        err("[[data.train]]\nlist = \"a.txt\"\n", &[]).contains("data.train[0].root is missing")
+    );
+    assert!(err(text, &["data.root=\"\""]).contains("data.root is empty"));
+}
+
+#[test]
+fn every_rejection_names_the_key() {
+    let cases: &[(&[&str], &str)] = &[
+        (&["data.batchsize=3"], "unknown field `batchsize`"),
+        (&["data.batch_size=0"], "data.batch_size"),
+        (&["optim.lr=-1"], "optim.lr"),
+        (&["optim.loss=cosine"], "unknown variant `cosine`"),
+        (&["model.widths=3"], "unknown key model.widths"),
+        (&["model.preset=big"], "model.preset"),
+        (&["model.grid=30"], "[model]"),
+        (&["nonsense"], "key=value"),
+        (&["checkpoint.keep=0"], "checkpoint.keep"),
+        (&["eval.iou_mode=strange"], "unknown IoU mode"),
+    ];
+    for (sets, needle) in cases {
+        let message = err(BASE, sets);
+        assert!(message.contains(needle), "{sets:?}: {message}");
+    }
+    assert!(err("[data]\nbatch_size = \"x\"", &[]).contains("batch_size"));
+    let bad_style = err(
+        "[[data.train]]\nroot = \"r\"\nstyle = \"fake\"\nlist = \"l\"",
+        &[],
+    );
+    assert!(
+        bad_style.contains("data.train[0]") && bad_style.contains("unknown style `fake`"),
+        "{bad_style}"
+    );
+    assert!(err("[data", &[]).contains("invalid TOML"));
+    assert!(err("[weird]\n", &[]).contains("unknown field `weird`"));
+}
+
+#[test]
+fn each_dataset_kind_takes_exactly_its_own_keys() {
+    // A key of another kind is refused, naming the section and the key.
+    let nocs_test = "data.test={root = \"r\", detections = \"d\", posecnn = \"p\"}";
+    let message = err(BASE, &[nocs_test]);
+    assert!(
+        message.contains("data.test") && message.contains("unknown field `posecnn`"),
+        "{message}"
+    );
+    let ycb_test = "data.test={kind = \"ycb\", root = \"r\", list = \"k\", segnet = true}";
+    assert!(err(BASE, &[ycb_test]).contains("unknown field `segnet`"));
+    // Required keys of each kind.
+    let message = err(BASE, &["data.test={root = \"r\"}"]);
+    assert!(message.contains("missing field `detections`"), "{message}");
+    let message = err(BASE, &["data.test={kind = \"ycb\", root = \"r\"}"]);
+    assert!(message.contains("missing field `list`"), "{message}");
+    let unknown = "data.train=[{root = \"r\", list = \"l\", kind = \"kitti\"}]";
+    let message = err(BASE, &[unknown]);
+    assert!(
+        message.contains("data.train[0]") && message.contains("kitti"),
+        "{message}"
+    );
+    let message = err(
+        BASE,
+        &["data.train=[{kind = \"linemod\", root = \"r\", list = \"val\"}]"],
+    );
+    assert!(message.contains("unknown variant `val`"), "{message}");
+    let lm = Config::parse(
+        BASE,
+        &[
+            "data.train=[{kind = \"linemod\", root = \"r\", list = \"train\", objects = [1, 2]}]"
+                .into(),
+        ],
+    )
+    .unwrap();
+    let SourceSection::Linemod(source) = &lm.data.train[0] else {
+        panic!("a LineMOD source");
+    };
+    assert_eq!(
+        (source.list, source.objects.as_slice()),
+        (LinemodSplit::Train, &[1, 2][..])
+    );
+}

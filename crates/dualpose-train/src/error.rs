@@ -1,0 +1,94 @@
+//! The crate's error type: every failure names the file, key or value it is about, with the
+//! context of what was being done.
+
+use dualpose_data::DataError;
+use dualpose_model::ModelError;
+
+/// Errors of training, evaluation and inference.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A dataset or cache file could not be read or written.
+    #[error(transparent)]
+    Data(#[from] DataError),
+    /// The network could not be built or run.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// Metrics or result files.
+    #[error(transparent)]
+    Eval(#[from] dualpose_eval::EvalError),
+    /// Dataset generation.
+    #[error(transparent)]
+    Synth(#[from] dualpose_synth::SynthError),
+    /// A plot could not be drawn or written.
+    #[error(transparent)]
+    Plot(#[from] dualpose_plot::PlotError),
+    /// An I/O error (the context names the file).
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    /// JSON encoding or decoding.
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
+    /// An invalid configuration, argument or state, described in full.
+    #[error("{0}")]
+    Invalid(String),
+    /// Another error with what was being done when it happened.
+    #[error("{context}: {source}")]
+    Context {
+        /// What was being done.
+        context: String,
+        /// The underlying error.
+        source: Box<TrainError>,
+    },
+}
+
+/// `Result` with [`TrainError`].
+pub type Result<T, E = TrainError> = std::result::Result<T, E>;
+
+impl TrainError {
+    /// An [`TrainError::Invalid`] error with `message`.
+    pub fn invalid(message: impl Into<String>) -> Self {
+        Self::Invalid(message.into())
+    }
+}
+
+/// Adds context to errors, as `anyhow::Context` does, keeping [`TrainError`] as the type.
+pub trait Context<T> {
+    /// Wraps the error with `context`.
+    fn context(self, context: impl Into<String>) -> Result<T>;
+    /// Wraps the error with the context `f` builds (only on failure).
+    fn with_context<S: Into<String>>(self, f: impl FnOnce() -> S) -> Result<T>;
+}
+
+impl<T, E: Into<TrainError>> Context<T> for std::result::Result<T, E> {
+    fn context(self, context: impl Into<String>) -> Result<T> {
+        self.map_err(|e| TrainError::Context {
+            context: context.into(),
+            source: Box::new(e.into()),
+        })
+    }
+
+    fn with_context<S: Into<String>>(self, f: impl FnOnce() -> S) -> Result<T> {
+        self.map_err(|e| TrainError::Context {
+            context: f().into(),
+            source: Box::new(e.into()),
+        })
+    }
+}
+
+impl<T> Context<T> for Option<T> {
+    fn context(self, context: impl Into<String>) -> Result<T> {
+        self.ok_or_else(|| TrainError::Invalid(context.into()))
+    }
+
+    fn with_context<S: Into<String>>(self, f: impl FnOnce() -> S) -> Result<T> {
+        self.ok_or_else(|| TrainError::Invalid(f().into()))
+    }
+}
+
+/// Returns early with a [`TrainError::Invalid`] built by `format!`.
+macro_rules! fail {
+    ($($arg:tt)*) => {
+        return Err($crate::error::TrainError::Invalid(format!($($arg)*)))
+    };
+}
+pub(crate) use fail;

@@ -1,0 +1,453 @@
+//! A checkpoint on the instance-level datasets: YCB-Video (ADD-S AUC, ADD(-S) AUC, < 2 cm) and
+//! LineMOD (ADD, ADD-S for eggbox and glue, below 10 % of the diameter).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use dualpose_data::instance::masked_pixels;
+use dualpose_data::nocs::{DepthMap, RgbImage, read_image_list};
+use dualpose_eval::instance::{RigidPose, accuracy_below, add, add_s, adds_auc, linemod_passes};
+use dualpose_geometry::camera::Intrinsics;
+use dualpose_geometry::nalgebra::Vector3;
+use dualpose_geometry::similarity::Similarity;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use super::{EvalRequest, EvalSummary, Variant};
+use crate::config::{LinemodTest, TestSection, YcbTest};
+use crate::error::{Context, Result, fail};
+use crate::predict::Predictor;
+use crate::progress::Progress;
+
+/// The options of `dualpose eval` that only NOCS splits have are refused on instance-level
+/// splits, rather than silently ignored.
+pub fn refuse_nocs_options(request: &EvalRequest) -> Result<()> {
+    let given: Vec<&str> = [
+        (request.variants, "--variants"),
+        (request.baseline.is_some(), "--baseline"),
+        (request.gt_masks, "--gt-masks"),
+        (request.overwrite, "--overwrite"),
+    ]
+    .into_iter()
+    .filter_map(|(on, name)| on.then_some(name))
+    .collect();
+    if !given.is_empty() {
+        fail!(
+            "{} apply to NOCS test splits only: a YCB-Video or LineMOD split evaluates the explicit pose (and the refined one with --refine) on its ground-truth or configured masks, and always recomputes",
+            given.join(", ")
+        );
+    }
+    Ok(())
+}
+
+/// Model points and the box centre the network's translation refers to.
+struct ObjectModel {
+    points: Vec<Vector3<f64>>,
+    centre: Vector3<f64>,
+}
+
+impl ObjectModel {
+    fn new(points: Vec<Vector3<f64>>) -> Option<Self> {
+        let first = *points.first()?;
+        let (lo, hi) = points
+            .iter()
+            .fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+        Some(Self {
+            points,
+            centre: (lo + hi) / 2.0,
+        })
+    }
+
+    /// The rigid model-to-camera pose of a prediction (whose translation is the box centre).
+    fn rigid(&self, pose: &Similarity) -> RigidPose {
+        RigidPose {
+            rotation: pose.rotation,
+            translation: pose.translation - pose.rotation * self.centre,
+        }
+    }
+}
+
+/// Per-class results of one variant.
+#[derive(Debug, Default, Serialize)]
+struct ClassResult {
+    instances: usize,
+    failed: usize,
+    adds_auc: f64,
+    add_auc: f64,
+    below_2cm: f64,
+    accuracy: Option<f64>,
+}
+
+/// Distances of one variant per class: (ADD-S, ADD or ADD(-S), passed).
+type Distances = BTreeMap<String, Vec<(f64, f64, bool)>>;
+
+/// What one object contributes: its model, ground truth, symmetry and LineMOD diameter.
+struct Scored<'a> {
+    name: &'a str,
+    model: &'a ObjectModel,
+    gt: RigidPose,
+    symmetric: bool,
+    diameter: Option<f64>,
+}
+
+/// The distances of every variant, filled object by object.
+struct Collector {
+    explicit: Distances,
+    refined: Option<Distances>,
+}
+
+impl Collector {
+    fn new(refine: bool) -> Self {
+        Self {
+            explicit: BTreeMap::new(),
+            refined: refine.then(BTreeMap::new),
+        }
+    }
+
+    fn record(&mut self, object: &Scored, estimates: (Option<Similarity>, Option<Similarity>)) {
+        let distance = |est: Option<Similarity>| match est {
+            Some(pose) => {
+                let e = object.model.rigid(&pose);
+                let s = add_s(&object.model.points, &object.gt, &e);
+                let x = if object.symmetric {
+                    s
+                } else {
+                    add(&object.model.points, &object.gt, &e)
+                };
+                (s, x, object.diameter.is_some_and(|d| linemod_passes(x, d)))
+            }
+            None => (f64::INFINITY, f64::INFINITY, false),
+        };
+        let name = object.name.to_string();
+        self.explicit
+            .entry(name.clone())
+            .or_default()
+            .push(distance(estimates.0));
+        if let Some(refined) = &mut self.refined {
+            refined.entry(name).or_default().push(distance(estimates.1));
+        }
+    }
+}
+
+/// Predicts one masked object; the explicit and (with refinement) refined poses.
+fn predict(
+    predictor: &Predictor,
+    frame: (&RgbImage, &DepthMap),
+    in_mask: impl Fn(usize) -> bool,
+    intrinsics: &Intrinsics,
+    rng: &mut ChaCha8Rng,
+) -> Result<(Option<Similarity>, Option<Similarity>)> {
+    let pixels = masked_pixels(frame.0, frame.1, in_mask, None, intrinsics);
+    let prediction = predictor.predict(&pixels, rng)?;
+    Ok((
+        prediction.explicit.map(|e| e.pose),
+        prediction.refined.map(|e| e.pose),
+    ))
+}
+
+fn summarise(distances: &Distances, linemod: bool) -> BTreeMap<String, ClassResult> {
+    let mut out = BTreeMap::new();
+    let mut all = Vec::new();
+    for (name, d) in distances {
+        let adds: Vec<f64> = d.iter().map(|x| x.0).collect();
+        let addx: Vec<f64> = d.iter().map(|x| x.1).collect();
+        out.insert(
+            name.clone(),
+            ClassResult {
+                instances: d.len(),
+                failed: d.iter().filter(|x| !x.0.is_finite()).count(),
+                adds_auc: 100.0 * adds_auc(&adds, 0.1),
+                add_auc: 100.0 * adds_auc(&addx, 0.1),
+                below_2cm: 100.0 * accuracy_below(&adds, 0.02),
+                accuracy: linemod.then(|| {
+                    100.0 * d.iter().filter(|x| x.2).count() as f64 / d.len().max(1) as f64
+                }),
+            },
+        );
+        all.extend(d.iter().copied());
+    }
+    let mean = |f: &dyn Fn(&ClassResult) -> f64| {
+        out.values().map(f).sum::<f64>() / out.len().max(1) as f64
+    };
+    let summary = ClassResult {
+        instances: all.len(),
+        failed: all.iter().filter(|x| !x.0.is_finite()).count(),
+        adds_auc: mean(&|c| c.adds_auc),
+        add_auc: mean(&|c| c.add_auc),
+        below_2cm: mean(&|c| c.below_2cm),
+        accuracy: linemod.then(|| mean(&|c| c.accuracy.unwrap_or(0.0))),
+    };
+    out.insert("mean".into(), summary);
+    out
+}
+
+fn write_report(
+    out: &Path,
+    variant: Variant,
+    results: &BTreeMap<String, ClassResult>,
+    linemod: bool,
+) -> Result<String> {
+    let dir = out.join(variant.name());
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut table = if linemod {
+        String::from(
+            "| object | instances | ADD(-S) < 0.1 d (%) | ADD-S AUC | ADD AUC |\n|---|---|---|---|---|\n",
+        )
+    } else {
+        String::from(
+            "| class | instances | ADD-S AUC | ADD(-S) AUC | ADD-S < 2 cm (%) |\n|---|---|---|---|---|\n",
+        )
+    };
+    for (name, r) in results {
+        let figures = if linemod {
+            [r.accuracy.unwrap_or(0.0), r.adds_auc, r.add_auc]
+        } else {
+            [r.adds_auc, r.add_auc, r.below_2cm]
+        };
+        table.push_str(&format!(
+            "| {name} | {} | {:.1} | {:.1} | {:.1} |\n",
+            r.instances, figures[0], figures[1], figures[2]
+        ));
+    }
+    dualpose_data::write_atomically(
+        &dir.join("report.json"),
+        serde_json::to_string_pretty(results)?.as_bytes(),
+    )?;
+    dualpose_data::write_atomically(
+        &dir.join("report.md"),
+        format!("# {variant}\n\n{table}").as_bytes(),
+    )?;
+    Ok(table)
+}
+
+/// The frame prefix of a YCB list entry, with or without the leading `data/`.
+fn find_prefix(root: &Path, entry: &str) -> Option<PathBuf> {
+    [root.join(entry), root.join("data").join(entry)]
+        .into_iter()
+        .find(|p| dualpose_data::ycb::frame_paths(p)[0].is_file())
+}
+
+/// Evaluates a YCB-Video or LineMOD test split with `predictor`, writing a report per variant
+/// into `out`.
+pub fn evaluate(
+    test: &TestSection,
+    predictor: &Predictor,
+    limit: Option<usize>,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<EvalSummary> {
+    let mut collector = Collector::new(predictor.refiner.is_some());
+    let linemod = match test {
+        TestSection::Linemod(split) => {
+            linemod_distances(split, predictor, limit, &mut collector, progress)?;
+            true
+        }
+        TestSection::Ycb(split) => {
+            ycb_distances(split, predictor, limit, &mut collector, progress)?;
+            false
+        }
+        TestSection::Nocs(_) => fail!("a NOCS split is evaluated by evaluate::nocs"),
+    };
+    let mut variants = vec![(Variant::Explicit, collector.explicit)];
+    if let Some(refined) = collector.refined {
+        variants.push((Variant::Refined, refined));
+    }
+    let mut tables = Vec::new();
+    for (variant, distances) in &variants {
+        let table = write_report(out, *variant, &summarise(distances, linemod), linemod)?;
+        tables.push((*variant, format!("== {variant} ==\n{table}")));
+    }
+    let summary = tables
+        .iter()
+        .map(|(_, t)| t.as_str())
+        .collect::<Vec<_>>()
+        .join("\n");
+    Ok(EvalSummary {
+        out: out.to_path_buf(),
+        tables,
+        summary,
+    })
+}
+
+/// The LineMOD objects of a split with their model points, annotations and diameters.
+struct LinemodObjects {
+    models: BTreeMap<u32, ObjectModel>,
+    gts: BTreeMap<u32, BTreeMap<u32, Vec<dualpose_data::linemod::LinemodPose>>>,
+    diameters: BTreeMap<u32, f64>,
+}
+
+impl LinemodObjects {
+    /// Loads every object of the split; an object missing from `models_info.yml` is an error.
+    fn load(split: &LinemodTest, objects: &[u32]) -> Result<Self> {
+        let info_path = split.root.join("models/models_info.yml");
+        let info = dualpose_data::linemod::read_models_info(&info_path)?;
+        let mut loaded = Self {
+            models: BTreeMap::new(),
+            gts: BTreeMap::new(),
+            diameters: BTreeMap::new(),
+        };
+        for &obj in objects {
+            let Some(model_info) = info.get(&obj) else {
+                fail!(
+                    "{}: object {obj} has no entry, so its diameter (the 10 % rule) is unknown",
+                    info_path.display()
+                );
+            };
+            loaded.diameters.insert(obj, model_info.diameter / 1000.0);
+            let ply = split.root.join("models").join(format!("obj_{obj:02}.ply"));
+            let points = dualpose_data::ply::read_ply_vertices(&ply)?
+                .into_iter()
+                .map(|p| p / 1000.0)
+                .collect();
+            let model = ObjectModel::new(points)
+                .with_context(|| format!("{}: no vertices", ply.display()))?;
+            loaded.models.insert(obj, model);
+            let gt = dualpose_data::linemod::object_dir(&split.root, obj).join("gt.yml");
+            loaded
+                .gts
+                .insert(obj, dualpose_data::linemod::read_gt(&gt)?);
+        }
+        Ok(loaded)
+    }
+}
+
+fn linemod_distances(
+    split: &LinemodTest,
+    predictor: &Predictor,
+    limit: Option<usize>,
+    collector: &mut Collector,
+    progress: &dyn Progress,
+) -> Result<()> {
+    let objects = if split.objects.is_empty() {
+        dualpose_data::linemod::OBJECTS.to_vec()
+    } else {
+        split.objects.clone()
+    };
+    let mut frames = Vec::new();
+    for &obj in &objects {
+        let list =
+            dualpose_data::linemod::object_dir(&split.root, obj).join(split.list.file_name());
+        for f in dualpose_data::linemod::read_frame_list(&list)
+            .with_context(|| format!("reading {}", list.display()))?
+        {
+            frames.push((obj, f));
+        }
+    }
+    if let Some(n) = limit {
+        frames.truncate(n);
+    }
+    let used: Vec<u32> = objects
+        .iter()
+        .copied()
+        .filter(|o| frames.iter().any(|f| f.0 == *o))
+        .collect();
+    let known = LinemodObjects::load(split, &used)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let task = progress.task("eval", "frames");
+    for (k, &(obj, frame_id)) in frames.iter().enumerate() {
+        let pose = known.gts[&obj]
+            .get(&frame_id)
+            .and_then(|p| p.iter().find(|a| a.obj_id == obj))
+            .with_context(|| format!("object {obj} frame {frame_id}: no annotation in gt.yml"))?;
+        let frame = dualpose_data::linemod::read_frame(&split.root, obj, frame_id, split.segnet)?;
+        let estimates = predict(
+            predictor,
+            (&frame.color, &frame.depth),
+            |i| frame.mask[i],
+            &dualpose_data::linemod::INTRINSICS,
+            &mut rng,
+        )?;
+        let name = format!("{obj:02}");
+        let object = Scored {
+            name: &name,
+            model: &known.models[&obj],
+            gt: RigidPose {
+                rotation: pose.rotation,
+                translation: pose.translation_mm / 1000.0,
+            },
+            symmetric: dualpose_data::linemod::SYMMETRIC.contains(&obj),
+            diameter: Some(known.diameters[&obj]),
+        };
+        collector.record(&object, estimates);
+        task.update(k + 1, frames.len(), "");
+    }
+    Ok(())
+}
+
+fn ycb_distances(
+    split: &YcbTest,
+    predictor: &Predictor,
+    limit: Option<usize>,
+    collector: &mut Collector,
+    progress: &dyn Progress,
+) -> Result<()> {
+    let list = split.root.join(&split.list);
+    let mut frames =
+        read_image_list(&list).with_context(|| format!("reading {}", list.display()))?;
+    if let Some(n) = limit {
+        frames.truncate(n);
+    }
+    let classes = dualpose_data::ycb::read_classes(&split.root.join(&split.classes))?;
+    let mut models: BTreeMap<u8, ObjectModel> = BTreeMap::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let task = progress.task("eval", "frames");
+    for (k, entry) in frames.iter().enumerate() {
+        let prefix = find_prefix(&split.root, entry)
+            .with_context(|| format!("frame `{entry}` not found under {}", split.root.display()))?;
+        let frame = dualpose_data::ycb::read_frame(&prefix)?;
+        // PoseCNN's segmentation of keyframe k is `NNNNNN.mat` by position in the list.
+        let segmentation = if split.posecnn.as_os_str().is_empty() {
+            None
+        } else {
+            let path = split.root.join(&split.posecnn).join(format!("{k:06}.mat"));
+            let (w, h) = (frame.color.width as usize, frame.color.height as usize);
+            Some(dualpose_data::ycb::read_posecnn(&path, w, h)?)
+        };
+        let intrinsics = dualpose_data::ycb::frame_intrinsics(&frame.meta, entry, &prefix)?;
+        for object in &frame.meta.objects {
+            let c = object.class_index;
+            let Some(name) = classes.get(usize::from(c) - 1) else {
+                fail!("{}: class index {c} beyond classes.txt", prefix.display());
+            };
+            if let std::collections::btree_map::Entry::Vacant(slot) = models.entry(c) {
+                let path = split.root.join(&split.models).join(name).join("points.xyz");
+                let points = dualpose_data::ycb::read_points_xyz(&path)?;
+                slot.insert(
+                    ObjectModel::new(points)
+                        .with_context(|| format!("{}: no points", path.display()))?,
+                );
+            }
+            // The mask from PoseCNN's label image when given, else the ground truth's; a class
+            // PoseCNN did not detect is a miss.
+            let labels = segmentation.as_ref().map_or(&frame.label, |seg| &seg.label);
+            let detected = segmentation
+                .as_ref()
+                .is_none_or(|seg| seg.classes.contains(&u32::from(c)));
+            let estimates = if detected {
+                predict(
+                    predictor,
+                    (&frame.color, &frame.depth),
+                    |i| labels[i] == c,
+                    &intrinsics,
+                    &mut rng,
+                )?
+            } else {
+                (None, None)
+            };
+            let scored = Scored {
+                name,
+                model: &models[&c],
+                gt: RigidPose {
+                    rotation: object.rotation,
+                    translation: object.translation,
+                },
+                symmetric: dualpose_data::ycb::SYMMETRIC.contains(&(usize::from(c) - 1)),
+                diameter: None,
+            };
+            collector.record(&scored, estimates);
+        }
+        task.update(k + 1, frames.len(), "");
+    }
+    Ok(())
+}

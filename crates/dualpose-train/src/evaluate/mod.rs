@@ -1,0 +1,204 @@
+//! Evaluators: a checkpoint over the configuration's `[data.test]` split, writing results,
+//! reports and a summary into an output folder.
+//!
+//! - [`nocs`]: NOCS-format splits (CAMERA25, REAL275, generated): one results pickle per image
+//!   and variant, NOCS mAP and the combined metric.
+//! - [`instance`]: YCB-Video and LineMOD: ADD-S AUC, ADD(-S) AUC, < 2 cm, ADD(-S) < 10 % d.
+
+pub mod instance;
+pub mod nocs;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use burn::tensor::Device;
+
+use crate::checkpoint;
+use crate::config::{Config, TestSection};
+use crate::error::{Context, Result, fail};
+use crate::predict::Predictor;
+use crate::progress::Progress;
+
+/// A way of reading a pose, evaluated side by side.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Variant {
+    /// The explicit decoder.
+    Explicit,
+    /// Umeyama on the implicit decoder's canonical coordinates.
+    Implicit,
+    /// The explicit decoder after test-time refinement.
+    Refined,
+    /// The non-learned principal-axes baseline.
+    Pca,
+}
+
+impl Variant {
+    /// The variant's folder and label.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Explicit => "explicit",
+            Self::Implicit => "implicit",
+            Self::Refined => "refined",
+            Self::Pca => "pca",
+        }
+    }
+}
+
+impl fmt::Display for Variant {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A non-learned baseline evaluated next to the network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Baseline {
+    /// Centroid, principal axes and the extents along them.
+    Pca,
+}
+
+/// What `dualpose eval` asks for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalRequest {
+    /// Refine each instance (the paper's refined learning of pose consistency).
+    pub refine: bool,
+    /// Every variant side by side (explicit, implicit, and refined with `refine`).
+    pub variants: bool,
+    /// A baseline to evaluate too.
+    pub baseline: Option<Baseline>,
+    /// Recompute images whose result files exist.
+    pub overwrite: bool,
+    /// Use the frames' ground-truth masks instead of the detections.
+    pub gt_masks: bool,
+    /// Only the first N images or frames.
+    pub limit: Option<usize>,
+    /// Output folder (default: `<run>/eval/test`, see [`default_output`]).
+    pub out: Option<PathBuf>,
+}
+
+impl EvalRequest {
+    /// The variants evaluated, in report order.
+    pub fn variants(&self, has_implicit: bool) -> Vec<Variant> {
+        let mut variants = Vec::new();
+        if self.variants || !self.refine {
+            variants.push(Variant::Explicit);
+        }
+        if self.variants && has_implicit {
+            variants.push(Variant::Implicit);
+        }
+        if self.refine {
+            variants.push(Variant::Refined);
+        }
+        if self.baseline == Some(Baseline::Pca) {
+            variants.push(Variant::Pca);
+        }
+        variants
+    }
+}
+
+/// The default output folder of an evaluation of `checkpoint`: `eval/test` inside the run
+/// folder the checkpoint belongs to.
+pub fn default_output(checkpoint: &Path) -> PathBuf {
+    checkpoint::run_folder(checkpoint).join("eval").join("test")
+}
+
+/// The outcome of an evaluation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalSummary {
+    /// Where results and reports are.
+    pub out: PathBuf,
+    /// Per variant: its report table (Markdown).
+    pub tables: Vec<(Variant, String)>,
+    /// The side-by-side summary table (Markdown).
+    pub summary: String,
+}
+
+/// Evaluates the checkpoint at `checkpoint` (a checkpoint folder, its `model.bpk`, or a run
+/// folder) on the configuration's test split.
+pub fn evaluate(
+    config: &Config,
+    checkpoint: &Path,
+    device: &Device,
+    request: &EvalRequest,
+    progress: &dyn Progress,
+) -> Result<EvalSummary> {
+    let Some(test) = &config.data.test else {
+        fail!("the configuration has no [data.test] section");
+    };
+    let dir = checkpoint::resolve(checkpoint)?;
+    let out = request.out.clone().unwrap_or_else(|| default_output(&dir));
+    let refine = request
+        .refine
+        .then(|| config.refine_config(config.optim.loss));
+    let (mut predictor, state) = Predictor::load(&dir, device, config.infer_config(), refine)?;
+    match test {
+        TestSection::Nocs(split) => {
+            let variants = request.variants(state.model.implicit);
+            predictor.implicit = variants.contains(&Variant::Implicit);
+            let run = nocs::NocsEval {
+                split,
+                predictor: &predictor,
+                variants: &variants,
+                request,
+                seed: config.optim.seed,
+                iou_mode: config.eval.iou_mode,
+                step: state.step,
+                out: &out,
+            };
+            run.run(progress)
+        }
+        TestSection::Ycb(_) | TestSection::Linemod(_) => {
+            instance::refuse_nocs_options(request)?;
+            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            instance::evaluate(test, &predictor, request.limit, &out, progress)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn variants_follow_the_request_and_the_output_sits_in_the_run() {
+        let request = EvalRequest {
+            refine: false,
+            variants: false,
+            baseline: None,
+            overwrite: false,
+            gt_masks: false,
+            limit: None,
+            out: None,
+        };
+        assert_eq!(request.variants(true), [Variant::Explicit]);
+        let all = EvalRequest {
+            refine: true,
+            variants: true,
+            baseline: Some(Baseline::Pca),
+            ..request.clone()
+        };
+        assert_eq!(
+            all.variants(true),
+            [
+                Variant::Explicit,
+                Variant::Implicit,
+                Variant::Refined,
+                Variant::Pca
+            ]
+        );
+        assert_eq!(all.variants(false).len(), 3, "no implicit decoder");
+        let refine_only = EvalRequest {
+            refine: true,
+            ..request
+        };
+        assert_eq!(refine_only.variants(true), [Variant::Refined]);
+        assert_eq!(
+            default_output(Path::new("runs/a/checkpoints/step-00000010")),
+            Path::new("runs/a/eval/test")
+        );
+        assert_eq!(
+            default_output(Path::new("/x/ckpt")),
+            Path::new("/x/eval/test")
+        );
+    }
+}

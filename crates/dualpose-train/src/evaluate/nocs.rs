@@ -1,0 +1,320 @@
+//! A checkpoint on a NOCS-format test split: detections (or ground-truth masks), the prediction
+//! pipeline per detection and variant, one NOCS results pickle per image and variant (a rerun
+//! skips finished images), then the metrics report of each variant and a summary.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use dualpose_data::instance::masked_pixels;
+use dualpose_data::nocs::{
+    Detection, FramePaths, find_frame, ground_truth_detections, read_color, read_depth,
+    read_detections,
+};
+use dualpose_eval::nocs::{EvalOptions, NocsEvaluator};
+use dualpose_eval::report::{Report, write_curves_png};
+use dualpose_eval::results::{FrameResult, PredictedObject, load_results_dir, write_results_file};
+use dualpose_geometry::iou::IouMode;
+use dualpose_geometry::nalgebra::Vector3;
+use dualpose_geometry::pca::pca_pose;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use super::{EvalRequest, EvalSummary, Variant};
+use crate::config::NocsTest;
+use crate::error::{Context, Result, TrainError, fail};
+use crate::predict::{PoseEstimate, Predictor};
+use crate::progress::Progress;
+
+/// One NOCS evaluation run.
+pub struct NocsEval<'a> {
+    /// The test split.
+    pub split: &'a NocsTest,
+    /// The network.
+    pub predictor: &'a Predictor,
+    /// The variants, in report order.
+    pub variants: &'a [Variant],
+    /// The command's options.
+    pub request: &'a EvalRequest,
+    /// Seed of the point sampling (`optim.seed`, mixed with the image index).
+    pub seed: u64,
+    /// 3D IoU variant of the metrics.
+    pub iou_mode: IouMode,
+    /// The checkpoint's step, for the reports.
+    pub step: usize,
+    /// Output folder.
+    pub out: &'a Path,
+}
+
+/// The summary figures of one variant (`summary.json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+struct VariantSummary {
+    variant: String,
+    iou25: f64,
+    iou50: f64,
+    iou75: f64,
+    deg5_cm2: f64,
+    deg5_cm5: f64,
+    deg10_cm2: f64,
+    deg10_cm5: f64,
+    combined_iou50_10deg_20pct: f64,
+}
+
+/// Refinement totals over the evaluated instances.
+#[derive(Debug, Default)]
+struct RefineTotals {
+    seconds: f64,
+    steps: usize,
+    instances: usize,
+}
+
+/// The image's frame and the detections to evaluate.
+struct Frame {
+    image_path: String,
+    gt: Vec<dualpose_eval::results::GtObject>,
+    color: dualpose_data::nocs::RgbImage,
+    depth: dualpose_data::nocs::DepthMap,
+    detections: Vec<Detection>,
+}
+
+impl NocsEval<'_> {
+    /// Runs the evaluation: results for every image not done yet, then the reports.
+    pub fn run(&self, progress: &dyn Progress) -> Result<EvalSummary> {
+        let detections_dir = self.split.root.join(&self.split.detections);
+        let mut files: Vec<PathBuf> = dualpose_eval::results::result_files(&detections_dir)
+            .with_context(|| format!("listing the detections in {}", detections_dir.display()))?;
+        if files.is_empty() {
+            fail!(
+                "no detection pickles (*.pkl) under {}",
+                detections_dir.display()
+            );
+        }
+        if let Some(n) = self.request.limit {
+            files.truncate(n);
+        }
+        for v in self.variants {
+            let dir = self.out.join(v.name()).join("results");
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        let task = progress.task("eval", "images");
+        let start = Instant::now();
+        let mut totals = RefineTotals::default();
+        for (index, file) in files.iter().enumerate() {
+            let name = file
+                .file_name()
+                .map(|n| n.to_os_string())
+                .unwrap_or_default();
+            let targets: Vec<PathBuf> = self
+                .variants
+                .iter()
+                .map(|v| self.out.join(v.name()).join("results").join(&name))
+                .collect();
+            if !self.request.overwrite && targets.iter().all(|t| t.is_file()) {
+                task.update(index + 1, files.len(), "already done");
+                continue;
+            }
+            self.evaluate_image(file, index, &targets, &mut totals)?;
+            let rate = (index + 1) as f64 / start.elapsed().as_secs_f64().max(1e-9);
+            task.update(index + 1, files.len(), &format!("{rate:.2} images/s"));
+        }
+        drop(task);
+        self.reports(&detections_dir, &totals)
+    }
+
+    /// Reads an image's detections and frame (checking their sizes agree).
+    fn load_frame(&self, file: &Path) -> Result<Frame> {
+        let detections = read_detections(file)?;
+        let (image_path, gt) = FrameResult::ground_truth(&detections.dict)
+            .map_err(|m| TrainError::invalid(format!("{}: {m}", file.display())))?;
+        let path_text = detections.image_path.clone().unwrap_or(image_path);
+        let prefix = find_frame(&self.split.root, &path_text).with_context(|| {
+            format!(
+                "{}: image_path `{path_text}` not found under {}",
+                file.display(),
+                self.split.root.display()
+            )
+        })?;
+        let paths = FramePaths::new(&prefix);
+        let color = read_color(&paths.color)?;
+        let depth = read_depth(&paths.depth, true)?;
+        if (depth.width, depth.height) != (color.width, color.height) {
+            fail!(
+                "{} is {}x{} but its colour image {} is {}x{}",
+                paths.depth.display(),
+                depth.width,
+                depth.height,
+                paths.color.display(),
+                color.width,
+                color.height
+            );
+        }
+        let used = if self.request.gt_masks {
+            ground_truth_detections(&paths, color.width, color.height)?
+        } else {
+            if (color.width as usize, color.height as usize)
+                != (detections.width, detections.height)
+            {
+                fail!(
+                    "{}: masks are {}x{} but {} is {}x{}",
+                    file.display(),
+                    detections.width,
+                    detections.height,
+                    paths.color.display(),
+                    color.width,
+                    color.height
+                );
+            }
+            detections.detections
+        };
+        Ok(Frame {
+            image_path: path_text,
+            gt,
+            color,
+            depth,
+            detections: used,
+        })
+    }
+
+    /// Predicts every detection of one image and writes a results file per variant.
+    fn evaluate_image(
+        &self,
+        file: &Path,
+        index: usize,
+        targets: &[PathBuf],
+        totals: &mut RefineTotals,
+    ) -> Result<()> {
+        let frame = self.load_frame(file)?;
+        let intrinsics = self.split.style.intrinsics();
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ index as u64);
+        let mut per_variant: Vec<Vec<PredictedObject>> = vec![Vec::new(); self.variants.len()];
+        for det in &frame.detections {
+            let pixels = masked_pixels(
+                &frame.color,
+                &frame.depth,
+                |i| det.mask[i],
+                None,
+                &intrinsics,
+            );
+            let prediction = self.predictor.predict(&pixels, &mut rng)?;
+            if prediction.refined.is_some() {
+                totals.seconds += prediction.refine_seconds;
+                totals.steps += prediction.refinement.map_or(0, |r| r.2);
+                totals.instances += 1;
+            }
+            for (k, v) in self.variants.iter().enumerate() {
+                let chosen = match v {
+                    Variant::Explicit => prediction.explicit,
+                    Variant::Implicit => prediction.implicit,
+                    Variant::Refined => prediction.refined,
+                    Variant::Pca => {
+                        pca_pose(&pixels.points).map(|(pose, scales)| PoseEstimate { pose, scales })
+                    }
+                };
+                per_variant[k].push(PredictedObject {
+                    class_id: det.class_id,
+                    pose: chosen.map(|e| e.pose.to_matrix()),
+                    scales: chosen.map_or(Vector3::repeat(1.0 / 3f64.sqrt()), |e| {
+                        Vector3::new(e.scales[0], e.scales[1], e.scales[2])
+                    }),
+                    score: det.score,
+                    bbox: det.bbox,
+                });
+            }
+        }
+        for (target, predictions) in targets.iter().zip(per_variant) {
+            let result = FrameResult {
+                image_path: frame.image_path.clone(),
+                gt: frame.gt.clone(),
+                predictions,
+            };
+            write_results_file(target, &result)?;
+        }
+        Ok(())
+    }
+
+    /// The report of every variant and the side-by-side summary.
+    fn reports(&self, detections_dir: &Path, totals: &RefineTotals) -> Result<EvalSummary> {
+        let mut summaries = Vec::new();
+        let mut tables = Vec::new();
+        for v in self.variants {
+            let dir = self.out.join(v.name());
+            let (frames, _) = load_results_dir(&dir.join("results"), false)?;
+            let mut evaluator = NocsEvaluator::new(EvalOptions {
+                iou_mode: self.iou_mode,
+                ..EvalOptions::default()
+            });
+            for f in &frames {
+                evaluator.add(f);
+            }
+            let metrics = evaluator.finish();
+            let report = Report::new(&metrics);
+            dualpose_data::write_atomically(&dir.join("report.json"), report.to_json().as_bytes())?;
+            let md = format!(
+                "# Evaluation: {v}\n\nCheckpoint step {}, {} images of `{}`, IoU mode `{}`.\n\n```\n{}```\n",
+                self.step,
+                frames.len(),
+                detections_dir.display(),
+                self.iou_mode,
+                report.table()
+            );
+            dualpose_data::write_atomically(&dir.join("report.md"), md.as_bytes())?;
+            write_curves_png(&metrics, &dir.join("curves.png"))?;
+            tables.push((
+                *v,
+                format!("== {v} ({} images) ==\n{}", frames.len(), report.table()),
+            ));
+            summaries.push(VariantSummary {
+                variant: v.name().to_string(),
+                iou25: report.nocs.iou25,
+                iou50: report.nocs.iou50,
+                iou75: report.nocs.iou75,
+                deg5_cm2: report.nocs.deg5_cm2,
+                deg5_cm5: report.nocs.deg5_cm5,
+                deg10_cm2: report.nocs.deg10_cm2,
+                deg10_cm5: report.nocs.deg10_cm5,
+                combined_iou50_10deg_20pct: report.combined.iou50_10deg_20pct,
+            });
+        }
+        let summary = summary_table(&summaries, totals);
+        dualpose_data::write_atomically(&self.out.join("summary.md"), summary.as_bytes())?;
+        dualpose_data::write_atomically(
+            &self.out.join("summary.json"),
+            serde_json::to_string_pretty(&summaries)?.as_bytes(),
+        )?;
+        Ok(EvalSummary {
+            out: self.out.to_path_buf(),
+            tables,
+            summary,
+        })
+    }
+}
+
+/// The Markdown table of the variants' headline figures (and the refinement cost).
+fn summary_table(summaries: &[VariantSummary], totals: &RefineTotals) -> String {
+    let mut table = String::from(
+        "| variant | IoU25 | IoU50 | IoU75 | 5°2cm | 5°5cm | 10°2cm | 10°5cm | IoU50 10° 20 % |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for s in summaries {
+        table.push_str(&format!(
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |\n",
+            s.variant,
+            s.iou25,
+            s.iou50,
+            s.iou75,
+            s.deg5_cm2,
+            s.deg5_cm5,
+            s.deg10_cm2,
+            s.deg10_cm5,
+            s.combined_iou50_10deg_20pct
+        ));
+    }
+    if totals.instances > 0 {
+        table.push_str(&format!(
+            "\nrefinement: {} instances, {:.3} s and {:.1} iterations per instance\n",
+            totals.instances,
+            totals.seconds / totals.instances as f64,
+            totals.steps as f64 / totals.instances as f64
+        ));
+    }
+    table
+}

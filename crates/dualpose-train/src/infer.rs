@@ -1,0 +1,265 @@
+//! Inference on one RGB-D frame: poses, sizes and 3D boxes of its masked objects, and an
+//! overlay of the projected boxes and axes on the colour image.
+
+use std::path::{Path, PathBuf};
+
+use dualpose_data::instance::masked_pixels;
+use dualpose_data::nocs::{CLASS_NAMES, DepthMap, InstanceMask, RgbImage, read_meta};
+use dualpose_geometry::camera::Intrinsics;
+use dualpose_geometry::iou::transformed_corners;
+use dualpose_geometry::nalgebra::Vector3;
+use dualpose_plot::Image;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::error::{Context, Result, fail};
+use crate::predict::{PoseEstimate, Predictor};
+use crate::progress::Progress;
+
+/// One frame to run on, already read.
+pub struct FrameInput<'a> {
+    /// Colour image.
+    pub color: &'a RgbImage,
+    /// Depth image (same size).
+    pub depth: &'a DepthMap,
+    /// Instance ids per pixel (0 and 255 background), or a binary 0 / 255 mask of one object.
+    pub mask: &'a InstanceMask,
+    /// The depth image's file, for messages.
+    pub depth_path: &'a Path,
+    /// The mask's file, for messages.
+    pub mask_path: &'a Path,
+    /// Optional NOCS `*_meta.txt` giving each instance id its class.
+    pub meta: Option<PathBuf>,
+    /// Camera intrinsics.
+    pub intrinsics: Intrinsics,
+}
+
+/// One object of the output.
+#[derive(Debug, Clone, Serialize)]
+pub struct ObjectPose {
+    /// The id in the mask.
+    pub instance_id: u8,
+    /// The class id from the meta file.
+    pub class_id: Option<u8>,
+    /// The class name.
+    pub class: Option<String>,
+    /// Pixels with depth.
+    pub points: usize,
+    /// Passes of the outlier-filtered inference.
+    pub passes: usize,
+    /// `[[s R, t], [0, 0, 0, 1]]`, row-major, OpenCV camera frame, metres.
+    pub pose: [[f64; 4]; 4],
+    /// Rotation, object to camera.
+    pub rotation: [[f64; 3]; 3],
+    /// Translation (the box centre), metres.
+    pub translation: [f64; 3],
+    /// The metric box diagonal.
+    pub scale: f64,
+    /// Metric box extents (metres).
+    pub size: [f64; 3],
+    /// The 8 box corners in the camera frame (NOCS order).
+    pub box_corners: [[f64; 3]; 8],
+    /// The consistency loss before and after refinement and the steps, when refined.
+    pub refinement: Option<(f32, f32, usize)>,
+}
+
+/// The objects of a frame and the overlay.
+pub struct FrameInference {
+    /// One entry per object with enough points.
+    pub objects: Vec<ObjectPose>,
+    /// The colour image with the boxes, axes and labels drawn.
+    pub overlay: Image,
+}
+
+const EDGES: [(usize, usize); 12] = [
+    (0, 1),
+    (2, 3),
+    (4, 5),
+    (6, 7),
+    (0, 2),
+    (1, 3),
+    (4, 6),
+    (5, 7),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+];
+
+fn palette(k: usize) -> [u8; 3] {
+    const P: [[u8; 3]; 6] = [
+        [255, 200, 0],
+        [0, 220, 255],
+        [255, 80, 200],
+        [120, 255, 60],
+        [255, 140, 40],
+        [180, 120, 255],
+    ];
+    P[k % P.len()]
+}
+
+/// The instance ids of a mask: its ids other than 0 and 255, or 255 for a binary mask.
+fn instance_ids(mask: &InstanceMask, path: &Path) -> Result<Vec<u8>> {
+    let mut ids: Vec<u8> = mask
+        .ids
+        .iter()
+        .copied()
+        .filter(|&v| v != 0 && v != 255)
+        .collect();
+    ids.sort_unstable();
+    ids.dedup();
+    if ids.is_empty() && mask.ids.contains(&255) && mask.ids.contains(&0) {
+        ids.push(255);
+    }
+    if ids.is_empty() {
+        fail!(
+            "{}: no instance in the mask (every pixel is background)",
+            path.display()
+        );
+    }
+    Ok(ids)
+}
+
+/// Runs `predictor` on every instance of the frame (refined when the predictor refines).
+pub fn infer_frame(
+    frame: &FrameInput,
+    predictor: &Predictor,
+    progress: &dyn Progress,
+) -> Result<FrameInference> {
+    let size = (frame.color.width, frame.color.height);
+    for (path, other) in [
+        (frame.depth_path, (frame.depth.width, frame.depth.height)),
+        (frame.mask_path, (frame.mask.width, frame.mask.height)),
+    ] {
+        if other != size {
+            fail!(
+                "{} is {}x{} but the colour image is {}x{}",
+                path.display(),
+                other.0,
+                other.1,
+                size.0,
+                size.1
+            );
+        }
+    }
+    let ids = instance_ids(frame.mask, frame.mask_path)?;
+    let classes = match &frame.meta {
+        Some(path) => read_meta(path)?,
+        None => Vec::new(),
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut objects = Vec::new();
+    let mut overlay = Image::from_rgb(size.0, size.1, frame.color.data.clone())
+        .context("the colour image has an unexpected size")?;
+    for (k, &id) in ids.iter().enumerate() {
+        let pixels = masked_pixels(
+            frame.color,
+            frame.depth,
+            |i| frame.mask.ids[i] == id,
+            None,
+            &frame.intrinsics,
+        );
+        if pixels.len() <= predictor.infer.min_points {
+            progress.note(&format!(
+                "instance {id}: {} pixels with depth, too few for a pose (more than {} needed); skipped",
+                pixels.len(),
+                predictor.infer.min_points
+            ));
+            continue;
+        }
+        let prediction = predictor.predict(&pixels, &mut rng)?;
+        let Some(estimate) = prediction.refined.or(prediction.explicit) else {
+            continue;
+        };
+        let class_id = classes
+            .iter()
+            .find(|e| e.instance_id == id)
+            .map(|e| e.class_id);
+        let class = class_id
+            .and_then(|c| CLASS_NAMES.get(usize::from(c)))
+            .map(|s| s.to_string());
+        let object = object_pose(id, class_id, class, pixels.len(), &estimate);
+        draw(
+            &mut overlay,
+            &object,
+            &estimate,
+            &frame.intrinsics,
+            palette(k),
+        );
+        objects.push(ObjectPose {
+            passes: prediction.passes,
+            refinement: prediction.refinement,
+            ..object
+        });
+    }
+    Ok(FrameInference { objects, overlay })
+}
+
+fn object_pose(
+    instance_id: u8,
+    class_id: Option<u8>,
+    class: Option<String>,
+    points: usize,
+    estimate: &PoseEstimate,
+) -> ObjectPose {
+    let pose = estimate.pose;
+    let m = pose.to_matrix();
+    let unit = Vector3::from(estimate.scales);
+    let corners = transformed_corners(&m, &unit);
+    ObjectPose {
+        instance_id,
+        class_id,
+        class,
+        points,
+        passes: 0,
+        pose: [0, 1, 2, 3].map(|r| [0, 1, 2, 3].map(|c| m[(r, c)])),
+        rotation: [0, 1, 2].map(|r| [0, 1, 2].map(|c| pose.rotation[(r, c)])),
+        translation: [pose.translation.x, pose.translation.y, pose.translation.z],
+        scale: pose.scale,
+        size: [0, 1, 2].map(|j| unit[j] * pose.scale),
+        box_corners: corners.map(|c| [c.x, c.y, c.z]),
+        refinement: None,
+    }
+}
+
+/// Draws an object's box, axes and label.
+fn draw(
+    overlay: &mut Image,
+    object: &ObjectPose,
+    estimate: &PoseEstimate,
+    intrinsics: &Intrinsics,
+    colour: [u8; 3],
+) {
+    let project = |p: &Vector3<f64>| {
+        intrinsics
+            .project(p)
+            .map(|(u, v)| (u.round() as i64, v.round() as i64))
+    };
+    let corners: Vec<Vector3<f64>> = object
+        .box_corners
+        .iter()
+        .map(|c| Vector3::from(*c))
+        .collect();
+    for (a, b) in EDGES {
+        if let (Some(pa), Some(pb)) = (project(&corners[a]), project(&corners[b])) {
+            overlay.line(pa, pb, colour, 2);
+        }
+    }
+    let pose = estimate.pose;
+    let centre = pose.translation;
+    let half = Vector3::from(estimate.scales) * pose.scale / 2.0;
+    for (axis, rgb) in [(0usize, [255, 0, 0]), (1, [0, 255, 0]), (2, [0, 80, 255])] {
+        let tip = centre + pose.rotation.column(axis) * half[axis];
+        if let (Some(pa), Some(pb)) = (project(&centre), project(&tip)) {
+            overlay.line(pa, pb, rgb, 3);
+        }
+    }
+    if let Some((u, v)) = project(&corners[0]) {
+        let label = match &object.class {
+            Some(name) => format!("#{} {name}", object.instance_id),
+            None => format!("#{}", object.instance_id),
+        };
+        overlay.text(&label, u, v - 10, colour);
+    }
+}

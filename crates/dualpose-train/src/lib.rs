@@ -1,0 +1,96 @@
+//! Training, evaluation and inference of DualPoseNet: everything the `dualpose` command runs,
+//! as a library.
+//!
+//! - [`config`]: the TOML configuration (`[data]`, `[model]`, `[optim]`, …) with `--set`
+//!   overrides; errors name the key.
+//! - [`prepare`]: from dataset sections to training caches (generating the synthetic dataset
+//!   when asked), and cache verification.
+//! - [`batch`]: the caches as a Burn `Dataset` and a `Batcher` of input and target tensors.
+//! - [`trainer`]: the [`Trainer`]: the two-term loss, Adam on the step schedule
+//!   ([`schedule`]), the JSONL log and loss plots ([`log`]), validation, atomic checkpoints
+//!   with checksums and exact resume ([`checkpoint`]), a lock on the run folder.
+//! - [`predict`]: the one prediction pipeline (3-pass inference, implicit pose, refinement).
+//! - [`evaluate`]: a checkpoint over a NOCS, YCB-Video or LineMOD test split.
+//! - [`infer`]: poses, boxes and an overlay for one RGB-D frame.
+//! - [`export`]: weights as safetensors.
+//! - [`progress`]: how long tasks report (the binary draws bars; [`Quiet`] shows nothing).
+//!
+//! Every fallible function returns [`TrainError`], which names the file, key or value.
+//!
+//! # Training in code
+//!
+//! Train the small network for a few steps on a generated dataset (40 images, made on first
+//! use), then evaluate the checkpoint on the generated test split:
+//!
+//! ```no_run
+//! use std::path::Path;
+//!
+//! use burn::tensor::Device;
+//! use dualpose_train::evaluate::{EvalRequest, evaluate};
+//! use dualpose_train::{Config, Quiet, TrainOptions, train};
+//!
+//! # fn main() -> Result<(), dualpose_train::TrainError> {
+//! let config = Config::parse(
+//!     r#"
+//!     [data]
+//!     root = "data/tiny"
+//!     cache_dir = "data/tiny-cache"
+//!     batch_size = 4
+//!     [data.synthesize]
+//!     style = "camera"
+//!     images = 40
+//!     [[data.train]]
+//!     list = "train_list.txt"
+//!     pose_source = "labels"
+//!     [data.test]
+//!     detections = "segmentation_results/CAMERA25"
+//!     [model]
+//!     preset = "small"
+//!     [optim]
+//!     lr = 1e-3
+//!     max_steps = 20
+//!     [checkpoint]
+//!     every = 10
+//!     "#,
+//!     &[],
+//! )?;
+//! let device = Device::flex();
+//! let run = Path::new("runs/tiny");
+//! let summary = train(&config, run, &device, TrainOptions::default(), &Quiet)?;
+//! println!("loss at step {}: {:.4}", summary.steps, summary.log[summary.log.len() - 1].loss);
+//!
+//! let request = EvalRequest {
+//!     refine: false,
+//!     variants: true,
+//!     baseline: None,
+//!     overwrite: false,
+//!     gt_masks: false,
+//!     limit: Some(5),
+//!     out: None,
+//! };
+//! let report = evaluate(&config, run, &device, &request, &Quiet)?;
+//! println!("{}", report.summary);
+//! # Ok(())
+//! # }
+//! ```
+//!
+//! The same steps run as a test in `tests/trainer.rs`.
+
+pub mod batch;
+pub mod checkpoint;
+pub mod config;
+pub mod error;
+pub mod evaluate;
+pub mod export;
+pub mod infer;
+pub mod log;
+pub mod predict;
+pub mod prepare;
+pub mod progress;
+pub mod schedule;
+pub mod trainer;
+
+pub use config::Config;
+pub use error::{Result, TrainError};
+pub use progress::{Progress, Quiet, Task};
+pub use trainer::{TrainOptions, TrainSummary, Trainer, train};

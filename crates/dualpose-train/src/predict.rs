@@ -1,0 +1,179 @@
+//! The one prediction pipeline of evaluation and inference: an object's masked pixels → the
+//! network's points → the 3-pass outlier-filtered inference → the explicit pose, and on request
+//! the implicit decoder's pose (Umeyama) and the refined pose (pose consistency).
+
+use std::path::Path;
+use std::time::Instant;
+
+use burn::tensor::Device;
+use dualpose_data::instance::InstancePixels;
+use dualpose_geometry::similarity::Similarity;
+use dualpose_model::infer::{
+    InferConfig, InstancePrediction, pose_from_implicit, predict_instance, refine_prediction,
+};
+use dualpose_model::refine::RefineConfig;
+use dualpose_model::{DualPoseNet, DualPoseNetConfig};
+use rand::Rng;
+
+use crate::checkpoint::{self, TrainerState};
+use crate::error::Result;
+
+/// A pose with its unit-diagonal box extents.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseEstimate {
+    /// The similarity in the OpenCV camera frame (scale = the box diagonal).
+    pub pose: Similarity,
+    /// Box extents divided by their norm.
+    pub scales: [f64; 3],
+}
+
+/// Everything predicted for one object.
+#[derive(Debug, Clone)]
+pub struct Prediction {
+    /// The explicit decoder's pose; `None` when the object had too few points for a pass.
+    pub explicit: Option<PoseEstimate>,
+    /// The implicit decoder's pose, when asked for and the network has the decoder.
+    pub implicit: Option<PoseEstimate>,
+    /// The refined pose, when the predictor refines.
+    pub refined: Option<PoseEstimate>,
+    /// Passes of the outlier-filtered inference that ran.
+    pub passes: usize,
+    /// Points of the last pass.
+    pub points_used: usize,
+    /// The consistency loss before and after refinement and the steps taken.
+    pub refinement: Option<(f32, f32, usize)>,
+    /// Seconds spent refining.
+    pub refine_seconds: f64,
+}
+
+/// Test-time refinement: the network on an autodiff device and the settings.
+pub struct Refiner {
+    /// The network on `device` (weights identical to the inference network's).
+    pub model: DualPoseNet,
+    /// An autodiff device.
+    pub device: Device,
+    /// Learning rate, stop rule and loss.
+    pub settings: RefineConfig,
+}
+
+/// A trained network ready to predict objects.
+pub struct Predictor {
+    /// The inference network.
+    pub model: DualPoseNet,
+    /// Its configuration.
+    pub config: DualPoseNetConfig,
+    /// The inference device.
+    pub device: Device,
+    /// The outlier-filtered inference settings.
+    pub infer: InferConfig,
+    /// Refinement, when enabled.
+    pub refiner: Option<Refiner>,
+    /// Whether to compute the implicit decoder's pose too.
+    pub implicit: bool,
+}
+
+impl Predictor {
+    /// Loads the checkpoint `dir` onto `device` (and, when `refine` is given, a second copy on
+    /// its autodiff device for refinement).
+    pub fn load(
+        dir: &Path,
+        device: &Device,
+        infer: InferConfig,
+        refine: Option<RefineConfig>,
+    ) -> Result<(Self, TrainerState)> {
+        let (model, state) = checkpoint::load_model(dir, device)?;
+        let refiner = match refine {
+            Some(settings) => {
+                let autodiff = device.clone().autodiff();
+                let (model, _) = checkpoint::load_model(dir, &autodiff)?;
+                Some(Refiner {
+                    model,
+                    device: autodiff,
+                    settings,
+                })
+            }
+            None => None,
+        };
+        let predictor = Self {
+            model,
+            config: state.model.clone(),
+            device: device.clone(),
+            infer,
+            refiner,
+            implicit: false,
+        };
+        Ok((predictor, state))
+    }
+
+    /// Predicts one object from its masked pixels (OpenCV frame, metres).
+    pub fn predict<R: Rng>(&self, pixels: &InstancePixels, rng: &mut R) -> Result<Prediction> {
+        let (flipped, colours) = pixels.network_points();
+        let first = predict_instance(
+            &self.model,
+            &self.config,
+            &flipped,
+            &colours,
+            &self.infer,
+            rng,
+            &self.device,
+        )?;
+        let mut prediction = Prediction {
+            explicit: None,
+            implicit: None,
+            refined: None,
+            passes: first.passes,
+            points_used: first.points_used,
+            refinement: None,
+            refine_seconds: 0.0,
+        };
+        if first.passes == 0 {
+            return Ok(prediction);
+        }
+        prediction.explicit = Some(PoseEstimate {
+            pose: first.pose,
+            scales: first.scales,
+        });
+        if self.implicit {
+            prediction.implicit = self.implicit_pose(&first);
+        }
+        if let Some(refiner) = &self.refiner {
+            let mut refined = first.clone();
+            let start = Instant::now();
+            refine_prediction(
+                &refiner.model,
+                &mut refined,
+                &refiner.settings,
+                &refiner.device,
+            )?;
+            prediction.refine_seconds = start.elapsed().as_secs_f64();
+            prediction.refinement = refined.refinement;
+            prediction.refined = Some(PoseEstimate {
+                pose: refined.pose,
+                scales: refined.scales,
+            });
+        }
+        Ok(prediction)
+    }
+
+    /// The implicit decoder's pose of the last pass: Umeyama of its canonical coordinates onto
+    /// the pass's points; `None` without the decoder or for a degenerate alignment.
+    fn implicit_pose(&self, first: &InstancePrediction) -> Option<PoseEstimate> {
+        let prepared = first.prepared.as_ref()?;
+        let canonical = self.model.forward(prepared.input.clone()).canonical?;
+        let q = canonical.into_data().try_to_vec::<f32>().ok()?;
+        let p = prepared
+            .input
+            .points
+            .clone()
+            .into_data()
+            .try_to_vec::<f32>()
+            .ok()?;
+        let triples = |v: &[f32]| -> Vec<[f32; 3]> {
+            v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+        };
+        pose_from_implicit(&triples(&q), &triples(&p), prepared.centroid).map(|pose| PoseEstimate {
+            pose,
+            scales: first.scales,
+        })
+    }
+}

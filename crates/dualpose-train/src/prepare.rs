@@ -1,0 +1,236 @@
+//! Preparation planning: from the configuration's dataset sections to the data crate's
+//! [`PrepareJob`]s and caches (generating the synthetic dataset first when the configuration
+//! asks for one that is missing).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use dualpose_data::cache::Cache;
+use dualpose_data::nocs::{CLASS_NAMES, read_image_list};
+use dualpose_data::prepare::{DatasetKind, PipelineSettings, PrepareJob, Prepared, prepare};
+use dualpose_synth::SynthConfig;
+
+use crate::config::{Config, SourceSection};
+use crate::error::{Context, Result, fail};
+use crate::progress::Progress;
+
+/// Generates `[data.synthesize]` when its folder has no `synth.json` yet.
+pub fn ensure_synthetic(config: &Config, progress: &dyn Progress) -> Result<()> {
+    let Some(s) = &config.data.synthesize else {
+        return Ok(());
+    };
+    if s.root.join("synth.json").is_file() {
+        return Ok(());
+    }
+    if s.root.exists() && std::fs::read_dir(&s.root).is_ok_and(|mut d| d.next().is_some()) {
+        fail!(
+            "{} exists without synth.json (an interrupted generation?); remove it to regenerate",
+            s.root.display()
+        );
+    }
+    progress.note(&format!(
+        "generating {} {} images into {}",
+        s.images,
+        s.style,
+        s.root.display()
+    ));
+    let mut synth = SynthConfig::new(s.style, s.images, s.seed);
+    synth.threads = config.workers();
+    if let Some(v) = s.views_per_scene {
+        synth.views_per_scene = v;
+    }
+    if let Some(v) = s.train_models {
+        synth.train_models = v;
+    }
+    if let Some(v) = s.test_models {
+        synth.test_models = v;
+    }
+    let task = progress.task("synth", "images");
+    let summary = dualpose_synth::generate(&synth, &s.root, &|d, t| task.update(d, t, ""))
+        .with_context(|| format!("generating {}", s.root.display()))?;
+    progress.note(&format!(
+        "generated {} images in {:.1} s",
+        summary.images.iter().sum::<usize>(),
+        summary.seconds
+    ));
+    Ok(())
+}
+
+/// The cache folders of the training sources and of the validation split under `out`.
+pub fn cache_dirs(config: &Config, out: &Path) -> (Vec<PathBuf>, Option<PathBuf>) {
+    let train = (0..config.data.train.len())
+        .map(|k| out.join(format!("train-{k}")))
+        .collect();
+    let val = config.data.val.as_ref().map(|_| out.join("val"));
+    (train, val)
+}
+
+/// The frames of a source, as the data crate's preparation names them.
+fn frames_and_kind(source: &SourceSection) -> Result<(DatasetKind, Vec<String>)> {
+    match source {
+        SourceSection::Ycb(s) => {
+            let list = s.root.join(&s.list);
+            let images = read_image_list(&list)
+                .with_context(|| format!("reading the frame list {}", list.display()))?;
+            let dataset = DatasetKind::Ycb {
+                classes: s.classes.clone(),
+                models: s.models.clone(),
+            };
+            Ok((dataset, images))
+        }
+        SourceSection::Linemod(s) => {
+            let objects = if s.objects.is_empty() {
+                dualpose_data::linemod::OBJECTS.to_vec()
+            } else {
+                s.objects.clone()
+            };
+            let mut images = Vec::new();
+            for obj in objects {
+                let list =
+                    dualpose_data::linemod::object_dir(&s.root, obj).join(s.list.file_name());
+                let frames = dualpose_data::linemod::read_frame_list(&list)
+                    .with_context(|| format!("reading {}", list.display()))?;
+                images.extend(frames.into_iter().map(|f| format!("{obj:02}/{f:04}")));
+            }
+            Ok((DatasetKind::Linemod, images))
+        }
+        SourceSection::Nocs(s) => {
+            let style_dir = s.root.join(match s.style {
+                dualpose_data::nocs::Style::Camera => "CAMERA",
+                dualpose_data::nocs::Style::Real => "Real",
+            });
+            let list = style_dir.join(&s.list);
+            let images = read_image_list(&list)
+                .with_context(|| format!("reading the image list {}", list.display()))?;
+            Ok((DatasetKind::Nocs, images))
+        }
+    }
+}
+
+/// The preparation job of one source.
+pub fn job(config: &Config, source: &SourceSection) -> Result<PrepareJob> {
+    let model = config.model_config()?;
+    let (dataset, images) = frames_and_kind(source)?;
+    // Only NOCS sources have conventions and a pose source; the others keep the defaults (which
+    // are part of every cache's fingerprint).
+    let (style, pose_source, composed_depth) = match source {
+        SourceSection::Nocs(s) => (s.style, s.pose_source, s.composed_depth),
+        _ => (
+            dualpose_data::nocs::Style::Camera,
+            dualpose_data::prepare::PoseSource::Coord,
+            false,
+        ),
+    };
+    Ok(PrepareJob {
+        root: source.root().to_path_buf(),
+        dataset,
+        images,
+        style,
+        pose_source,
+        composed_depth,
+        pipeline: PipelineSettings {
+            grid: model.grid,
+            n_points: model.n_points,
+            min_points: config.data.min_points,
+        },
+        seed: config.data.seed,
+        shard_records: config.data.shard_records,
+        threads: config.workers(),
+    })
+}
+
+/// The caches of a configuration, once prepared.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PreparedCaches {
+    /// One folder per training source.
+    pub train: Vec<PathBuf>,
+    /// The validation cache, when `[data.val]` is set.
+    pub val: Option<PathBuf>,
+}
+
+/// Prepares every cache of the configuration under `out` (skipping up-to-date ones), with a
+/// summary note per cache.
+pub fn prepare_all(config: &Config, out: &Path, progress: &dyn Progress) -> Result<PreparedCaches> {
+    ensure_synthetic(config, progress)?;
+    if config.data.train.is_empty() {
+        fail!("the configuration lists no training source ([[data.train]])");
+    }
+    let (train_dirs, val_dir) = cache_dirs(config, out);
+    let mut work: Vec<(&SourceSection, &PathBuf)> =
+        config.data.train.iter().zip(&train_dirs).collect();
+    if let (Some(val), Some(dir)) = (&config.data.val, &val_dir) {
+        work.push((val, dir));
+    }
+    for (source, dir) in work {
+        let job = job(config, source)?;
+        let start = Instant::now();
+        let task = progress.task(&format!("prepare {}", dir.display()), "images");
+        let result = prepare(&job, dir, &|d, t| task.update(d, t, "")).with_context(|| {
+            format!(
+                "preparing {} into {}",
+                source.root().join(source.list_name()).display(),
+                dir.display()
+            )
+        })?;
+        drop(task);
+        let nocs = matches!(source, SourceSection::Nocs(_));
+        progress.note(&summary(dir, &result, start.elapsed().as_secs_f64(), nocs));
+    }
+    Ok(PreparedCaches {
+        train: train_dirs,
+        val: val_dir,
+    })
+}
+
+/// The lines `dualpose prepare` prints about one cache.
+fn summary(dir: &Path, result: &Prepared, seconds: f64, nocs: bool) -> String {
+    let m = result.manifest();
+    let per_class: Vec<String> = m
+        .classes
+        .iter()
+        .enumerate()
+        .filter(|(_, n)| **n > 0)
+        .map(|(c, n)| match (nocs, CLASS_NAMES.get(c)) {
+            (true, Some(name)) => format!("{name} {n}"),
+            _ => format!("class {c}: {n}"),
+        })
+        .collect();
+    let head = match result {
+        Prepared::UpToDate(_) => format!("{}: up to date, {} instances", dir.display(), m.len()),
+        Prepared::Built(_) => format!(
+            "{}: {} instances from {} images in {seconds:.1} s ({:.1} instances/s; {})",
+            dir.display(),
+            m.len(),
+            m.images.len(),
+            m.len() as f64 / seconds.max(1e-9),
+            per_class.join(", ")
+        ),
+    };
+    let s = &m.skipped;
+    format!(
+        "{head}\n  skipped: {} incomplete, {} oversized and {} empty images; instances: {} too few points, {} no alignment, {} missing model, {} not in mask, {} excluded",
+        s.incomplete_images,
+        s.oversized_images,
+        s.empty_images,
+        s.too_few_points,
+        s.no_alignment,
+        s.missing_model,
+        s.not_in_mask,
+        s.excluded
+    )
+}
+
+/// Checks every shard of the caches against their checksums (`dualpose prepare --verify`);
+/// returns the number of records checked. The error names the first corrupted shard.
+pub fn verify_caches(caches: &PreparedCaches, progress: &dyn Progress) -> Result<usize> {
+    let dirs: Vec<&PathBuf> = caches.train.iter().chain(caches.val.iter()).collect();
+    let task = progress.task("verify", "caches");
+    let mut records = 0;
+    for (k, dir) in dirs.iter().enumerate() {
+        let cache = Cache::open(dir)?;
+        cache.verify()?;
+        records += cache.len();
+        task.update(k + 1, dirs.len(), "");
+    }
+    Ok(records)
+}

@@ -1,0 +1,616 @@
+//! The training library end to end, in process, on generated data: the trainer (logs,
+//! checkpoints, plots, exact resume, NaN stops, the run-folder lock), export, the NOCS and the
+//! instance-level evaluators, and inference on a frame.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::prelude::*;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use dualpose_data::png_io::{write_png_u8, write_png_u16};
+use dualpose_model::infer::InferConfig;
+use dualpose_model::refine::RefineConfig;
+use dualpose_model::{DualPoseNetConfig, PoseInput};
+use dualpose_train::config::{LinemodSplit, LinemodTest, TestSection, YcbTest};
+use dualpose_train::evaluate::{Baseline, EvalRequest, evaluate, instance};
+use dualpose_train::export::{export, safetensors_index};
+use dualpose_train::infer::{FrameInput, infer_frame};
+use dualpose_train::predict::Predictor;
+use dualpose_train::{Config, Quiet, TrainOptions, TrainSummary, train};
+
+/// One rayon thread for every test of this binary, so that floating-point reductions repeat
+/// exactly between a run and its resumed copy.
+fn single_threaded() {
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build_global();
+}
+
+fn config_text(dir: &Path) -> String {
+    format!(
+        r#"
+[data]
+cache_dir = "{0}/cache"
+batch_size = 4
+workers = 2
+[data.synthesize]
+root = "{0}/data"
+style = "real"
+images = 40
+views_per_scene = 4
+train_models = 2
+test_models = 1
+seed = 2
+[[data.train]]
+root = "{0}/data"
+style = "real"
+list = "train_list.txt"
+pose_source = "labels"
+[data.val]
+root = "{0}/data"
+style = "real"
+list = "holdout_list.txt"
+pose_source = "labels"
+[data.test]
+root = "{0}/data"
+style = "real"
+detections = "segmentation_results/REAL275"
+[model]
+preset = "small"
+[optim]
+lr = 1e-3
+lr_decay_steps = 5
+max_steps = 12
+seed = 1
+[checkpoint]
+every = 4
+keep = 2
+[log]
+every = 2
+[eval]
+every = 6
+"#,
+        dir.display()
+    )
+}
+
+fn config(dir: &Path, sets: &[&str]) -> Config {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    Config::parse(&config_text(dir), &sets).expect("the test configuration")
+}
+
+fn run(config: &Config, dir: &Path, options: TrainOptions) -> dualpose_train::Result<TrainSummary> {
+    train(config, dir, &Device::flex(), options, &Quiet)
+}
+
+fn losses(summary: &TrainSummary) -> Vec<(usize, f64)> {
+    summary.log.iter().map(|l| (l.step, l.loss)).collect()
+}
+
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn training_resumes_exactly_stops_on_nan_and_evaluates() {
+    single_threaded();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let base = config(dir, &[]);
+    let run_a = dir.join("a");
+    let a = run(&base, &run_a, TrainOptions::default()).unwrap();
+    assert_eq!(
+        a.log.iter().map(|l| l.step).collect::<Vec<_>>(),
+        [2, 4, 6, 8, 10, 12]
+    );
+    assert!(a.log.iter().all(|l| l.loss.is_finite() && l.loss > 0.0));
+    let validated: Vec<usize> = a
+        .log
+        .iter()
+        .filter(|l| l.val_loss.is_some())
+        .map(|l| l.step)
+        .collect();
+    assert_eq!(validated, [6, 12]);
+    assert_eq!(
+        names(&run_a.join("checkpoints")),
+        ["step-00000008", "step-00000012"],
+        "keep = 2"
+    );
+    assert!(run_a.join("plots/loss.png").is_file());
+    let resolved = std::fs::read_to_string(run_a.join("config.toml")).unwrap();
+    assert!(resolved.contains("max_steps = 12"));
+
+    // The same run folder again without resume is refused.
+    let err = run(&base, &run_a, TrainOptions::default()).unwrap_err();
+    assert!(err.to_string().contains("--resume"), "{err}");
+
+    // Interrupted at step 6, resumed to 12: the same losses.
+    let run_b = dir.join("b");
+    run(
+        &config(dir, &["optim.max_steps=6"]),
+        &run_b,
+        TrainOptions::default(),
+    )
+    .unwrap();
+    let resume = TrainOptions {
+        resume: true,
+        ..TrainOptions::default()
+    };
+    let b = run(&base, &run_b, resume).unwrap();
+    assert_eq!(b.log.len(), a.log.len());
+    for ((sa, la), (sb, lb)) in losses(&a).into_iter().zip(losses(&b)) {
+        assert_eq!(sa, sb);
+        assert!(
+            (la - lb).abs() <= 1e-6 * la.abs().max(1.0),
+            "step {sa}: {la} vs {lb}"
+        );
+    }
+
+    nan_stops(dir, &base);
+    locked_run_folders_are_refused(dir, &base);
+    exported_weights_match(dir, &run_a);
+    nocs_evaluation(dir, &base, &run_a);
+    frame_inference(dir, &run_a);
+}
+
+/// A NaN stops training, keeps the last good checkpoint and says which (or that none exists).
+fn nan_stops(dir: &Path, base: &Config) {
+    let run_c = dir.join("c");
+    let nan_at = |step| TrainOptions {
+        resume: false,
+        inject_nan_at: Some(step),
+    };
+    let err = run(base, &run_c, nan_at(6)).unwrap_err().to_string();
+    assert!(
+        err.contains("at step 6 (batch of cache records ")
+            && err.contains("The last good checkpoint is")
+            && err.contains("step-00000004"),
+        "{err}"
+    );
+    assert!(!run_c.join("checkpoints/step-00000006").exists());
+    let err = run(base, &dir.join("c2"), nan_at(2))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("No checkpoint was written yet"), "{err}");
+    assert!(!err.contains("is none"), "{err}");
+}
+
+/// A second trainer on a folder another one holds is refused, naming the folder and process.
+fn locked_run_folders_are_refused(dir: &Path, base: &Config) {
+    let run_d = dir.join("d");
+    let held = dualpose_io::FolderLock::acquire(&run_d).unwrap();
+    let err = run(base, &run_d, TrainOptions::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains(&run_d.display().to_string())
+            && err.contains(&format!("process {}", std::process::id())),
+        "{err}"
+    );
+    assert!(!run_d.join("log.jsonl").exists(), "nothing written");
+    drop(held);
+}
+
+/// Exported weights load into a fresh network with equal outputs.
+fn exported_weights_match(dir: &Path, run_a: &Path) {
+    let device = Device::flex();
+    let out = dir.join("m.safetensors");
+    export(run_a, &out, &device).unwrap();
+    assert!(dir.join("m.safetensors.json").is_file());
+    let index = safetensors_index(&out).unwrap();
+    for prefix in ["encoder.", "explicit.", "implicit."] {
+        assert!(index.iter().any(|t| t.name.starts_with(prefix)), "{prefix}");
+    }
+    let (model, state) = dualpose_train::checkpoint::load_model(
+        &dualpose_train::checkpoint::resolve(run_a).unwrap(),
+        &device,
+    )
+    .unwrap();
+    let total: usize = index
+        .iter()
+        .map(|t| t.shape.iter().product::<usize>())
+        .sum();
+    assert_eq!(total, model.num_params());
+    device.seed(2);
+    let mut fresh = state.model.init(&device).unwrap();
+    fresh
+        .load_from(&mut SafetensorsStore::from_file(out.clone()))
+        .unwrap();
+    let (n, p) = (state.model.grid, state.model.n_points);
+    let uniform = |lo, hi| burn::tensor::Distribution::Uniform(lo, hi);
+    let input = PoseInput::from_batch_major(
+        Tensor::random([2, n, n, 1], uniform(0.0, 0.2), &device),
+        Tensor::random([2, n, n, 3], uniform(-0.5, 0.5), &device),
+        Tensor::random([2, p, 3], uniform(-0.1, 0.1), &device),
+    );
+    let quaternion = |m: &dualpose_model::DualPoseNet| {
+        m.forward(input.clone())
+            .quaternion
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+    };
+    assert_eq!(quaternion(&model), quaternion(&fresh));
+    assert!(safetensors_index(&dir.join("m.safetensors.json")).is_err());
+}
+
+fn request(out: PathBuf) -> EvalRequest {
+    EvalRequest {
+        refine: false,
+        variants: false,
+        baseline: None,
+        overwrite: false,
+        gt_masks: false,
+        limit: Some(3),
+        out: Some(out),
+    }
+}
+
+/// Every variant and the baseline, one results pickle per image, reports; a rerun skips
+/// finished images; ground-truth masks equal the generator's detections.
+fn nocs_evaluation(dir: &Path, base: &Config, run_a: &Path) {
+    let device = Device::flex();
+    let config = Config::parse(&config_text(dir), &["refine.max_iters=2".into()]).unwrap();
+    let all = EvalRequest {
+        refine: true,
+        variants: true,
+        baseline: Some(Baseline::Pca),
+        ..request(dir.join("eval"))
+    };
+    let summary = evaluate(&config, run_a, &device, &all, &Quiet).unwrap();
+    for variant in ["explicit", "implicit", "refined", "pca"] {
+        let results = dir.join("eval").join(variant).join("results");
+        assert_eq!(names(&results).len(), 3, "{variant}");
+        let json = std::fs::read_to_string(dir.join("eval").join(variant).join("report.json"));
+        assert!(json.unwrap().contains("iou50"), "{variant}");
+    }
+    assert!(
+        summary.summary.contains("| pca |") && summary.summary.contains("refinement:"),
+        "{}",
+        summary.summary
+    );
+    // A rerun finds every image done: the result files are not rewritten.
+    let before = std::fs::metadata(dir.join("eval/explicit/results"))
+        .and_then(|_| std::fs::read(first_pickle(&dir.join("eval/explicit/results"))))
+        .unwrap();
+    evaluate(&config, run_a, &device, &all, &Quiet).unwrap();
+    let after = std::fs::read(first_pickle(&dir.join("eval/explicit/results"))).unwrap();
+    assert_eq!(before, after);
+
+    // The generator's detections are the ground-truth masks: --gt-masks gives the same results.
+    let gt = EvalRequest {
+        gt_masks: true,
+        ..request(dir.join("eval-gt"))
+    };
+    evaluate(base, run_a, &device, &gt, &Quiet).unwrap();
+    let (x, y) = (
+        dir.join("eval/explicit/results"),
+        dir.join("eval-gt/explicit/results"),
+    );
+    for name in names(&x) {
+        assert_eq!(
+            std::fs::read(x.join(&name)).unwrap(),
+            std::fs::read(y.join(&name)).unwrap(),
+            "{name}"
+        );
+    }
+    // The default output folder is inside the run folder.
+    let default = EvalRequest {
+        out: None,
+        limit: Some(1),
+        ..request(PathBuf::new())
+    };
+    let summary = evaluate(base, run_a, &device, &default, &Quiet).unwrap();
+    assert_eq!(summary.out, run_a.join("eval/test"));
+    // A ground-truth mask of another size than its frame is an error naming the mask.
+    let mask = first_test_frame(dir).join("0000_mask.png");
+    write_png_u8(&mask, 4, 4, 1, &[1; 16]).unwrap();
+    let overwrite = EvalRequest {
+        overwrite: true,
+        ..gt
+    };
+    let err = evaluate(base, run_a, &device, &overwrite, &Quiet)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("0000_mask.png") && err.contains("4x4"),
+        "{err}"
+    );
+}
+
+fn first_pickle(dir: &Path) -> PathBuf {
+    dir.join(&names(dir)[0])
+}
+
+fn first_test_frame(dir: &Path) -> PathBuf {
+    dir.join("data/Real/test/scene_1")
+}
+
+/// Inference on one frame: poses and boxes, an overlay; mismatched inputs are errors.
+fn frame_inference(dir: &Path, run_a: &Path) {
+    let device = Device::flex();
+    let checkpoint = dualpose_train::checkpoint::resolve(run_a).unwrap();
+    let (predictor, _) = Predictor::load(
+        &checkpoint,
+        &device,
+        InferConfig::default(),
+        Some(RefineConfig {
+            max_iters: 2,
+            ..RefineConfig::default()
+        }),
+    )
+    .unwrap();
+    let prefix = first_test_frame(dir).join("0001");
+    let file = |s: &str| PathBuf::from(format!("{}{s}", prefix.display()));
+    let color = dualpose_data::nocs::read_color(&file("_color.png")).unwrap();
+    let depth = dualpose_data::nocs::read_depth(&file("_depth.png"), true).unwrap();
+    let mask_path = file("_mask.png");
+    let mask = dualpose_data::nocs::read_mask(&mask_path).unwrap();
+    let frame = FrameInput {
+        color: &color,
+        depth: &depth,
+        mask: &mask,
+        depth_path: &file("_depth.png"),
+        mask_path: &mask_path,
+        meta: Some(file("_meta.txt")),
+        intrinsics: dualpose_data::nocs::Style::Real.intrinsics(),
+    };
+    let inference = infer_frame(&frame, &predictor, &Quiet).unwrap();
+    assert!(!inference.objects.is_empty());
+    let first = &inference.objects[0];
+    assert!(first.class.is_some() && first.refinement.is_some());
+    let diagonal = first.size.iter().map(|s| s * s).sum::<f64>().sqrt();
+    assert!((diagonal - first.scale).abs() < 1e-9);
+    let overlay = dir.join("overlay.png");
+    inference.overlay.save_png(&overlay).unwrap();
+    assert!(overlay.is_file());
+    let small = dualpose_data::nocs::InstanceMask {
+        width: 4,
+        height: 4,
+        ids: vec![1; 16],
+    };
+    let err = infer_frame(
+        &FrameInput {
+            mask: &small,
+            ..frame
+        },
+        &predictor,
+        &Quiet,
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
+    assert!(
+        err.contains("_mask.png") && err.contains("colour image"),
+        "{err}"
+    );
+}
+
+fn fixtures(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(name)
+}
+
+fn untrained_predictor() -> Predictor {
+    let device = Device::flex();
+    let config = DualPoseNetConfig::small();
+    device.seed(0);
+    Predictor {
+        model: config.init(&device).unwrap(),
+        config,
+        device,
+        infer: InferConfig::default(),
+        refiner: None,
+        implicit: false,
+    }
+}
+
+fn inside(i: usize) -> bool {
+    (8..40).contains(&(i / 48)) && (8..40).contains(&(i % 48))
+}
+
+fn read_report(out: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(out.join("explicit/report.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+/// A 48 x 48 YCB keyframe with object 1 visible and object 5 listed but not visible.
+fn ycb_split(dir: &Path) -> YcbTest {
+    let ycb = dir.join("ycb");
+    let prefix = ycb.join("data/0048/000001");
+    std::fs::create_dir_all(prefix.parent().unwrap()).unwrap();
+    let [c, d, l, m] = dualpose_data::ycb::frame_paths(&prefix);
+    write_png_u8(&c, 48, 48, 3, &[90; 48 * 48 * 3]).unwrap();
+    let depth: Vec<u16> = (0..48 * 48)
+        .map(|i| if inside(i) { 8000 + (i % 7) as u16 } else { 0 })
+        .collect();
+    write_png_u16(&d, 48, 48, &depth).unwrap();
+    let labels: Vec<u8> = (0..48 * 48).map(|i| u8::from(inside(i))).collect();
+    write_png_u8(&l, 48, 48, 1, &labels).unwrap();
+    std::fs::copy(fixtures("ycb").join("meta_compressed.mat"), &m).unwrap();
+    std::fs::write(ycb.join("classes.txt"), "can\nb\nc\nd\ne\n").unwrap();
+    std::fs::write(ycb.join("keyframes.txt"), "0048/000001\n").unwrap();
+    for name in ["can", "e"] {
+        let folder = ycb.join("models").join(name);
+        std::fs::create_dir_all(&folder).unwrap();
+        std::fs::write(
+            folder.join("points.xyz"),
+            "0 0 0\n0.05 0.02 0.01\n-0.03 0.04 0.02\n",
+        )
+        .unwrap();
+    }
+    YcbTest {
+        root: ycb,
+        list: "keyframes.txt".into(),
+        classes: "classes.txt".into(),
+        models: "models".into(),
+        posecnn: PathBuf::new(),
+    }
+}
+
+/// LineMOD object 1, frame 0.
+fn linemod_split(dir: &Path) -> LinemodTest {
+    let lm = dir.join("linemod");
+    let obj = dualpose_data::linemod::object_dir(&lm, 1);
+    for sub in ["rgb", "depth", "mask"] {
+        std::fs::create_dir_all(obj.join(sub)).unwrap();
+    }
+    std::fs::copy(fixtures("linemod").join("gt.yml"), obj.join("gt.yml")).unwrap();
+    std::fs::write(obj.join("test.txt"), "0000\n").unwrap();
+    std::fs::create_dir_all(lm.join("models")).unwrap();
+    for file in ["obj_01.ply", "models_info.yml"] {
+        std::fs::copy(fixtures("linemod").join(file), lm.join("models").join(file)).unwrap();
+    }
+    write_png_u8(&obj.join("rgb/0000.png"), 48, 48, 3, &[60; 48 * 48 * 3]).unwrap();
+    write_png_u16(&obj.join("depth/0000.png"), 48, 48, &[1000; 48 * 48]).unwrap();
+    let mask: Vec<u8> = (0..48 * 48)
+        .flat_map(|i| if inside(i) { [255; 3] } else { [0; 3] })
+        .collect();
+    write_png_u8(&obj.join("mask/0000.png"), 48, 48, 3, &mask).unwrap();
+    LinemodTest {
+        root: lm,
+        list: LinemodSplit::Test,
+        objects: vec![1],
+        segnet: false,
+    }
+}
+
+#[test]
+fn ycb_and_linemod_splits_give_reports() {
+    single_threaded();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let predictor = untrained_predictor();
+    let ycb = ycb_split(dir);
+    let out = dir.join("ycb-out");
+    std::fs::create_dir_all(&out).unwrap();
+    instance::evaluate(
+        &TestSection::Ycb(ycb.clone()),
+        &predictor,
+        None,
+        &out,
+        &Quiet,
+    )
+    .unwrap();
+    let report = read_report(&out);
+    assert_eq!(report["can"]["instances"], 1);
+    assert_eq!(report["can"]["failed"], 0);
+    // Object 5 is listed but not visible: a failure (infinite distance, AUC 0), not a skip; the
+    // mean is over the classes.
+    assert_eq!(report["e"]["failed"], 1);
+    assert_eq!(report["e"]["adds_auc"], 0.0);
+    let auc = |r: &serde_json::Value, c: &str| r[c]["adds_auc"].as_f64().unwrap();
+    assert!((auc(&report, "mean") - auc(&report, "can") / 2.0).abs() < 1e-9);
+    assert_eq!(report["mean"]["instances"], 2);
+
+    // The same keyframe with PoseCNN's segmentation: class 1 is segmented as in the labels
+    // (the same prediction), class 5 is not detected (a miss).
+    let posecnn = ycb.root.join("results_PoseCNN_RSS2018");
+    std::fs::create_dir_all(&posecnn).unwrap();
+    std::fs::copy(
+        fixtures("ycb").join("posecnn_000000.mat"),
+        posecnn.join("000000.mat"),
+    )
+    .unwrap();
+    let with_posecnn = TestSection::Ycb(YcbTest {
+        posecnn: "results_PoseCNN_RSS2018".into(),
+        ..ycb.clone()
+    });
+    let out2 = dir.join("ycb-posecnn");
+    std::fs::create_dir_all(&out2).unwrap();
+    instance::evaluate(&with_posecnn, &predictor, None, &out2, &Quiet).unwrap();
+    let again = read_report(&out2);
+    assert!((auc(&again, "can") - auc(&report, "can")).abs() < 1e-6);
+    assert_eq!(again["e"]["failed"], 1);
+    // A keyframe without its results file is an error naming the file.
+    std::fs::remove_file(posecnn.join("000000.mat")).unwrap();
+    let err = instance::evaluate(&with_posecnn, &predictor, None, &out2, &Quiet)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(err.contains("000000.mat"), "{err}");
+
+    let lm = linemod_split(dir);
+    let out3 = dir.join("lm-out");
+    std::fs::create_dir_all(&out3).unwrap();
+    instance::evaluate(
+        &TestSection::Linemod(lm.clone()),
+        &predictor,
+        None,
+        &out3,
+        &Quiet,
+    )
+    .unwrap();
+    let report = read_report(&out3);
+    assert_eq!(report["01"]["instances"], 1);
+    // An untrained network does not pass the 10 % rule.
+    assert_eq!(report["01"]["accuracy"], 0.0);
+    // An object without a models_info.yml entry is an error naming the object and the file.
+    let info = lm.root.join("models/models_info.yml");
+    let text = std::fs::read_to_string(&info).unwrap();
+    let without_1: String = text
+        .split("\n2:")
+        .nth(1)
+        .map(|rest| format!("2:{rest}"))
+        .unwrap_or_default();
+    std::fs::write(&info, without_1).unwrap();
+    let err = instance::evaluate(&TestSection::Linemod(lm), &predictor, None, &out3, &Quiet)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+    assert!(
+        err.contains("models_info.yml") && err.contains("object 1"),
+        "{err}"
+    );
+}
+
+#[test]
+fn options_of_nocs_splits_are_refused_on_instance_splits() {
+    let base = request(PathBuf::from("out"));
+    for (request, flag) in [
+        (
+            EvalRequest {
+                variants: true,
+                ..base.clone()
+            },
+            "--variants",
+        ),
+        (
+            EvalRequest {
+                baseline: Some(Baseline::Pca),
+                ..base.clone()
+            },
+            "--baseline",
+        ),
+        (
+            EvalRequest {
+                gt_masks: true,
+                ..base.clone()
+            },
+            "--gt-masks",
+        ),
+        (
+            EvalRequest {
+                overwrite: true,
+                ..base.clone()
+            },
+            "--overwrite",
+        ),
+    ] {
+        let err = instance::refuse_nocs_options(&request)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(flag) && err.contains("NOCS"), "{err}");
+    }
+    instance::refuse_nocs_options(&EvalRequest {
+        refine: true,
+        ..base
+    })
+    .unwrap();
+}
