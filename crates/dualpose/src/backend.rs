@@ -1,38 +1,133 @@
-//! Run-time choice among the Burn backends compiled into this binary.
+//! Run-time choice among the Burn backends compiled into this binary: `--backend` takes exactly
+//! the compiled ones, so a backend that was not compiled in is refused when the arguments are
+//! parsed, with the list of those that were.
 
-use anyhow::{Result, bail};
 use burn::tensor::Device;
+use clap::builder::PossibleValue;
 
-/// Backends compiled into this binary, spelled as `--backend` accepts them.
-pub fn compiled_backends() -> Vec<&'static str> {
-    [
-        cfg!(feature = "flex").then_some("flex"),
-        cfg!(feature = "ndarray").then_some("ndarray"),
-        cfg!(feature = "wgpu").then_some("wgpu"),
-    ]
-    .into_iter()
-    .flatten()
-    .collect()
+/// A Burn backend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    /// Burn's flex CPU backend (the default: faster than ndarray here).
+    Flex,
+    /// Burn's ndarray CPU backend.
+    Ndarray,
+    /// wgpu: Vulkan, Metal or DX12 GPUs (and Mesa lavapipe with `CUBECL_WGPU_DEFAULT_DEVICE=Cpu`).
+    Wgpu,
 }
 
-/// The device for `--backend NAME`; the error lists what was compiled in. For `wgpu`, the adapter
-/// is the first one wgpu offers (a real GPU where present); set `CUBECL_WGPU_DEFAULT_DEVICE=Cpu`
-/// to force a software adapter such as Mesa lavapipe.
-pub fn device_for(name: &str) -> Result<Device> {
-    match name {
-        #[cfg(feature = "flex")]
-        "flex" => Ok(Device::flex()),
-        #[cfg(feature = "ndarray")]
-        "ndarray" => {
-            #[allow(deprecated)] // deprecated since burn 0.22.0 in favour of flex, still supported
-            let device = Device::ndarray();
-            Ok(device)
+/// The backends of this build, default first.
+const COMPILED: &[Backend] = &[
+    #[cfg(feature = "flex")]
+    Backend::Flex,
+    #[cfg(feature = "ndarray")]
+    Backend::Ndarray,
+    #[cfg(feature = "wgpu")]
+    Backend::Wgpu,
+];
+
+impl Backend {
+    /// The name `--backend` takes.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Flex => "flex",
+            Self::Ndarray => "ndarray",
+            Self::Wgpu => "wgpu",
         }
-        #[cfg(feature = "wgpu")]
-        "wgpu" => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
-        other => bail!(
-            "backend `{other}` is not compiled into this binary (available: {})",
-            compiled_backends().join(", ")
-        ),
+    }
+
+    /// The backends compiled into this binary.
+    pub fn compiled() -> &'static [Backend] {
+        COMPILED
+    }
+
+    /// The device. For wgpu the adapter is the first one wgpu offers (a real GPU where present);
+    /// set `CUBECL_WGPU_DEFAULT_DEVICE=Cpu` to force a software adapter such as Mesa lavapipe.
+    pub fn device(self) -> Device {
+        match self {
+            #[cfg(feature = "flex")]
+            Self::Flex => Device::flex(),
+            #[cfg(feature = "ndarray")]
+            Self::Ndarray => {
+                #[allow(deprecated)]
+                // deprecated since burn 0.22.0 in favour of flex, still supported
+                let device = Device::ndarray();
+                device
+            }
+            #[cfg(feature = "wgpu")]
+            Self::Wgpu => Device::wgpu(burn::tensor::DeviceKind::DefaultDevice),
+            // Only compiled backends can be parsed (see `value_variants`).
+            #[allow(unreachable_patterns)]
+            _ => unreachable!("backend {} is not compiled in", self.name()),
+        }
+    }
+}
+
+impl std::fmt::Display for Backend {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl clap::ValueEnum for Backend {
+    fn value_variants<'a>() -> &'a [Self] {
+        COMPILED
+    }
+
+    fn to_possible_value(&self) -> Option<PossibleValue> {
+        Some(PossibleValue::new(self.name()))
+    }
+}
+
+/// The default backend's name: flex when compiled in, else the first compiled one.
+pub const DEFAULT: &str = if cfg!(feature = "flex") {
+    "flex"
+} else if cfg!(feature = "ndarray") {
+    "ndarray"
+} else {
+    "wgpu"
+};
+
+/// The `--backend` option shared by every command that runs the network.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BackendArg {
+    /// Backend (those compiled into this binary).
+    #[arg(long, default_value = DEFAULT)]
+    pub backend: Backend,
+}
+
+impl BackendArg {
+    /// The chosen device.
+    pub fn device(&self) -> Device {
+        self.backend.device()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Debug, Parser)]
+    struct Probe {
+        #[command(flatten)]
+        backend: BackendArg,
+    }
+
+    #[test]
+    fn only_compiled_backends_parse() {
+        let parsed = Probe::try_parse_from(["probe"]).unwrap();
+        assert_eq!(parsed.backend.backend.name(), DEFAULT);
+        for b in Backend::compiled() {
+            let parsed = Probe::try_parse_from(["probe", "--backend", b.name()]).unwrap();
+            assert_eq!(parsed.backend.backend, *b);
+        }
+        let err = Probe::try_parse_from(["probe", "--backend", "cuda"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("cuda") && err.contains("possible values"),
+            "{err}"
+        );
     }
 }

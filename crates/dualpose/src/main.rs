@@ -1,15 +1,10 @@
-//! `dualpose`: the command-line front end of the DualPoseNet framework.
+//! `dualpose`: the command-line front end of the DualPoseNet framework. Each command parses its
+//! arguments, calls the libraries (`dualpose-train` above all) and prints the results.
 
 mod backend;
-mod batch;
 mod bench;
-mod bench_data;
-mod bench_metrics;
-mod bench_model;
-mod checkpoint;
 mod config;
-mod evaluate;
-mod evaluate_instance;
+mod eval;
 mod export;
 mod infer;
 mod metrics;
@@ -43,7 +38,7 @@ enum Command {
     /// Plot the loss curves of a run (also while it trains).
     Plot(train::PlotArgs),
     /// Evaluate a checkpoint on a test split (NOCS metrics, variants, baseline).
-    Eval(evaluate::EvalArgs),
+    Eval(eval::EvalArgs),
     /// Poses, sizes and 3D boxes for the masked objects of one RGB-D frame.
     Infer(infer::InferArgs),
     /// Export a checkpoint's weights to safetensors.
@@ -64,7 +59,7 @@ fn main() -> Result<()> {
         Command::Train(args) => train::run(args),
         Command::Plot(args) => train::plot(args),
         Command::Export(args) => export::run(args),
-        Command::Eval(args) => evaluate::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Infer(args) => infer::run(args),
     }
 }

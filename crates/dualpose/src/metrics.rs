@@ -6,8 +6,9 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use dualpose_eval::nocs::{EvalOptions, NocsEvaluator};
 use dualpose_eval::report::{Report, write_curves_png};
-use dualpose_eval::results::{load_results_dir, write_atomically};
+use dualpose_eval::results::load_results_dir;
 use dualpose_geometry::iou::IouMode;
+use dualpose_io::write_atomically;
 
 /// Arguments of `dualpose metrics`.
 #[derive(Debug, Args)]

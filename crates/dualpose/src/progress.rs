@@ -1,57 +1,116 @@
-//! A progress line on stderr: a bar redrawn in place on a terminal, one line per 5 % otherwise.
+//! The command line's view of the libraries' progress: `indicatif` bars on a terminal, and a
+//! plain line every 5 % (and at the end) when stderr is not a terminal (CI, log files). Notes
+//! go to stdout, above any bar (or to stderr for a command whose stdout is data).
 
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::sync::Mutex;
-use std::time::Instant;
 
-/// Reports `done / total` items of one task.
-pub struct Progress {
-    label: String,
-    unit: &'static str,
+use dualpose_train::progress::{Progress, Task};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+/// Draws the tasks of one command.
+pub struct Bars {
+    multi: MultiProgress,
     terminal: bool,
-    start: Instant,
-    last: Mutex<usize>,
+    notes_to_stderr: bool,
 }
 
-impl Progress {
-    /// A reporter for `label`, counting `unit`s ("images", "steps").
-    pub fn new(label: impl Into<String>, unit: &'static str) -> Self {
+impl Bars {
+    /// Bars on stderr when it is a terminal, plain lines otherwise.
+    pub fn new() -> Self {
         Self {
-            label: label.into(),
-            unit,
+            multi: MultiProgress::with_draw_target(ProgressDrawTarget::stderr()),
             terminal: std::io::stderr().is_terminal(),
-            start: Instant::now(),
-            last: Mutex::new(0),
+            notes_to_stderr: false,
         }
     }
 
-    /// Reports progress (thread-safe); `extra` is appended to the line.
-    pub fn update(&self, done: usize, total: usize, extra: &str) {
+    /// The same, with notes on stderr (for commands that print data on stdout).
+    pub fn notes_on_stderr() -> Self {
+        Self {
+            notes_to_stderr: true,
+            ..Self::new()
+        }
+    }
+}
+
+impl Progress for Bars {
+    fn task(&self, label: &str, unit: &str) -> Box<dyn Task + '_> {
+        if !self.terminal {
+            return Box::new(PlainTask {
+                label: label.to_string(),
+                unit: unit.to_string(),
+                start: std::time::Instant::now(),
+                last: Mutex::new(None),
+            });
+        }
+        let bar = self.multi.add(ProgressBar::new(0));
+        let template = format!(
+            "{{prefix}} [{{bar:30}}] {{pos}}/{{len}} {unit}, {{per_sec}}, ETA {{eta}} {{msg}}"
+        );
+        if let Ok(style) = ProgressStyle::with_template(&template) {
+            bar.set_style(style.progress_chars("#>-"));
+        }
+        bar.set_prefix(label.to_string());
+        Box::new(BarTask(bar))
+    }
+
+    fn note(&self, line: &str) {
+        if self.terminal {
+            let _ = self.multi.println(line);
+        } else if self.notes_to_stderr {
+            eprintln!("{line}");
+        } else {
+            println!("{line}");
+        }
+    }
+}
+
+struct BarTask(ProgressBar);
+
+impl Task for BarTask {
+    fn update(&self, done: usize, total: usize, message: &str) {
+        self.0.set_length(total as u64);
+        self.0.set_position(done as u64);
+        self.0.set_message(message.to_string());
+    }
+}
+
+impl Drop for BarTask {
+    fn drop(&mut self) {
+        self.0.finish();
+    }
+}
+
+/// One line per 5 % of the task (and its last unit).
+struct PlainTask {
+    label: String,
+    unit: String,
+    start: std::time::Instant,
+    last: Mutex<Option<usize>>,
+}
+
+impl Task for PlainTask {
+    fn update(&self, done: usize, total: usize, message: &str) {
         let Ok(mut last) = self.last.lock() else {
             return;
         };
         let step = (total / 20).max(1);
-        if !self.terminal && done != total && done < *last + step {
+        if done != total && last.is_some_and(|l| done < l + step) {
             return;
         }
-        *last = done;
+        *last = Some(done);
         let elapsed = self.start.elapsed().as_secs_f64();
         let rate = done as f64 / elapsed.max(1e-9);
         let eta = total.saturating_sub(done) as f64 / rate.max(1e-9);
-        let filled = 30 * done / total.max(1);
-        let bar = format!("{}{}", "#".repeat(filled), "-".repeat(30 - filled));
-        let line = format!(
-            "{} [{bar}] {done}/{total} {}, {rate:.1}/s, ETA {eta:.0} s{extra}",
+        let message = if message.is_empty() {
+            String::new()
+        } else {
+            format!(", {message}")
+        };
+        eprintln!(
+            "{} {done}/{total} {}, {rate:.1}/s, ETA {eta:.0} s{message}",
             self.label, self.unit
         );
-        let mut err = std::io::stderr().lock();
-        if self.terminal {
-            let _ = write!(err, "\r{line}\x1b[K");
-            if done == total {
-                let _ = writeln!(err);
-            }
-        } else {
-            let _ = writeln!(err, "{line}");
-        }
     }
 }

@@ -7,7 +7,9 @@ use clap::Args;
 use dualpose_data::nocs::Style;
 use dualpose_synth::{SynthConfig, generate};
 
-use crate::progress::Progress;
+use dualpose_train::progress::Progress;
+
+use crate::progress::Bars;
 
 /// Options of `dualpose synth`.
 #[derive(Debug, Args)]
@@ -73,8 +75,9 @@ pub fn run(args: SynthArgs) -> Result<()> {
     if let Some(threads) = args.threads {
         config.threads = threads;
     }
-    let reporter = Progress::new("synth", "images");
-    let progress = |done: usize, total: usize| reporter.update(done, total, "");
+    let bars = Bars::new();
+    let task = bars.task("synth", "images");
+    let progress = |done: usize, total: usize| task.update(done, total, "");
     let summary = generate(&config, &args.out, &progress).with_context(|| {
         format!(
             "generating a {} dataset in {}",
@@ -82,6 +85,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
             args.out.display()
         )
     })?;
+    drop(task);
     let images: usize = summary.images.iter().sum();
     println!(
         "wrote {images} images to {} (train {}, holdout {}, test {}) in {:.1} s: {:.2} images/s on {} threads",

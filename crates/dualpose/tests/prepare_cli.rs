@@ -71,8 +71,24 @@ preset = "small"
             .unwrap()
             .contains("grid = 32")
     );
-    let (ok, stdout, _) = run(&[]);
-    assert!(ok && stdout.contains("up to date"), "{stdout}");
+    let (ok, stdout, _) = run(&["--verify"]);
+    assert!(
+        ok && stdout.contains("up to date") && stdout.contains("every shard matches"),
+        "{stdout}"
+    );
+    // A flipped byte in a shard is found by --verify, naming the shard.
+    let shard = dir.join("cache/train-0/shard-00000.bin");
+    let mut bytes = std::fs::read(&shard).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x04;
+    std::fs::write(&shard, &bytes).unwrap();
+    let (ok, _, stderr) = run(&["--verify"]);
+    assert!(
+        !ok && stderr.contains("shard-00000.bin") && stderr.contains("corrupted"),
+        "{stderr}"
+    );
+    bytes[middle] ^= 0x04;
+    std::fs::write(&shard, &bytes).unwrap();
     // A changed setting rebuilds; an unknown key is refused, naming it.
     let (ok, stdout, _) = run(&["--set", "data.min_points=100"]);
     assert!(ok && !stdout.contains("train-0: up to date"), "{stdout}");

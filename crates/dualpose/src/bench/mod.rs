@@ -1,5 +1,9 @@
 //! `dualpose bench`: speed measurements, printed as a table and optionally written as JSON.
 
+mod data;
+mod metrics;
+mod model;
+
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -10,7 +14,7 @@ use clap::{Args, Subcommand};
 use dualpose_sphere::{SphereTransform, SphericalConvConfig, TransformKind};
 use serde::Serialize;
 
-use crate::backend;
+use crate::backend::Backend;
 
 /// What to benchmark.
 #[derive(Debug, Subcommand)]
@@ -19,19 +23,19 @@ pub enum BenchTarget {
     /// dense and the separated transform, on each requested backend.
     Sht(ShtArgs),
     /// The NOCS evaluator (`dualpose metrics`) on generated result frames.
-    Metrics(crate::bench_metrics::MetricsBenchArgs),
+    Metrics(metrics::MetricsBenchArgs),
     /// DualPoseNet: training samples/s, inference latency, refinement time.
-    Model(crate::bench_model::ModelBenchArgs),
+    Model(model::ModelBenchArgs),
     /// Dataset generation, cache preparation and the training loader.
-    Data(crate::bench_data::DataBenchArgs),
+    Data(data::DataBenchArgs),
 }
 
 /// Options of `dualpose bench sht`.
 #[derive(Debug, Args)]
 pub struct ShtArgs {
     /// Backends to measure (repeatable); default: every compiled CPU backend.
-    #[arg(long = "backend")]
-    backends: Vec<String>,
+    #[arg(long = "backend", value_enum)]
+    backends: Vec<Backend>,
     /// Grid sizes n (repeatable).
     #[arg(long = "grid", default_values_t = [64, 32, 16])]
     grids: Vec<usize>,
@@ -55,7 +59,7 @@ pub struct ShtArgs {
 /// One measured configuration.
 #[derive(Debug, Serialize)]
 struct ShtRecord {
-    backend: String,
+    backend: &'static str,
     grid: usize,
     transform: String,
     batch: usize,
@@ -73,9 +77,9 @@ struct ShtRecord {
 pub fn run(target: BenchTarget) -> Result<()> {
     match target {
         BenchTarget::Sht(args) => bench_sht(&args),
-        BenchTarget::Metrics(args) => crate::bench_metrics::run(&args),
-        BenchTarget::Model(args) => crate::bench_model::run(&args),
-        BenchTarget::Data(args) => crate::bench_data::run(args),
+        BenchTarget::Metrics(args) => metrics::run(&args),
+        BenchTarget::Model(args) => model::run(&args),
+        BenchTarget::Data(args) => data::run(args),
     }
 }
 
@@ -104,11 +108,11 @@ fn sync<const D: usize>(t: Tensor<D>) -> Result<f32> {
 }
 
 fn bench_sht(args: &ShtArgs) -> Result<()> {
-    let backends: Vec<String> = if args.backends.is_empty() {
-        backend::compiled_backends()
-            .into_iter()
-            .filter(|b| *b != "wgpu")
-            .map(String::from)
+    let backends: Vec<Backend> = if args.backends.is_empty() {
+        Backend::compiled()
+            .iter()
+            .copied()
+            .filter(|b| *b != Backend::Wgpu)
             .collect()
     } else {
         args.backends.clone()
@@ -121,8 +125,8 @@ fn bench_sht(args: &ShtArgs) -> Result<()> {
         "{:<8} {:>4} {:<9} {:>16} {:>18} {:>18}",
         "backend", "n", "transform", "conv fwd+bwd ms", "analysis maps/s", "synthesis maps/s"
     );
-    for name in &backends {
-        let device = backend::device_for(name)?;
+    for &name in &backends {
+        let device = name.device();
         for &grid in &args.grids {
             for kind in [TransformKind::Dense, TransformKind::Separated] {
                 let record = measure(name, &device, grid, kind, args)
@@ -155,7 +159,7 @@ fn bench_sht(args: &ShtArgs) -> Result<()> {
     }
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&records)?;
-        dualpose_eval::results::write_atomically(path, text.as_bytes())
+        dualpose_io::write_atomically(path, text.as_bytes())
             .with_context(|| format!("writing benchmark results to {}", path.display()))?;
         println!("wrote {}", path.display());
     }
@@ -163,7 +167,7 @@ fn bench_sht(args: &ShtArgs) -> Result<()> {
 }
 
 fn measure(
-    name: &str,
+    name: Backend,
     device: &Device,
     grid: usize,
     kind: TransformKind,
@@ -208,7 +212,7 @@ fn measure(
         Ok(())
     })?;
     Ok(ShtRecord {
-        backend: name.to_string(),
+        backend: name.name(),
         grid,
         transform: kind.to_string(),
         batch,
@@ -220,17 +224,16 @@ fn measure(
     })
 }
 
-/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`.
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn small_args(json: Option<PathBuf>) -> ShtArgs {
         ShtArgs {
-            backends: backend::compiled_backends()
-                .into_iter()
-                .filter(|b| *b != "wgpu")
-                .map(String::from)
+            backends: Backend::compiled()
+                .iter()
+                .copied()
+                .filter(|b| *b != Backend::Wgpu)
                 .collect(),
             grids: vec![8, 4],
             batch: 2,
@@ -262,14 +265,6 @@ mod tests {
             }
         }
         std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn unknown_backend_is_a_clear_error() {
-        let mut args = small_args(None);
-        args.backends = vec!["cuda".to_string()];
-        let err = bench_sht(&args).unwrap_err().to_string();
-        assert!(err.contains("`cuda`") && err.contains("available"), "{err}");
     }
 
     #[test]

@@ -5,16 +5,17 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use clap::Args;
 use dualpose_eval::nocs::{EvalOptions, NocsEvaluator};
-use dualpose_eval::results::{FrameResult, GtObject, PredictedObject, write_atomically};
+use dualpose_eval::results::{FrameResult, GtObject, PredictedObject};
 use dualpose_geometry::iou::IouMode;
 use dualpose_geometry::nalgebra::Vector3;
 use dualpose_geometry::rotation::{rot_x, rot_y};
 use dualpose_geometry::similarity::Similarity;
+use dualpose_io::write_atomically;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::bench::median_seconds;
+use super::median_seconds;
 
 /// Options of `dualpose bench metrics`.
 #[derive(Debug, Args)]

@@ -10,15 +10,15 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use clap::Args;
-use dualpose_eval::results::write_atomically;
+use dualpose_io::write_atomically;
 use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
 use dualpose_model::optim::FusedAdam;
 use dualpose_model::refine::{RefineConfig, refine_instance};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig, PoseInput};
 use serde::Serialize;
 
-use crate::backend;
-use crate::bench::median_seconds;
+use super::median_seconds;
+use crate::backend::BackendArg;
 
 /// Options of `dualpose bench model`.
 #[derive(Debug, Args)]
@@ -29,9 +29,9 @@ pub struct ModelBenchArgs {
     /// Training batch size.
     #[arg(long, default_value_t = 8)]
     batch: usize,
-    /// Backend (default: the project's default CPU backend).
-    #[arg(long, default_value = "flex")]
-    backend: String,
+    /// The backend measured.
+    #[command(flatten)]
+    backend: BackendArg,
     /// Timed repetitions per measurement (after one warm-up run).
     #[arg(long, default_value_t = 3)]
     iters: usize,
@@ -58,6 +58,10 @@ struct ModelRecord {
     train_forward_s: f64,
     /// Forward + loss + backward (no optimizer step).
     train_forward_backward_s: f64,
+    /// The fused Adam step alone (median, gradients computed outside the timing).
+    fused_adam_step_s: f64,
+    /// Burn's Adam step alone, the same way.
+    burn_adam_step_s: f64,
     infer_ms_per_instance: f64,
     refine_s_per_instance: f64,
     refine_iters: usize,
@@ -96,17 +100,18 @@ fn random_input(config: &DualPoseNetConfig, batch: usize, device: &Device) -> Po
     }
 }
 
-/// Median seconds of a whole training step (forward, Huber loss, backward, then `step`), and the
-/// trained model. The step takes the model itself, not a clone: a clone shares the parameter
-/// buffers, which would force a copy the trainer never makes.
+/// Median seconds of a whole training step (forward, Huber loss, backward, then `step`) and of
+/// the optimizer step alone, and the trained model. The step takes the model itself, not a
+/// clone: a clone shares the parameter buffers, which would force a copy the trainer never makes.
 fn timed_training_steps(
     iters: usize,
     model: DualPoseNet,
     input: &PoseInput,
     targets: &PoseTargets,
-    mut step: impl FnMut(DualPoseNet, GradientsParams) -> DualPoseNet,
-) -> Result<(f64, DualPoseNet)> {
+    mut step: impl FnMut(DualPoseNet, GradientsParams) -> Result<DualPoseNet>,
+) -> Result<(f64, f64, DualPoseNet)> {
     let mut slot = Some(model);
+    let mut step_times = Vec::new();
     let seconds = median_seconds(iters, || {
         let model = slot.take().context("the model")?;
         let out = model.forward(input.clone());
@@ -115,10 +120,17 @@ fn timed_training_steps(
         // Reading the loss synchronises the device; the graph is gone before the step.
         let _ = loss.total.into_data();
         drop(out);
-        slot = Some(step(model, grads));
+        let start = Instant::now();
+        let stepped = step(model, grads)?;
+        step_times.push(start.elapsed().as_secs_f64());
+        slot = Some(stepped);
         Ok(())
     })?;
-    Ok((seconds, slot.context("the model")?))
+    // The first call is the warm-up.
+    let mut timed = step_times.split_off(1.min(step_times.len()));
+    timed.sort_by(f64::total_cmp);
+    let step_only = timed.get(timed.len() / 2).copied().unwrap_or(f64::NAN);
+    Ok((seconds, step_only, slot.context("the model")?))
 }
 
 /// Runs the benchmark.
@@ -127,7 +139,7 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         bail!("--batch must be at least 1");
     }
     let config = load_config(&args.config)?;
-    let base = backend::device_for(&args.backend)?;
+    let base = args.backend.device();
     let device = base.clone().autodiff();
     device.seed(0);
     let model = config.init(&device)?;
@@ -154,14 +166,14 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         Ok(())
     })?;
     let mut burn_adam = AdamConfig::new().with_epsilon(1e-8).init();
-    let (burn_step_s, model) =
+    let (burn_step_s, burn_adam_step_s, model) =
         timed_training_steps(args.iters, model, &input, &targets, |m, grads| {
-            burn_adam.step(1e-4, m, grads)
+            Ok(burn_adam.step(1e-4, m, grads))
         })?;
     let mut fused_adam = FusedAdam::default();
-    let (train_step_s, model) =
+    let (train_step_s, fused_adam_step_s, model) =
         timed_training_steps(args.iters, model, &input, &targets, |m, grads| {
-            fused_adam.step(1e-4, m, grads)
+            Ok(fused_adam.step(1e-4, m, grads)?)
         })?;
 
     // Inference: batch 1 forward without autodiff.
@@ -189,7 +201,7 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
 
     let record = ModelRecord {
         config: args.config.clone(),
-        backend: args.backend.clone(),
+        backend: args.backend.backend.name().to_string(),
         threads: std::thread::available_parallelism()
             .map(usize::from)
             .unwrap_or(1),
@@ -200,6 +212,8 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         train_samples_per_s_burn_adam: args.batch as f64 / burn_step_s,
         train_forward_s,
         train_forward_backward_s,
+        fused_adam_step_s,
+        burn_adam_step_s,
         infer_ms_per_instance: infer_s * 1e3,
         refine_s_per_instance: refine_s,
         refine_iters,
@@ -229,11 +243,12 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         record.refine_iters
     );
     println!(
-        "training step {:.3} s = forward {:.3} s + backward {:.3} s + fused Adam {:.3} s (Burn's Adam: {:.3} s per step, {:.2} samples/s)",
+        "training step {:.3} s = forward {:.3} s + backward {:.3} s + fused Adam {:.3} s alone (Burn's Adam: {:.3} s alone, {:.3} s per step, {:.2} samples/s)",
         record.train_step_s,
         record.train_forward_s,
         record.train_forward_backward_s - record.train_forward_s,
-        record.train_step_s - record.train_forward_backward_s,
+        record.fused_adam_step_s,
+        record.burn_adam_step_s,
         burn_step_s,
         record.train_samples_per_s_burn_adam
     );
@@ -256,7 +271,9 @@ mod tests {
         let args = ModelBenchArgs {
             config: "small".into(),
             batch: 2,
-            backend: "flex".into(),
+            backend: crate::backend::BackendArg {
+                backend: crate::backend::Backend::Flex,
+            },
             iters: 1,
             refine_iters: 2,
             json: Some(json.clone()),

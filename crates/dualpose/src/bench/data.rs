@@ -15,8 +15,9 @@ use dualpose_data::prepare::{DatasetKind, PipelineSettings, PoseSource, PrepareJ
 use dualpose_synth::SynthConfig;
 use serde::Serialize;
 
-use crate::backend::device_for;
-use crate::batch::{CacheDataset, PoseBatcher};
+use dualpose_train::batch::{CacheDataset, PoseBatcher};
+
+use crate::backend::BackendArg;
 
 /// Options of `dualpose bench data`.
 #[derive(Debug, Args)]
@@ -42,9 +43,9 @@ pub struct DataBenchArgs {
     /// Batches to time.
     #[arg(long, default_value_t = 50)]
     batches: usize,
-    /// Backend the batches are moved to.
-    #[arg(long, default_value = "flex")]
-    backend: String,
+    /// The backend the batches are moved to.
+    #[command(flatten)]
+    backend: BackendArg,
     /// Working folder (default: a temporary folder, removed afterwards).
     #[arg(long)]
     dir: Option<PathBuf>,
@@ -170,7 +171,7 @@ fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Resul
     drop(loader);
 
     // What the trainer runs: the Burn dataset and batcher, up to tensors on the device.
-    let device = device_for(&args.backend)?;
+    let device = args.backend.device();
     let loader = {
         let (dataset, device) = (CacheDataset::new(set), device.clone());
         Loader::start(
@@ -201,6 +202,6 @@ fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Resul
         loader_batches_per_second: args.batches as f64 / loader_seconds,
         loader_samples_per_second: (args.batches * batch) as f64 / loader_seconds,
         to_device_batches_per_second: args.batches as f64 / device_seconds,
-        backend: args.backend.clone(),
+        backend: args.backend.backend.name().to_string(),
     })
 }
