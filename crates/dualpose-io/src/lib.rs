@@ -15,6 +15,8 @@
 //! assert_eq!(dualpose_io::file_checksum(&path).unwrap(), dualpose_io::checksum(b"{}"));
 //! ```
 
+#![warn(missing_docs)]
+
 use std::fs::File;
 use std::hash::Hasher;
 use std::io::{Read, Write};

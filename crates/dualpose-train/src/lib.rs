@@ -76,6 +76,8 @@
 //!
 //! The same steps run as a test in `tests/trainer.rs`.
 
+#![warn(missing_docs)]
+
 pub mod batch;
 pub mod checkpoint;
 pub mod config;
