@@ -41,24 +41,26 @@ impl Backend {
         COMPILED
     }
 
-    /// The device. For wgpu the adapter is the first one wgpu offers (a real GPU where present);
-    /// set `CUBECL_WGPU_DEFAULT_DEVICE=Cpu` to force a software adapter such as Mesa lavapipe.
-    pub fn device(self) -> Device {
+    /// The device; a backend not compiled into this binary is an error (the command line only
+    /// parses compiled ones). For wgpu the adapter is the first one wgpu offers (a real GPU where
+    /// present); set `CUBECL_WGPU_DEFAULT_DEVICE=Cpu` to force a software adapter such as Mesa
+    /// lavapipe.
+    pub fn device(self) -> anyhow::Result<Device> {
         match self {
             #[cfg(feature = "flex")]
-            Self::Flex => Device::flex(),
+            Self::Flex => Ok(Device::flex()),
+            // Deprecated since burn 0.22.0 in favour of flex, still supported.
             #[cfg(feature = "ndarray")]
-            Self::Ndarray => {
-                #[allow(deprecated)]
-                // deprecated since burn 0.22.0 in favour of flex, still supported
-                let device = Device::ndarray();
-                device
-            }
+            #[allow(deprecated)]
+            Self::Ndarray => Ok(Device::ndarray()),
             #[cfg(feature = "wgpu")]
-            Self::Wgpu => Device::wgpu(burn::tensor::DeviceKind::DefaultDevice),
-            // Only compiled backends can be parsed (see `value_variants`).
+            Self::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
             #[allow(unreachable_patterns)]
-            _ => unreachable!("backend {} is not compiled in", self.name()),
+            _ => anyhow::bail!(
+                "backend {} is not compiled into this binary (build with --features {})",
+                self.name(),
+                self.name()
+            ),
         }
     }
 }
@@ -98,7 +100,7 @@ pub struct BackendArg {
 
 impl BackendArg {
     /// The chosen device.
-    pub fn device(&self) -> Device {
+    pub fn device(&self) -> anyhow::Result<Device> {
         self.backend.device()
     }
 }

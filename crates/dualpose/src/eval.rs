@@ -68,7 +68,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     let summary = evaluate(
         &config,
         &args.checkpoint,
-        &args.backend.device(),
+        &args.backend.device()?,
         &request,
         &Bars::new(),
     )?;

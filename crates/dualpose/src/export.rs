@@ -27,7 +27,7 @@ pub struct ExportArgs {
 
 /// Runs `dualpose export`.
 pub fn run(args: ExportArgs) -> Result<()> {
-    export(&args.checkpoint, &args.out, &args.backend.device())?;
+    export(&args.checkpoint, &args.out, &args.backend.device()?)?;
     let index = safetensors_index(&args.out)?;
     let values: usize = index
         .iter()

@@ -75,8 +75,12 @@ pub fn run(args: InferArgs) -> Result<()> {
     let mask = read_mask(&args.mask)?;
     let dir = checkpoint::resolve(&args.checkpoint)?;
     let refine = args.refine.then(RefineConfig::default);
-    let (predictor, _) =
-        Predictor::load(&dir, &args.backend.device(), InferConfig::default(), refine)?;
+    let (predictor, _) = Predictor::load(
+        &dir,
+        &args.backend.device()?,
+        InferConfig::default(),
+        refine,
+    )?;
     let frame = FrameInput {
         color: &color,
         depth: &depth,

@@ -42,7 +42,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     };
     let bars = Bars::new();
     println!("backend: {}", args.backend.backend);
-    let summary = train(&config, &run_dir, &args.backend.device(), options, &bars)?;
+    let summary = train(&config, &run_dir, &args.backend.device()?, options, &bars)?;
     match &summary.checkpoint {
         Some(dir) => println!(
             "done: {} steps; checkpoint {}",

@@ -171,7 +171,7 @@ fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Resul
     drop(loader);
 
     // What the trainer runs: the Burn dataset and batcher, up to tensors on the device.
-    let device = args.backend.device();
+    let device = args.backend.device()?;
     let loader = {
         let (dataset, device) = (CacheDataset::new(set), device.clone());
         Loader::start(

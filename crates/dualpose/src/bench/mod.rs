@@ -126,7 +126,7 @@ fn bench_sht(args: &ShtArgs) -> Result<()> {
         "backend", "n", "transform", "conv fwd+bwd ms", "analysis maps/s", "synthesis maps/s"
     );
     for &name in &backends {
-        let device = name.device();
+        let device = name.device()?;
         for &grid in &args.grids {
             for kind in [TransformKind::Dense, TransformKind::Separated] {
                 let record = measure(name, &device, grid, kind, args)

@@ -139,7 +139,7 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         bail!("--batch must be at least 1");
     }
     let config = load_config(&args.config)?;
-    let base = args.backend.device();
+    let base = args.backend.device()?;
     let device = base.clone().autodiff();
     device.seed(0);
     let model = config.init(&device)?;
