@@ -59,6 +59,9 @@ pub struct InstancePrediction {
     pub scales: [f64; 3],
     /// Passes that ran (0 when there were too few points).
     pub passes: usize,
+    /// Whether every configured pass ran (none was cut short for too few points): the official
+    /// condition for refining.
+    pub complete: bool,
     /// Points kept for the last pass.
     pub points_used: usize,
     /// The last pass's input (for refinement); `None` when no pass ran.
@@ -164,6 +167,7 @@ pub fn predict_instance<R: Rng>(
         pose: Similarity::identity(),
         scales: [1.0; 3],
         passes: 0,
+        complete: false,
         points_used: points.len(),
         prepared: None,
         refinement: None,
@@ -172,7 +176,8 @@ pub fn predict_instance<R: Rng>(
         return Ok(prediction);
     }
     let mut keep: Vec<usize> = (0..points.len()).collect();
-    for pass in 1..=settings.passes.max(1) {
+    let passes = settings.passes.max(1);
+    for pass in 1..=passes {
         if keep.len() <= settings.min_points {
             break;
         }
@@ -197,6 +202,7 @@ pub fn predict_instance<R: Rng>(
         prediction.pose = pose;
         prediction.scales = scales;
         prediction.passes = pass;
+        prediction.complete = pass == passes;
         prediction.points_used = keep.len();
         prediction.prepared = Some(PreparedInstance {
             input,
@@ -264,8 +270,10 @@ pub fn inliers(
         .collect()
 }
 
-/// Refines a prediction's last pass (when one ran) and replaces its pose by the refined one.
-/// `model` must live on an autodiff device; the prepared input is moved there.
+/// Refines a prediction's last pass and replaces its pose by the refined one, when every
+/// configured pass ran (the official rule: a pass cut short for too few points leaves the
+/// unrefined prediction of the last completed pass, and `refinement` stays `None`). `model` must
+/// live on an autodiff device; the prepared input is moved there.
 pub fn refine_prediction(
     model: &DualPoseNet,
     prediction: &mut InstancePrediction,
@@ -275,6 +283,9 @@ pub fn refine_prediction(
     let Some(prepared) = &prediction.prepared else {
         return Ok(());
     };
+    if !prediction.complete {
+        return Ok(());
+    }
     let input = PoseInput {
         dis: prepared.input.dis.clone().to_device(device),
         rgb: prepared.input.rgb.clone().to_device(device),

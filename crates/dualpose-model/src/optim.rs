@@ -7,6 +7,7 @@ use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
 
@@ -19,6 +20,36 @@ const CHUNK: usize = 1 << 15;
 /// One chunk of a parameter, its gradient and both moments, as the zipped iterators yield it.
 type ChunkSet<'a> = (((&'a mut [f32], &'a [f32]), &'a mut [f32]), &'a mut [f32]);
 
+/// Where Adam's epsilon enters the update. With `m`, `v` the moments after `t` steps and
+/// `c = sqrt(1 - b2^t) / (1 - b1^t)`:
+///
+/// - TensorFlow (`tf.train.AdamOptimizer`, the official code): `p -= lr c m / (sqrt(v) + eps)`;
+/// - PyTorch (`torch.optim.Adam`, `burn::optim::Adam`): `p -= lr c m / (sqrt(v) + eps sqrt(1 - b2^t))`,
+///   i.e. epsilon added to the bias-corrected `sqrt(v_hat)`.
+///
+/// They differ most in the first steps: at t = 1 with b2 = 0.999 the TensorFlow epsilon is
+/// 1 / sqrt(0.001) = 31.6 times larger in effect.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AdamForm {
+    /// Epsilon added to the uncorrected `sqrt(v)` (the official code's optimiser).
+    #[default]
+    TensorFlow,
+    /// Epsilon added to the bias-corrected `sqrt(v_hat)`.
+    PyTorch,
+}
+
+impl AdamForm {
+    /// The epsilon of the fused update `p -= step_size m / (sqrt(v) + eps_eff)` given
+    /// `sqrt(1 - b2^t)`.
+    fn effective_epsilon(self, epsilon: f32, bias_2_sqrt: f32) -> f32 {
+        match self {
+            Self::TensorFlow => epsilon,
+            Self::PyTorch => epsilon * bias_2_sqrt,
+        }
+    }
+}
+
 /// Per-parameter moments.
 #[derive(Debug, Clone)]
 struct Moments {
@@ -27,34 +58,48 @@ struct Moments {
     steps: i32,
 }
 
-/// Adam with the update of `burn::optim::Adam` (PyTorch's form):
-/// `p -= lr * m * sqrt(1 - b2^t) / (1 - b1^t) / (sqrt(v) + eps * sqrt(1 - b2^t))`, computed on the
-/// host in one fused pass per tensor (split over rayon's threads for large tensors). Parameters without a gradient are left
-/// untouched; the state is keyed by parameter id, so one instance serves a whole model.
+/// Adam in either [`AdamForm`] (TensorFlow's by default, as the official code), computed on the
+/// host in one fused pass per tensor (split over rayon's threads for large tensors). Parameters
+/// without a gradient are left untouched; the state is keyed by parameter id, so one instance
+/// serves a whole model. The form is a setting, not part of the saved state.
 #[derive(Debug, Clone)]
 pub struct FusedAdam {
     beta_1: f32,
     beta_2: f32,
     epsilon: f32,
+    form: AdamForm,
     states: HashMap<ParamId, Moments>,
 }
 
 impl Default for FusedAdam {
-    /// beta_1 0.9, beta_2 0.999, epsilon 1e-8 (the TensorFlow / PyTorch defaults).
+    /// beta_1 0.9, beta_2 0.999, epsilon 1e-8 (the TensorFlow / PyTorch defaults), TensorFlow's
+    /// form.
     fn default() -> Self {
         Self::new(0.9, 0.999, 1e-8)
     }
 }
 
 impl FusedAdam {
-    /// A fresh optimizer.
+    /// A fresh optimizer in TensorFlow's form.
     pub fn new(beta_1: f32, beta_2: f32, epsilon: f32) -> Self {
         Self {
             beta_1,
             beta_2,
             epsilon,
+            form: AdamForm::default(),
             states: HashMap::new(),
         }
+    }
+
+    /// The same optimizer (and state) updating in `form`.
+    pub fn with_form(mut self, form: AdamForm) -> Self {
+        self.form = form;
+        self
+    }
+
+    /// The form of the update.
+    pub fn form(&self) -> AdamForm {
+        self.form
     }
 
     /// The state as bytes: `DPADAM01`, the betas and epsilon, then per parameter (sorted by id)
@@ -80,8 +125,9 @@ impl FusedAdam {
         out
     }
 
-    /// Restores a state written by [`FusedAdam::to_bytes`]. Parameter ids are those of the model
-    /// the state was saved with (burnpack files keep them).
+    /// Restores a state written by [`FusedAdam::to_bytes`] (in TensorFlow's form; set another with
+    /// [`FusedAdam::with_form`]). Parameter ids are those of the model the state was saved with
+    /// (burnpack files keep them).
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, ModelError> {
         let fail = |m: &str| ModelError::OptimizerState(m.to_string());
         let mut at = 0usize;
@@ -130,6 +176,7 @@ impl FusedAdam {
             beta_1,
             beta_2,
             epsilon,
+            form: AdamForm::default(),
             states,
         })
     }
@@ -233,7 +280,9 @@ impl ModuleMapper for Mapper<'_> {
             let bias_1 = 1.0 - optimizer.beta_1.powi(state.steps);
             let bias_2_sqrt = (1.0 - optimizer.beta_2.powi(state.steps)).sqrt();
             let step_size = lr * bias_2_sqrt / bias_1;
-            let eps = optimizer.epsilon * bias_2_sqrt;
+            let eps = optimizer
+                .form
+                .effective_epsilon(optimizer.epsilon, bias_2_sqrt);
             let (beta_1, beta_2) = (optimizer.beta_1, optimizer.beta_2);
             let apply = |(((pc, gc), mc), vc): ChunkSet| {
                 update(pc, gc, mc, vc, beta_1, beta_2, step_size, eps)
@@ -288,6 +337,90 @@ mod tests {
         assert_eq!(weights(&a), weights(&b));
         assert!(FusedAdam::from_bytes(&bytes[..bytes.len() - 1]).is_err());
         assert!(FusedAdam::from_bytes(b"garbage!").is_err());
+    }
+
+    /// Adam written out literally from its textbook formulas, in f64.
+    fn transcribed_adam(form: AdamForm, lr: f64, grads: &[Vec<f64>], start: &[f64]) -> Vec<f64> {
+        let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8f64);
+        let mut p = start.to_vec();
+        let mut m = vec![0.0; p.len()];
+        let mut v = vec![0.0; p.len()];
+        for (t, g) in grads.iter().enumerate() {
+            let t = t as i32 + 1;
+            for i in 0..p.len() {
+                m[i] = b1 * m[i] + (1.0 - b1) * g[i];
+                v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
+                p[i] -= match form {
+                    // tf.train.AdamOptimizer: lr_t = lr sqrt(1 - b2^t) / (1 - b1^t).
+                    AdamForm::TensorFlow => {
+                        let lr_t = lr * (1.0 - b2.powi(t)).sqrt() / (1.0 - b1.powi(t));
+                        lr_t * m[i] / (v[i].sqrt() + eps)
+                    }
+                    // torch.optim.Adam: bias-corrected moments, epsilon on sqrt(v_hat).
+                    AdamForm::PyTorch => {
+                        let m_hat = m[i] / (1.0 - b1.powi(t));
+                        let v_hat = v[i] / (1.0 - b2.powi(t));
+                        lr * m_hat / (v_hat.sqrt() + eps)
+                    }
+                };
+            }
+        }
+        p
+    }
+
+    #[test]
+    fn each_form_matches_its_transcribed_formula() {
+        let device = Device::flex();
+        // Gradients from tiny (where epsilon dominates) to large, changing sign between steps.
+        let scales = [1e-9f64, 3e-8, 1e-6, 1e-3, 0.5, 2.0];
+        let grads: Vec<Vec<f64>> = (0..6)
+            .map(|t| {
+                scales
+                    .iter()
+                    .enumerate()
+                    .map(|(i, s)| s * if (i + t) % 3 == 0 { -1.0 } else { 1.0 + 0.1 * t as f64 })
+                    .collect()
+            })
+            .collect();
+        let start: Vec<f64> = (0..scales.len()).map(|i| 0.1 * i as f64 - 0.2).collect();
+        let lr = 1e-3;
+        let mut finals = Vec::new();
+        for form in [AdamForm::TensorFlow, AdamForm::PyTorch] {
+            let to_tensor = |v: &[f64]| {
+                let v: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+                Tensor::<1>::from_data(TensorData::new(v, [scales.len()]), &device)
+            };
+            let mut param = Param::from_tensor(to_tensor(&start));
+            let mut optimizer = FusedAdam::default().with_form(form);
+            for g in &grads {
+                let mut gradients = GradientsParams::new();
+                gradients.register(param.id, to_tensor(g));
+                param = optimizer
+                    .step(lr, ParamHolder { p: param }, gradients)
+                    .unwrap()
+                    .p;
+            }
+            let got = param.val().into_data().try_to_vec::<f32>().unwrap();
+            let want = transcribed_adam(form, lr, &grads, &start);
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    (f64::from(*g) - w).abs() < 1e-7,
+                    "{form:?}: {got:?} against {want:?}"
+                );
+            }
+            finals.push(got);
+        }
+        // On the gradients near epsilon the two forms move the parameter differently.
+        let moved = |f: &[f32]| f64::from(f[0]) - start[0];
+        assert!(
+            moved(&finals[1]).abs() > 2.0 * moved(&finals[0]).abs(),
+            "{finals:?}"
+        );
+    }
+
+    #[derive(Module, Debug)]
+    struct ParamHolder {
+        p: Param<Tensor<1>>,
     }
 
     #[test]

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::ModelError;
 use crate::loss::{LossKind, consistency_loss};
 use crate::model::{DualPoseNet, PoseInput};
-use crate::optim::FusedAdam;
+use crate::optim::{AdamForm, FusedAdam};
 
 /// Refinement settings (network-spec section 9.5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -21,6 +21,9 @@ pub struct RefineConfig {
     pub max_iters: usize,
     /// Loss kind (the training loss's).
     pub loss: LossKind,
+    /// Where Adam's epsilon enters (TensorFlow's form, as the official code, by default).
+    #[serde(default)]
+    pub adam_form: AdamForm,
 }
 
 impl Default for RefineConfig {
@@ -30,6 +33,7 @@ impl Default for RefineConfig {
             epsilon: 5e-5,
             max_iters: 50,
             loss: LossKind::Huber,
+            adam_form: AdamForm::TensorFlow,
         }
     }
 }
@@ -90,7 +94,7 @@ pub fn refine_network(
     let mut network = model.clone();
     network.explicit = network.explicit.freeze();
     network.implicit = network.implicit.map(|d| d.freeze());
-    let mut optimizer = FusedAdam::default();
+    let mut optimizer = FusedAdam::default().with_form(config.adam_form);
     let mut best: Option<Refined> = None;
     let mut initial_loss = f32::NAN;
     let mut steps = 0;

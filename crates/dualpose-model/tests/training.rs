@@ -185,6 +185,7 @@ fn refinement_lowers_the_consistency_loss_and_only_moves_the_encoder() {
         epsilon: 0.0,
         max_iters: 8,
         loss: LossKind::Huber,
+        ..RefineConfig::default()
     };
     let (refined, network) = refine_network(&model, &single(0), &settings).expect("refine");
     assert!(
@@ -333,20 +334,36 @@ fn outlier_filter_passes_and_pose_decoding() {
     .expect("prediction");
     assert_eq!((single.passes, single.points_used), (1, points.len()));
 
-    // Refining the last pass keeps a valid pose and reports the losses.
-    let mut refined = prediction.clone();
-    refine_prediction(
-        &model,
-        &mut refined,
-        &RefineConfig {
-            max_iters: 3,
-            ..RefineConfig::default()
-        },
-        &device,
-    )
-    .expect("refine");
+    // Refinement runs only when every pass ran (the official rule). A filter that keeps every
+    // point: three passes, and refining keeps a valid pose and reports the losses.
+    let refine_settings = RefineConfig {
+        max_iters: 3,
+        ..RefineConfig::default()
+    };
+    let with_radius = |radius: f64| {
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let settings = InferConfig {
+            filter_radius: radius,
+            ..settings
+        };
+        predict_instance(
+            &model, &config, &points, &colours, &settings, &mut rng, &device,
+        )
+        .expect("prediction")
+    };
+    let mut refined = with_radius(1e9);
+    assert_eq!((refined.passes, refined.complete), (3, true));
+    refine_prediction(&model, &mut refined, &refine_settings, &device).expect("refine");
     let (before, after, _) = refined.refinement.expect("refinement ran");
     assert!(after <= before);
+    // A filter that keeps no point cuts pass 2 short: the result is pass 1's unrefined pose.
+    let cut = with_radius(1e-9);
+    assert_eq!((cut.passes, cut.complete), (1, false));
+    let mut not_refined = cut.clone();
+    refine_prediction(&model, &mut not_refined, &refine_settings, &device).expect("refine");
+    assert!(not_refined.refinement.is_none());
+    assert_eq!(not_refined.pose.to_matrix(), cut.pose.to_matrix());
+    assert_eq!(not_refined.scales, cut.scales);
 
     // Too few points: the identity and unit scales, as the official code.
     let few = predict_instance(
@@ -453,7 +470,7 @@ fn duplicate_grads(
 
 #[test]
 fn fused_adam_matches_burns_adam() {
-    use dualpose_model::optim::FusedAdam;
+    use dualpose_model::optim::{AdamForm, FusedAdam};
     let device = Device::flex().autodiff();
     let config = DualPoseNetConfig::small();
     let mut rng = ChaCha8Rng::seed_from_u64(8);
@@ -466,7 +483,8 @@ fn fused_adam_matches_burns_adam() {
     let mut reference = start.clone();
     let mut fused_model = start;
     let mut burn_adam = AdamConfig::new().with_epsilon(1e-8).init();
-    let mut fused = FusedAdam::default();
+    // Burn's Adam is PyTorch's form.
+    let mut fused = FusedAdam::default().with_form(AdamForm::PyTorch);
     for _ in 0..3 {
         let loss = |m: &DualPoseNet| {
             let out = m.forward(input.clone());

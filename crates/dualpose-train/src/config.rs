@@ -11,6 +11,7 @@ use dualpose_geometry::iou::IouMode;
 use dualpose_model::DualPoseNetConfig;
 use dualpose_model::infer::InferConfig;
 use dualpose_model::loss::LossKind;
+use dualpose_model::optim::AdamForm;
 use dualpose_model::refine::RefineConfig;
 use serde::{Deserialize, Serialize};
 
@@ -424,6 +425,9 @@ pub struct OptimSection {
     pub betas: [f64; 2],
     /// Adam epsilon.
     pub eps: f64,
+    /// Where epsilon enters Adam's update: `tensorflow` (the official code's optimiser, default)
+    /// or `pytorch` (epsilon on the bias-corrected `sqrt(v_hat)`).
+    pub adam_form: AdamForm,
     /// Steps between learning-rate decays.
     pub lr_decay_steps: usize,
     /// Factor of each decay.
@@ -446,6 +450,7 @@ impl Default for OptimSection {
             lr: 1e-4,
             betas: [0.9, 0.999],
             eps: 1e-8,
+            adam_form: AdamForm::TensorFlow,
             lr_decay_steps: 50_000,
             lr_decay_rate: 0.5,
             lr_floor: 1e-6,
@@ -525,6 +530,8 @@ pub struct RefineSection {
     pub epsilon: f64,
     /// Iterations at most.
     pub max_iters: usize,
+    /// Where Adam's epsilon enters: `tensorflow` (default, the official code) or `pytorch`.
+    pub adam_form: AdamForm,
 }
 
 impl Default for RefineSection {
@@ -533,6 +540,7 @@ impl Default for RefineSection {
             lr: 1e-6,
             epsilon: 5e-5,
             max_iters: 50,
+            adam_form: AdamForm::TensorFlow,
         }
     }
 }
@@ -785,6 +793,7 @@ impl Config {
             epsilon: self.refine.epsilon,
             max_iters: self.refine.max_iters,
             loss,
+            adam_form: self.refine.adam_form,
         }
     }
 }

@@ -154,7 +154,7 @@ fn starting_point(
                     dir.display()
                 );
             }
-            let optimizer = checkpoint::load_optimizer(dir)?;
+            let optimizer = checkpoint::load_optimizer(dir)?.with_form(o.adam_form);
             progress.note(&format!(
                 "resuming from {} (step {})",
                 dir.display(),
@@ -165,7 +165,8 @@ fn starting_point(
         None => {
             device.seed(o.seed);
             let model = model_config.init(device).context("building the network")?;
-            let optimizer = FusedAdam::new(o.betas[0] as f32, o.betas[1] as f32, o.eps as f32);
+            let optimizer = FusedAdam::new(o.betas[0] as f32, o.betas[1] as f32, o.eps as f32)
+                .with_form(o.adam_form);
             let state = SamplerState {
                 seed: o.seed,
                 epoch: 0,
