@@ -134,7 +134,8 @@ pub fn decode_record(bytes: &[u8], grid: usize, n_points: usize) -> Record {
 pub struct Skipped {
     /// Images without all five per-frame files.
     pub incomplete_images: usize,
-    /// Images dropped because an instance box exceeds 600 x 440 pixels.
+    /// Images dropped because an instance box is wider than 600 or taller than 440 pixels (the
+    /// official `x2 - x1 > 600` with an exclusive `x2`).
     pub oversized_images: usize,
     /// Images left with no instance.
     pub empty_images: usize,
@@ -148,6 +149,10 @@ pub struct Skipped {
     pub not_in_mask: usize,
     /// Instances excluded by rule (class 0, the improper CAMERA mug).
     pub excluded: usize,
+    /// Symmetric instances whose canonicalisation about y is undefined (the rotated x axis
+    /// parallel to y; the official code divides by zero there and trains on a NaN target).
+    #[serde(default)]
+    pub degenerate_symmetry: usize,
 }
 
 impl Skipped {
@@ -161,6 +166,7 @@ impl Skipped {
         self.missing_model += other.missing_model;
         self.not_in_mask += other.not_in_mask;
         self.excluded += other.excluded;
+        self.degenerate_symmetry += other.degenerate_symmetry;
     }
 }
 
@@ -198,6 +204,10 @@ pub struct Manifest {
     pub classes: Vec<usize>,
     /// What was left out.
     pub skipped: Skipped,
+    /// Notes on the inputs that did not stop preparation (for example a CAMERA model whose
+    /// `bbox.txt` diagonal is not 1).
+    #[serde(default)]
+    pub warnings: Vec<String>,
     /// Free-form description of the source.
     pub source: serde_json::Value,
 }

@@ -232,26 +232,28 @@ pub fn is_symmetric_class(class_id: u8) -> bool {
 /// The targets for an instance from its pose (NOCS coordinates minus 0.5 to the OpenCV camera
 /// frame in metres; from the labels or [`pose_from_coord`]), the model's unit-diagonal extents,
 /// whether the rotation is canonicalised about the symmetry axis y (NOCS bottle, bowl, can:
-/// [`is_symmetric_class`]), and the centroid of [`Observed`].
+/// [`is_symmetric_class`]), and the centroid of [`Observed`]. `None` for a symmetric instance
+/// whose canonicalisation is undefined
+/// ([`dualpose_geometry::rotation::symmetric_canonicaliser`]).
 pub fn targets(
     pose: &dualpose_geometry::similarity::Similarity,
     unit_extents: &Vector3<f64>,
     symmetric: bool,
     centroid: &Vector3<f64>,
-) -> Targets {
+) -> Option<Targets> {
     let flipped = pose.flipped();
     let mut r = flipped.rotation.transpose();
     if symmetric {
-        r = dualpose_geometry::rotation::canonicalise_symmetric(&r);
+        r = dualpose_geometry::rotation::canonicalise_symmetric(&r)?;
     }
     let q = dualpose_geometry::rotation::matrix_to_quat_wxyz(&r);
     let t = flipped.translation - centroid;
     let s = unit_extents * pose.scale;
-    Targets {
+    Some(Targets {
         translation: [t.x as f32, t.y as f32, t.z as f32],
         size: [s.x as f32, s.y as f32, s.z as f32],
         quaternion: q.map(|v| v as f32),
-    }
+    })
 }
 
 #[cfg(test)]
@@ -339,7 +341,7 @@ mod tests {
         };
         let extents = Vector3::new(0.6, 0.64, 0.48);
         let centroid = Vector3::new(-0.09, 0.06, 0.82);
-        let t = targets(&pose, &extents, false, &centroid);
+        let t = targets(&pose, &extents, false, &centroid).expect("targets");
         // Decoding (network-spec 4.5): R = quat2mat(q)^T in the flipped frame, t = t* + c.
         let q = t.quaternion.map(f64::from);
         let r_flipped = quat_wxyz_to_matrix(q).transpose();
@@ -357,10 +359,19 @@ mod tests {
             rotation: rotation * rot_y(1.1),
             ..pose
         };
-        let a = targets(&pose, &extents, true, &centroid).quaternion;
-        let b = targets(&spun, &extents, true, &centroid).quaternion;
+        let a = targets(&pose, &extents, true, &centroid).expect("a").quaternion;
+        let b = targets(&spun, &extents, true, &centroid).expect("b").quaternion;
         for k in 0..4 {
             assert!((a[k] - b[k]).abs() < 1e-5, "{a:?} vs {b:?}");
         }
+        // A pose whose camera-to-object rotation is a half turn about x (in the flipped frame)
+        // has no canonical form: no targets for a symmetric class, the plain ones otherwise.
+        let f = Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0));
+        let degenerate = Similarity {
+            rotation: f * dualpose_geometry::rotation::rot_x(std::f64::consts::PI),
+            ..pose
+        };
+        assert!(targets(&degenerate, &extents, true, &centroid).is_none());
+        assert!(targets(&degenerate, &extents, false, &centroid).is_some());
     }
 }

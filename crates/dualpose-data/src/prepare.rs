@@ -95,6 +95,11 @@ pub struct PrepareJob {
     pub threads: usize,
 }
 
+/// The revision of the preparation's semantics, raised whenever the same inputs would give
+/// different records (2: float32 binning, CAMERA extents as in `bbox.txt`, the official
+/// oversized-box rule, degenerate symmetric instances skipped).
+pub const PIPELINE_REVISION: u32 = 2;
+
 /// Serializable copy of [`PipelineConfig`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct PipelineSettings {
@@ -129,18 +134,26 @@ impl PrepareJob {
         })
     }
 
-    /// The fingerprint stored in the manifest: equal fingerprints mean an equal cache.
+    /// The fingerprint stored in the manifest: equal fingerprints mean an equal cache. It
+    /// includes [`PIPELINE_REVISION`], so caches made by an older preparation are rebuilt.
     pub fn fingerprint(&self) -> String {
-        fingerprint(serde_json::to_string(self).unwrap_or_default().as_bytes())
+        let settings = serde_json::to_string(self).unwrap_or_default();
+        fingerprint(format!("{PIPELINE_REVISION}:{settings}").as_bytes())
     }
 }
 
-/// Unit-diagonal extents of models, read once per model.
+/// Box extents of models, read once per model: CAMERA's `bbox.txt` as it is (`row 0 - row 1`,
+/// as the official code; the models are meant to have a unit diagonal, and one that has not is
+/// noted in `warnings`), REAL's extents normalised to a unit diagonal.
 struct Extents {
     models: PathBuf,
     style: Style,
     known: Mutex<HashMap<String, Option<Vector3<f64>>>>,
+    warnings: Mutex<Vec<String>>,
 }
+
+/// How far a CAMERA box diagonal may be from 1 before it is noted.
+const UNIT_DIAGONAL_TOLERANCE: f64 = 1e-3;
 
 impl Extents {
     fn lookup(&self, model: &ModelRef) -> Option<Vector3<f64>> {
@@ -159,7 +172,17 @@ impl Extents {
                         .join(synset)
                         .join(model_id)
                         .join("bbox.txt");
-                    read_bbox_extents(&path).ok().map(|e| e / e.norm())
+                    let extents = read_bbox_extents(&path).ok()?;
+                    if (extents.norm() - 1.0).abs() > UNIT_DIAGONAL_TOLERANCE
+                        && let Ok(mut warnings) = self.warnings.lock()
+                    {
+                        warnings.push(format!(
+                            "{}: box diagonal {:.6}, not 1 (used as it is, as the official code)",
+                            path.display(),
+                            extents.norm()
+                        ));
+                    }
+                    Some(extents)
                 })
             }
             (ModelRef::Real { name }, _) => ["real_train", "real_test"].iter().find_map(|split| {
@@ -264,7 +287,8 @@ fn instance_record<R: rand::Rng + ?Sized>(
         rotation,
         translation: translation + rotation * centre,
     };
-    let t = targets(&pose, &(extents / diagonal), false, &observed.centroid);
+    // Not symmetric: the targets always exist.
+    let t = targets(&pose, &(extents / diagonal), false, &observed.centroid)?;
     Some(Record {
         class_id,
         instance_id,
@@ -466,7 +490,8 @@ fn prepare_nocs_image(
             skipped.not_in_mask += 1;
             continue;
         };
-        if b[3] - b[1] > 600 || b[2] - b[0] > 440 {
+        // The official filter: `x2 - x1 > 600 or y2 - y1 > 440` with exclusive `x2`, `y2`.
+        if b[3] + 1 - b[1] > 600 || b[2] + 1 - b[0] > 440 {
             oversized = true;
             break;
         }
@@ -499,12 +524,15 @@ fn prepare_nocs_image(
             skipped.no_alignment += 1;
             continue;
         };
-        let t = targets(
+        let Some(t) = targets(
             &pose,
             &unit,
             is_symmetric_class(entry.class_id),
             &observed.centroid,
-        );
+        ) else {
+            skipped.degenerate_symmetry += 1;
+            continue;
+        };
         records.push(Record {
             class_id: entry.class_id,
             instance_id: entry.instance_id,
@@ -562,6 +590,7 @@ pub fn prepare(
         models: job.root.join("obj_models"),
         style: job.style,
         known: Mutex::new(HashMap::new()),
+        warnings: Mutex::new(Vec::new()),
     };
     let classes = match &job.dataset {
         DatasetKind::Ycb { classes, .. } => crate::ycb::read_classes(&job.root.join(classes))?,
@@ -621,6 +650,14 @@ pub fn prepare(
         images: job.images.clone(),
         classes: Vec::new(),
         skipped,
+        warnings: extents
+            .warnings
+            .into_inner()
+            .map(|mut w| {
+                w.sort();
+                w
+            })
+            .unwrap_or_default(),
         source: serde_json::json!({
             "root": job.root.display().to_string(),
             "style": job.style.to_string(),

@@ -87,23 +87,26 @@ pub fn geodesic_angle(r1: &Matrix3<f64>, r2: &Matrix3<f64>) -> f64 {
 /// of a symmetric category (bottle, bowl, can): with `t_x = r00 + r22`, `t_y = r02 - r20`,
 /// `nu = sqrt(t_x^2 + t_y^2)`, `S = [[t_x/nu, 0, -t_y/nu], [0, 1, 0], [t_y/nu, 0, t_x/nu]]`.
 ///
-/// When `nu` is zero (the object y axis is perpendicular to the camera's y axis in a degenerate
-/// way) every rotation about y is equally canonical and the identity is returned.
-pub fn symmetric_canonicaliser(r: &Matrix3<f64>) -> Matrix3<f64> {
+/// `None` when `nu` is zero (below 1e-12, or not finite): the x-z block of `r` is then a
+/// reflection (`r00 = -r22`, `r02 = r20`; a half turn about the x axis is one such rotation) and
+/// no rotation about y makes it canonical. The official code divides by zero there (a NaN
+/// target); callers skip such an instance.
+pub fn symmetric_canonicaliser(r: &Matrix3<f64>) -> Option<Matrix3<f64>> {
     let t_x = r[(0, 0)] + r[(2, 2)];
     let t_y = r[(0, 2)] - r[(2, 0)];
     let nu = (t_x * t_x + t_y * t_y).sqrt();
     if nu < 1e-12 || !nu.is_finite() {
-        return Matrix3::identity();
+        return None;
     }
     let (c, s) = (t_x / nu, t_y / nu);
-    Matrix3::new(c, 0.0, -s, 0.0, 1.0, 0.0, s, 0.0, c)
+    Some(Matrix3::new(c, 0.0, -s, 0.0, 1.0, 0.0, s, 0.0, c))
 }
 
 /// `S(r) * r`: the canonical camera-to-object rotation of a symmetric object. Invariant to
 /// `r -> R_y(a) * r` (a rotation about the symmetry axis); satisfies `r02 = r20`, `r00 + r22 >= 0`.
-pub fn canonicalise_symmetric(r: &Matrix3<f64>) -> Matrix3<f64> {
-    symmetric_canonicaliser(r) * r
+/// `None` where [`symmetric_canonicaliser`] is undefined.
+pub fn canonicalise_symmetric(r: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    symmetric_canonicaliser(r).map(|s| s * r)
 }
 
 /// The unit y axis of the object in the frame of `r` (the second column of the pose rotation).

@@ -15,18 +15,27 @@ pub struct SphericalMaps {
     pub occupied: usize,
 }
 
-/// The cell `(a, b)` of a direction (not necessarily unit) and its distance `r`.
-/// `b = min(round(theta / (pi / n)), n - 1)` with `theta = arccos(z / r)`;
-/// `a = round(phi / (2 pi / n)) mod n` with `phi = atan2(y, x)` moved into `[0, 2 pi)`.
-pub fn cell_of(p: [f64; 3], n: usize) -> (usize, usize, f64) {
-    let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2] + 1e-10).sqrt();
-    let theta = (p[2] / r).clamp(-1.0, 1.0).acos();
-    let b = ((theta / (std::f64::consts::PI / n as f64)).round() as usize).min(n - 1);
-    let mut phi = p[1].atan2(p[0]);
+/// The cell `(a, b)` of a direction (not necessarily unit) and its distance `r`, computed in
+/// float32 with the official operations in the official order (so that points near a bin edge
+/// get the official indices too): `r = sqrt(x^2 + y^2 + z^2 + 1e-10)`,
+/// `b = min(round(arccos(z / r) / f32(pi / n)), n - 1)`, `phi = atan2(y, x)` (plus `f32(2 pi)`
+/// when negative) and `a = round(phi / f32(2 pi / n)) mod n`, rounding half to even as NumPy's
+/// `around`. `arccos` and `atan2` are correctly rounded (evaluated in f64 on the f32 arguments,
+/// then rounded), so the result does not depend on the platform's f32 math library. The two
+/// documented differences from the official binning (network-spec 9.6: the south cap and
+/// `y = 0, x < 0`) are kept.
+pub fn cell_of(p: [f32; 3], n: usize) -> (usize, usize, f32) {
+    let [x, y, z] = p;
+    let r = (x * x + y * y + z * z + 1e-10f32).sqrt();
+    let row_step = (std::f64::consts::PI / n as f64) as f32;
+    let column_step = (2.0 * std::f64::consts::PI / n as f64) as f32;
+    let theta = (f64::from((z / r).clamp(-1.0, 1.0)).acos()) as f32;
+    let b = ((theta / row_step).round_ties_even() as usize).min(n - 1);
+    let mut phi = f64::from(y).atan2(f64::from(x)) as f32;
     if phi < 0.0 {
-        phi += 2.0 * std::f64::consts::PI;
+        phi += (2.0 * std::f64::consts::PI) as f32;
     }
-    let a = ((phi / (2.0 * std::f64::consts::PI / n as f64)).round() as usize) % n;
+    let a = ((phi / column_step).round_ties_even() as usize) % n;
     (a, b, r)
 }
 
@@ -38,9 +47,8 @@ pub fn bin_points(points: &[[f32; 3]], colours: &[[f32; 3]], n: usize) -> Spheri
     let mut colour = vec![0.0f32; n * n * 3];
     let mut filled = vec![false; n * n];
     for (p, c) in points.iter().zip(colours) {
-        let (a, b, r) = cell_of([f64::from(p[0]), f64::from(p[1]), f64::from(p[2])], n);
+        let (a, b, r) = cell_of(*p, n);
         let cell = a * n + b;
-        let r = r as f32;
         if !filled[cell] || distance[cell] <= r {
             filled[cell] = true;
             distance[cell] = r;
@@ -63,7 +71,7 @@ mod tests {
     #[test]
     fn hand_checkable_cells() {
         let n = 64;
-        let cell = |p: [f64; 3]| {
+        let cell = |p: [f32; 3]| {
             let (a, b, _) = cell_of(p, n);
             (a, b)
         };
@@ -77,7 +85,7 @@ mod tests {
         // Just below 2 pi wraps to column 0.
         assert_eq!(cell([1.0, -1e-6, 0.0]).0, 0);
         let (_, _, r) = cell_of([3.0, 0.0, 4.0], n);
-        assert!((r - 5.0).abs() < 1e-9);
+        assert!((r - 5.0).abs() < 1e-6);
     }
 
     #[test]

@@ -68,15 +68,21 @@ fn symmetric_canonicalisation_is_invariant_about_y() {
         let pose = random_rotation(&mut rng);
         // r is camera -> object (the transpose of the pose); a spin about the object's y axis.
         let r = pose.transpose();
-        let canonical = canonicalise_symmetric(&r);
+        let canonical = canonicalise_symmetric(&r).expect("a generic rotation");
         let spun = (pose * rot_y(rng.random_range(-3.0..3.0))).transpose();
-        assert!(max_abs(canonicalise_symmetric(&spun) - canonical) < 1e-9);
+        assert!(max_abs(canonicalise_symmetric(&spun).expect("generic") - canonical) < 1e-9);
         assert!((canonical[(0, 2)] - canonical[(2, 0)]).abs() < 1e-12);
         assert!(canonical[(0, 0)] + canonical[(2, 2)] >= -1e-12);
         // The object's y axis in the camera frame is unchanged.
         assert!((canonical.transpose().column(1) - pose.column(1)).norm() < 1e-12);
         assert!((canonical.determinant() - 1.0).abs() < 1e-12);
     }
+    // A half turn about x (and any spin of it about y) has no canonical form: r00 + r22 = 0 and
+    // r02 = r20, where the official code divides by zero.
+    let flip = rot_x(std::f64::consts::PI);
+    assert!(canonicalise_symmetric(&flip).is_none());
+    assert!(canonicalise_symmetric(&(rot_y(0.7) * flip)).is_none());
+    assert!(canonicalise_symmetric(&rot_x(std::f64::consts::PI - 1e-3)).is_some());
 }
 
 #[test]

@@ -120,8 +120,10 @@ fn check_poses(root: &Path, style: Style) -> usize {
                 translation: label.translation,
             };
             let symmetric = dualpose_data::instance::is_symmetric_class(class);
-            let from_label = targets(&label_pose, &extents, symmetric, &observed.centroid);
-            let from_fit = targets(&fit.similarity, &extents, symmetric, &observed.centroid);
+            let from_label = targets(&label_pose, &extents, symmetric, &observed.centroid)
+                .expect("label targets");
+            let from_fit = targets(&fit.similarity, &extents, symmetric, &observed.centroid)
+                .expect("fit targets");
             let q_gap = (0..4)
                 .map(|k| (from_label.quaternion[k] - from_fit.quaternion[k]).abs())
                 .fold(0.0f32, f32::max);

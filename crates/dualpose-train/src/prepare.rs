@@ -207,8 +207,8 @@ fn summary(dir: &Path, result: &Prepared, seconds: f64, nocs: bool) -> String {
         ),
     };
     let s = &m.skipped;
-    format!(
-        "{head}\n  skipped: {} incomplete, {} oversized and {} empty images; instances: {} too few points, {} no alignment, {} missing model, {} not in mask, {} excluded",
+    let mut summary = format!(
+        "{head}\n  skipped: {} incomplete, {} oversized and {} empty images; instances: {} too few points, {} no alignment, {} missing model, {} not in mask, {} excluded, {} degenerate symmetric",
         s.incomplete_images,
         s.oversized_images,
         s.empty_images,
@@ -216,8 +216,13 @@ fn summary(dir: &Path, result: &Prepared, seconds: f64, nocs: bool) -> String {
         s.no_alignment,
         s.missing_model,
         s.not_in_mask,
-        s.excluded
-    )
+        s.excluded,
+        s.degenerate_symmetry
+    );
+    for warning in &m.warnings {
+        summary.push_str(&format!("\n  warning: {warning}"));
+    }
+    summary
 }
 
 /// Checks every shard of the caches against their checksums (`dualpose prepare --verify`);

@@ -14,7 +14,7 @@ use dualpose_eval::nocs::{EvalOptions, NocsEvaluator};
 use dualpose_eval::report::{Report, write_curves_png};
 use dualpose_eval::results::{FrameResult, PredictedObject, load_results_dir, write_results_file};
 use dualpose_geometry::iou::IouMode;
-use dualpose_geometry::nalgebra::Vector3;
+use dualpose_geometry::nalgebra::{Matrix4, Vector3};
 use dualpose_geometry::pca::pca_pose;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -210,15 +210,7 @@ impl NocsEval<'_> {
                         pca_pose(&pixels.points).map(|(pose, scales)| PoseEstimate { pose, scales })
                     }
                 };
-                per_variant[k].push(PredictedObject {
-                    class_id: det.class_id,
-                    pose: chosen.map(|e| e.pose.to_matrix()),
-                    scales: chosen.map_or(Vector3::repeat(1.0 / 3f64.sqrt()), |e| {
-                        Vector3::new(e.scales[0], e.scales[1], e.scales[2])
-                    }),
-                    score: det.score,
-                    bbox: det.bbox,
-                });
+                per_variant[k].push(result_object(det, chosen));
             }
         }
         for (target, predictions) in targets.iter().zip(per_variant) {
@@ -317,4 +309,52 @@ fn summary_table(summaries: &[VariantSummary], totals: &RefineTotals) -> String 
         ));
     }
     table
+}
+
+/// The results-file entry of one detection: the estimate's pose and extents, or, when there is
+/// none (too few points for a pass, a degenerate alignment), the identity pose and unit scales,
+/// which is what the official code writes (tools that read NOCS result pickles expect arrays).
+fn result_object(det: &Detection, estimate: Option<PoseEstimate>) -> PredictedObject {
+    PredictedObject {
+        class_id: det.class_id,
+        pose: Some(estimate.map_or(Matrix4::identity(), |e| e.pose.to_matrix())),
+        scales: estimate.map_or(Vector3::repeat(1.0), |e| {
+            Vector3::new(e.scales[0], e.scales[1], e.scales[2])
+        }),
+        score: det.score,
+        bbox: det.bbox,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dualpose_geometry::similarity::Similarity;
+
+    #[test]
+    fn a_detection_without_estimate_gets_the_identity_and_unit_scales() {
+        let det = Detection {
+            class_id: 6,
+            score: 0.9,
+            bbox: [1, 2, 3, 4],
+            mask: Vec::new(),
+        };
+        let none = result_object(&det, None);
+        assert_eq!(none.pose, Some(Matrix4::identity()));
+        assert_eq!(none.scales, Vector3::repeat(1.0));
+        assert_eq!((none.class_id, none.score, none.bbox), (6, 0.9, [1, 2, 3, 4]));
+        let pose = Similarity {
+            scale: 0.2,
+            ..Similarity::identity()
+        };
+        let some = result_object(
+            &det,
+            Some(PoseEstimate {
+                pose,
+                scales: [0.6, 0.64, 0.48],
+            }),
+        );
+        assert_eq!(some.pose, Some(pose.to_matrix()));
+        assert_eq!(some.scales, Vector3::new(0.6, 0.64, 0.48));
+    }
 }
