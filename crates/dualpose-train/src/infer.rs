@@ -13,6 +13,11 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use dualpose_model::infer::InferConfig;
+use dualpose_model::refine::RefineConfig;
+
+use crate::checkpoint;
+use crate::config::Config;
 use crate::error::{Context, Result, fail};
 use crate::predict::{PoseEstimate, Predictor};
 use crate::progress::Progress;
@@ -261,5 +266,74 @@ fn draw(
             None => format!("#{}", object.instance_id),
         };
         overlay.text(&label, u, v - 10, colour);
+    }
+}
+
+/// Where [`frame_settings`] took the settings from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SettingsSource {
+    /// The configuration passed in.
+    Given,
+    /// The resolved `config.toml` that training wrote into the checkpoint's run folder.
+    RunFolder(PathBuf),
+    /// Neither exists: the defaults (the official values, Huber loss).
+    Defaults,
+}
+
+/// The outlier-filter and refinement settings for inference with the checkpoint `dir`, as
+/// `dualpose eval` takes them: `[infer]` and `[refine]` of `config` when given, else of the run
+/// folder's `config.toml`, with the refinement loss of that configuration's `optim.loss` (the
+/// loss the checkpoint was trained with); the defaults when there is neither.
+pub fn frame_settings(
+    dir: &Path,
+    config: Option<&Config>,
+) -> Result<(InferConfig, RefineConfig, SettingsSource)> {
+    let from = |c: &Config| (c.infer_config(), c.refine_config(c.optim.loss));
+    if let Some(config) = config {
+        let (infer, refine) = from(config);
+        return Ok((infer, refine, SettingsSource::Given));
+    }
+    let path = checkpoint::run_folder(dir).join("config.toml");
+    if path.is_file() {
+        let config = Config::load(&path, &[])?;
+        let (infer, refine) = from(&config);
+        return Ok((infer, refine, SettingsSource::RunFolder(path)));
+    }
+    Ok((
+        InferConfig::default(),
+        RefineConfig::default(),
+        SettingsSource::Defaults,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dualpose_model::loss::LossKind;
+
+    #[test]
+    fn settings_come_from_the_given_config_then_the_run_folder() {
+        let run = tempfile::tempdir().expect("temporary folder");
+        let dir = run.path().join("checkpoints").join("step-00000010");
+        std::fs::create_dir_all(&dir).expect("folders");
+        let (infer, refine, source) = frame_settings(&dir, None).expect("defaults");
+        assert_eq!(source, SettingsSource::Defaults);
+        assert_eq!((infer, refine), (InferConfig::default(), RefineConfig::default()));
+
+        let text = "[optim]\nloss = \"l2\"\n[refine]\nmax_iters = 7\nlr = 2e-6\n[infer]\npasses = 2\n";
+        std::fs::write(run.path().join("config.toml"), text).expect("config");
+        let (infer, refine, source) = frame_settings(&dir, None).expect("run folder");
+        assert_eq!(source, SettingsSource::RunFolder(run.path().join("config.toml")));
+        assert_eq!((infer.passes, refine.max_iters, refine.lr), (2, 7, 2e-6));
+        assert_eq!(refine.loss, LossKind::L2, "the checkpoint's training loss");
+
+        let given = Config::parse("[refine]\nmax_iters = 3\n", &[]).expect("config");
+        let (_, refine, source) = frame_settings(&dir, Some(&given)).expect("given");
+        assert_eq!((source, refine.max_iters), (SettingsSource::Given, 3));
+        assert_eq!(refine.loss, LossKind::Huber);
+
+        std::fs::write(run.path().join("config.toml"), "[refine]\nmax_iter = 7\n").expect("bad");
+        let err = frame_settings(&dir, None).expect_err("unknown key").to_string();
+        assert!(err.contains("config.toml"), "{err}");
     }
 }

@@ -7,10 +7,9 @@ use anyhow::Result;
 use clap::Args;
 use dualpose_data::nocs::{read_color, read_depth, read_mask};
 use dualpose_geometry::camera::Intrinsics;
-use dualpose_model::infer::InferConfig;
-use dualpose_model::refine::RefineConfig;
 use dualpose_train::checkpoint;
-use dualpose_train::infer::{FrameInput, infer_frame};
+use dualpose_train::Config;
+use dualpose_train::infer::{FrameInput, SettingsSource, frame_settings, infer_frame};
 use dualpose_train::predict::Predictor;
 
 use crate::backend::BackendArg;
@@ -37,9 +36,18 @@ pub struct InferArgs {
     /// Camera intrinsics `fx,fy,cx,cy` (pixels).
     #[arg(long, value_parser = parse_intrinsics)]
     intrinsics: Intrinsics,
-    /// Refine each instance (lr 1e-6, epsilon 5e-5, 50 iterations at most).
+    /// Refine each instance, with the `[refine]` settings and the training loss of the
+    /// configuration (`--config`, else the run folder's `config.toml`, else the defaults: lr 1e-6,
+    /// epsilon 5e-5, 50 iterations at most, Huber).
     #[arg(long)]
     refine: bool,
+    /// The configuration whose `[infer]` and `[refine]` sections apply (default: the
+    /// `config.toml` that training wrote into the checkpoint's run folder).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override a configuration value (repeatable), e.g. `--set refine.max_iters=20`.
+    #[arg(long = "set", value_name = "KEY=VALUE", requires = "config")]
+    set: Vec<String>,
     /// Overlay PNG to write.
     #[arg(long, default_value = "overlay.png")]
     overlay: PathBuf,
@@ -74,13 +82,16 @@ pub fn run(args: InferArgs) -> Result<()> {
     let depth = read_depth(&args.depth, true)?;
     let mask = read_mask(&args.mask)?;
     let dir = checkpoint::resolve(&args.checkpoint)?;
-    let refine = args.refine.then(RefineConfig::default);
-    let (predictor, _) = Predictor::load(
-        &dir,
-        &args.backend.device()?,
-        InferConfig::default(),
-        refine,
-    )?;
+    let config = match &args.config {
+        Some(path) => Some(Config::load(path, &args.set)?),
+        None => None,
+    };
+    let (infer, refine, source) = frame_settings(&dir, config.as_ref())?;
+    if let SettingsSource::RunFolder(path) = &source {
+        eprintln!("settings: {}", path.display());
+    }
+    let refine = args.refine.then_some(refine);
+    let (predictor, _) = Predictor::load(&dir, &args.backend.device()?, infer, refine)?;
     let frame = FrameInput {
         color: &color,
         depth: &depth,
