@@ -359,8 +359,12 @@ mod tests {
             rotation: rotation * rot_y(1.1),
             ..pose
         };
-        let a = targets(&pose, &extents, true, &centroid).expect("a").quaternion;
-        let b = targets(&spun, &extents, true, &centroid).expect("b").quaternion;
+        let a = targets(&pose, &extents, true, &centroid)
+            .expect("a")
+            .quaternion;
+        let b = targets(&spun, &extents, true, &centroid)
+            .expect("b")
+            .quaternion;
         for k in 0..4 {
             assert!((a[k] - b[k]).abs() < 1e-5, "{a:?} vs {b:?}");
         }

@@ -63,6 +63,25 @@ pub struct PoseEncoder {
     reduce: usize,
 }
 
+/// The outputs of one encoder stage's blocks (`[n, n, B, C]`, after the PReLU, before pooling);
+/// `None` for a block the stage does not have.
+#[derive(Debug, Clone, Default)]
+pub struct StageMaps {
+    /// The P-stream block.
+    pub p: Option<Tensor<4>>,
+    /// The X-stream block.
+    pub x: Option<Tensor<4>>,
+    /// The fusion block.
+    pub fusion: Option<Tensor<4>>,
+}
+
+/// One block's output, as [`PoseEncoder::traverse`] reports it.
+enum BlockOutput<'a> {
+    P(&'a Tensor<4>),
+    X(&'a Tensor<4>),
+    Fusion(&'a Tensor<4>),
+}
+
 /// The encoder's result.
 #[derive(Debug, Clone)]
 pub struct EncoderOutput {
@@ -174,6 +193,36 @@ impl PoseEncoder {
 
     /// The spherical part: `dis [n, n, B, Cp]`, `rgb [n, n, B, Cx]` -> the tapped maps.
     pub fn spherical_features(&self, dis: Tensor<4>, rgb: Tensor<4>) -> Vec<Tensor<4>> {
+        self.traverse(dis, rgb, |_, _| ())
+    }
+
+    /// Every spherical block's output (after its PReLU, before any pooling), in stage order, as
+    /// `[n, n, B, C]` maps: for inspection and the golden tests against an independent
+    /// implementation.
+    pub fn stage_maps(&self, dis: Tensor<4>, rgb: Tensor<4>) -> Vec<StageMaps> {
+        let mut maps: Vec<StageMaps> = Vec::with_capacity(self.stages.len());
+        self.traverse(dis, rgb, |index, output| {
+            if maps.len() <= index {
+                maps.resize_with(index + 1, StageMaps::default);
+            }
+            let stage = &mut maps[index];
+            match output {
+                BlockOutput::P(t) => stage.p = Some(t.clone()),
+                BlockOutput::X(t) => stage.x = Some(t.clone()),
+                BlockOutput::Fusion(t) => stage.fusion = Some(t.clone()),
+            }
+        });
+        maps
+    }
+
+    /// Runs the stages, reporting each block's output to `visit(stage index, output)`; returns
+    /// the tapped maps.
+    fn traverse(
+        &self,
+        dis: Tensor<4>,
+        rgb: Tensor<4>,
+        mut visit: impl FnMut(usize, BlockOutput<'_>),
+    ) -> Vec<Tensor<4>> {
         let early = self.variant == 1;
         let late = self.variant == 2;
         let (mut p, mut x) = if early {
@@ -182,10 +231,10 @@ impl PoseEncoder {
             (dis, rgb)
         };
         let mut taps = Vec::new();
-        for stage in &self.stages {
+        for (index, stage) in self.stages.iter().enumerate() {
             if let Some(fusion) = &stage.fusion {
-                // [g, g, B, Cp + Cx] -> F: [g, g, B, C]
                 let fused = fusion.forward(Tensor::cat(vec![p.clone(), x.clone()], 3));
+                visit(index, BlockOutput::Fusion(&fused));
                 p = Tensor::cat(vec![p, fused.clone()], 3);
                 x = Tensor::cat(vec![x, fused.clone()], 3);
                 taps.push(fused);
@@ -193,9 +242,11 @@ impl PoseEncoder {
             }
             if let Some(block) = &stage.p {
                 p = block.forward(p);
+                visit(index, BlockOutput::P(&p));
             }
             if let Some(block) = &stage.x {
                 x = block.forward(x);
+                visit(index, BlockOutput::X(&x));
             }
             if stage.tap {
                 taps.push(if late {

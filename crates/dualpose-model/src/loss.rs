@@ -131,3 +131,80 @@ pub fn consistency_loss(
     );
     Some(distance(kind, implied, canonical))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scalar(t: Tensor<1>) -> f64 {
+        t.into_data().try_to_vec_as::<f64>().unwrap_or_default()[0]
+    }
+
+    fn rows<const D: usize>(values: &[f32], shape: [usize; D], device: &Device) -> Tensor<D> {
+        Tensor::from_data(TensorData::new(values.to_vec(), shape), device)
+    }
+
+    #[test]
+    fn huber_and_norm_values_by_hand() {
+        let device = Device::flex();
+        let prediction = rows(&[0.5, -2.0, 0.0, 1.0], [2, 2], &device);
+        let target = rows(&[0.0, 0.0, 0.0, 0.0], [2, 2], &device);
+        // Huber (delta 1): 0.5 * 0.25, 2 - 0.5, 0, 0.5 * 1 -> mean 2.125 / 4.
+        let h = scalar(huber(prediction.clone(), target.clone()));
+        assert!((h - 2.125 / 4.0).abs() < 1e-7, "{h}");
+        // Row norms sqrt(0.25 + 4) and 1, plus the 1e-12 inside the root.
+        let n = scalar(mean_norm(prediction, target));
+        assert!((n - (4.25f64.sqrt() + 1.0) / 2.0).abs() < 1e-6, "{n}");
+    }
+
+    #[test]
+    fn training_and_consistency_losses_by_hand() {
+        let device = Device::flex();
+        // One instance, two points; identity rotation, |s| = 2 (s = (0, 0, 2)).
+        let quaternion = rows(&[1.0, 0.0, 0.0, 0.0], [1, 4], &device);
+        let translation = rows(&[0.1, 0.0, 0.0], [1, 3], &device);
+        let size = rows(&[0.0, 0.0, 2.0], [1, 3], &device);
+        let points = rows(&[0.5, 0.2, 0.0, -0.3, 0.0, 0.4], [1, 2, 3], &device);
+        // Implied canonical points (p - t) / |s|: (0.2, 0.1, 0) and (-0.2, 0, 0.2).
+        let canonical = rows(&[0.2, 0.1, 0.3, -0.2, 0.0, 0.2], [1, 2, 3], &device);
+        let output = PoseOutput {
+            quaternion: quaternion.clone(),
+            translation: translation.clone(),
+            size: size.clone(),
+            canonical: Some(canonical),
+            feature: rows(&[0.0], [1, 1], &device),
+        };
+        // Only one coordinate disagrees, by 0.3: Huber 0.5 * 0.09 / 6, L2 (0.3 + 0) / 2.
+        let huber_loss =
+            scalar(consistency_loss(&output, points.clone(), LossKind::Huber).unwrap());
+        assert!((huber_loss - 0.045 / 6.0).abs() < 1e-7, "{huber_loss}");
+        let l2 = scalar(consistency_loss(&output, points.clone(), LossKind::L2).unwrap());
+        assert!((l2 - (0.3 + 1e-6) / 2.0).abs() < 1e-6, "{l2}");
+        // Training loss against targets off by 0.5 in w and 2 in t_x: explicit Huber terms
+        // 0.125 / 4 + 1.5 / 3 + 0, implicit as the consistency above (targets = the pose).
+        let targets = PoseTargets {
+            quaternion: rows(&[0.5, 0.0, 0.0, 0.0], [1, 4], &device),
+            translation: rows(&[2.1, 0.0, 0.0], [1, 3], &device),
+            size,
+        };
+        let terms = training_loss(&output, &targets, points, LossKind::Huber, 10.0);
+        let explicit = 0.125 / 4.0 + 1.5 / 3.0;
+        assert!((scalar(terms.explicit) - explicit).abs() < 1e-6);
+        // With the targets' pose, the implied points move by t: (p - (2.1, 0, 0)) / 2.
+        let implicit = scalar(terms.implicit);
+        let by_hand = {
+            let q = [0.2, 0.1, 0.3, -0.2, 0.0, 0.2];
+            let target = [-0.8, 0.1, 0.0, -1.2, 0.0, 0.2];
+            let h = |d: f64| {
+                if d.abs() <= 1.0 {
+                    0.5 * d * d
+                } else {
+                    d.abs() - 0.5
+                }
+            };
+            q.iter().zip(target).map(|(a, b)| h(a - b)).sum::<f64>() / 6.0
+        };
+        assert!((implicit - by_hand).abs() < 1e-6, "{implicit} vs {by_hand}");
+        assert!((scalar(terms.total) - (explicit + 10.0 * by_hand)).abs() < 1e-5);
+    }
+}

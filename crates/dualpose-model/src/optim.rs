@@ -378,7 +378,13 @@ mod tests {
                 scales
                     .iter()
                     .enumerate()
-                    .map(|(i, s)| s * if (i + t) % 3 == 0 { -1.0 } else { 1.0 + 0.1 * t as f64 })
+                    .map(|(i, s)| {
+                        s * if (i + t) % 3 == 0 {
+                            -1.0
+                        } else {
+                            1.0 + 0.1 * t as f64
+                        }
+                    })
                     .collect()
             })
             .collect();

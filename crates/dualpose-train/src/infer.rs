@@ -318,12 +318,19 @@ mod tests {
         std::fs::create_dir_all(&dir).expect("folders");
         let (infer, refine, source) = frame_settings(&dir, None).expect("defaults");
         assert_eq!(source, SettingsSource::Defaults);
-        assert_eq!((infer, refine), (InferConfig::default(), RefineConfig::default()));
+        assert_eq!(
+            (infer, refine),
+            (InferConfig::default(), RefineConfig::default())
+        );
 
-        let text = "[optim]\nloss = \"l2\"\n[refine]\nmax_iters = 7\nlr = 2e-6\n[infer]\npasses = 2\n";
+        let text =
+            "[optim]\nloss = \"l2\"\n[refine]\nmax_iters = 7\nlr = 2e-6\n[infer]\npasses = 2\n";
         std::fs::write(run.path().join("config.toml"), text).expect("config");
         let (infer, refine, source) = frame_settings(&dir, None).expect("run folder");
-        assert_eq!(source, SettingsSource::RunFolder(run.path().join("config.toml")));
+        assert_eq!(
+            source,
+            SettingsSource::RunFolder(run.path().join("config.toml"))
+        );
         assert_eq!((infer.passes, refine.max_iters, refine.lr), (2, 7, 2e-6));
         assert_eq!(refine.loss, LossKind::L2, "the checkpoint's training loss");
 
@@ -333,7 +340,9 @@ mod tests {
         assert_eq!(refine.loss, LossKind::Huber);
 
         std::fs::write(run.path().join("config.toml"), "[refine]\nmax_iter = 7\n").expect("bad");
-        let err = frame_settings(&dir, None).expect_err("unknown key").to_string();
+        let err = frame_settings(&dir, None)
+            .expect_err("unknown key")
+            .to_string();
         assert!(err.contains("config.toml"), "{err}");
     }
 }

@@ -7,8 +7,8 @@ use anyhow::Result;
 use clap::Args;
 use dualpose_data::nocs::{read_color, read_depth, read_mask};
 use dualpose_geometry::camera::Intrinsics;
-use dualpose_train::checkpoint;
 use dualpose_train::Config;
+use dualpose_train::checkpoint;
 use dualpose_train::infer::{FrameInput, SettingsSource, frame_settings, infer_frame};
 use dualpose_train::predict::Predictor;
 

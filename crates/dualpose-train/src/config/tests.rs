@@ -49,14 +49,23 @@ fn parses_defaults_presets_and_overrides() {
     assert_eq!(c.optim.loss, LossKind::L2);
     // Adam's form: TensorFlow's (the official code) unless set, for training and refinement.
     assert_eq!(c.optim.adam_form, AdamForm::TensorFlow);
-    assert_eq!(c.refine_config(LossKind::L2).adam_form, AdamForm::TensorFlow);
+    assert_eq!(
+        c.refine_config(LossKind::L2).adam_form,
+        AdamForm::TensorFlow
+    );
     let torch = Config::parse(
         BASE,
-        &["optim.adam_form=pytorch".into(), "refine.adam_form=pytorch".into()],
+        &[
+            "optim.adam_form=pytorch".into(),
+            "refine.adam_form=pytorch".into(),
+        ],
     )
     .unwrap();
     assert_eq!(torch.optim.adam_form, AdamForm::PyTorch);
-    assert_eq!(torch.refine_config(LossKind::Huber).adam_form, AdamForm::PyTorch);
+    assert_eq!(
+        torch.refine_config(LossKind::Huber).adam_form,
+        AdamForm::PyTorch
+    );
     assert!(err(BASE, &["optim.adam_form=torch"]).contains("adam_form"));
     // The resolved TOML parses back to the same configuration.
     let resolved = c.resolved_toml().unwrap();

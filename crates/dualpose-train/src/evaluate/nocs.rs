@@ -342,7 +342,10 @@ mod tests {
         let none = result_object(&det, None);
         assert_eq!(none.pose, Some(Matrix4::identity()));
         assert_eq!(none.scales, Vector3::repeat(1.0));
-        assert_eq!((none.class_id, none.score, none.bbox), (6, 0.9, [1, 2, 3, 4]));
+        assert_eq!(
+            (none.class_id, none.score, none.bbox),
+            (6, 0.9, [1, 2, 3, 4])
+        );
         let pose = Similarity {
             scale: 0.2,
             ..Similarity::identity()

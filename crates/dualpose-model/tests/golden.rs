@@ -1,0 +1,251 @@
+//! The small network against an independent float64 implementation (JAX, written from the
+//! official code and the spec: `scripts/make_golden_fixture.py`): every spherical block's
+//! output, the outputs, the training, L2 and refinement losses, and the weight gradients of the
+//! first SCONV, a fusion layer, `flatten_conv3` and the implicit decoder's first layer, on the
+//! perturbed weights and fixed inputs of `tests/fixtures/golden/`. Flex and ndarray run in the
+//! plain suite, wgpu (lavapipe in CI) with `--ignored`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use burn::module::Param;
+use burn::prelude::*;
+use burn::store::{ModuleSnapshot, SafetensorsStore};
+use dualpose_model::loss::{LossKind, PoseTargets, consistency_loss, training_loss};
+use dualpose_model::{DualPoseNet, DualPoseNetConfig, PoseInput};
+use dualpose_sphere::layout;
+use safetensors::SafeTensors;
+
+/// Largest accepted `max |rust - golden| / max |golden|` per tensor.
+const TOLERANCE: f64 = 1e-4;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures/golden")
+        .join(name)
+}
+
+/// The golden tensors: name -> (shape, values).
+fn golden() -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {
+    let bytes = std::fs::read(fixture("small_golden.safetensors")).expect("golden fixture");
+    let tensors = SafeTensors::deserialize(&bytes).expect("safetensors");
+    tensors
+        .tensors()
+        .into_iter()
+        .map(|(name, view)| {
+            let values = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            (name, (view.shape().to_vec(), values))
+        })
+        .collect()
+}
+
+fn network(device: &Device) -> (DualPoseNet, DualPoseNetConfig) {
+    let text = std::fs::read_to_string(fixture("small_config.json")).expect("config");
+    let config: DualPoseNetConfig = serde_json::from_str(&text).expect("config JSON");
+    let mut model = config.init(device).expect("model");
+    model
+        .load_from(&mut SafetensorsStore::from_file(fixture(
+            "small_weights.safetensors",
+        )))
+        .expect("the fixture weights");
+    (model, config)
+}
+
+fn tensor<const D: usize>(golden: &(Vec<usize>, Vec<f32>), device: &Device) -> Tensor<D> {
+    let (shape, values) = golden;
+    Tensor::from_data(TensorData::new(values.clone(), shape.clone()), device)
+}
+
+fn values<const D: usize>(t: Tensor<D>) -> (Vec<usize>, Vec<f32>) {
+    let dims = t.dims().to_vec();
+    let values = t.into_data().convert::<f32>().try_to_vec::<f32>();
+    (dims, values.expect("f32 values"))
+}
+
+/// `max |got - want| / max |want|`, after checking the shapes.
+fn relative_error(name: &str, got: &(Vec<usize>, Vec<f32>), want: &(Vec<usize>, Vec<f32>)) -> f64 {
+    assert_eq!(got.0, want.0, "{name}: shape");
+    let scale = want.1.iter().fold(0.0f64, |m, v| m.max(f64::from(v.abs())));
+    let worst = got
+        .1
+        .iter()
+        .zip(&want.1)
+        .fold(0.0f64, |m, (a, b)| m.max(f64::from((a - b).abs())));
+    assert!(
+        scale > 0.0,
+        "{name}: an all-zero golden tensor tests nothing"
+    );
+    worst / scale
+}
+
+/// Every comparison of the golden test on `device`; returns the errors by name.
+fn compare(device: &Device) -> BTreeMap<String, f64> {
+    let golden = golden();
+    let g = |name: &str| golden.get(name).unwrap_or_else(|| panic!("{name} missing"));
+    let autodiff = device.clone().autodiff();
+    let (model, _) = network(&autodiff);
+    let input = PoseInput::from_batch_major(
+        tensor(g("input.dis"), &autodiff),
+        tensor(g("input.rgb"), &autodiff),
+        tensor(g("input.points"), &autodiff),
+    );
+    let mut errors = BTreeMap::new();
+    let mut check = |name: String, got: (Vec<usize>, Vec<f32>)| {
+        let error = relative_error(&name, &got, g(&name));
+        errors.insert(name, error);
+    };
+
+    // Every spherical block's output, [B, lon, colat, C] as the official layout.
+    let stages = model
+        .encoder
+        .stage_maps(input.dis.clone(), input.rgb.clone());
+    let mut maps = 0;
+    for (index, stage) in stages.into_iter().enumerate() {
+        for (block, map) in [("p", stage.p), ("x", stage.x), ("fusion", stage.fusion)] {
+            if let Some(map) = map {
+                check(
+                    format!("map.{index}.{block}"),
+                    values(layout::to_batch_major(map)),
+                );
+                maps += 1;
+            }
+        }
+    }
+    assert_eq!(maps, 13, "5 blocks per stream and 3 fusions");
+
+    let out = model.forward(input.clone());
+    check("output.feature".into(), values(out.feature.clone()));
+    check("output.quaternion".into(), values(out.quaternion.clone()));
+    check("output.translation".into(), values(out.translation.clone()));
+    check("output.size".into(), values(out.size.clone()));
+    let canonical = out.canonical.clone().expect("implicit decoder");
+    check("output.canonical".into(), values(canonical));
+
+    let targets = PoseTargets {
+        quaternion: tensor(g("target.quaternion"), &autodiff),
+        translation: tensor(g("target.translation"), &autodiff),
+        size: tensor(g("target.size"), &autodiff),
+    };
+    for (label, kind) in [("huber", LossKind::Huber), ("l2", LossKind::L2)] {
+        let terms = training_loss(&out, &targets, input.points.clone(), kind, 10.0);
+        let consistency =
+            consistency_loss(&out, input.points.clone(), kind).expect("implicit decoder");
+        check(format!("loss.{label}.total"), values(terms.total.clone()));
+        check(format!("loss.{label}.explicit"), values(terms.explicit));
+        check(format!("loss.{label}.implicit"), values(terms.implicit));
+        check(format!("loss.{label}.consistency"), values(consistency));
+    }
+
+    // Weight gradients of the Huber training loss.
+    let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0).total;
+    let grads = loss.backward();
+    let grad = |p: &Param<Tensor<3>>| values(p.grad(&grads).expect("a gradient"));
+    let grad2 = |p: &Param<Tensor<2>>| values(p.grad(&grads).expect("a gradient"));
+    let grad1 = |p: &Param<Tensor<1>>| values(p.grad(&grads).expect("a gradient"));
+    let first = model.encoder.stages[0].p.as_ref().expect("stage 0 P block");
+    let fusion = model.encoder.stages[3]
+        .fusion
+        .as_ref()
+        .expect("stage 3 fusion");
+    let implicit = model.implicit.as_ref().expect("implicit decoder");
+    let prelu = |c: &dualpose_sphere::SphericalConv| c.prelu.as_ref().expect("PReLU").alpha.clone();
+    let feature_bias = implicit.first_feature.bias.as_ref().expect("bias");
+    for (name, got) in [
+        ("encoder.stages.0.p.weight", grad(&first.weight)),
+        ("encoder.stages.0.p.bias", grad1(&first.bias)),
+        ("encoder.stages.0.p.prelu.alpha", grad1(&prelu(first))),
+        ("encoder.stages.3.fusion.weight", grad(&fusion.weight)),
+        ("encoder.stages.3.fusion.prelu.alpha", grad1(&prelu(fusion))),
+        (
+            "encoder.aggregation.0.weight",
+            grad2(&model.encoder.aggregation[0].weight),
+        ),
+        (
+            "implicit.first_point.weight",
+            grad2(&implicit.first_point.weight),
+        ),
+        (
+            "implicit.first_feature.weight",
+            grad2(&implicit.first_feature.weight),
+        ),
+        ("implicit.first_feature.bias", grad1(feature_bias)),
+    ] {
+        check(format!("grad.{name}"), got);
+    }
+    errors
+}
+
+fn assert_within_tolerance(backend: &str, errors: &BTreeMap<String, f64>) {
+    let failed: Vec<String> = errors
+        .iter()
+        .filter(|(_, e)| !(**e <= TOLERANCE))
+        .map(|(name, e)| format!("{name}: {e:.2e}"))
+        .collect();
+    let worst = errors.values().fold(0.0f64, |m, e| m.max(*e));
+    assert!(
+        failed.is_empty(),
+        "{backend}: {} of {} tensors beyond {TOLERANCE:e}: {failed:?}",
+        failed.len(),
+        errors.len()
+    );
+    eprintln!(
+        "{backend}: {} tensors, worst relative error {worst:.2e}",
+        errors.len()
+    );
+}
+
+#[test]
+fn small_network_equals_the_independent_implementation_on_flex() {
+    let errors = compare(&Device::flex());
+    assert!(
+        errors.len() >= 13 + 5 + 8 + 9,
+        "{} comparisons",
+        errors.len()
+    );
+    assert_within_tolerance("flex", &errors);
+}
+
+#[cfg(feature = "ndarray")]
+#[test]
+#[allow(deprecated)] // burn-ndarray is deprecated upstream; the project still ships it.
+fn small_network_equals_the_independent_implementation_on_ndarray() {
+    assert_within_tolerance("ndarray", &compare(&Device::ndarray()));
+}
+
+#[cfg(feature = "wgpu")]
+#[test]
+#[ignore = "needs a Vulkan driver; CI runs it on Mesa lavapipe with --ignored"]
+fn small_network_equals_the_independent_implementation_on_wgpu() {
+    let device = Device::wgpu(burn::tensor::DeviceKind::Cpu);
+    assert_within_tolerance("wgpu", &compare(&device));
+}
+
+#[test]
+fn the_comparison_fails_when_a_convention_is_broken() {
+    // The stage-0 filter anchors in reverse order (a wrong degree ordering of the spectral
+    // filter) must be caught by the maps.
+    let device = Device::flex();
+    let golden = golden();
+    let (model, _) = network(&device);
+    let input = PoseInput::from_batch_major(
+        tensor(&golden["input.dis"], &device),
+        tensor(&golden["input.rgb"], &device),
+        tensor(&golden["input.points"], &device),
+    );
+    let mut broken = model.clone();
+    if let Some(block) = broken.encoder.stages[0].p.as_mut() {
+        block.weight = Param::from_tensor(block.weight.val().flip([1]));
+    }
+    let map = |m: &DualPoseNet| {
+        let stages = m.encoder.stage_maps(input.dis.clone(), input.rgb.clone());
+        values(layout::to_batch_major(stages[0].p.clone().expect("map")))
+    };
+    let want = &golden["map.0.p"];
+    assert!(relative_error("intact", &map(&model), want) <= TOLERANCE);
+    let error = relative_error("broken", &map(&broken), want);
+    assert!(error > 100.0 * TOLERANCE, "reversed anchors: {error:.2e}");
+}
