@@ -490,8 +490,7 @@ fn prepare_nocs_image(
             skipped.not_in_mask += 1;
             continue;
         };
-        // The official filter: `x2 - x1 > 600 or y2 - y1 > 440` with exclusive `x2`, `y2`.
-        if b[3] + 1 - b[1] > 600 || b[2] + 1 - b[0] > 440 {
+        if is_oversized(b) {
             oversized = true;
             break;
         }
@@ -551,6 +550,13 @@ fn prepare_nocs_image(
         skipped.empty_images = 1;
     }
     Ok(ImageOutcome { records, skipped })
+}
+
+/// Whether an instance box `[y_min, x_min, y_max, x_max]` (inclusive pixel bounds) drops its
+/// image: the official `x2 - x1 > 600 or y2 - y1 > 440` with exclusive `x2 = x_max + 1`,
+/// `y2 = y_max + 1` (an object spanning nearly the whole image is a CAMERA rendering error).
+pub fn is_oversized(b: &[usize; 4]) -> bool {
+    b[3] + 1 - b[1] > 600 || b[2] + 1 - b[0] > 440
 }
 
 /// Result of [`prepare`].
@@ -666,4 +672,19 @@ pub fn prepare(
         }),
     };
     writer.finish(manifest).map(Prepared::Built)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::is_oversized;
+
+    #[test]
+    fn oversized_boxes_follow_the_official_exclusive_bounds() {
+        // 600 columns wide (x 10..=609) stays; 601 (x 10..=610) drops the image.
+        assert!(!is_oversized(&[0, 10, 100, 609]));
+        assert!(is_oversized(&[0, 10, 100, 610]));
+        // 440 rows tall stays, 441 drops it.
+        assert!(!is_oversized(&[20, 0, 459, 100]));
+        assert!(is_oversized(&[20, 0, 460, 100]));
+    }
 }
