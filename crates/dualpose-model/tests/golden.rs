@@ -182,7 +182,7 @@ fn compare(device: &Device) -> BTreeMap<String, f64> {
 fn assert_within_tolerance(backend: &str, errors: &BTreeMap<String, f64>) {
     let failed: Vec<String> = errors
         .iter()
-        .filter(|(_, e)| !(**e <= TOLERANCE))
+        .filter(|(_, e)| e.is_nan() || **e > TOLERANCE)
         .map(|(name, e)| format!("{name}: {e:.2e}"))
         .collect();
     let worst = errors.values().fold(0.0f64, |m, e| m.max(*e));
