@@ -285,3 +285,61 @@ fn caches_concatenate_into_resumable_batches() {
     }
     assert!(TrainingSet::open(&[dir.0.join("missing")]).is_err());
 }
+
+#[test]
+fn camera_extents_are_used_as_in_bbox_txt_and_a_non_unit_diagonal_is_noted() {
+    let dir = TempDir::new("extents");
+    let root = dataset(&dir);
+    let coord = job(&root, PoseSource::Coord, 1);
+    let first = prepare(&coord, &dir.0.join("a"), &|_, _| {}).unwrap();
+    assert!(
+        first.manifest().warnings.is_empty(),
+        "generated boxes have unit diagonals"
+    );
+    // Double every training model's box: the size targets double (no renormalisation) and each
+    // model used is named in the warnings.
+    let models = root.join("obj_models").join("train");
+    let mut edited = 0;
+    for synset in std::fs::read_dir(&models).unwrap().flatten() {
+        for model in std::fs::read_dir(synset.path()).unwrap().flatten() {
+            let path = model.path().join("bbox.txt");
+            let text = std::fs::read_to_string(&path).unwrap();
+            let doubled: Vec<String> = text
+                .split_whitespace()
+                .map(|v| format!("{:.6}", 2.0 * v.parse::<f64>().unwrap()))
+                .collect();
+            let rows = format!("{}\n{}\n", doubled[..3].join(" "), doubled[3..].join(" "));
+            std::fs::write(&path, rows).unwrap();
+            edited += 1;
+        }
+    }
+    assert!(edited > 0);
+    let second = prepare(&coord, &dir.0.join("b"), &|_, _| {}).unwrap();
+    let warnings = &second.manifest().warnings;
+    assert!(
+        !warnings.is_empty() && warnings.len() <= edited,
+        "{warnings:?}"
+    );
+    for w in warnings {
+        let diagonal = w
+            .split_once("bbox.txt: box diagonal ")
+            .and_then(|(_, rest)| rest.split(',').next())
+            .and_then(|d| d.parse::<f64>().ok());
+        assert!(diagonal.is_some_and(|d| (d - 2.0).abs() < 1e-4), "{w}");
+    }
+    let (a, b) = (
+        Cache::open(&dir.0.join("a")).unwrap(),
+        Cache::open(&dir.0.join("b")).unwrap(),
+    );
+    assert_eq!(a.len(), b.len());
+    for k in 0..a.len() {
+        let sa = a.get(k).unwrap().targets.unwrap().size;
+        let sb = b.get(k).unwrap().targets.unwrap().size;
+        for i in 0..3 {
+            assert!(
+                (sb[i] - 2.0 * sa[i]).abs() <= 1e-5 * sa[i].abs().max(1.0),
+                "record {k}"
+            );
+        }
+    }
+}
