@@ -149,8 +149,9 @@ pub struct Skipped {
     pub not_in_mask: usize,
     /// Instances excluded by rule (class 0, the improper CAMERA mug).
     pub excluded: usize,
-    /// Symmetric instances whose canonicalisation about y is undefined (the rotated x axis
-    /// parallel to y; the official code divides by zero there and trains on a NaN target).
+    /// Symmetric instances whose canonicalisation about y is undefined (the x-z block of the
+    /// rotation a reflection; the official code divides by zero there and trains on a NaN
+    /// target).
     #[serde(default)]
     pub degenerate_symmetry: usize,
 }

@@ -656,11 +656,13 @@ pub fn prepare(
         images: job.images.clone(),
         classes: Vec::new(),
         skipped,
+        // Threads looking up the same new model at once may each note it: keep one of each.
         warnings: extents
             .warnings
             .into_inner()
             .map(|mut w| {
                 w.sort();
+                w.dedup();
                 w
             })
             .unwrap_or_default(),

@@ -200,11 +200,8 @@ impl PoseEncoder {
     /// `[n, n, B, C]` maps: for inspection and the golden tests against an independent
     /// implementation.
     pub fn stage_maps(&self, dis: Tensor<4>, rgb: Tensor<4>) -> Vec<StageMaps> {
-        let mut maps: Vec<StageMaps> = Vec::with_capacity(self.stages.len());
+        let mut maps = vec![StageMaps::default(); self.stages.len()];
         self.traverse(dis, rgb, |index, output| {
-            if maps.len() <= index {
-                maps.resize_with(index + 1, StageMaps::default);
-            }
             let stage = &mut maps[index];
             match output {
                 BlockOutput::P(t) => stage.p = Some(t.clone()),

@@ -97,11 +97,6 @@ impl FusedAdam {
         self
     }
 
-    /// The form of the update.
-    pub fn form(&self) -> AdamForm {
-        self.form
-    }
-
     /// The state as bytes: `DPADAM01`, the betas and epsilon, then per parameter (sorted by id)
     /// its id, step count, length, first and second moments (little-endian).
     pub fn to_bytes(&self) -> Vec<u8> {

@@ -43,7 +43,7 @@ fn golden() -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {
         .collect()
 }
 
-fn network(device: &Device) -> (DualPoseNet, DualPoseNetConfig) {
+fn network(device: &Device) -> DualPoseNet {
     let text = std::fs::read_to_string(fixture("small_config.json")).expect("config");
     let config: DualPoseNetConfig = serde_json::from_str(&text).expect("config JSON");
     let mut model = config.init(device).expect("model");
@@ -52,7 +52,7 @@ fn network(device: &Device) -> (DualPoseNet, DualPoseNetConfig) {
             "small_weights.safetensors",
         )))
         .expect("the fixture weights");
-    (model, config)
+    model
 }
 
 fn tensor<const D: usize>(golden: &(Vec<usize>, Vec<f32>), device: &Device) -> Tensor<D> {
@@ -87,7 +87,7 @@ fn compare(device: &Device) -> BTreeMap<String, f64> {
     let golden = golden();
     let g = |name: &str| golden.get(name).unwrap_or_else(|| panic!("{name} missing"));
     let autodiff = device.clone().autodiff();
-    let (model, _) = network(&autodiff);
+    let model = network(&autodiff);
     let input = PoseInput::from_batch_major(
         tensor(g("input.dis"), &autodiff),
         tensor(g("input.rgb"), &autodiff),
@@ -230,7 +230,7 @@ fn the_comparison_fails_when_a_convention_is_broken() {
     // filter) must be caught by the maps.
     let device = Device::flex();
     let golden = golden();
-    let (model, _) = network(&device);
+    let model = network(&device);
     let input = PoseInput::from_batch_major(
         tensor(&golden["input.dis"], &device),
         tensor(&golden["input.rgb"], &device),
