@@ -9,7 +9,8 @@
 //! - [`model`]: [`DualPoseNet`], its input and output.
 //! - [`rotation`]: batched, differentiable quaternion (w, x, y, z) <-> rotation matrix.
 //! - [`loss`]: the training loss (Huber or the paper's L2) and the refinement loss.
-//! - [`optim`]: a fused Adam for CPU backends (same update as Burn's Adam, one pass per tensor).
+//! - [`optim`]: Adam on the host (fused, for CPU backends) or on the device (a Burn optimiser of
+//!   tensor operations, for GPU backends), one update and one saved format for both.
 //! - [`refine`]: test-time refinement of pose consistency (encoder only, decoders frozen).
 //! - [`infer`]: the official 3-pass outlier-filtered inference on one observed instance.
 //!

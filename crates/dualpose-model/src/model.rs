@@ -1,5 +1,6 @@
 //! DualPoseNet: encoder, explicit decoder, implicit decoder.
 
+use burn::module::{ModuleVisitor, Param};
 use burn::prelude::*;
 use dualpose_sphere::layout;
 
@@ -70,6 +71,49 @@ impl DualPoseNetConfig {
             explicit: ExplicitDecoder::new(self, device),
             implicit: ImplicitDecoder::new(self, device),
         })
+    }
+
+    /// Builds the network with weights drawn from `seed` on the host, whatever `device` is, so
+    /// that one seed gives one network on every backend: the weights are drawn on the CPU
+    /// backend (flex, else ndarray) in the order of the module's parameters, then moved to
+    /// `device` (tracked for gradients when `device` is an autodiff device). In a build without
+    /// a CPU backend they are drawn on `device` itself.
+    pub fn init_seeded(&self, seed: u64, device: &Device) -> Result<DualPoseNet, ModelError> {
+        let Some(host) = host_device() else {
+            device.seed(seed);
+            return self.init(device);
+        };
+        let host = if device.is_autodiff() {
+            host.autodiff()
+        } else {
+            host
+        };
+        host.seed(seed);
+        let model = self.init(&host)?;
+        // Parameters initialise lazily, and a lazy one moved to another device would draw its
+        // values there: draw them all here first.
+        model.visit(&mut Materialise);
+        Ok(model.fork(device))
+    }
+}
+
+/// The CPU device initial weights are drawn on.
+fn host_device() -> Option<Device> {
+    #[cfg(feature = "flex")]
+    return Some(Device::flex());
+    #[cfg(all(feature = "ndarray", not(feature = "flex")))]
+    #[allow(deprecated)]
+    return Some(Device::ndarray());
+    #[allow(unreachable_code)]
+    None
+}
+
+/// Initialises every lazy parameter it visits.
+struct Materialise;
+
+impl ModuleVisitor for Materialise {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let _ = param.val();
     }
 }
 

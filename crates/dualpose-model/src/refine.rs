@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::ModelError;
 use crate::loss::{LossKind, consistency_loss};
 use crate::model::{DualPoseNet, PoseInput};
-use crate::optim::{AdamForm, FusedAdam};
+use crate::optim::{Adam, AdamForm, AdamSettings, Placement};
 
 /// Refinement settings (network-spec section 9.5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -24,6 +24,9 @@ pub struct RefineConfig {
     /// Where Adam's epsilon enters (TensorFlow's form, as the official code, by default).
     #[serde(default)]
     pub adam_form: AdamForm,
+    /// Host or device Adam (by default the host one on CPU backends, the device one elsewhere).
+    #[serde(default)]
+    pub optimizer: Placement,
 }
 
 impl Default for RefineConfig {
@@ -34,6 +37,7 @@ impl Default for RefineConfig {
             max_iters: 50,
             loss: LossKind::Huber,
             adam_form: AdamForm::TensorFlow,
+            optimizer: Placement::Auto,
         }
     }
 }
@@ -94,7 +98,11 @@ pub fn refine_network(
     let mut network = model.clone();
     network.explicit = network.explicit.freeze();
     network.implicit = network.implicit.map(|d| d.freeze());
-    let mut optimizer = FusedAdam::default().with_form(config.adam_form);
+    let settings = AdamSettings {
+        form: config.adam_form,
+        ..AdamSettings::default()
+    };
+    let mut optimizer = Adam::new(settings, config.optimizer, &input.points.device());
     let mut best: Option<Refined> = None;
     let mut initial_loss = f32::NAN;
     let mut steps = 0;

@@ -64,3 +64,46 @@ fn small_network_on_wgpu_matches_flex() {
         .expect("gradient");
     assert!(g.abs().sum().into_scalar::<f32>().is_finite());
 }
+
+/// The device Adam on wgpu takes the steps of the host Adam on flex, and its saved state equals
+/// the host one's.
+#[cfg(feature = "wgpu")]
+#[test]
+#[ignore = "needs a Vulkan driver; CI runs it on Mesa lavapipe with --ignored"]
+fn device_adam_on_wgpu_matches_the_host_adam_on_flex() {
+    use burn::nn::LinearConfig;
+    use burn::optim::GradientsParams;
+    use burn::prelude::*;
+    use dualpose_model::optim::{Adam, AdamSettings, FusedAdam, Placement};
+
+    let flex = Device::flex().autodiff();
+    let wgpu = Device::wgpu(burn::tensor::DeviceKind::Cpu).autodiff();
+    let start = LinearConfig::new(16, 8).init(&flex);
+    let mut on_flex = start.clone();
+    let mut on_wgpu = start.fork(&wgpu);
+    let settings = AdamSettings::default();
+    let mut host = Adam::new(settings, Placement::Auto, &flex);
+    let mut device = Adam::new(settings, Placement::Auto, &wgpu);
+    assert_eq!((host.kind(), device.kind()), ("host", "device"));
+    for step in 0..5 {
+        let values: Vec<f32> = (0..64)
+            .map(|i| ((i + 7 * step) as f32 * 0.37).sin())
+            .collect();
+        let x = TensorData::new(values, [4, 16]);
+        let loss = |layer: &burn::nn::Linear, device: &Device| {
+            let out = layer.forward(Tensor::<2>::from_data(x.clone(), device));
+            let loss = out.powi_scalar(2).mean();
+            GradientsParams::from_grads(loss.backward(), layer)
+        };
+        let (gf, gw) = (loss(&on_flex, &flex), loss(&on_wgpu, &wgpu));
+        on_flex = host.step(1e-2, on_flex, gf).expect("host step");
+        on_wgpu = device.step(1e-2, on_wgpu, gw).expect("device step");
+    }
+    let a = on_flex.weight.val().into_data();
+    let b = on_wgpu.weight.val().into_data();
+    a.assert_approx_eq::<f32>(&b, burn::tensor::Tolerance::relative(1e-4));
+    assert!(on_wgpu.weight.val().is_require_grad());
+    let (sh, sd) = (host.to_bytes(), device.to_bytes());
+    assert_eq!(sh.len(), sd.len());
+    FusedAdam::from_bytes(&sd).expect("the device state in the host format");
+}

@@ -11,7 +11,7 @@ use dualpose_geometry::iou::IouMode;
 use dualpose_model::DualPoseNetConfig;
 use dualpose_model::infer::InferConfig;
 use dualpose_model::loss::LossKind;
-use dualpose_model::optim::AdamForm;
+use dualpose_model::optim::{AdamForm, Placement};
 use dualpose_model::refine::RefineConfig;
 use serde::{Deserialize, Serialize};
 
@@ -30,6 +30,9 @@ pub struct Config {
     /// Optimisation.
     #[serde(default)]
     pub optim: OptimSection,
+    /// Where training runs.
+    #[serde(default)]
+    pub train: TrainSection,
     /// Checkpointing.
     #[serde(default)]
     pub checkpoint: CheckpointSection,
@@ -428,6 +431,10 @@ pub struct OptimSection {
     /// Where epsilon enters Adam's update: `tensorflow` (the official code's optimiser, default)
     /// or `pytorch` (epsilon on the bias-corrected `sqrt(v_hat)`).
     pub adam_form: AdamForm,
+    /// Which Adam runs: `auto` (default: the fused host Adam on the CPU backends, the device
+    /// Adam on the others), `host` or `device`. Both compute the same update and save the same
+    /// state.
+    pub optimizer: Placement,
     /// Steps between learning-rate decays.
     pub lr_decay_steps: usize,
     /// Factor of each decay.
@@ -451,6 +458,7 @@ impl Default for OptimSection {
             betas: [0.9, 0.999],
             eps: 1e-8,
             adam_form: AdamForm::TensorFlow,
+            optimizer: Placement::Auto,
             lr_decay_steps: 50_000,
             lr_decay_rate: 0.5,
             lr_floor: 1e-6,
@@ -460,6 +468,17 @@ impl Default for OptimSection {
             seed: 0,
         }
     }
+}
+
+/// `[train]`.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainSection {
+    /// Data-parallel training over these device indices of the chosen backend (`dualpose train
+    /// --devices` overrides it; empty: the backend's one default device). An index may repeat:
+    /// `[0, 0]` runs two replicas on one device. `data.batch_size` is the global batch, split
+    /// evenly over the replicas.
+    pub devices: Vec<usize>,
 }
 
 /// `[checkpoint]`.
@@ -532,6 +551,8 @@ pub struct RefineSection {
     pub max_iters: usize,
     /// Where Adam's epsilon enters: `tensorflow` (default, the official code) or `pytorch`.
     pub adam_form: AdamForm,
+    /// Which Adam runs: `auto` (default), `host` or `device` (as `optim.optimizer`).
+    pub optimizer: Placement,
 }
 
 impl Default for RefineSection {
@@ -541,6 +562,7 @@ impl Default for RefineSection {
             epsilon: 5e-5,
             max_iters: 50,
             adam_form: AdamForm::TensorFlow,
+            optimizer: Placement::Auto,
         }
     }
 }
@@ -672,6 +694,13 @@ impl Config {
         if d.shard_records == 0 {
             fail!("data.shard_records must be at least 1");
         }
+        let replicas = self.train.devices.len();
+        if replicas > 1 && !d.batch_size.is_multiple_of(replicas) {
+            fail!(
+                "data.batch_size = {} does not split evenly over the {replicas} devices of train.devices",
+                d.batch_size
+            );
+        }
         if [d.augment.point_jitter, d.augment.colour_jitter]
             .iter()
             .any(|v| !v.is_finite() || *v < 0.0)
@@ -794,6 +823,7 @@ impl Config {
             max_iters: self.refine.max_iters,
             loss,
             adam_form: self.refine.adam_form,
+            optimizer: self.refine.optimizer,
         }
     }
 }

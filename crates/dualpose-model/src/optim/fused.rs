@@ -1,15 +1,14 @@
-//! A fused Adam for CPU backends: one pass over parameter, gradient and both moments per tensor,
-//! instead of a dozen element-wise tensor operations.
+//! The host Adam for CPU backends: one fused pass over parameter, gradient and both moments per
+//! tensor, instead of a dozen element-wise tensor operations.
 
 use std::collections::HashMap;
 
+use super::{AdamForm, ParamMarks};
+use crate::ModelError;
 use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
-
-use crate::ModelError;
 
 const STATE_MAGIC: &[u8; 8] = b"DPADAM01";
 /// Tensors smaller than this are updated on the calling thread.
@@ -20,42 +19,12 @@ const CHUNK: usize = 1 << 15;
 /// One chunk of a parameter, its gradient and both moments, as the zipped iterators yield it.
 type ChunkSet<'a> = (((&'a mut [f32], &'a [f32]), &'a mut [f32]), &'a mut [f32]);
 
-/// Where Adam's epsilon enters the update. With `m`, `v` the moments after `t` steps and
-/// `c = sqrt(1 - b2^t) / (1 - b1^t)`:
-///
-/// - TensorFlow (`tf.train.AdamOptimizer`, the official code): `p -= lr c m / (sqrt(v) + eps)`;
-/// - PyTorch (`torch.optim.Adam`, `burn::optim::Adam`): `p -= lr c m / (sqrt(v) + eps sqrt(1 - b2^t))`,
-///   i.e. epsilon added to the bias-corrected `sqrt(v_hat)`.
-///
-/// They differ most in the first steps: at t = 1 with b2 = 0.999 the TensorFlow epsilon is
-/// 1 / sqrt(0.001) = 31.6 times larger in effect.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum AdamForm {
-    /// Epsilon added to the uncorrected `sqrt(v)` (the official code's optimiser).
-    #[default]
-    TensorFlow,
-    /// Epsilon added to the bias-corrected `sqrt(v_hat)`.
-    PyTorch,
-}
-
-impl AdamForm {
-    /// The epsilon of the fused update `p -= step_size m / (sqrt(v) + eps_eff)` given
-    /// `sqrt(1 - b2^t)`.
-    fn effective_epsilon(self, epsilon: f32, bias_2_sqrt: f32) -> f32 {
-        match self {
-            Self::TensorFlow => epsilon,
-            Self::PyTorch => epsilon * bias_2_sqrt,
-        }
-    }
-}
-
 /// Per-parameter moments.
-#[derive(Debug, Clone)]
-struct Moments {
-    first: Vec<f32>,
-    second: Vec<f32>,
-    steps: i32,
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct Moments {
+    pub(super) first: Vec<f32>,
+    pub(super) second: Vec<f32>,
+    pub(super) steps: i32,
 }
 
 /// Adam in either [`AdamForm`] (TensorFlow's by default, as the official code), computed on the
@@ -64,11 +33,11 @@ struct Moments {
 /// serves a whole model. The form is a setting, not part of the saved state.
 #[derive(Debug, Clone)]
 pub struct FusedAdam {
-    beta_1: f32,
-    beta_2: f32,
-    epsilon: f32,
-    form: AdamForm,
-    states: HashMap<ParamId, Moments>,
+    pub(super) beta_1: f32,
+    pub(super) beta_2: f32,
+    pub(super) epsilon: f32,
+    pub(super) form: AdamForm,
+    pub(super) states: HashMap<ParamId, Moments>,
 }
 
 impl Default for FusedAdam {
@@ -240,15 +209,13 @@ impl ModuleMapper for Mapper<'_> {
         let error = &mut self.error;
         param.map(|tensor| {
             let device = tensor.device();
-            let tracked = tensor.is_require_grad();
+            let marks = ParamMarks::capture(&tensor);
             // The parameter's buffer is taken, updated in place and handed back: on the CPU
             // backends neither step copies a uniquely owned tensor.
             let mut data = tensor.into_data();
             let grad = grad.into_data();
-            let rebuilt = |data: TensorData| {
-                let t = Tensor::<D>::from_data(data, &device);
-                if tracked { t.require_grad() } else { t }
-            };
+            let rebuilt =
+                |data: TensorData| marks.restore(Tensor::<D>::from_data(data, &device), id);
             let (dtype, grad_dtype) = (data.dtype(), grad.dtype());
             let (Ok(p), Ok(g)) = (data.as_mut_slice::<f32>(), grad.as_slice::<f32>()) else {
                 error.get_or_insert(ModelError::OptimizerState(format!(
@@ -272,13 +239,14 @@ impl ModuleMapper for Mapper<'_> {
                 steps: 0,
             });
             state.steps += 1;
-            let bias_1 = 1.0 - optimizer.beta_1.powi(state.steps);
-            let bias_2_sqrt = (1.0 - optimizer.beta_2.powi(state.steps)).sqrt();
-            let step_size = lr * bias_2_sqrt / bias_1;
-            let eps = optimizer
-                .form
-                .effective_epsilon(optimizer.epsilon, bias_2_sqrt);
             let (beta_1, beta_2) = (optimizer.beta_1, optimizer.beta_2);
+            let (step_size, eps) = optimizer.form.step_scalars(
+                beta_1,
+                beta_2,
+                optimizer.epsilon,
+                lr,
+                state.steps,
+            );
             let apply = |(((pc, gc), mc), vc): ChunkSet| {
                 update(pc, gc, mc, vc, beta_1, beta_2, step_size, eps)
             };
