@@ -1,5 +1,5 @@
 //! Checkpoints: `checkpoints/step-<N>/` holding `model.bpk` (burnpack, which keeps parameter
-//! ids), `optim.bin` (the fused Adam moments) and `state.json` (step, data order, the model
+//! ids), `optim.bin` (the Adam moments, in one format for the host and the device Adam) and `state.json` (step, data order, the model
 //! configuration and the checksum of each of the other two files). A checkpoint is written into
 //! a temporary folder and renamed, so a folder named `step-<N>` is always complete; the
 //! checksums are verified on every load, so a corrupted file is an error naming it.
@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::tensor::Device;
 use dualpose_data::loader::SamplerState;
-use dualpose_model::optim::FusedAdam;
+use dualpose_model::optim::{Adam, FusedAdam};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig};
 use serde::{Deserialize, Serialize};
 
@@ -70,7 +70,7 @@ pub fn list(checkpoints: &Path) -> Result<Vec<(usize, PathBuf)>> {
 pub fn save(
     checkpoints: &Path,
     model: &DualPoseNet,
-    optimizer: &FusedAdam,
+    optimizer: &Adam,
     state: &TrainerState,
     keep: usize,
 ) -> Result<PathBuf> {
@@ -189,7 +189,8 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(DualPoseNet, TrainerSt
     Ok((model, state))
 }
 
-/// Loads the optimizer state of a checkpoint, after verifying it.
+/// Loads the optimizer state of a checkpoint, after verifying it. The state is the same whichever
+/// Adam and backend wrote it ([`Adam::from_host`] places it).
 pub fn load_optimizer(dir: &Path) -> Result<FusedAdam> {
     let state = read_state(dir)?;
     verify(dir, &state, OPTIMIZER_FILE)?;
@@ -220,7 +221,7 @@ mod tests {
         let path = save(
             &dir.join("checkpoints"),
             &model,
-            &FusedAdam::default(),
+            &Adam::Host(FusedAdam::default()),
             &state,
             2,
         )

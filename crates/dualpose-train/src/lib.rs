@@ -56,7 +56,8 @@
 //! )?;
 //! let device = Device::flex();
 //! let run = Path::new("runs/tiny");
-//! let summary = train(&config, run, &device, TrainOptions::default(), &Quiet)?;
+//! // One device; several (`[Device::flex(), Device::flex()]`) train data-parallel.
+//! let summary = train(&config, run, &[device.clone()], TrainOptions::default(), &Quiet)?;
 //! println!("loss at step {}: {:.4}", summary.steps, summary.log[summary.log.len() - 1].loss);
 //!
 //! let request = EvalRequest {
@@ -86,6 +87,7 @@ pub mod evaluate;
 pub mod export;
 pub mod infer;
 pub mod log;
+pub mod parallel;
 pub mod predict;
 pub mod prepare;
 pub mod progress;

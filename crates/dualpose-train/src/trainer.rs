@@ -13,7 +13,7 @@ use burn::tensor::{Device, Tensor};
 use dualpose_data::loader::{EpochSampler, Loader, SamplerState, TrainingSet};
 use dualpose_io::FolderLock;
 use dualpose_model::loss::training_loss;
-use dualpose_model::optim::FusedAdam;
+use dualpose_model::optim::{Adam, AdamSettings};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig};
 
 use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
@@ -21,6 +21,7 @@ use crate::checkpoint::{self, TrainerState};
 use crate::config::Config;
 use crate::error::{Context, Result, TrainError, fail};
 use crate::log::{LogLine, TrainLog, plot_log};
+use crate::parallel::{LossSettings, LossValues, data_parallel_gradients};
 use crate::prepare::prepare_all;
 use crate::progress::{Progress, Task};
 use crate::schedule::Schedule;
@@ -62,9 +63,11 @@ pub struct Trainer<'a> {
     run_dir: PathBuf,
     _lock: FolderLock,
     device: Device,
+    /// The autodiff devices of the data-parallel replicas (empty: one device, no replicas).
+    replicas: Vec<Device>,
     /// Always `Some` between steps (the optimizer takes the network by value).
     model: Option<DualPoseNet>,
-    optimizer: FusedAdam,
+    optimizer: Adam,
     step: usize,
     sampler_state: SamplerState,
     schedule: Schedule,
@@ -77,15 +80,17 @@ pub struct Trainer<'a> {
     window: (Instant, usize),
 }
 
-/// Trains `config` in `run_dir` on `device` (a plain device; its autodiff version is used).
+/// Trains `config` in `run_dir` on `devices` (plain devices; their autodiff versions are used).
+/// One device trains alone; several train data-parallel (see [`crate::parallel`]), the first
+/// holding the network, the optimiser and the data; a device may repeat.
 pub fn train(
     config: &Config,
     run_dir: &Path,
-    device: &Device,
+    devices: &[Device],
     options: TrainOptions,
     progress: &dyn Progress,
 ) -> Result<TrainSummary> {
-    Trainer::new(config, run_dir, device, options, progress)?.run(progress)
+    Trainer::new(config, run_dir, devices, options, progress)?.run(progress)
 }
 
 /// The newest checkpoint to resume from, checking the run folder against `resume`.
@@ -136,14 +141,15 @@ fn open_caches(
     Ok((set, val_set))
 }
 
-/// The network, optimizer, step and data order to start from.
+/// The network, optimizer, step and data order to start from. A new network's weights are
+/// drawn on the host from `optim.seed`, so every backend starts from the same network.
 fn starting_point(
     config: &Config,
     model_config: &DualPoseNetConfig,
     resume_from: Option<&Path>,
     device: &Device,
     progress: &dyn Progress,
-) -> Result<(DualPoseNet, FusedAdam, usize, SamplerState)> {
+) -> Result<(DualPoseNet, Adam, usize, SamplerState)> {
     let o = &config.optim;
     match resume_from {
         Some(dir) => {
@@ -154,7 +160,8 @@ fn starting_point(
                     dir.display()
                 );
             }
-            let optimizer = checkpoint::load_optimizer(dir)?.with_form(o.adam_form);
+            let host = checkpoint::load_optimizer(dir)?.with_form(o.adam_form);
+            let optimizer = Adam::from_host(host, o.optimizer, device);
             progress.note(&format!(
                 "resuming from {} (step {})",
                 dir.display(),
@@ -163,10 +170,16 @@ fn starting_point(
             Ok((model, optimizer, state.step, state.sampler))
         }
         None => {
-            device.seed(o.seed);
-            let model = model_config.init(device).context("building the network")?;
-            let optimizer = FusedAdam::new(o.betas[0] as f32, o.betas[1] as f32, o.eps as f32)
-                .with_form(o.adam_form);
+            let model = model_config
+                .init_seeded(o.seed, device)
+                .context("building the network")?;
+            let settings = AdamSettings {
+                beta_1: o.betas[0] as f32,
+                beta_2: o.betas[1] as f32,
+                epsilon: o.eps as f32,
+                form: o.adam_form,
+            };
+            let optimizer = Adam::new(settings, o.optimizer, device);
             let state = SamplerState {
                 seed: o.seed,
                 epoch: 0,
@@ -184,10 +197,20 @@ impl<'a> Trainer<'a> {
     pub fn new(
         config: &'a Config,
         run_dir: &Path,
-        device: &Device,
+        devices: &[Device],
         options: TrainOptions,
         progress: &dyn Progress,
     ) -> Result<Self> {
+        let Some(device) = devices.first() else {
+            fail!("training needs at least one device");
+        };
+        let batch = config.data.batch_size;
+        if !batch.is_multiple_of(devices.len()) {
+            fail!(
+                "data.batch_size = {batch} does not split evenly over {} devices",
+                devices.len()
+            );
+        }
         let model_config = config.model_config()?;
         let lock = FolderLock::acquire(run_dir).map_err(|e| {
             TrainError::invalid(format!(
@@ -210,7 +233,6 @@ impl<'a> Trainer<'a> {
             progress,
         )?;
         let log = TrainLog::open(&run_dir.join("log.jsonl"), step, resume_from.is_some())?;
-        let batch = config.data.batch_size;
         let sampler = EpochSampler::new(set.len(), batch, sampler_state).map_err(|e| {
             TrainError::invalid(format!(
                 "{e} (data.batch_size = {batch}; the caches hold {} instances)",
@@ -233,6 +255,11 @@ impl<'a> Trainer<'a> {
             run_dir: run_dir.to_path_buf(),
             _lock: lock,
             device: device.clone(),
+            replicas: if devices.len() > 1 {
+                devices.iter().map(|d| d.clone().autodiff()).collect()
+            } else {
+                Vec::new()
+            },
             model: Some(model),
             optimizer,
             step,
@@ -264,11 +291,13 @@ impl<'a> Trainer<'a> {
     pub fn run(mut self, progress: &dyn Progress) -> Result<TrainSummary> {
         let total = self.config.optim.max_steps;
         progress.note(&format!(
-            "training {} parameters on {} instances, steps {}..{total}, batch {}; run folder {}",
+            "training {} parameters on {} instances, steps {}..{total}, batch {} on {} device(s), {} Adam; run folder {}",
             self.model()?.num_params(),
             self.training_instances,
             self.step,
             self.config.data.batch_size,
+            self.replicas.len().max(1),
+            self.optimizer.kind(),
             self.run_dir.display()
         ));
         let task = progress.task("train", "steps");
@@ -301,45 +330,79 @@ impl<'a> Trainer<'a> {
 
     /// One optimisation step on the next batch; a non-finite loss stops the run.
     fn train_step(&mut self) -> Result<StepLosses> {
-        let o = &self.config.optim;
         let (loaded, state_after) = self
             .loader
             .next_batch()
             .context("the data loader stopped")?;
-        let TrainingBatch {
-            input,
-            targets,
-            indices,
-        } = loaded?;
-        let out = self.model()?.forward(input.clone());
-        let terms = training_loss(&out, &targets, input.points, o.loss, o.lambda_implicit);
-        let mut total = scalar(terms.total.clone());
+        let batch = loaded?;
+        let (mut values, grads) = self.gradients(&batch)?;
         if self.options.inject_nan_at == Some(self.step + 1) {
-            total = f64::NAN;
+            values.total = f64::NAN;
         }
-        if !total.is_finite() {
+        if !values.total.is_finite() {
+            let indices = &batch.indices;
             let shown: Vec<String> = indices.iter().take(8).map(|i| i.to_string()).collect();
             let more = if indices.len() > 8 { ", ..." } else { "" };
             fail!(
-                "the loss became {total} at step {} (batch of cache records {}{more}); training stopped without saving. {}; lower optim.lr or check the data",
+                "the loss became {} at step {} (batch of cache records {}{more}); training stopped without saving. {}; lower optim.lr or check the data",
+                values.total,
                 self.step + 1,
                 shown.join(", "),
                 self.last_good_sentence()
             );
         }
         let losses = StepLosses {
-            total,
-            explicit: scalar(terms.explicit.clone()),
-            implicit: scalar(terms.implicit.clone()),
+            total: values.total,
+            explicit: values.explicit,
+            implicit: values.implicit,
             lr: self.schedule.at(self.step),
         };
+        drop(batch);
         let model = self.model.take().context("the network is missing")?;
-        let grads = GradientsParams::from_grads(terms.total.backward(), &model);
         self.model = Some(self.optimizer.step(losses.lr, model, grads)?);
         self.step += 1;
         self.sampler_state = state_after;
         self.window.1 += self.config.data.batch_size;
         Ok(losses)
+    }
+
+    /// The loss terms of `batch` and the gradients of its total, on one device or over the
+    /// replicas.
+    fn gradients(&self, batch: &TrainingBatch) -> Result<(LossValues, GradientsParams)> {
+        let o = &self.config.optim;
+        let model = self.model()?;
+        let TrainingBatch { input, targets, .. } = batch;
+        if !self.replicas.is_empty() {
+            let loss = LossSettings {
+                kind: o.loss,
+                lambda: o.lambda_implicit,
+            };
+            return data_parallel_gradients(
+                model,
+                input,
+                targets,
+                &self.replicas,
+                &self.device,
+                loss,
+            );
+        }
+        let out = model.forward(input.clone());
+        let terms = training_loss(
+            &out,
+            targets,
+            input.points.clone(),
+            o.loss,
+            o.lambda_implicit,
+        );
+        let values = LossValues {
+            total: scalar(terms.total.clone()),
+            explicit: scalar(terms.explicit),
+            implicit: scalar(terms.implicit),
+        };
+        Ok((
+            values,
+            GradientsParams::from_grads(terms.total.backward(), model),
+        ))
     }
 
     /// The validation loss when validation is due at this step and a validation split exists.

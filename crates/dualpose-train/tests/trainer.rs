@@ -80,7 +80,7 @@ fn config(dir: &Path, sets: &[&str]) -> Config {
 }
 
 fn run(config: &Config, dir: &Path, options: TrainOptions) -> dualpose_train::Result<TrainSummary> {
-    train(config, dir, &Device::flex(), options, &Quiet)
+    train(config, dir, &[Device::flex()], options, &Quiet)
 }
 
 fn losses(summary: &TrainSummary) -> Vec<(usize, f64)> {
@@ -152,6 +152,7 @@ fn training_resumes_exactly_stops_on_nan_and_evaluates() {
     }
 
     nan_stops(dir, &base);
+    replicas_train_like_one_device(dir);
     locked_run_folders_are_refused(dir, &base);
     exported_weights_match(dir, &run_a);
     nocs_evaluation(dir, &base, &run_a);
@@ -178,6 +179,70 @@ fn nan_stops(dir: &Path, base: &Config) {
         .to_string();
     assert!(err.contains("No checkpoint was written yet"), "{err}");
     assert!(!err.contains("is none"), "{err}");
+}
+
+/// Two replicas on one device (`--devices 0,0`) at global batch 4 give the losses of one device
+/// at batch 4, and their checkpoint resumes on one device.
+fn replicas_train_like_one_device(dir: &Path) {
+    let short = config(
+        dir,
+        &["optim.max_steps=5", "log.every=1", "checkpoint.every=3"],
+    );
+    let flex = Device::flex();
+    let one = train(
+        &short,
+        &dir.join("one"),
+        std::slice::from_ref(&flex),
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .unwrap();
+    let pair = [flex.clone(), flex.clone()];
+    let two = train(
+        &short,
+        &dir.join("two"),
+        &pair,
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .unwrap();
+    assert_eq!(one.log.len(), 5);
+    assert_close(&losses(&one), &losses(&two), 1e-4);
+    // Three replicas cannot split a batch of 4.
+    let three = [flex.clone(), flex.clone(), flex.clone()];
+    let err = train(
+        &short,
+        &dir.join("three"),
+        &three,
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("does not split evenly over 3 devices"),
+        "{err}"
+    );
+    // The 2-replica checkpoint of step 3 resumes on one device to the same losses.
+    std::fs::remove_dir_all(dir.join("two/checkpoints/step-00000005")).unwrap();
+    let resume = TrainOptions {
+        resume: true,
+        ..TrainOptions::default()
+    };
+    let resumed = train(&short, &dir.join("two"), &[flex], resume, &Quiet).unwrap();
+    assert_close(&losses(&one), &losses(&resumed), 1e-4);
+}
+
+/// Equal steps and losses within `relative`.
+fn assert_close(a: &[(usize, f64)], b: &[(usize, f64)], relative: f64) {
+    assert_eq!(a.len(), b.len(), "{a:?} vs {b:?}");
+    for ((sa, la), (sb, lb)) in a.iter().zip(b) {
+        assert_eq!(sa, sb);
+        assert!(
+            (la - lb).abs() <= relative * la.abs().max(1e-3),
+            "step {sa}: {la} vs {lb}"
+        );
+    }
 }
 
 /// A second trainer on a folder another one holds is refused, naming the folder and process.
@@ -613,4 +678,61 @@ fn options_of_nocs_splits_are_refused_on_instance_splits() {
         ..base
     })
     .unwrap();
+}
+
+/// On wgpu (lavapipe in CI): the first losses equal flex's (one seed, one network: the weights
+/// are drawn on the host), training uses the device Adam, a checkpoint resumes on the other
+/// backend with the losses of an uninterrupted run, and two replicas on one wgpu device train
+/// like one.
+#[cfg(feature = "wgpu")]
+#[test]
+#[ignore = "needs a Vulkan driver; CI runs it on Mesa lavapipe with --ignored"]
+fn training_on_wgpu_matches_flex_and_resumes_across_backends() {
+    single_threaded();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let short = config(
+        dir,
+        &[
+            "optim.max_steps=4",
+            "log.every=1",
+            "checkpoint.every=2",
+            "eval.every=0",
+        ],
+    );
+    let flex = Device::flex();
+    let wgpu = Device::wgpu(burn::tensor::DeviceKind::Cpu);
+    let fresh = TrainOptions::default();
+    let on_flex = train(
+        &short,
+        &dir.join("flex"),
+        std::slice::from_ref(&flex),
+        fresh,
+        &Quiet,
+    )
+    .unwrap();
+    let on_wgpu = train(
+        &short,
+        &dir.join("wgpu"),
+        std::slice::from_ref(&wgpu),
+        fresh,
+        &Quiet,
+    )
+    .unwrap();
+    assert_close(&losses(&on_flex), &losses(&on_wgpu), 1e-3);
+
+    let resume = TrainOptions {
+        resume: true,
+        ..TrainOptions::default()
+    };
+    for (written_on, resumed_on) in [("wgpu", flex.clone()), ("flex", wgpu.clone())] {
+        let run_dir = dir.join(written_on);
+        std::fs::remove_dir_all(run_dir.join("checkpoints/step-00000004")).unwrap();
+        let resumed = train(&short, &run_dir, &[resumed_on], resume, &Quiet).unwrap();
+        assert_close(&losses(&on_flex), &losses(&resumed), 1e-3);
+    }
+
+    let pair = [wgpu.clone(), wgpu];
+    let two = train(&short, &dir.join("pair"), &pair, fresh, &Quiet).unwrap();
+    assert_close(&losses(&on_flex), &losses(&two), 1e-3);
 }

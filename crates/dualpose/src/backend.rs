@@ -65,6 +65,39 @@ impl Backend {
     }
 }
 
+impl Backend {
+    /// The devices of `indices`, in order (empty: the one default device of [`Backend::device`]).
+    /// The CPU backends have one device, index 0; for wgpu, index `i` is the `i`-th adapter wgpu
+    /// enumerates, and index 0 is the default adapter when it enumerates none (a software
+    /// adapter such as lavapipe is not enumerated). An index may repeat.
+    pub fn devices(self, indices: &[usize]) -> anyhow::Result<Vec<Device>> {
+        if indices.is_empty() {
+            return Ok(vec![self.device()?]);
+        }
+        let listed = self.enumerated();
+        indices
+            .iter()
+            .map(|&i| match listed.get(i) {
+                Some(device) => Ok(device.clone()),
+                None if i == 0 => self.device(),
+                None => anyhow::bail!(
+                    "--devices {i}: backend {self} has {} device(s) here (indices from 0; repeat an index for several replicas on one device)",
+                    listed.len().max(1)
+                ),
+            })
+            .collect()
+    }
+
+    /// The devices the backend lists beyond its default one (none for the CPU backends).
+    fn enumerated(self) -> Vec<Device> {
+        match self {
+            #[cfg(feature = "wgpu")]
+            Self::Wgpu => Device::enumerate(burn::tensor::DeviceType::Wgpu).into_vec(),
+            _ => Vec::new(),
+        }
+    }
+}
+
 impl std::fmt::Display for Backend {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())

@@ -25,13 +25,24 @@ pub struct TrainArgs {
     resume: bool,
     #[command(flatten)]
     backend: BackendArg,
+    /// Data-parallel training over these device indices of the backend, e.g. `0,1` (sets
+    /// `train.devices`; an index may repeat: `0,0` runs two replicas on one device). The
+    /// global batch `data.batch_size` is split evenly over them.
+    #[arg(long, value_delimiter = ',', value_name = "LIST")]
+    devices: Option<Vec<usize>>,
     /// Testing aid: make the loss of this step NaN.
     #[arg(long, hide = true)]
     inject_nan_at: Option<usize>,
 }
 
 /// Runs `dualpose train`.
-pub fn run(args: TrainArgs) -> Result<()> {
+pub fn run(mut args: TrainArgs) -> Result<()> {
+    if let Some(list) = &args.devices {
+        let list: Vec<String> = list.iter().map(|i| i.to_string()).collect();
+        args.config
+            .set
+            .push(format!("train.devices=[{}]", list.join(",")));
+    }
     let config = args.config.load()?;
     let run_dir = args.out.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(args.config.stem().unwrap_or_else(|| "run".into()))
@@ -41,8 +52,16 @@ pub fn run(args: TrainArgs) -> Result<()> {
         inject_nan_at: args.inject_nan_at,
     };
     let bars = Bars::new();
-    println!("backend: {}", args.backend.backend);
-    let summary = train(&config, &run_dir, &args.backend.device()?, options, &bars)?;
+    let devices = args.backend.backend.devices(&config.train.devices)?;
+    println!(
+        "backend: {}{}",
+        args.backend.backend,
+        match devices.len() {
+            1 => String::new(),
+            n => format!(", {n} replicas (devices {:?})", config.train.devices),
+        }
+    );
+    let summary = train(&config, &run_dir, &devices, options, &bars)?;
     match &summary.checkpoint {
         Some(dir) => println!(
             "done: {} steps; checkpoint {}",

@@ -140,6 +140,38 @@ fn train_plot_export_eval_and_infer_through_the_binary() {
     assert_eq!(objects[0]["box_corners"].as_array().unwrap().len(), 8);
     assert!(overlay.is_file());
 
+    // Two replicas on the one CPU device; an index the backend lacks, and a batch that does not
+    // split, are errors naming them.
+    let pair = dir.join("pair");
+    let pair_s = pair.to_str().unwrap();
+    let (ok, text) = dualpose(&[
+        "train",
+        "--config",
+        cfg,
+        "--out",
+        pair_s,
+        "--devices",
+        "0,0",
+    ]);
+    assert!(
+        ok && text.contains("2 replicas") && text.contains("done: 6 steps"),
+        "{text}"
+    );
+    let resolved = std::fs::read_to_string(pair.join("config.toml")).unwrap();
+    let table: toml::Table = resolved.parse().unwrap();
+    assert_eq!(
+        table["train"]["devices"].as_array().unwrap().len(),
+        2,
+        "{resolved}"
+    );
+    let (ok, text) = dualpose(&["train", "--config", cfg, "--out", pair_s, "--devices", "1"]);
+    assert!(
+        !ok && text.contains("--devices 1") && text.contains("1 device(s)"),
+        "{text}"
+    );
+    let (ok, text) = dualpose(&["train", "--config", cfg, "--devices", "0,0,0"]);
+    assert!(!ok && text.contains("train.devices"), "{text}");
+
     // Argument errors are reported when parsing.
     let (ok, text) = dualpose(&["train", "--config", cfg, "--backend", "cuda"]);
     assert!(
