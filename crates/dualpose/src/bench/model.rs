@@ -12,7 +12,7 @@ use burn::tensor::Distribution;
 use clap::Args;
 use dualpose_io::write_atomically;
 use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
-use dualpose_model::optim::FusedAdam;
+use dualpose_model::optim::{Adam, AdamSettings, Placement};
 use dualpose_model::refine::{RefineConfig, refine_instance};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig, PoseInput};
 use serde::Serialize;
@@ -47,6 +47,8 @@ pub struct ModelBenchArgs {
 struct ModelRecord {
     config: String,
     backend: String,
+    /// The adapter's own name on a GPU backend (`NVIDIA H100 ...`), else the backend's.
+    device_name: String,
     threads: usize,
     params: usize,
     batch: usize,
@@ -58,13 +60,20 @@ struct ModelRecord {
     train_forward_s: f64,
     /// Forward + loss + backward (no optimizer step).
     train_forward_backward_s: f64,
-    /// The fused Adam step alone (median, gradients computed outside the timing).
+    /// The Adam that trains on this backend (`host` on flex / ndarray, `device` elsewhere);
+    /// `train_step_s` and `train_samples_per_s` are measured with it.
+    optimizer: String,
+    /// The host (fused) Adam step alone (median, gradients computed outside the timing).
     fused_adam_step_s: f64,
+    /// The device Adam step alone, the same way.
+    device_adam_step_s: f64,
     /// Burn's Adam step alone, the same way.
     burn_adam_step_s: f64,
     infer_ms_per_instance: f64,
     refine_s_per_instance: f64,
     refine_iters: usize,
+    /// `refine_s_per_instance / refine_iters`.
+    refine_s_per_iter: f64,
 }
 
 fn load_config(name: &str) -> Result<DualPoseNetConfig> {
@@ -133,6 +142,16 @@ fn timed_training_steps(
     Ok((seconds, step_only, slot.context("the model")?))
 }
 
+/// The adapter's name where the backend reports one (cubecl backends), else `fallback`.
+fn device_name(device: &Device, fallback: &str) -> String {
+    #[cfg(feature = "wgpu")]
+    if let Some(identity) = device.identity() {
+        return identity.name;
+    }
+    let _ = device;
+    fallback.to_string()
+}
+
 /// Runs the benchmark.
 pub fn run(args: &ModelBenchArgs) -> Result<()> {
     if args.batch == 0 {
@@ -141,8 +160,7 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
     let config = load_config(&args.config)?;
     let base = args.backend.device()?;
     let device = base.clone().autodiff();
-    device.seed(0);
-    let model = config.init(&device)?;
+    let model = config.init_seeded(0, &device)?;
     let params = model.num_params();
 
     // Training: forward, loss, backward, Adam step.
@@ -170,11 +188,20 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         timed_training_steps(args.iters, model, &input, &targets, |m, grads| {
             Ok(burn_adam.step(1e-4, m, grads))
         })?;
-    let mut fused_adam = FusedAdam::default();
-    let (train_step_s, fused_adam_step_s, model) =
+    let step_with = |placement: Placement, model: DualPoseNet| {
+        let mut adam = Adam::new(AdamSettings::default(), placement, &device);
         timed_training_steps(args.iters, model, &input, &targets, |m, grads| {
-            Ok(fused_adam.step(1e-4, m, grads)?)
-        })?;
+            Ok(adam.step(1e-4, m, grads)?)
+        })
+    };
+    let (host_step_s, fused_adam_step_s, model) = step_with(Placement::Host, model)?;
+    let (device_step_s, device_adam_step_s, model) = step_with(Placement::Device, model)?;
+    let optimizer = Adam::new(AdamSettings::default(), Placement::Auto, &device).kind();
+    let train_step_s = if optimizer == "device" {
+        device_step_s
+    } else {
+        host_step_s
+    };
 
     // Inference: batch 1 forward without autodiff.
     let inference = model.valid();
@@ -202,6 +229,7 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
     let record = ModelRecord {
         config: args.config.clone(),
         backend: args.backend.backend.name().to_string(),
+        device_name: device_name(&base, args.backend.backend.name()),
         threads: std::thread::available_parallelism()
             .map(usize::from)
             .unwrap_or(1),
@@ -212,12 +240,16 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         train_samples_per_s_burn_adam: args.batch as f64 / burn_step_s,
         train_forward_s,
         train_forward_backward_s,
+        optimizer: optimizer.to_string(),
         fused_adam_step_s,
+        device_adam_step_s,
         burn_adam_step_s,
         infer_ms_per_instance: infer_s * 1e3,
         refine_s_per_instance: refine_s,
         refine_iters,
+        refine_s_per_iter: refine_s / refine_iters.max(1) as f64,
     };
+    println!("device: {}", record.device_name);
     println!(
         "{:<10} {:<8} {:>7} {:>12} {:>6} {:>16} {:>14} {:>12} {:>8}",
         "config",
@@ -243,11 +275,13 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         record.refine_iters
     );
     println!(
-        "training step {:.3} s = forward {:.3} s + backward {:.3} s + fused Adam {:.3} s alone (Burn's Adam: {:.3} s alone, {:.3} s per step, {:.2} samples/s)",
+        "training step {:.3} s ({} Adam) = forward {:.3} s + backward {:.3} s + Adam alone: host {:.3} s, device {:.3} s (Burn's Adam: {:.3} s alone, {:.3} s per step, {:.2} samples/s)",
         record.train_step_s,
+        record.optimizer,
         record.train_forward_s,
         record.train_forward_backward_s - record.train_forward_s,
         record.fused_adam_step_s,
+        record.device_adam_step_s,
         record.burn_adam_step_s,
         burn_step_s,
         record.train_samples_per_s_burn_adam
@@ -287,8 +321,11 @@ mod tests {
             "infer_ms_per_instance",
             "refine_s_per_instance",
             "refine_iters",
+            "refine_s_per_iter",
             "backend",
             "threads",
+            "optimizer",
+            "device_adam_step_s",
         ] {
             assert!(value.get(key).is_some(), "missing {key}");
         }
