@@ -8,10 +8,13 @@
 #
 # Needs no network once the crates are in cargo's cache (the build runs with --offline when
 # CARGO_OFFLINE=1). Set CUBECL_WGPU_DEFAULT_DEVICE to pick another adapter, e.g. `Cpu` for Mesa
-# lavapipe (a software rasteriser: expect minutes per step of the paper network).
+# lavapipe (a software rasteriser: expect minutes per step of the paper network), and
+# GPU_BENCH_CONFIG=small GPU_BENCH_STEPS=16 to check the script itself quickly.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-target/gpu-bench}
+config=${GPU_BENCH_CONFIG:-paper}
+steps=${GPU_BENCH_STEPS:-200}
 mkdir -p "$out"
 start=$(date +%s)
 elapsed() { echo "$(( $(date +%s) - start )) s"; }
@@ -34,19 +37,19 @@ fi
 json_value() { sed -n "s/^  \"$1\": \"\{0,1\}\([^\",]*\)\"\{0,1\},\{0,1\}$/\1/p" "$2" | head -1; }
 
 for batch in 8 64; do
-    echo "== bench model --config paper --backend wgpu --batch $batch ($(elapsed))"
-    "$bin" bench model --config paper --backend wgpu --batch "$batch" --iters 5 \
+    echo "== bench model --config $config --backend wgpu --batch $batch ($(elapsed))"
+    "$bin" bench model --config "$config" --backend wgpu --batch "$batch" --iters 5 \
         --refine-iters 20 --json "$out/model-b$batch.json"
 done
 
-echo "== 200 training steps of the paper network at batch 64 on generated data ($(elapsed))"
+echo "== $steps training steps of the $config network at batch 64 on generated data ($(elapsed))"
 rm -rf "$out/run"
 train_start=$(date +%s)
 "$bin" train --config configs/synthetic.toml --backend wgpu --out "$out/run" \
     --set data.root="$out/data" --set data.cache_dir="$out/cache" \
-    --set data.synthesize.images=400 --set model.preset=paper --set data.batch_size=64 \
-    --set optim.max_steps=200 --set optim.lr=1e-4 --set log.every=25 \
-    --set checkpoint.every=200 --set eval.every=0 --set log.plots=false
+    --set data.synthesize.images=400 --set model.preset="$config" --set data.batch_size=64 \
+    --set optim.max_steps="$steps" --set optim.lr=1e-4 --set log.every=$(( steps / 8 > 0 ? steps / 8 : 1 )) \
+    --set checkpoint.every="$steps" --set eval.every=0 --set log.plots=false
 train_s=$(( $(date +%s) - train_start ))
 # The steady rate: the mean samples/s of the logged windows after the first.
 steady=$(tail -n +2 "$out/run/log.jsonl" | sed -n 's/.*"samples_per_s":\([0-9.e+-]*\).*/\1/p' \
@@ -54,7 +57,7 @@ steady=$(tail -n +2 "$out/run/log.jsonl" | sed -n 's/.*"samples_per_s":\([0-9.e+
 
 device=$(json_value device_name "$out/model-b8.json")
 echo
-echo "### $(date +%F), ${device:-unknown adapter} (wgpu), \`scripts/gpu-bench.sh\`"
+echo "### $(date +%F), ${device:-unknown adapter} (wgpu), $config network, \`scripts/gpu-bench.sh\`"
 echo
 echo "| measurement | batch 8 | batch 64 |"
 echo "|---|---|---|"
@@ -66,5 +69,5 @@ row "Adam step alone, device / host (s)" device_adam_step_s
 row "inference, batch 1 (ms)" infer_ms_per_instance
 row "refinement (s per iteration)" refine_s_per_iter
 echo
-echo "200 training steps at batch 64 (\`dualpose train\`, preparation included): ${train_s} s; steady ${steady} samples/s"
+echo "$steps training steps at batch 64 (\`dualpose train\`, preparation included): ${train_s} s; steady ${steady} samples/s"
 echo "total $(elapsed)"

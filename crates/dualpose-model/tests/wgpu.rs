@@ -107,3 +107,35 @@ fn device_adam_on_wgpu_matches_the_host_adam_on_flex() {
     assert_eq!(sh.len(), sd.len());
     FusedAdam::from_bytes(&sd).expect("the device state in the host format");
 }
+
+/// The distributed (all-reduce) mark, which only the cubecl backends carry, and the gradient
+/// requirement survive an update by either Adam.
+#[cfg(feature = "wgpu")]
+#[test]
+#[ignore = "needs a Vulkan driver; CI runs it on Mesa lavapipe with --ignored"]
+fn both_adams_keep_the_distributed_mark_on_wgpu() {
+    use burn::nn::LinearConfig;
+    use burn::optim::GradientsParams;
+    use burn::prelude::*;
+    use dualpose_model::optim::{Adam, AdamSettings, Placement};
+
+    let wgpu = Device::wgpu(burn::tensor::DeviceKind::Cpu).autodiff();
+    for placement in [Placement::Host, Placement::Device] {
+        let mut layer = LinearConfig::new(6, 3).init(&wgpu);
+        let id = layer.weight.id;
+        layer.weight = layer.weight.map(|t| t.set_distributed(id));
+        assert!(layer.weight.val().is_distributed());
+        let mut adam = Adam::new(AdamSettings::default(), placement, &wgpu);
+        for _ in 0..2 {
+            let x = Tensor::<2>::ones([2, 6], &wgpu);
+            let loss = layer.forward(x).powi_scalar(2).mean();
+            let grads = GradientsParams::from_grads(loss.backward(), &layer);
+            layer = adam.step(1e-2, layer, grads).expect("a step");
+        }
+        let weight = layer.weight.val();
+        assert!(weight.is_distributed(), "{placement:?}");
+        assert!(weight.is_require_grad(), "{placement:?}");
+        let bias = layer.bias.as_ref().expect("bias").val();
+        assert!(!bias.is_distributed(), "{placement:?}");
+    }
+}

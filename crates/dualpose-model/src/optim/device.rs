@@ -2,7 +2,9 @@
 //! own device, and a driver that keeps its moments keyed by parameter id in the
 //! backend-independent layout of the host Adam.
 
+use std::any::Any;
 use std::collections::HashMap;
+use std::sync::Arc;
 
 use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::optim::{AdaptiveMomentumState, GradientsParams, LearningRate, Optimizer};
@@ -72,15 +74,50 @@ impl Optimizer for DeviceAdamRule {
     }
 }
 
-/// Adam on the device: [`DeviceAdamRule`] applied to every parameter with a gradient, each
-/// parameter flattened to one dimension (a free reshape), so that the moments of every parameter
-/// have one layout and convert to and from [`FusedAdam`]'s without knowing the model. Moments
-/// restored from a saved state stay on the host until the parameter's first step, and are then
-/// created on the device of its gradient.
+/// The moments of one parameter in its own shape, type-erased over the rank, with the function
+/// that reads them back to the host.
+#[derive(Clone)]
+struct DeviceState {
+    state: Arc<dyn Any + Send + Sync>,
+    read: fn(&(dyn Any + Send + Sync)) -> Option<Moments>,
+}
+
+impl DeviceState {
+    fn new<const D: usize>(state: AdaptiveMomentumState<D>) -> Self {
+        Self {
+            state: Arc::new(state),
+            read: read_state::<D>,
+        }
+    }
+
+    /// The state of rank `D` (`None` for another rank).
+    fn take<const D: usize>(self) -> Option<AdaptiveMomentumState<D>> {
+        let state = self.state.downcast::<AdaptiveMomentumState<D>>().ok()?;
+        Some(Arc::try_unwrap(state).unwrap_or_else(|shared| (*shared).clone()))
+    }
+}
+
+/// The host copy of a state of rank `D`: its values in row-major order, as the host Adam keeps
+/// them.
+fn read_state<const D: usize>(state: &(dyn Any + Send + Sync)) -> Option<Moments> {
+    let state = state.downcast_ref::<AdaptiveMomentumState<D>>()?;
+    let read = |t: &Tensor<D>| t.clone().into_data().try_to_vec::<f32>().ok();
+    Some(Moments {
+        first: read(&state.moment_1)?,
+        second: read(&state.moment_2)?,
+        steps: i32::try_from(state.time).unwrap_or(i32::MAX),
+    })
+}
+
+/// Adam on the device: [`DeviceAdamRule`] applied to every parameter with a gradient, the
+/// moments kept on the device in the parameter's shape. They convert to and from [`FusedAdam`]'s
+/// (row-major values per parameter id) without knowing the model: moments restored from a saved
+/// state stay on the host until the parameter's first step, and are then created on the device
+/// of its gradient, in its shape.
 #[derive(Clone)]
 pub struct DeviceAdam {
     rule: DeviceAdamRule,
-    states: HashMap<ParamId, AdaptiveMomentumState<1>>,
+    states: HashMap<ParamId, DeviceState>,
     pending: HashMap<ParamId, Moments>,
 }
 
@@ -124,20 +161,9 @@ impl DeviceAdam {
         let mut host = FusedAdam::new(s.beta_1, s.beta_2, s.epsilon).with_form(s.form);
         host.states = self.pending.clone();
         for (id, state) in &self.states {
-            let read = |t: &Tensor<1>| {
-                t.clone()
-                    .into_data()
-                    .try_to_vec::<f32>()
-                    .unwrap_or_default()
-            };
-            host.states.insert(
-                *id,
-                Moments {
-                    first: read(&state.moment_1),
-                    second: read(&state.moment_2),
-                    steps: i32::try_from(state.time).unwrap_or(i32::MAX),
-                },
-            );
+            if let Some(moments) = (state.read)(state.state.as_ref()) {
+                host.states.insert(*id, moments);
+            }
         }
         host
     }
@@ -164,37 +190,43 @@ impl DeviceAdam {
         }
     }
 
-    /// The moments of `id` on `device` (restored ones uploaded now); an error when they do not
-    /// have `len` values.
-    fn state(
+    /// The moments of `id` (a parameter of shape `dims`) on `device`, restored ones uploaded
+    /// now; an error when they do not fit the parameter.
+    fn state<const D: usize>(
         &mut self,
         id: ParamId,
-        len: usize,
+        dims: [usize; D],
         device: &Device,
-    ) -> Result<Option<AdaptiveMomentumState<1>>, ModelError> {
-        let state = match self.pending.remove(&id) {
-            Some(m) if m.first.len() != len || m.second.len() != len => {
-                return Err(ModelError::OptimizerState(format!(
-                    "parameter {} has {len} values but its saved moments {}",
-                    id.val(),
-                    m.first.len()
-                )));
-            }
-            Some(m) => {
-                let upload =
-                    |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [len]), device);
-                Some(AdaptiveMomentumState::new(
-                    usize::try_from(m.steps).unwrap_or(0),
-                    upload(m.first),
-                    upload(m.second),
-                ))
-            }
-            None => self
-                .states
-                .remove(&id)
-                .map(|s| DeviceAdamRule::to_device(s, device)),
+    ) -> Result<Option<AdaptiveMomentumState<D>>, ModelError> {
+        let len = dims.iter().product::<usize>();
+        let misfit = |found: usize| {
+            ModelError::OptimizerState(format!(
+                "parameter {} has {len} values but its saved moments {found}",
+                id.val()
+            ))
         };
-        Ok(state)
+        if let Some(m) = self.pending.remove(&id) {
+            if m.first.len() != len || m.second.len() != len {
+                return Err(misfit(m.first.len()));
+            }
+            let upload = |v: Vec<f32>| Tensor::<D>::from_data(TensorData::new(v, dims), device);
+            return Ok(Some(AdaptiveMomentumState::new(
+                usize::try_from(m.steps).unwrap_or(0),
+                upload(m.first),
+                upload(m.second),
+            )));
+        }
+        let Some(state) = self.states.remove(&id) else {
+            return Ok(None);
+        };
+        match state.take::<D>() {
+            Some(s) if s.moment_1.dims() == dims => Ok(Some(DeviceAdamRule::to_device(s, device))),
+            Some(s) => Err(misfit(s.moment_1.dims().iter().product())),
+            None => Err(ModelError::OptimizerState(format!(
+                "parameter {} changed its rank between steps",
+                id.val()
+            ))),
+        }
     }
 }
 
@@ -217,23 +249,21 @@ impl ModuleMapper for Mapper<'_> {
         }
         param.map(|tensor| {
             let marks = ParamMarks::capture(&tensor);
-            let dims = tensor.dims();
-            let len = dims.iter().product::<usize>();
-            let grad = grad.inner().reshape([len]);
+            let grad = grad.inner();
             let device = grad.device();
-            let state = match self.optimizer.state(id, len, &device) {
+            let state = match self.optimizer.state(id, tensor.dims(), &device) {
                 Ok(state) => state,
                 Err(e) => {
                     self.error = Some(e);
                     return tensor;
                 }
             };
-            let value = tensor.inner().to_device(&device).reshape([len]);
+            let value = tensor.inner().to_device(&device);
             let (updated, state) = self.optimizer.rule.step(self.lr, value, grad, state);
             if let Some(state) = state {
-                self.optimizer.states.insert(id, state);
+                self.optimizer.states.insert(id, DeviceState::new(state));
             }
-            marks.restore(updated.reshape(dims), id)
+            marks.restore(updated, id)
         })
     }
 }

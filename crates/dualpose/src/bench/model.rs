@@ -114,6 +114,7 @@ fn random_input(config: &DualPoseNetConfig, batch: usize, device: &Device) -> Po
 /// clone: a clone shares the parameter buffers, which would force a copy the trainer never makes.
 fn timed_training_steps(
     iters: usize,
+    device: &Device,
     model: DualPoseNet,
     input: &PoseInput,
     targets: &PoseTargets,
@@ -126,11 +127,19 @@ fn timed_training_steps(
         let out = model.forward(input.clone());
         let loss = training_loss(&out, targets, input.points.clone(), LossKind::Huber, 10.0);
         let grads = GradientsParams::from_grads(loss.total.backward(), &model);
-        // Reading the loss synchronises the device; the graph is gone before the step.
+        // The graph is gone before the step.
         let _ = loss.total.into_data();
         drop(out);
+        // The gradients may still be queued on a GPU backend.
+        device
+            .sync()
+            .map_err(|e| anyhow::anyhow!("waiting for the device: {e:?}"))?;
         let start = Instant::now();
         let stepped = step(model, grads)?;
+        // A GPU backend queues the update: wait for it, so the time is the update's own.
+        device
+            .sync()
+            .map_err(|e| anyhow::anyhow!("waiting for the device: {e:?}"))?;
         step_times.push(start.elapsed().as_secs_f64());
         slot = Some(stepped);
         Ok(())
@@ -185,12 +194,12 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
     })?;
     let mut burn_adam = AdamConfig::new().with_epsilon(1e-8).init();
     let (burn_step_s, burn_adam_step_s, model) =
-        timed_training_steps(args.iters, model, &input, &targets, |m, grads| {
+        timed_training_steps(args.iters, &base, model, &input, &targets, |m, grads| {
             Ok(burn_adam.step(1e-4, m, grads))
         })?;
     let step_with = |placement: Placement, model: DualPoseNet| {
         let mut adam = Adam::new(AdamSettings::default(), placement, &device);
-        timed_training_steps(args.iters, model, &input, &targets, |m, grads| {
+        timed_training_steps(args.iters, &base, model, &input, &targets, |m, grads| {
             Ok(adam.step(1e-4, m, grads)?)
         })
     };
