@@ -33,8 +33,16 @@ if command -v nvidia-smi >/dev/null 2>&1; then
     nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader || true
 fi
 
-# The value of a top-level key of a pretty-printed JSON file written by `bench model --json`.
-json_value() { sed -n "s/^  \"$1\": \"\{0,1\}\([^\",]*\)\"\{0,1\},\{0,1\}$/\1/p" "$2" | head -1; }
+# The value of a top-level key of a pretty-printed JSON file written by `bench model --json`:
+# a string as it is, a number with 3 significant digits.
+json_value() {
+    local line
+    line=$(grep -m1 "^  \"$1\": " "$2" | sed "s/^  \"$1\": //; s/,$//")
+    case $line in
+        \"*) line=${line#\"}; echo "${line%\"}" ;;
+        *) awk -v v="$line" 'BEGIN { printf "%.3g\n", v }' ;;
+    esac
+}
 
 for batch in 8 64; do
     echo "== bench model --config $config --backend wgpu --batch $batch ($(elapsed))"
@@ -62,10 +70,17 @@ echo
 echo "| measurement | batch 8 | batch 64 |"
 echo "|---|---|---|"
 row() {
-    echo "| $1 | $(json_value "$2" "$out/model-b8.json") | $(json_value "$2" "$out/model-b64.json") |"
+    local cells="" f
+    for f in "$out/model-b8.json" "$out/model-b64.json"; do
+        local v
+        v=$(json_value "$2" "$f")
+        [ -n "${3:-}" ] && v="$v / $(json_value "$3" "$f")"
+        cells="$cells | $v"
+    done
+    echo "| $1$cells |"
 }
 row "training samples/s (\`bench model\`, $(json_value optimizer "$out/model-b8.json") Adam)" train_samples_per_s
-row "Adam step alone, device / host (s)" device_adam_step_s
+row "Adam step alone, device / host (s)" device_adam_step_s fused_adam_step_s
 row "inference, batch 1 (ms)" infer_ms_per_instance
 row "refinement (s per iteration)" refine_s_per_iter
 echo
