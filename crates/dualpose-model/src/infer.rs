@@ -66,6 +66,9 @@ pub struct InstancePrediction {
     pub points_used: usize,
     /// The last pass's input (for refinement); `None` when no pass ran.
     pub prepared: Option<PreparedInstance>,
+    /// The implicit decoder's canonical coordinates of the last pass's sampled points, when the
+    /// network has the decoder.
+    pub canonical: Option<Vec<[f32; 3]>>,
     /// The consistency loss before and after refinement, when refinement ran.
     pub refinement: Option<(f32, f32, usize)>,
 }
@@ -145,6 +148,15 @@ fn prepare<R: Rng>(
     (input, centroid)
 }
 
+/// One observed instance: points in the flipped camera frame (metres) with normalised colours.
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    /// Points, flipped camera frame, metres.
+    pub points: &'a [[f32; 3]],
+    /// One colour per point.
+    pub colours: &'a [[f32; 3]],
+}
+
 /// Runs the outlier-filtered inference on one instance: `points` in the flipped camera frame
 /// (metres) with normalised `colours`. `model` may live on a plain or an autodiff device.
 pub fn predict_instance<R: Rng>(
@@ -156,69 +168,206 @@ pub fn predict_instance<R: Rng>(
     rng: &mut R,
     device: &Device,
 ) -> Result<InstancePrediction, ModelError> {
-    if points.len() != colours.len() {
+    let observation = Observation { points, colours };
+    let mut predictions = predict_instances(
+        model,
+        config,
+        &[observation],
+        settings,
+        std::slice::from_mut(rng),
+        true,
+        device,
+    )?;
+    predictions
+        .pop()
+        .ok_or_else(|| ModelError::Shape("no prediction for the instance".to_string()))
+}
+
+/// The outlier-filtered inference of several instances at once, each with its own sampling
+/// generator (`rngs[i]` for `observations[i]`): pass k of every instance still running is one
+/// batched forward of the encoder and the explicit decoder. The network has no batch coupling,
+/// so this equals running [`predict_instance`] on each instance with its generator, up to float
+/// rounding. With `canonical`, the implicit decoder then runs once on each instance's last pass
+/// (one batched call) and fills [`InstancePrediction::canonical`].
+pub fn predict_instances<R: Rng>(
+    model: &DualPoseNet,
+    config: &DualPoseNetConfig,
+    observations: &[Observation<'_>],
+    settings: &InferConfig,
+    rngs: &mut [R],
+    canonical: bool,
+    device: &Device,
+) -> Result<Vec<InstancePrediction>, ModelError> {
+    if rngs.len() != observations.len() {
         return Err(ModelError::Shape(format!(
-            "{} points but {} colours",
-            points.len(),
-            colours.len()
+            "{} instances but {} random generators",
+            observations.len(),
+            rngs.len()
         )));
     }
-    let mut prediction = InstancePrediction {
-        pose: Similarity::identity(),
-        scales: [1.0; 3],
-        passes: 0,
-        complete: false,
-        points_used: points.len(),
-        prepared: None,
-        refinement: None,
-    };
-    if points.len() <= settings.min_points {
-        return Ok(prediction);
+    for o in observations {
+        if o.points.len() != o.colours.len() {
+            return Err(ModelError::Shape(format!(
+                "{} points but {} colours",
+                o.points.len(),
+                o.colours.len()
+            )));
+        }
     }
-    let mut keep: Vec<usize> = (0..points.len()).collect();
+    let mut predictions: Vec<InstancePrediction> = observations
+        .iter()
+        .map(|o| InstancePrediction {
+            pose: Similarity::identity(),
+            scales: [1.0; 3],
+            passes: 0,
+            complete: false,
+            points_used: o.points.len(),
+            prepared: None,
+            canonical: None,
+            refinement: None,
+        })
+        .collect();
+    let mut keep: Vec<Vec<usize>> = observations
+        .iter()
+        .map(|o| (0..o.points.len()).collect())
+        .collect();
+    // The feature f of each instance's last pass, `[1, D]`.
+    let mut features: Vec<Option<Tensor<2>>> = vec![None; observations.len()];
     let passes = settings.passes.max(1);
     for pass in 1..=passes {
-        if keep.len() <= settings.min_points {
+        let active: Vec<usize> = (0..observations.len())
+            .filter(|&i| keep[i].len() > settings.min_points)
+            .collect();
+        if active.is_empty() {
             break;
         }
-        let kept_points: Vec<[f32; 3]> = keep.iter().map(|&i| points[i]).collect();
-        let kept_colours: Vec<[f32; 3]> = keep.iter().map(|&i| colours[i]).collect();
-        let (input, centroid) = prepare(config, &kept_points, &kept_colours, rng, device);
-        let out = model.forward(input.clone());
-        let q = host(out.quaternion);
-        let t = host(out.translation);
-        let s = host(out.size);
-        if q.len() != 4 || t.len() != 3 || s.len() != 3 {
+        let prepared: Vec<(PoseInput, [f64; 3])> = active
+            .iter()
+            .map(|&i| {
+                let o = &observations[i];
+                let points: Vec<[f32; 3]> = keep[i].iter().map(|&k| o.points[k]).collect();
+                let colours: Vec<[f32; 3]> = keep[i].iter().map(|&k| o.colours[k]).collect();
+                prepare(config, &points, &colours, &mut rngs[i], device)
+            })
+            .collect();
+        let inputs: Vec<PoseInput> = prepared.iter().map(|(input, _)| input.clone()).collect();
+        let outputs = PassOutputs::run(model, PoseInput::cat(inputs), active.len())?;
+        for (j, (&i, (input, centroid))) in active.iter().zip(prepared).enumerate() {
+            features[i] = Some(outputs.feature.clone().slice([j..j + 1]));
+            let (q, t, s) = outputs.pose(j);
+            let (pose, scales) = decode(q, t, s, centroid);
+            let prediction = &mut predictions[i];
+            prediction.pose = pose;
+            prediction.scales = scales;
+            prediction.passes = pass;
+            prediction.complete = pass == passes;
+            prediction.points_used = keep[i].len();
+            prediction.prepared = Some(PreparedInstance {
+                input,
+                centroid,
+                points: keep[i].len(),
+            });
+            keep[i] = inliers(
+                observations[i].points,
+                q,
+                t,
+                s,
+                centroid,
+                settings.filter_radius,
+            );
+        }
+    }
+    if canonical {
+        last_pass_canonical(model, &mut predictions, features)?;
+    }
+    Ok(predictions)
+}
+
+/// Runs the implicit decoder on the last pass of every instance that had one (one batched
+/// call) and stores the canonical coordinates in the predictions.
+fn last_pass_canonical(
+    model: &DualPoseNet,
+    predictions: &mut [InstancePrediction],
+    features: Vec<Option<Tensor<2>>>,
+) -> Result<(), ModelError> {
+    let mut ran = Vec::new();
+    let mut points = Vec::new();
+    let mut chosen = Vec::new();
+    for (i, feature) in features.into_iter().enumerate() {
+        if let (Some(f), Some(prepared)) = (feature, &predictions[i].prepared) {
+            ran.push(i);
+            points.push(prepared.input.points.clone());
+            chosen.push(f);
+        }
+    }
+    if ran.is_empty() {
+        return Ok(());
+    }
+    let n_points = points[0].dims()[1];
+    let Some(canonical) = model.canonical(Tensor::cat(points, 0), Tensor::cat(chosen, 0)) else {
+        return Ok(());
+    };
+    let values = canonical
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| ModelError::Shape(format!("reading the canonical coordinates: {e:?}")))?;
+    let per = n_points * 3;
+    if values.len() != per * ran.len() {
+        return Err(ModelError::Shape(
+            "the implicit decoder returned an unexpected shape".to_string(),
+        ));
+    }
+    for (j, &i) in ran.iter().enumerate() {
+        predictions[i].canonical = Some(
+            values[per * j..per * (j + 1)]
+                .chunks_exact(3)
+                .map(|v| [v[0], v[1], v[2]])
+                .collect(),
+        );
+    }
+    Ok(())
+}
+
+/// The host copy of one batched pass's pose outputs, and its features on the device.
+struct PassOutputs {
+    quaternion: Vec<f64>,
+    translation: Vec<f64>,
+    size: Vec<f64>,
+    /// f, `[B, D]`.
+    feature: Tensor<2>,
+}
+
+impl PassOutputs {
+    fn run(model: &DualPoseNet, input: PoseInput, batch: usize) -> Result<Self, ModelError> {
+        let out = model.forward_explicit(input);
+        let outputs = Self {
+            quaternion: host(out.quaternion),
+            translation: host(out.translation),
+            size: host(out.size),
+            feature: out.feature,
+        };
+        if outputs.quaternion.len() != 4 * batch
+            || outputs.translation.len() != 3 * batch
+            || outputs.size.len() != 3 * batch
+        {
             return Err(ModelError::Shape(
                 "the network returned unexpected output shapes".to_string(),
             ));
         }
-        let (pose, scales) = decode(
-            [q[0], q[1], q[2], q[3]],
-            [t[0], t[1], t[2]],
-            [s[0], s[1], s[2]],
-            centroid,
-        );
-        prediction.pose = pose;
-        prediction.scales = scales;
-        prediction.passes = pass;
-        prediction.complete = pass == passes;
-        prediction.points_used = keep.len();
-        prediction.prepared = Some(PreparedInstance {
-            input,
-            centroid,
-            points: keep.len(),
-        });
-        keep = inliers(
-            points,
-            [q[0], q[1], q[2], q[3]],
-            [t[0], t[1], t[2]],
-            [s[0], s[1], s[2]],
-            centroid,
-            settings.filter_radius,
-        );
+        Ok(outputs)
     }
-    Ok(prediction)
+
+    /// Quaternion, translation and size of batch item `j`.
+    fn pose(&self, j: usize) -> ([f64; 4], [f64; 3], [f64; 3]) {
+        let q = &self.quaternion[4 * j..4 * j + 4];
+        let t = &self.translation[3 * j..3 * j + 3];
+        let s = &self.size[3 * j..3 * j + 3];
+        (
+            [q[0], q[1], q[2], q[3]],
+            [t[0], t[1], t[2]],
+            [s[0], s[1], s[2]],
+        )
+    }
 }
 
 /// The pose implied by the implicit decoder (the paper's "second way"): the Umeyama similarity

@@ -30,6 +30,30 @@ impl PoseInput {
         }
     }
 
+    /// Several inputs as one batch, in order (their grids, channels and point counts must
+    /// agree). One input is returned as it is.
+    ///
+    /// # Panics
+    /// When `inputs` is empty.
+    pub fn cat(mut inputs: Vec<PoseInput>) -> Self {
+        if inputs.len() == 1 {
+            return inputs.swap_remove(0);
+        }
+        let mut dis = Vec::with_capacity(inputs.len());
+        let mut rgb = Vec::with_capacity(inputs.len());
+        let mut points = Vec::with_capacity(inputs.len());
+        for input in inputs {
+            dis.push(input.dis);
+            rgb.push(input.rgb);
+            points.push(input.points);
+        }
+        Self {
+            dis: Tensor::cat(dis, 2),
+            rgb: Tensor::cat(rgb, 2),
+            points: Tensor::cat(points, 0),
+        }
+    }
+
     /// Batch size.
     pub fn batch(&self) -> usize {
         self.points.dims()[0]
@@ -150,6 +174,26 @@ impl DualPoseNet {
             )));
         }
         Ok(())
+    }
+
+    /// The encoder and the explicit decoder only (`canonical` is `None`): what the passes of
+    /// inference need, without the per-point implicit decoder.
+    pub fn forward_explicit(&self, input: PoseInput) -> PoseOutput {
+        let encoded = self.encoder.forward(input.dis, input.rgb);
+        let (quaternion, translation, size) = self.explicit.forward(encoded.feature.clone());
+        PoseOutput {
+            quaternion,
+            translation,
+            size,
+            canonical: None,
+            feature: encoded.feature,
+        }
+    }
+
+    /// The implicit decoder alone: points `[B, N, 3]` and features f `[B, D]` -> canonical
+    /// coordinates `[B, N, 3]`; `None` without the decoder.
+    pub fn canonical(&self, points: Tensor<3>, feature: Tensor<2>) -> Option<Tensor<3>> {
+        self.implicit.as_ref().map(|d| d.forward(points, feature))
     }
 
     /// Runs the network.

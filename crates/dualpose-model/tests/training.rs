@@ -512,3 +512,130 @@ fn fused_adam_matches_burns_adam() {
     let grads = GradientsParams::from_grads(loss.backward(), &fused_model);
     assert!(!grads.is_empty());
 }
+
+/// The passes of several instances batched into one forward each equal the instances predicted
+/// one by one with the same generators: poses, pass counts, kept points and canonical
+/// coordinates, for instances of different sizes, one with too few points and one moved away
+/// from the others.
+#[test]
+fn batched_passes_equal_one_instance_at_a_time() {
+    use dualpose_model::infer::{InferConfig, Observation, predict_instance, predict_instances};
+    let device = Device::flex();
+    let config = DualPoseNetConfig::small();
+    let model = config.init_seeded(4, &device).expect("network");
+    let mut data_rng = ChaCha8Rng::seed_from_u64(9);
+    let objects: Vec<(Vec<[f32; 3]>, Vec<[f32; 3]>)> = [600usize, 150, 20, 400]
+        .iter()
+        .enumerate()
+        .map(|(k, &n)| {
+            let first = instance(&mut data_rng, config.grid, n);
+            let shift = k as f32 * 0.3;
+            let points: Vec<[f32; 3]> = first
+                .points
+                .chunks(3)
+                .map(|c| [c[0] + shift, c[1], c[2] + 0.8])
+                .collect();
+            let colours: Vec<[f32; 3]> = points.iter().map(|p| [p[0], 0.1, -0.2]).collect();
+            (points, colours)
+        })
+        .collect();
+    let observations: Vec<Observation<'_>> = objects
+        .iter()
+        .map(|(points, colours)| Observation { points, colours })
+        .collect();
+    let generators =
+        || -> Vec<ChaCha8Rng> { (0..4).map(|k| ChaCha8Rng::seed_from_u64(100 + k)).collect() };
+    for radius in [0.6, 1e9] {
+        let settings = InferConfig {
+            filter_radius: radius,
+            ..InferConfig::default()
+        };
+        let mut rngs = generators();
+        let batched = predict_instances(
+            &model,
+            &config,
+            &observations,
+            &settings,
+            &mut rngs,
+            true,
+            &device,
+        )
+        .expect("batched prediction");
+        let mut rngs = generators();
+        for ((o, rng), together) in observations.iter().zip(&mut rngs).zip(&batched) {
+            let alone = predict_instance(
+                &model, &config, o.points, o.colours, &settings, rng, &device,
+            )
+            .expect("prediction");
+            assert_eq!(
+                (alone.passes, alone.complete, alone.points_used),
+                (together.passes, together.complete, together.points_used),
+                "radius {radius}"
+            );
+            let gap = (alone.pose.to_matrix() - together.pose.to_matrix())
+                .abs()
+                .max();
+            assert!(gap < 1e-5, "radius {radius}: poses differ by {gap}");
+            match (&alone.canonical, &together.canonical) {
+                (Some(a), Some(b)) => {
+                    let gap = a
+                        .iter()
+                        .flatten()
+                        .zip(b.iter().flatten())
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0f32, f32::max);
+                    assert!(gap < 1e-5, "canonical coordinates differ by {gap}");
+                }
+                (None, None) => assert_eq!(alone.passes, 0),
+                _ => panic!("one prediction has canonical coordinates, the other not"),
+            }
+            // The canonical coordinates are the full network's on the last pass's input.
+            if let (Some(prepared), Some(canonical)) = (&alone.prepared, &alone.canonical) {
+                let full = model
+                    .forward(prepared.input.clone())
+                    .canonical
+                    .expect("decoder");
+                let full = full.into_data().try_to_vec::<f32>().expect("f32");
+                let gap = full
+                    .iter()
+                    .zip(canonical.iter().flatten())
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(
+                    gap < 1e-5,
+                    "canonical coordinates off the full forward by {gap}"
+                );
+            }
+        }
+        // The instance of 20 points had too few for a pass; the others ran.
+        assert_eq!(batched[2].passes, 0);
+        assert!(
+            batched
+                .iter()
+                .enumerate()
+                .all(|(k, p)| k == 2 || p.passes >= 1)
+        );
+        if radius > 1.0 {
+            assert!(
+                batched
+                    .iter()
+                    .enumerate()
+                    .all(|(k, p)| k == 2 || p.complete)
+            );
+        }
+    }
+    // A generator per instance is required.
+    let mut one = vec![ChaCha8Rng::seed_from_u64(0)];
+    assert!(
+        predict_instances(
+            &model,
+            &config,
+            &observations,
+            &InferConfig::default(),
+            &mut one,
+            false,
+            &device
+        )
+        .is_err()
+    );
+}

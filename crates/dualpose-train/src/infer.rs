@@ -9,8 +9,6 @@ use dualpose_geometry::camera::Intrinsics;
 use dualpose_geometry::iou::transformed_corners;
 use dualpose_geometry::nalgebra::Vector3;
 use dualpose_plot::Image;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use dualpose_model::infer::InferConfig;
@@ -19,7 +17,7 @@ use dualpose_model::refine::RefineConfig;
 use crate::checkpoint;
 use crate::config::Config;
 use crate::error::{Context, Result, fail};
-use crate::predict::{PoseEstimate, Predictor};
+use crate::predict::{PoseEstimate, Predictor, object_rng};
 use crate::progress::Progress;
 
 /// One frame to run on, already read.
@@ -153,10 +151,11 @@ pub fn infer_frame(
         Some(path) => read_meta(path)?,
         None => Vec::new(),
     };
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut objects = Vec::new();
     let mut overlay = Image::from_rgb(size.0, size.1, frame.color.data.clone())
         .context("the colour image has an unexpected size")?;
+    let mut kept = Vec::new();
+    let mut pixels_kept = Vec::new();
     for (k, &id) in ids.iter().enumerate() {
         let pixels = masked_pixels(
             frame.color,
@@ -173,7 +172,13 @@ pub fn infer_frame(
             ));
             continue;
         }
-        let prediction = predictor.predict(&pixels, &mut rng)?;
+        kept.push((k, id));
+        pixels_kept.push(pixels);
+    }
+    // Every instance of the frame in one batched forward per pass.
+    let mut rngs: Vec<_> = kept.iter().map(|&(k, _)| object_rng(0, 0, k)).collect();
+    let predictions = predictor.predict_many(&pixels_kept, &mut rngs)?;
+    for (((k, id), pixels), prediction) in kept.into_iter().zip(&pixels_kept).zip(predictions) {
         let Some(estimate) = prediction.refined.or(prediction.explicit) else {
             continue;
         };

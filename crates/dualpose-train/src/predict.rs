@@ -9,14 +9,16 @@ use burn::tensor::Device;
 use dualpose_data::instance::InstancePixels;
 use dualpose_geometry::similarity::Similarity;
 use dualpose_model::infer::{
-    InferConfig, InstancePrediction, pose_from_implicit, predict_instance, refine_prediction,
+    InferConfig, InstancePrediction, Observation, pose_from_implicit, predict_instances,
+    refine_prediction,
 };
 use dualpose_model::refine::RefineConfig;
 use dualpose_model::{DualPoseNet, DualPoseNetConfig};
-use rand::Rng;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::{self, TrainerState};
-use crate::error::Result;
+use crate::error::{Result, TrainError};
 
 /// A pose with its unit-diagonal box extents.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -70,6 +72,21 @@ pub struct Predictor {
     pub refiner: Option<Refiner>,
     /// Whether to compute the implicit decoder's pose too.
     pub implicit: bool,
+    /// The most objects [`Predictor::predict_many`] puts in one forward.
+    pub max_batch: usize,
+}
+
+/// The default of [`Predictor::max_batch`]: more objects than a NOCS image usually holds, few
+/// enough that the paper network's batched forward stays small (about 5 MB per object).
+pub const DEFAULT_MAX_BATCH: usize = 32;
+
+/// The sampling generator of object `object` of image `image`: one independent stream per
+/// object, so that predicting the objects of an image together or one by one draws the same
+/// points.
+pub fn object_rng(seed: u64, image: usize, object: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ image as u64);
+    rng.set_stream(object as u64);
+    rng
 }
 
 impl Predictor {
@@ -101,22 +118,61 @@ impl Predictor {
             infer,
             refiner,
             implicit: false,
+            max_batch: DEFAULT_MAX_BATCH,
         };
         Ok((predictor, state))
     }
 
     /// Predicts one object from its masked pixels (OpenCV frame, metres).
     pub fn predict<R: Rng>(&self, pixels: &InstancePixels, rng: &mut R) -> Result<Prediction> {
-        let (flipped, colours) = pixels.network_points();
-        let first = predict_instance(
-            &self.model,
-            &self.config,
-            &flipped,
-            &colours,
-            &self.infer,
-            rng,
-            &self.device,
-        )?;
+        let mut predictions =
+            self.predict_many(std::slice::from_ref(pixels), std::slice::from_mut(rng))?;
+        Ok(predictions.remove(0))
+    }
+
+    /// Predicts several objects (of one image, or of several), object `i` sampled with
+    /// `rngs[i]`: each pass of the outlier-filtered inference runs as one batched forward over
+    /// the objects still running, which equals predicting them one by one with the same
+    /// generators up to float rounding. Refinement stays per object.
+    pub fn predict_many<R: Rng>(
+        &self,
+        pixels: &[InstancePixels],
+        rngs: &mut [R],
+    ) -> Result<Vec<Prediction>> {
+        let network_points: Vec<_> = pixels.iter().map(|p| p.network_points()).collect();
+        let observations: Vec<Observation<'_>> = network_points
+            .iter()
+            .map(|(points, colours)| Observation { points, colours })
+            .collect();
+        if rngs.len() != observations.len() {
+            return Err(TrainError::invalid(format!(
+                "{} objects but {} random generators",
+                observations.len(),
+                rngs.len()
+            )));
+        }
+        let chunk = self.max_batch.max(1);
+        let mut predictions = Vec::with_capacity(observations.len());
+        for (objects, generators) in observations.chunks(chunk).zip(rngs.chunks_mut(chunk)) {
+            let firsts = predict_instances(
+                &self.model,
+                &self.config,
+                objects,
+                &self.infer,
+                generators,
+                self.implicit,
+                &self.device,
+            )?;
+            for first in firsts {
+                predictions.push(self.finish(first)?);
+            }
+        }
+        Ok(predictions)
+    }
+
+    /// The estimates of one object from its passes: the explicit pose, and on request the
+    /// implicit decoder's and the refined one.
+    fn finish(&self, first: InstancePrediction) -> Result<Prediction> {
         let mut prediction = Prediction {
             explicit: None,
             implicit: None,
@@ -134,10 +190,10 @@ impl Predictor {
             scales: first.scales,
         });
         if self.implicit {
-            prediction.implicit = self.implicit_pose(&first);
+            prediction.implicit = implicit_pose(&first);
         }
         if let Some(refiner) = &self.refiner {
-            let mut refined = first.clone();
+            let mut refined = first;
             let start = Instant::now();
             refine_prediction(
                 &refiner.model,
@@ -154,26 +210,24 @@ impl Predictor {
         }
         Ok(prediction)
     }
+}
 
-    /// The implicit decoder's pose of the last pass: Umeyama of its canonical coordinates onto
-    /// the pass's points; `None` without the decoder or for a degenerate alignment.
-    fn implicit_pose(&self, first: &InstancePrediction) -> Option<PoseEstimate> {
-        let prepared = first.prepared.as_ref()?;
-        let canonical = self.model.forward(prepared.input.clone()).canonical?;
-        let q = canonical.into_data().try_to_vec::<f32>().ok()?;
-        let p = prepared
-            .input
-            .points
-            .clone()
-            .into_data()
-            .try_to_vec::<f32>()
-            .ok()?;
-        let triples = |v: &[f32]| -> Vec<[f32; 3]> {
-            v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
-        };
-        pose_from_implicit(&triples(&q), &triples(&p), prepared.centroid).map(|pose| PoseEstimate {
-            pose,
-            scales: first.scales,
-        })
-    }
+/// The implicit decoder's pose of the last pass: Umeyama of its canonical coordinates (computed
+/// in that pass) onto the pass's points; `None` without the decoder or for a degenerate
+/// alignment.
+fn implicit_pose(first: &InstancePrediction) -> Option<PoseEstimate> {
+    let prepared = first.prepared.as_ref()?;
+    let canonical = first.canonical.as_ref()?;
+    let p = prepared
+        .input
+        .points
+        .clone()
+        .into_data()
+        .try_to_vec::<f32>()
+        .ok()?;
+    let points: Vec<[f32; 3]> = p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    pose_from_implicit(canonical, &points, prepared.centroid).map(|pose| PoseEstimate {
+        pose,
+        scales: first.scales,
+    })
 }

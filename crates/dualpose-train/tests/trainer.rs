@@ -473,6 +473,7 @@ fn untrained_predictor() -> Predictor {
         infer: InferConfig::default(),
         refiner: None,
         implicit: false,
+        max_batch: dualpose_train::predict::DEFAULT_MAX_BATCH,
     }
 }
 

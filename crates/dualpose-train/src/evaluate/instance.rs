@@ -5,19 +5,16 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use dualpose_data::instance::masked_pixels;
-use dualpose_data::nocs::{DepthMap, RgbImage, read_image_list};
+use dualpose_data::nocs::read_image_list;
 use dualpose_eval::instance::{RigidPose, accuracy_below, add, add_s, adds_auc, linemod_passes};
-use dualpose_geometry::camera::Intrinsics;
 use dualpose_geometry::nalgebra::Vector3;
 use dualpose_geometry::similarity::Similarity;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::{EvalRequest, EvalSummary, Variant};
 use crate::config::{LinemodTest, TestSection, YcbTest};
 use crate::error::{Context, Result, fail};
-use crate::predict::Predictor;
+use crate::predict::{Prediction, Predictor, object_rng};
 use crate::progress::Progress;
 
 /// The options of `dualpose eval` that only NOCS splits have are refused on instance-level
@@ -130,20 +127,12 @@ impl Collector {
     }
 }
 
-/// Predicts one masked object; the explicit and (with refinement) refined poses.
-fn predict(
-    predictor: &Predictor,
-    frame: (&RgbImage, &DepthMap),
-    in_mask: impl Fn(usize) -> bool,
-    intrinsics: &Intrinsics,
-    rng: &mut ChaCha8Rng,
-) -> Result<(Option<Similarity>, Option<Similarity>)> {
-    let pixels = masked_pixels(frame.0, frame.1, in_mask, None, intrinsics);
-    let prediction = predictor.predict(&pixels, rng)?;
-    Ok((
+/// The explicit and (with refinement) refined poses of a prediction.
+fn estimates(prediction: &Prediction) -> (Option<Similarity>, Option<Similarity>) {
+    (
         prediction.explicit.map(|e| e.pose),
         prediction.refined.map(|e| e.pose),
-    ))
+    )
 }
 
 fn summarise(distances: &Distances, linemod: bool) -> BTreeMap<String, ClassResult> {
@@ -343,7 +332,6 @@ fn linemod_distances(
         .filter(|o| frames.iter().any(|f| f.0 == *o))
         .collect();
     let known = LinemodObjects::load(split, &used)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
     let task = progress.task("eval", "frames");
     for (k, &(obj, frame_id)) in frames.iter().enumerate() {
         let pose = known.gts[&obj]
@@ -351,13 +339,14 @@ fn linemod_distances(
             .and_then(|p| p.iter().find(|a| a.obj_id == obj))
             .with_context(|| format!("object {obj} frame {frame_id}: no annotation in gt.yml"))?;
         let frame = dualpose_data::linemod::read_frame(&split.root, obj, frame_id, split.segnet)?;
-        let estimates = predict(
-            predictor,
-            (&frame.color, &frame.depth),
+        let pixels = masked_pixels(
+            &frame.color,
+            &frame.depth,
             |i| frame.mask[i],
+            None,
             &dualpose_data::linemod::INTRINSICS,
-            &mut rng,
-        )?;
+        );
+        let prediction = predictor.predict(&pixels, &mut object_rng(0, k, 0))?;
         let name = format!("{obj:02}");
         let object = Scored {
             name: &name,
@@ -369,7 +358,7 @@ fn linemod_distances(
             symmetric: dualpose_data::linemod::SYMMETRIC.contains(&obj),
             diameter: Some(known.diameters[&obj]),
         };
-        collector.record(&object, estimates);
+        collector.record(&object, estimates(&prediction));
         task.update(k + 1, frames.len(), "");
     }
     Ok(())
@@ -390,7 +379,6 @@ fn ycb_distances(
     }
     let classes = dualpose_data::ycb::read_classes(&split.root.join(&split.classes))?;
     let mut models: BTreeMap<u8, ObjectModel> = BTreeMap::new();
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
     let task = progress.task("eval", "frames");
     for (k, entry) in frames.iter().enumerate() {
         let prefix = find_prefix(&split.root, entry)
@@ -405,6 +393,7 @@ fn ycb_distances(
             Some(dualpose_data::ycb::read_posecnn(&path, w, h)?)
         };
         let intrinsics = dualpose_data::ycb::frame_intrinsics(&frame.meta, entry, &prefix)?;
+        let mut names = Vec::with_capacity(frame.meta.objects.len());
         for object in &frame.meta.objects {
             let c = object.class_index;
             let Some(name) = classes.get(usize::from(c) - 1) else {
@@ -418,20 +407,39 @@ fn ycb_distances(
                         .with_context(|| format!("{}: no points", path.display()))?,
                 );
             }
-            // The mask from PoseCNN's label image when given, else the ground truth's; a class
-            // PoseCNN did not detect is a miss.
-            let labels = segmentation.as_ref().map_or(&frame.label, |seg| &seg.label);
-            let detected = segmentation
-                .as_ref()
-                .is_none_or(|seg| seg.classes.contains(&u32::from(c)));
-            let estimates = if detected {
-                predict(
-                    predictor,
-                    (&frame.color, &frame.depth),
+            names.push(name);
+        }
+        // The mask from PoseCNN's label image when given, else the ground truth's; a class
+        // PoseCNN did not detect is a miss. The detected objects of the frame are predicted
+        // together.
+        let labels = segmentation.as_ref().map_or(&frame.label, |seg| &seg.label);
+        let detected: Vec<usize> = (0..frame.meta.objects.len())
+            .filter(|&j| {
+                let c = u32::from(frame.meta.objects[j].class_index);
+                segmentation
+                    .as_ref()
+                    .is_none_or(|seg| seg.classes.contains(&c))
+            })
+            .collect();
+        let pixels: Vec<_> = detected
+            .iter()
+            .map(|&j| {
+                let c = frame.meta.objects[j].class_index;
+                masked_pixels(
+                    &frame.color,
+                    &frame.depth,
                     |i| labels[i] == c,
+                    None,
                     &intrinsics,
-                    &mut rng,
-                )?
+                )
+            })
+            .collect();
+        let mut rngs: Vec<_> = detected.iter().map(|&j| object_rng(0, k, j)).collect();
+        let mut predictions = predictor.predict_many(&pixels, &mut rngs)?.into_iter();
+        for (j, (object, name)) in frame.meta.objects.iter().zip(names).enumerate() {
+            let c = object.class_index;
+            let found = if detected.contains(&j) {
+                predictions.next().as_ref().map_or((None, None), estimates)
             } else {
                 (None, None)
             };
@@ -445,7 +453,7 @@ fn ycb_distances(
                 symmetric: dualpose_data::ycb::SYMMETRIC.contains(&(usize::from(c) - 1)),
                 diameter: None,
             };
-            collector.record(&scored, estimates);
+            collector.record(&scored, found);
         }
         task.update(k + 1, frames.len(), "");
     }

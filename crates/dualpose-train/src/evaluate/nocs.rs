@@ -16,14 +16,12 @@ use dualpose_eval::results::{FrameResult, PredictedObject, load_results_dir, wri
 use dualpose_geometry::iou::IouMode;
 use dualpose_geometry::nalgebra::{Matrix4, Vector3};
 use dualpose_geometry::pca::pca_pose;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use super::{EvalRequest, EvalSummary, Variant};
 use crate::config::NocsTest;
 use crate::error::{Context, Result, TrainError, fail};
-use crate::predict::{PoseEstimate, Predictor};
+use crate::predict::{PoseEstimate, Predictor, object_rng};
 use crate::progress::Progress;
 
 /// One NOCS evaluation run.
@@ -185,17 +183,25 @@ impl NocsEval<'_> {
     ) -> Result<()> {
         let frame = self.load_frame(file)?;
         let intrinsics = self.split.style.intrinsics();
-        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ index as u64);
+        let pixels: Vec<_> = frame
+            .detections
+            .iter()
+            .map(|det| {
+                masked_pixels(
+                    &frame.color,
+                    &frame.depth,
+                    |i| det.mask[i],
+                    None,
+                    &intrinsics,
+                )
+            })
+            .collect();
+        let mut rngs: Vec<_> = (0..pixels.len())
+            .map(|object| object_rng(self.seed, index, object))
+            .collect();
+        let predictions = self.predictor.predict_many(&pixels, &mut rngs)?;
         let mut per_variant: Vec<Vec<PredictedObject>> = vec![Vec::new(); self.variants.len()];
-        for det in &frame.detections {
-            let pixels = masked_pixels(
-                &frame.color,
-                &frame.depth,
-                |i| det.mask[i],
-                None,
-                &intrinsics,
-            );
-            let prediction = self.predictor.predict(&pixels, &mut rng)?;
+        for ((det, pixels), prediction) in frame.detections.iter().zip(&pixels).zip(predictions) {
             if prediction.refined.is_some() {
                 totals.seconds += prediction.refine_seconds;
                 totals.steps += prediction.refinement.map_or(0, |r| r.2);
