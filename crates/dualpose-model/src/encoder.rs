@@ -31,6 +31,58 @@ pub(crate) fn dense(
     layer
 }
 
+/// `fc.forward(x)`, except for one row on a CPU backend without autodiff (inference): there the
+/// product with the weight `[K, N]` is a matrix-vector product, which Burn's CPU matmul runs on
+/// one thread; the rows of the weight are split into one contiguous block per rayon thread,
+/// each block's product runs on its own thread and the partial results are summed. The same
+/// value up to the order of the additions.
+pub fn fully_connected(fc: &Linear, x: Tensor<2>) -> Tensor<2> {
+    let [rows, k] = x.dims();
+    let threads = rayon::current_num_threads().min(k / MATVEC_BLOCK_MIN);
+    if rows != 1 || threads < 2 || x.is_autodiff() || !on_cpu_backend(&x.device()) {
+        return fc.forward(x);
+    }
+    let weight = fc.weight.val();
+    let block = k.div_ceil(threads);
+    let partial = |start: usize| {
+        let end = (start + block).min(k);
+        x.clone()
+            .slice([0..1, start..end])
+            .matmul(weight.clone().slice([start..end]))
+    };
+    let starts: Vec<usize> = (0..threads).map(|t| t * block).filter(|&s| s < k).collect();
+    let products: Vec<Tensor<2>> = {
+        use rayon::prelude::*;
+        starts.par_iter().map(|&start| partial(start)).collect()
+    };
+    let sum = products
+        .into_iter()
+        .reduce(|a, b| a + b)
+        .expect("at least one block");
+    match &fc.bias {
+        Some(bias) => sum + bias.val().unsqueeze::<2>(),
+        None => sum,
+    }
+}
+
+/// Rows of the weight below which a matrix-vector product is not split.
+const MATVEC_BLOCK_MIN: usize = 4096;
+
+/// Whether `device` is one of the CPU backends (flex, ndarray).
+fn on_cpu_backend(device: &Device) -> bool {
+    #[cfg(feature = "flex")]
+    if *device == Device::flex() {
+        return true;
+    }
+    #[cfg(feature = "ndarray")]
+    #[allow(deprecated)]
+    if *device == Device::ndarray() {
+        return true;
+    }
+    let _ = device;
+    false
+}
+
 /// Spherical blocks of one encoder index.
 #[derive(Module, Debug)]
 pub struct EncoderStage {
@@ -265,6 +317,13 @@ impl PoseEncoder {
     /// `dis [n, n, B, Cp]`, `rgb [n, n, B, Cx]` -> f `[B, D]` and the tapped maps.
     pub fn forward(&self, dis: Tensor<4>, rgb: Tensor<4>) -> EncoderOutput {
         let taps = self.spherical_features(dis, rgb);
+        let feature = self.aggregate(&taps);
+        EncoderOutput { feature, taps }
+    }
+
+    /// The multi-scale aggregation: the tapped maps `[g, g, B, C]` -> f `[B, D]` (one FC per
+    /// tap, the reduction, then `fc1`, `fc2`, ...).
+    pub fn aggregate(&self, taps: &[Tensor<4>]) -> Tensor<2> {
         let branches: Vec<Tensor<2>> = taps
             .iter()
             .zip(&self.aggregation)
@@ -275,7 +334,7 @@ impl PoseEncoder {
                     .clone()
                     .permute([2, 0, 1, 3])
                     .reshape([batch, g_lon * g_colat * channels]);
-                leaky_relu(fc.forward(flat), self.leaky_slope)
+                leaky_relu(fully_connected(fc, flat), self.leaky_slope)
             })
             .collect();
         let count = branches.len();
@@ -296,6 +355,6 @@ impl PoseEncoder {
         for fc in &self.fc {
             feature = leaky_relu(fc.forward(feature), self.leaky_slope);
         }
-        EncoderOutput { feature, taps }
+        feature
     }
 }

@@ -294,3 +294,30 @@ fn matrix_to_quaternion_follows_the_target_convention_and_inverts_quat2mat() {
     let grads = matrix_to_quaternion(r_ad.clone()).sum().backward();
     assert!(all_finite(r_ad.grad(&grads).expect("gradient")));
 }
+
+/// The batch-1 aggregation FC split over threads equals the plain `Linear` on both CPU
+/// backends, with and without bias, and leaves batches and autodiff inputs to the plain path.
+#[test]
+#[allow(deprecated)]
+fn split_matrix_vector_product_equals_the_plain_linear() {
+    use burn::nn::LinearConfig;
+    use dualpose_model::encoder::fully_connected;
+    for device in [Device::flex(), Device::ndarray()] {
+        device.seed(3);
+        for bias in [true, false] {
+            let fc = LinearConfig::new(20_000, 96).with_bias(bias).init(&device);
+            for rows in [1, 3] {
+                let x =
+                    Tensor::<2>::random([rows, 20_000], Distribution::Normal(0.0, 1.0), &device);
+                let plain = fc.forward(x.clone());
+                let split = fully_connected(&fc, x);
+                let scale = plain.clone().abs().max().into_scalar::<f32>();
+                let gap = (plain - split).abs().max().into_scalar::<f32>();
+                assert!(
+                    gap <= 1e-5 * scale,
+                    "{device:?} bias {bias} rows {rows}: {gap} of {scale}"
+                );
+            }
+        }
+    }
+}

@@ -87,6 +87,7 @@ pub mod evaluate;
 pub mod export;
 pub mod infer;
 pub mod log;
+pub mod memory;
 pub mod parallel;
 pub mod predict;
 pub mod prepare;

@@ -50,6 +50,11 @@ enum Command {
 }
 
 fn main() -> Result<()> {
+    // Large tensors are reused from malloc's heap instead of being mapped and unmapped each
+    // step; `DUALPOSE_DEFAULT_MALLOC=1` keeps glibc's defaults (for comparisons).
+    if std::env::var_os("DUALPOSE_DEFAULT_MALLOC").is_none() {
+        dualpose_train::memory::keep_freed_memory();
+    }
     let cli = Cli::parse();
     match cli.command {
         Command::Bench { target } => bench::run(target),

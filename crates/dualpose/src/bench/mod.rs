@@ -1,6 +1,7 @@
 //! `dualpose bench`: speed measurements, printed as a table and optionally written as JSON.
 
 mod data;
+mod memory;
 mod metrics;
 mod model;
 

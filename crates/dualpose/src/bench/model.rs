@@ -58,6 +58,9 @@ struct ModelRecord {
     train_samples_per_s_burn_adam: f64,
     /// Forward + loss alone, on the autodiff device.
     train_forward_s: f64,
+    /// The parts of the training forward (batch `batch`, on the autodiff device), as
+    /// `forward_parts_ms`.
+    train_forward_parts_ms: ForwardParts,
     /// Forward + loss + backward (no optimizer step).
     train_forward_backward_s: f64,
     /// The Adam that trains on this backend (`host` on flex / ndarray, `device` elsewhere);
@@ -69,11 +72,71 @@ struct ModelRecord {
     device_adam_step_s: f64,
     /// Burn's Adam step alone, the same way.
     burn_adam_step_s: f64,
+    /// The batch-1 forward of inference (the encoder and the explicit decoder, as the passes of
+    /// the outlier-filtered inference run it).
     infer_ms_per_instance: f64,
+    /// The whole batch-1 forward, the implicit decoder on `n_points` points included.
+    infer_full_ms_per_instance: f64,
+    /// Parts of the whole batch-1 forward, each timed alone: the spherical streams and fusion,
+    /// the aggregation FCs with `fc1`/`fc2`, the explicit heads, the implicit decoder.
+    forward_parts_ms: ForwardParts,
+    /// This machine's memory read bandwidth (GB/s), and the time to read the aggregation FCs'
+    /// weights once at that rate: the lower bound of a batch-1 forward.
+    memory_read_gb_s: f64,
+    aggregation_weights_mb: f64,
+    aggregation_read_bound_ms: f64,
     refine_s_per_instance: f64,
     refine_iters: usize,
     /// `refine_s_per_instance / refine_iters`.
     refine_s_per_iter: f64,
+}
+
+/// Milliseconds of each part of a batch-1 forward.
+#[derive(Debug, Serialize)]
+struct ForwardParts {
+    spherical: f64,
+    aggregation: f64,
+    explicit: f64,
+    implicit: f64,
+}
+
+/// Times the parts of a batch-1 forward of `model` (median of `iters` after a warm-up).
+fn forward_parts(model: &DualPoseNet, input: &PoseInput, iters: usize) -> Result<ForwardParts> {
+    let ms = |f: &mut dyn FnMut() -> Result<()>| median_seconds(iters, f).map(|s| s * 1e3);
+    let taps = model
+        .encoder
+        .spherical_features(input.dis.clone(), input.rgb.clone());
+    let feature = model.encoder.aggregate(&taps);
+    let spherical = ms(&mut || {
+        let taps = model
+            .encoder
+            .spherical_features(input.dis.clone(), input.rgb.clone());
+        for t in taps {
+            let _ = t.into_data();
+        }
+        Ok(())
+    })?;
+    let aggregation = ms(&mut || {
+        let _ = model.encoder.aggregate(&taps).into_data();
+        Ok(())
+    })?;
+    let explicit = ms(&mut || {
+        let (q, t, s) = model.explicit.forward(feature.clone());
+        let _ = (q.into_data(), t.into_data(), s.into_data());
+        Ok(())
+    })?;
+    let implicit = ms(&mut || {
+        if let Some(c) = model.canonical(input.points.clone(), feature.clone()) {
+            let _ = c.into_data();
+        }
+        Ok(())
+    })?;
+    Ok(ForwardParts {
+        spherical,
+        aggregation,
+        explicit,
+        implicit,
+    })
 }
 
 fn load_config(name: &str) -> Result<DualPoseNetConfig> {
@@ -185,6 +248,7 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         let _ = loss.total.into_data();
         Ok(())
     })?;
+    let train_forward_parts_ms = forward_parts(&model, &input, args.iters)?;
     let train_forward_backward_s = median_seconds(args.iters, || {
         let out = model.forward(input.clone());
         let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
@@ -216,10 +280,24 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
     let inference = model.valid();
     let single = random_input(&config, 1, &base);
     let infer_s = median_seconds(args.iters, || {
+        let out = inference.forward_explicit(single.clone());
+        let _ = out.quaternion.into_data();
+        Ok(())
+    })?;
+    let infer_full_s = median_seconds(args.iters, || {
         let out = inference.forward(single.clone());
         let _ = out.quaternion.into_data();
         Ok(())
     })?;
+    let forward_parts_ms = forward_parts(&inference, &single, args.iters)?;
+    let aggregation_weights: usize = inference
+        .encoder
+        .aggregation
+        .iter()
+        .map(|fc| fc.weight.shape().num_elements())
+        .sum();
+    let memory_read_gb_s = super::memory::read_bandwidth_gb_s();
+    let aggregation_weights_mb = (aggregation_weights * 4) as f64 / 1e6;
 
     // Refinement of one instance at the paper's settings.
     let (refine_s, refine_iters) = if config.implicit {
@@ -248,12 +326,18 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         train_step_s,
         train_samples_per_s_burn_adam: args.batch as f64 / burn_step_s,
         train_forward_s,
+        train_forward_parts_ms,
         train_forward_backward_s,
         optimizer: optimizer.to_string(),
         fused_adam_step_s,
         device_adam_step_s,
         burn_adam_step_s,
         infer_ms_per_instance: infer_s * 1e3,
+        infer_full_ms_per_instance: infer_full_s * 1e3,
+        forward_parts_ms,
+        memory_read_gb_s,
+        aggregation_weights_mb,
+        aggregation_read_bound_ms: aggregation_weights_mb / memory_read_gb_s,
         refine_s_per_instance: refine_s,
         refine_iters,
         refine_s_per_iter: refine_s / refine_iters.max(1) as f64,
@@ -295,6 +379,28 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         burn_step_s,
         record.train_samples_per_s_burn_adam
     );
+    let parts = &record.train_forward_parts_ms;
+    println!(
+        "training forward (batch {}): spherical {:.1} + aggregation {:.1} + explicit {:.1} + implicit {:.1} ms",
+        record.batch, parts.spherical, parts.aggregation, parts.explicit, parts.implicit
+    );
+    let parts = &record.forward_parts_ms;
+    println!(
+        "batch-1 forward: {:.1} ms for the pose (encoder + explicit decoder), {:.1} ms whole = spherical {:.1} + aggregation {:.1} + explicit {:.1} + implicit {:.1} ms; reading the {:.0} MB of aggregation weights at {:.1} GB/s takes {:.1} ms",
+        record.infer_ms_per_instance,
+        record.infer_full_ms_per_instance,
+        parts.spherical,
+        parts.aggregation,
+        parts.explicit,
+        parts.implicit,
+        record.aggregation_weights_mb,
+        record.memory_read_gb_s,
+        record.aggregation_read_bound_ms
+    );
+    println!(
+        "refinement: {:.3} s per iteration ({} iterations)",
+        record.refine_s_per_iter, record.refine_iters
+    );
     if let Some(path) = &args.json {
         write_atomically(path, serde_json::to_string_pretty(&record)?.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
@@ -335,9 +441,19 @@ mod tests {
             "threads",
             "optimizer",
             "device_adam_step_s",
+            "infer_full_ms_per_instance",
+            "forward_parts_ms",
+            "memory_read_gb_s",
+            "aggregation_read_bound_ms",
         ] {
             assert!(value.get(key).is_some(), "missing {key}");
         }
+        let bandwidth = value["memory_read_gb_s"].as_f64().expect("a number");
+        assert!(bandwidth > 0.1 && bandwidth < 10_000.0, "{bandwidth} GB/s");
+        let implicit = value["forward_parts_ms"]["implicit"]
+            .as_f64()
+            .expect("a number");
+        assert!(implicit > 0.0);
         assert!(
             value["train_samples_per_s"]
                 .as_f64()
