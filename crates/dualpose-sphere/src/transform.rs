@@ -33,10 +33,11 @@ pub enum TransformKind {
 
 impl TransformKind {
     /// The concrete transform for grid `n`: `Auto` becomes [`TransformKind::Separated`] for
-    /// `n >= 32` and [`TransformKind::Dense`] below, following `docs/benchmarks.md`.
+    /// `n >= 8` and [`TransformKind::Dense`] below, following `docs/benchmarks.md` (at the
+    /// channel counts of the paper network the separated layer is the faster one from n = 8 up).
     pub fn resolve(self, n: usize) -> TransformKind {
         match self {
-            TransformKind::Auto if n >= 32 => TransformKind::Separated,
+            TransformKind::Auto if n >= 8 => TransformKind::Separated,
             TransformKind::Auto => TransformKind::Dense,
             kind => kind,
         }
@@ -214,8 +215,19 @@ impl SeparatedTransform {
     }
 
     /// Per-degree channel mixing with `kernel [L, C_in, C_out]`: `[R, L, B, C_in] -> [R, L, B, C_out]`.
+    ///
+    /// The coefficients are regrouped by degree (one copy of the spectrum) so that the mixing is
+    /// `L` matmuls `[R*B, C_in] . [C_in, C_out]` rather than `R*L` tiny ones, and the kernel's
+    /// gradient comes out of `L` matmuls without a sum over orders.
     pub fn mix(&self, spectrum: Tensor<4>, kernel: Tensor<3>) -> Tensor<4> {
-        spectrum.matmul(kernel.unsqueeze::<4>()) // broadcast over R
+        let [modes, bandwidth, batch, c_in] = spectrum.dims();
+        let [_, _, c_out] = kernel.dims();
+        spectrum
+            .swap_dims(0, 1) // [L, R, B, C_in]
+            .reshape([bandwidth, modes * batch, c_in])
+            .matmul(kernel) // [L, R*B, C_out]
+            .reshape([bandwidth, modes, batch, c_out])
+            .swap_dims(0, 1) // [R, L, B, C_out]
     }
 }
 

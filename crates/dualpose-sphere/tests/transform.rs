@@ -85,7 +85,9 @@ fn separated_transform_equals_dense_transform_in_f32() {
 fn auto_resolves_by_grid_size_and_names_parse() {
     assert_eq!(TransformKind::Auto.resolve(64), TransformKind::Separated);
     assert_eq!(TransformKind::Auto.resolve(32), TransformKind::Separated);
-    assert_eq!(TransformKind::Auto.resolve(16), TransformKind::Dense);
+    assert_eq!(TransformKind::Auto.resolve(16), TransformKind::Separated);
+    assert_eq!(TransformKind::Auto.resolve(8), TransformKind::Separated);
+    assert_eq!(TransformKind::Auto.resolve(4), TransformKind::Dense);
     assert_eq!(TransformKind::Dense.resolve(64), TransformKind::Dense);
     for kind in [
         TransformKind::Dense,
