@@ -37,18 +37,19 @@ pub(crate) fn dense(
 /// each block's product runs on its own thread and the partial results are summed. The same
 /// value up to the order of the additions.
 pub fn fully_connected(fc: &Linear, x: Tensor<2>) -> Tensor<2> {
-    let [rows, k] = x.dims();
-    let threads = rayon::current_num_threads().min(k / MATVEC_BLOCK_MIN);
-    if rows != 1 || threads < 2 || x.is_autodiff() || !on_cpu_backend(&x.device()) {
+    let threads = matvec_threads(&x);
+    if threads < 2 {
         return fc.forward(x);
     }
+    let [_, k] = x.dims();
     let weight = fc.weight.val();
+    let [_, n_out] = weight.dims();
     let block = k.div_ceil(threads);
     let partial = |start: usize| {
         let end = (start + block).min(k);
         x.clone()
             .slice([0..1, start..end])
-            .matmul(weight.clone().slice([start..end]))
+            .matmul(weight.clone().slice([start..end, 0..n_out]))
     };
     let starts: Vec<usize> = (0..threads).map(|t| t * block).filter(|&s| s < k).collect();
     let products: Vec<Tensor<2>> = {
@@ -63,6 +64,17 @@ pub fn fully_connected(fc: &Linear, x: Tensor<2>) -> Tensor<2> {
         Some(bias) => sum + bias.val().unsqueeze::<2>(),
         None => sum,
     }
+}
+
+/// The threads [`fully_connected`] splits the product of `x` over: at least 2 when it splits
+/// (one row, enough columns, a CPU backend, no autodiff), else 1.
+pub fn matvec_threads(x: &Tensor<2>) -> usize {
+    let [rows, k] = x.dims();
+    let threads = rayon::current_num_threads().min(k / MATVEC_BLOCK_MIN);
+    if rows != 1 || threads < 2 || x.is_autodiff() || !on_cpu_backend(&x.device()) {
+        return 1;
+    }
+    threads
 }
 
 /// Rows of the weight below which a matrix-vector product is not split.

@@ -253,7 +253,7 @@ pub fn predict_instances<R: Rng>(
         let inputs: Vec<PoseInput> = prepared.iter().map(|(input, _)| input.clone()).collect();
         let outputs = PassOutputs::run(model, PoseInput::cat(inputs), active.len())?;
         for (j, (&i, (input, centroid))) in active.iter().zip(prepared).enumerate() {
-            features[i] = Some(outputs.feature.clone().slice([j..j + 1]));
+            features[i] = Some(outputs.feature.clone().narrow(0, j, 1));
             let (q, t, s) = outputs.pose(j);
             let (pose, scales) = decode(q, t, s, centroid);
             let prediction = &mut predictions[i];

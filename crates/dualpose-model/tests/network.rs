@@ -301,8 +301,15 @@ fn matrix_to_quaternion_follows_the_target_convention_and_inverts_quat2mat() {
 #[allow(deprecated)]
 fn split_matrix_vector_product_equals_the_plain_linear() {
     use burn::nn::LinearConfig;
-    use dualpose_model::encoder::fully_connected;
+    use dualpose_model::encoder::{fully_connected, matvec_threads};
+    // The split path is the one tested (on a machine with one core there is nothing to split).
+    let cores = rayon::current_num_threads();
     for device in [Device::flex(), Device::ndarray()] {
+        let row = Tensor::<2>::zeros([1, 20_000], &device);
+        assert_eq!(matvec_threads(&row) >= 2, cores >= 2, "{device:?}");
+        assert_eq!(matvec_threads(&Tensor::<2>::zeros([3, 20_000], &device)), 1);
+        let tracked = Tensor::<2>::zeros([1, 20_000], &device.clone().autodiff());
+        assert_eq!(matvec_threads(&tracked), 1);
         device.seed(3);
         for bias in [true, false] {
             let fc = LinearConfig::new(20_000, 96).with_bias(bias).init(&device);

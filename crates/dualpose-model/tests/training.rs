@@ -518,13 +518,21 @@ fn fused_adam_matches_burns_adam() {
 /// coordinates, for instances of different sizes, one with too few points and one moved away
 /// from the others.
 #[test]
+#[allow(deprecated)]
 fn batched_passes_equal_one_instance_at_a_time() {
+    for device in [Device::flex(), Device::ndarray()] {
+        batched_passes_on(&device);
+    }
+}
+
+fn batched_passes_on(device: &Device) {
     use dualpose_model::infer::{InferConfig, Observation, predict_instance, predict_instances};
-    let device = Device::flex();
+    let device = device.clone();
     let config = DualPoseNetConfig::small();
     let model = config.init_seeded(4, &device).expect("network");
     let mut data_rng = ChaCha8Rng::seed_from_u64(9);
-    let objects: Vec<(Vec<[f32; 3]>, Vec<[f32; 3]>)> = [600usize, 150, 20, 400]
+    type Cloud = (Vec<[f32; 3]>, Vec<[f32; 3]>);
+    let objects: Vec<Cloud> = [600usize, 150, 20, 400]
         .iter()
         .enumerate()
         .map(|(k, &n)| {
