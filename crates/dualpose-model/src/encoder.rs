@@ -8,6 +8,7 @@ use dualpose_sphere::{SphereTransform, SphericalConv, SphericalConvConfig, Weigh
 
 use crate::ModelError;
 use crate::config::{DualPoseNetConfig, EncoderVariant, FusionReduce};
+use crate::optim::is_host_device;
 
 /// A fully connected layer with Glorot-uniform weights and zero bias (the official init).
 /// `fan_in` may exceed `d_in` when the layer is one block of a wider official layer.
@@ -71,7 +72,7 @@ pub fn fully_connected(fc: &Linear, x: Tensor<2>) -> Tensor<2> {
 pub fn matvec_threads(x: &Tensor<2>) -> usize {
     let [rows, k] = x.dims();
     let threads = rayon::current_num_threads().min(k / MATVEC_BLOCK_MIN);
-    if rows != 1 || threads < 2 || x.is_autodiff() || !on_cpu_backend(&x.device()) {
+    if rows != 1 || threads < 2 || x.is_autodiff() || !is_host_device(&x.device()) {
         return 1;
     }
     threads
@@ -79,21 +80,6 @@ pub fn matvec_threads(x: &Tensor<2>) -> usize {
 
 /// Rows of the weight below which a matrix-vector product is not split.
 const MATVEC_BLOCK_MIN: usize = 4096;
-
-/// Whether `device` is one of the CPU backends (flex, ndarray).
-fn on_cpu_backend(device: &Device) -> bool {
-    #[cfg(feature = "flex")]
-    if *device == Device::flex() {
-        return true;
-    }
-    #[cfg(feature = "ndarray")]
-    #[allow(deprecated)]
-    if *device == Device::ndarray() {
-        return true;
-    }
-    let _ = device;
-    false
-}
 
 /// Spherical blocks of one encoder index.
 #[derive(Module, Debug)]
