@@ -82,6 +82,33 @@ pub(crate) fn constant<const D: usize>(
     Tensor::from_data(TensorData::new(data, shape), device)
 }
 
+/// Column blocks of [`longitude_product`].
+const LONGITUDE_BLOCKS: usize = 8;
+
+/// The narrowest `x` [`longitude_product`] splits into blocks.
+const LONGITUDE_BLOCKED_MIN: usize = 8192;
+
+/// `table [M, K] . x [K, N]`, the longitude step of the separated transform (M, K about 64, N
+/// the grid's other axis times batch times channels). For wide `x` it runs as one batched matmul
+/// over [`LONGITUDE_BLOCKS`] column blocks, `[1, M, K] . [blocks, K, N / blocks]`, and the blocks
+/// are put back side by side: on Burn's CPU matmul that is 1.2-2.4 times faster than the one
+/// wide product, the copy included (`docs/benchmarks.md`). The same values.
+pub fn longitude_product(table: &Tensor<2>, x: Tensor<2>) -> Tensor<2> {
+    let [m, k] = table.dims();
+    let [_, n] = x.dims();
+    if n < LONGITUDE_BLOCKED_MIN || !n.is_multiple_of(LONGITUDE_BLOCKS) {
+        return table.clone().matmul(x);
+    }
+    let width = n / LONGITUDE_BLOCKS;
+    let blocks = x.reshape([k, LONGITUDE_BLOCKS, width]).swap_dims(0, 1); // [blocks, K, width]
+    table
+        .clone()
+        .unsqueeze::<3>()
+        .matmul(blocks) // [blocks, M, width]
+        .swap_dims(0, 1)
+        .reshape([m, n])
+}
+
 /// Dense transform: `f_hat = A^T f`, `f = S^T f_hat`.
 #[derive(Module, Debug)]
 pub struct DenseTransform {
@@ -188,10 +215,7 @@ impl SeparatedTransform {
         let [n_lon, n_colat, batch, channels] = x.dims();
         let [modes, bandwidth, _] = self.legendre_analysis.dims();
         let x = x.reshape([n_lon, n_colat * batch * channels]); // [n_lon, n_colat*B*C]
-        let y1 = self
-            .dft_t
-            .clone()
-            .matmul(x) // [R, n_colat*B*C]
+        let y1 = longitude_product(&self.dft_t, x) // [R, n_colat*B*C]
             .reshape([modes, n_colat, batch * channels]);
         self.legendre_analysis
             .clone()
@@ -208,9 +232,7 @@ impl SeparatedTransform {
             .clone()
             .matmul(spectrum.reshape([modes, bandwidth, batch * channels])) // [R, n_colat, B*C]
             .reshape([modes, n * batch * channels]);
-        self.dft
-            .clone()
-            .matmul(z) // [n_lon, n_colat*B*C]
+        longitude_product(&self.dft, z) // [n_lon, n_colat*B*C]
             .reshape([n, n, batch, channels])
     }
 

@@ -100,3 +100,45 @@ fn auto_resolves_by_grid_size_and_names_parse() {
     assert!(err.to_string().contains("`fft`"));
     assert!(SphereTransform::new(5, TransformKind::Dense, &cpu_device()).is_err());
 }
+
+/// The longitude step in column blocks equals the plain product, values and the input's
+/// gradient, on both CPU backends, for widths that are blocked and one that is not.
+#[test]
+#[allow(deprecated)]
+fn blocked_longitude_product_equals_the_plain_one() {
+    use burn::prelude::{Device, Tensor};
+    use burn::tensor::Distribution;
+    use dualpose_sphere::transform::longitude_product;
+    for device in [Device::flex(), Device::ndarray()] {
+        let device = device.autodiff();
+        device.seed(8);
+        for width in [8192usize, 24_576, 4096 + 8] {
+            let table = Tensor::<2>::random([63, 64], Distribution::Normal(0.0, 1.0), &device);
+            let x = Tensor::<2>::random([64, width], Distribution::Normal(0.0, 1.0), &device)
+                .require_grad();
+            let weights = Tensor::<2>::random([63, width], Distribution::Normal(0.0, 1.0), &device);
+            let plain = table.clone().matmul(x.clone());
+            let blocked = longitude_product(&table, x.clone());
+            let scale = plain.clone().abs().max().into_scalar::<f32>();
+            let gap = (plain.clone() - blocked.clone())
+                .abs()
+                .max()
+                .into_scalar::<f32>();
+            assert!(
+                gap <= 1e-5 * scale,
+                "{device:?} width {width}: {gap} of {scale}"
+            );
+            let grad = |y: Tensor<2>| {
+                let grads = (y * weights.clone()).sum().backward();
+                x.grad(&grads).expect("input gradient")
+            };
+            let (g_plain, g_blocked) = (grad(plain), grad(blocked));
+            let scale = g_plain.clone().abs().max().into_scalar::<f32>();
+            let gap = (g_plain - g_blocked).abs().max().into_scalar::<f32>();
+            assert!(
+                gap <= 1e-5 * scale,
+                "{device:?} width {width} gradient: {gap} of {scale}"
+            );
+        }
+    }
+}
