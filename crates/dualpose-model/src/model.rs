@@ -196,20 +196,12 @@ impl DualPoseNet {
         self.implicit.as_ref().map(|d| d.forward(points, feature))
     }
 
-    /// Runs the network.
+    /// Runs the network: [`DualPoseNet::forward_explicit`], then the implicit decoder on the
+    /// same feature.
     pub fn forward(&self, input: PoseInput) -> PoseOutput {
-        let encoded = self.encoder.forward(input.dis, input.rgb);
-        let (quaternion, translation, size) = self.explicit.forward(encoded.feature.clone());
-        let canonical = self
-            .implicit
-            .as_ref()
-            .map(|d| d.forward(input.points, encoded.feature.clone()));
-        PoseOutput {
-            quaternion,
-            translation,
-            size,
-            canonical,
-            feature: encoded.feature,
-        }
+        let points = input.points.clone();
+        let mut output = self.forward_explicit(input);
+        output.canonical = self.canonical(points, output.feature.clone());
+        output
     }
 }

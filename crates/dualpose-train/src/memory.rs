@@ -4,8 +4,8 @@
 //! `mmap` and gives it back with `munmap` when freed. The paper network allocates and frees
 //! hundreds of megabytes per step (aggregation weights' gradients, the implicit decoder's
 //! activations, the Adam moments during refinement), so each step pays a page fault for every
-//! 4 KiB page of those buffers: about a third of a training step and more than half of a
-//! refinement iteration on the 2-core reference machine (`docs/benchmarks.md`).
+//! 4 KiB page of those buffers: a sixth to a third of a paper-network training step and about
+//! half of a refinement iteration on the 2-core reference machine (`docs/benchmarks.md`).
 //! [`keep_freed_memory`] makes `malloc` serve those blocks from its heap and keep freed memory
 //! for reuse instead.
 
