@@ -265,3 +265,79 @@ pub fn read_frame(
         mask,
     })
 }
+
+/// Whether object `obj_id` is one of [`SYMMETRIC`] (evaluated with ADD-S).
+pub fn is_symmetric(obj_id: u32) -> bool {
+    SYMMETRIC.contains(&obj_id)
+}
+
+/// A list of numbers in YAML flow style with fixed decimals (PyYAML reads `1e-05` without a dot
+/// as a string, so exponents are never written).
+fn flow(values: &[f64], decimals: usize) -> String {
+    let items: Vec<String> = values.iter().map(|v| format!("{v:.decimals$}")).collect();
+    format!("[{}]", items.join(", "))
+}
+
+/// `gt.yml` text for `frames` (frame id and its annotations), in the layout of DenseFusion's
+/// preprocessed LineMOD: block lists of mappings with flow sequences.
+pub fn format_gt(frames: &BTreeMap<u32, Vec<LinemodPose>>) -> String {
+    let mut out = String::new();
+    for (frame, poses) in frames {
+        out.push_str(&format!("{frame}:\n"));
+        for p in poses {
+            let r: Vec<f64> = (0..9).map(|k| p.rotation[(k / 3, k % 3)]).collect();
+            let t = [p.translation_mm.x, p.translation_mm.y, p.translation_mm.z];
+            let bb: Vec<String> = p.bbox.iter().map(|v| v.to_string()).collect();
+            out.push_str(&format!(
+                "- cam_R_m2c: {}\n  cam_t_m2c: {}\n  obj_bb: [{}]\n  obj_id: {}\n",
+                flow(&r, 8),
+                flow(&t, 8),
+                bb.join(", "),
+                p.obj_id
+            ));
+        }
+    }
+    out
+}
+
+/// `info.yml` text: every frame's `cam_K` (row-major 3 x 3) and `depth_scale`.
+pub fn format_info(frames: &[u32], intrinsics: &Intrinsics, depth_scale: f64) -> String {
+    let k = [
+        intrinsics.fx,
+        0.0,
+        intrinsics.cx,
+        0.0,
+        intrinsics.fy,
+        intrinsics.cy,
+        0.0,
+        0.0,
+        1.0,
+    ];
+    frames
+        .iter()
+        .map(|f| {
+            format!(
+                "{f}:\n  cam_K: {}\n  depth_scale: {depth_scale:.1}\n",
+                flow(&k, 6)
+            )
+        })
+        .collect()
+}
+
+/// `models_info.yml` text (millimetres), one flow mapping per model as the dataset writes it.
+pub fn format_models_info(models: &BTreeMap<u32, ModelInfo>) -> String {
+    models
+        .iter()
+        .map(|(id, m)| {
+            format!(
+                "{id}: {{diameter: {:.8}, min_x: {:.8}, min_y: {:.8}, min_z: {:.8}, size_x: {:.8}, size_y: {:.8}, size_z: {:.8}}}\n",
+                m.diameter, m.min.x, m.min.y, m.min.z, m.size.x, m.size.y, m.size.z
+            )
+        })
+        .collect()
+}
+
+/// `train.txt` / `test.txt` text: one four-digit frame id per line.
+pub fn format_frame_list(frames: &[u32]) -> String {
+    frames.iter().map(|f| format!("{f:04}\n")).collect()
+}

@@ -1,6 +1,8 @@
 //! A reader for the numeric matrices of MATLAB v5 `.mat` files (YCB-Video `-meta.mat`):
 //! compressed (zlib) and plain elements, either byte order, every numeric storage type, N-d
 //! dimensions. Cell, struct, char, sparse and object variables are skipped, not errors.
+//! [`write_mat`] writes double arrays in the same format (plain little-endian elements, as
+//! `scipy.io.savemat` does without compression).
 
 use std::collections::HashMap;
 use std::io::Read;
@@ -199,6 +201,67 @@ pub fn parse_mat(bytes: &[u8]) -> Result<HashMap<String, MatArray>, String> {
         rest = &rest[used..];
     }
     Ok(out)
+}
+
+/// Appends one data element: tag, payload and zero padding to 8 bytes.
+fn put_element(out: &mut Vec<u8>, kind: u32, payload: &[u8]) {
+    out.extend_from_slice(&kind.to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    out.extend_from_slice(payload);
+    out.resize(out.len().div_ceil(8) * 8, 0);
+}
+
+/// The bytes of a MAT v5 file holding `variables` as real double arrays (`dims` as MATLAB's,
+/// `data` column-major). An array whose data does not fill its dimensions, or a name that is
+/// empty, longer than 63 bytes or not an identifier, is an error.
+pub fn encode_mat(variables: &[(&str, &MatArray)]) -> Result<Vec<u8>, String> {
+    let mut out = Vec::new();
+    let mut text = b"MATLAB 5.0 MAT-file, written by dualpose".to_vec();
+    text.resize(116, b' ');
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&[0; 8]);
+    out.extend_from_slice(&0x0100u16.to_le_bytes());
+    out.extend_from_slice(b"IM");
+    for (name, array) in variables {
+        let valid = !name.is_empty()
+            && name.len() <= 63
+            && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_')
+            && name.starts_with(|c: char| c.is_ascii_alphabetic());
+        if !valid {
+            return Err(format!("`{name}` is not a MATLAB variable name"));
+        }
+        let dims = if array.dims.len() < 2 {
+            vec![array.dims.first().copied().unwrap_or(0), 1]
+        } else {
+            array.dims.clone()
+        };
+        if dims.iter().product::<usize>() != array.data.len() {
+            return Err(format!(
+                "`{name}` has {} values for dimensions {dims:?}",
+                array.data.len()
+            ));
+        }
+        let mut payload = Vec::new();
+        // Array flags: class mxDOUBLE (6), no complex / global / logical bits.
+        let flags: Vec<u8> = [6u32, 0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        put_element(&mut payload, MI_UINT32, &flags);
+        let dim_bytes: Vec<u8> = dims
+            .iter()
+            .flat_map(|&d| (d as i32).to_le_bytes())
+            .collect();
+        put_element(&mut payload, MI_INT32, &dim_bytes);
+        put_element(&mut payload, MI_INT8, name.as_bytes());
+        let values: Vec<u8> = array.data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        put_element(&mut payload, MI_DOUBLE, &values);
+        put_element(&mut out, MI_MATRIX, &payload);
+    }
+    Ok(out)
+}
+
+/// Writes `variables` atomically as a MAT v5 file ([`encode_mat`]), naming the file in errors.
+pub fn write_mat(path: &Path, variables: &[(&str, &MatArray)]) -> Result<(), DataError> {
+    let bytes = encode_mat(variables).map_err(|m| DataError::format(path, m))?;
+    crate::write_atomically(path, &bytes)
 }
 
 /// Reads the numeric variables of a MAT v5 file.

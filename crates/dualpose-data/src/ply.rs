@@ -47,6 +47,19 @@ fn read_scalar(bytes: &[u8], kind: &str, format: Format) -> f64 {
     }
 }
 
+/// An ASCII PLY of `points` as vertices (`x, y, z` floats, no faces), as LineMOD's models hold
+/// them for scoring (the file's units are the caller's; LineMOD: millimetres).
+pub fn format_ply_vertices(points: &[Vector3<f64>]) -> String {
+    let mut out = format!(
+        "ply\nformat ascii 1.0\ncomment written by dualpose\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+        points.len()
+    );
+    for p in points {
+        out.push_str(&format!("{:.4} {:.4} {:.4}\n", p.x, p.y, p.z));
+    }
+    out
+}
+
 /// The `x, y, z` of every vertex (the file's units; LineMOD: millimetres). The vertex element
 /// must come first in binary files.
 pub fn read_ply_vertices(path: &Path) -> Result<Vec<Vector3<f64>>, DataError> {

@@ -56,7 +56,8 @@ pub enum DatasetKind {
     /// NOCS CAMERA / REAL275 (and the synthetic datasets): `style`, `pose_source` and
     /// `composed_depth` apply.
     Nocs,
-    /// YCB-Video: images are frame prefixes relative to the root (`data/0048/000001`).
+    /// YCB-Video: images are frame prefixes relative to the root (`data/0048/000001`) or to
+    /// its `data/` folder (`0048/000001`, as `image_sets/*.txt`).
     Ycb {
         /// `classes.txt`, relative to the root.
         classes: PathBuf,
@@ -315,7 +316,7 @@ fn prepare_ycb_image(
         return Err(DataError::format(&job.root, "not a YCB job"));
     };
     let mut skipped = Skipped::default();
-    let prefix = job.root.join(&job.images[index]);
+    let prefix = crate::ycb::find_frame(&job.root, &job.images[index]);
     if !crate::ycb::frame_paths(&prefix).iter().all(|p| p.is_file()) {
         skipped.incomplete_images = 1;
         return Ok(ImageOutcome {

@@ -1,5 +1,6 @@
 //! YCB-Video: frames (`-color.png`, `-depth.png`, `-label.png`, `-meta.mat`), the class list,
-//! model points and the keyframe list.
+//! model points and the keyframe list; and the writers of the meta and model files that the
+//! synthetic YCB-style datasets use.
 
 use std::path::{Path, PathBuf};
 
@@ -348,3 +349,102 @@ pub fn read_points_xyz(path: &Path) -> Result<Vec<Vector3<f64>>, DataError> {
 /// DenseFusion's symmetric classes (0-based indices into `classes.txt`): bowl, wood block,
 /// large clamp, extra-large clamp, foam brick.
 pub const SYMMETRIC: [usize; 5] = [12, 15, 18, 19, 20];
+
+/// Whether the object of label value `class_index` (1-based) is one of [`SYMMETRIC`].
+pub fn is_symmetric(class_index: u8) -> bool {
+    class_index > 0 && SYMMETRIC.contains(&(usize::from(class_index) - 1))
+}
+
+/// The 21 YCB-Video classes in `classes.txt` order.
+pub const CLASSES: [&str; 21] = [
+    "002_master_chef_can",
+    "003_cracker_box",
+    "004_sugar_box",
+    "005_tomato_soup_can",
+    "006_mustard_bottle",
+    "007_tuna_fish_can",
+    "008_pudding_box",
+    "009_gelatin_box",
+    "010_potted_meat_can",
+    "011_banana",
+    "019_pitcher_base",
+    "021_bleach_cleanser",
+    "024_bowl",
+    "025_mug",
+    "035_power_drill",
+    "036_wood_block",
+    "037_scissors",
+    "040_large_marker",
+    "051_large_clamp",
+    "052_extra_large_clamp",
+    "061_foam_brick",
+];
+
+/// The frame prefix of a list entry (`0048/000001` as `image_sets/*.txt` write it, or
+/// `data/0048/000001` as DenseFusion's lists): `root/entry` when its colour image exists, else
+/// `root/data/entry`.
+pub fn find_frame(root: &Path, entry: &str) -> PathBuf {
+    let direct = root.join(entry);
+    if frame_paths(&direct)[0].is_file() {
+        return direct;
+    }
+    let under_data = root.join("data").join(entry);
+    if frame_paths(&under_data)[0].is_file() {
+        under_data
+    } else {
+        direct
+    }
+}
+
+/// Writes `-meta.mat` as YCB-Video stores it: `cls_indexes` (N x 1), `poses` (3 x 4 x N),
+/// `factor_depth` (1 x 1) and, when known, `intrinsic_matrix` (3 x 3).
+pub fn write_meta(path: &Path, meta: &YcbMeta) -> Result<(), DataError> {
+    use crate::mat::{MatArray, write_mat};
+    let n = meta.objects.len();
+    let classes = MatArray {
+        dims: vec![n, 1],
+        data: meta
+            .objects
+            .iter()
+            .map(|o| f64::from(o.class_index))
+            .collect(),
+    };
+    let mut poses = vec![0.0; 12 * n];
+    for (k, o) in meta.objects.iter().enumerate() {
+        for r in 0..3 {
+            for c in 0..3 {
+                poses[r + 3 * c + 12 * k] = o.rotation[(r, c)];
+            }
+            poses[r + 9 + 12 * k] = o.translation[r];
+        }
+    }
+    let poses = MatArray {
+        dims: vec![3, 4, n],
+        data: poses,
+    };
+    let factor = MatArray {
+        dims: vec![1, 1],
+        data: vec![meta.factor_depth],
+    };
+    let mut variables = vec![
+        ("cls_indexes", &classes),
+        ("poses", &poses),
+        ("factor_depth", &factor),
+    ];
+    let k = meta.intrinsics.map(|k| MatArray {
+        dims: vec![3, 3],
+        data: vec![k.fx, 0.0, 0.0, 0.0, k.fy, 0.0, k.cx, k.cy, 1.0],
+    });
+    if let Some(k) = &k {
+        variables.push(("intrinsic_matrix", k));
+    }
+    write_mat(path, &variables)
+}
+
+/// `points.xyz` text: one `x y z` line per point, metres, six decimals (as the dataset's).
+pub fn format_points_xyz(points: &[Vector3<f64>]) -> String {
+    points
+        .iter()
+        .map(|p| format!("{:.6} {:.6} {:.6}\n", p.x, p.y, p.z))
+        .collect()
+}

@@ -100,7 +100,7 @@ impl SynthConfig {
         }
     }
 
-    fn check(&self) -> Result<(), SynthError> {
+    pub(crate) fn check(&self) -> Result<(), SynthError> {
         let fail = |m: String| Err(SynthError::Config(m));
         if self.images == 0 {
             return fail("images must be at least 1".into());
@@ -178,7 +178,7 @@ const HEIGHT: usize = 480;
 
 /// A seeded generator for one purpose (`stream`) and item (`index`), independent of thread
 /// scheduling.
-fn rng_for(seed: u64, stream: u64, index: u64) -> ChaCha8Rng {
+pub(crate) fn rng_for(seed: u64, stream: u64, index: u64) -> ChaCha8Rng {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15));
     rng.set_stream(index);
     rng
@@ -400,7 +400,7 @@ fn write_models(out: &Path, style: Style, library: &Library) -> Result<(), Synth
     Ok(())
 }
 
-fn create_dir(dir: &Path) -> Result<(), SynthError> {
+pub(crate) fn create_dir(dir: &Path) -> Result<(), SynthError> {
     std::fs::create_dir_all(dir).map_err(|e| SynthError::Data(DataError::io(dir, e)))
 }
 
@@ -919,7 +919,7 @@ fn write_pickle(path: &Path, value: &Value) -> Result<(), SynthError> {
     Ok(())
 }
 
-fn check_output(out: &Path) -> Result<(), SynthError> {
+pub(crate) fn check_output(out: &Path) -> Result<(), SynthError> {
     match std::fs::read_dir(out) {
         Ok(mut entries) => {
             if entries.next().is_some() {

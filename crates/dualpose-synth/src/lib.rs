@@ -7,8 +7,11 @@
 //! - [`dataset`]: the whole dataset on disk (frames, model files, SPD labels, segmentation
 //!   results, image lists, manifest), generated in parallel and deterministic from a seed.
 //! - [`preview`]: a contact sheet of one frame's maps.
+//! - [`instance_level`]: YCB-Video and LineMOD layouts of fixed object instances in cluttered
+//!   scenes (the instance-level path).
 
 pub mod dataset;
+pub mod instance_level;
 pub mod mesh;
 pub mod preview;
 pub mod render;
@@ -18,6 +21,50 @@ pub mod shapes;
 use std::path::PathBuf;
 
 pub use dataset::{SynthConfig, SynthSummary, generate};
+pub use instance_level::{InstanceStyle, InstanceSummary, generate_instance_level};
+
+/// Every layout `dualpose synth` writes: the NOCS styles and the instance-level ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SynthStyle {
+    /// NOCS CAMERA or REAL ([`generate`]).
+    Nocs(dualpose_data::nocs::Style),
+    /// YCB-Video or LineMOD ([`generate_instance_level`]).
+    Instance(InstanceStyle),
+}
+
+impl std::str::FromStr for SynthStyle {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ycb" => Ok(Self::Instance(InstanceStyle::Ycb)),
+            "linemod" => Ok(Self::Instance(InstanceStyle::Linemod)),
+            other => other.parse().map(Self::Nocs).map_err(|_| {
+                format!("unknown style `{other}` (expected camera, real, ycb or linemod)")
+            }),
+        }
+    }
+}
+
+impl std::fmt::Display for SynthStyle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Nocs(style) => write!(f, "{style}"),
+            Self::Instance(InstanceStyle::Ycb) => f.write_str("ycb"),
+            Self::Instance(InstanceStyle::Linemod) => f.write_str("linemod"),
+        }
+    }
+}
+
+impl SynthStyle {
+    /// The NOCS style of the generator's settings (instance-level layouts keep CAMERA's
+    /// defaults, which they do not read).
+    pub fn nocs(self) -> dualpose_data::nocs::Style {
+        match self {
+            Self::Nocs(style) => style,
+            Self::Instance(_) => dualpose_data::nocs::Style::Camera,
+        }
+    }
+}
 
 /// Errors of the generator.
 #[derive(Debug, thiserror::Error)]
@@ -42,4 +89,53 @@ pub enum SynthError {
         /// Why.
         message: String,
     },
+}
+
+/// What [`generate_style`] wrote.
+#[derive(Debug, Clone)]
+pub enum Generated {
+    /// A NOCS-style dataset.
+    Nocs(SynthSummary),
+    /// An instance-level dataset.
+    Instance(InstanceSummary),
+}
+
+impl Generated {
+    /// Frames over all splits.
+    pub fn images(&self) -> usize {
+        match self {
+            Self::Nocs(s) => s.images.iter().sum(),
+            Self::Instance(s) => s.frames.iter().sum(),
+        }
+    }
+
+    /// Wall-clock seconds.
+    pub fn seconds(&self) -> f64 {
+        match self {
+            Self::Nocs(s) => s.seconds,
+            Self::Instance(s) => s.seconds,
+        }
+    }
+}
+
+/// Generates a dataset of any style into `out` (`config.style` is replaced by the NOCS style of
+/// `style`).
+pub fn generate_style(
+    style: SynthStyle,
+    config: &SynthConfig,
+    out: &std::path::Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Generated, SynthError> {
+    match style {
+        SynthStyle::Nocs(nocs) => {
+            let config = SynthConfig {
+                style: nocs,
+                ..config.clone()
+            };
+            generate(&config, out, progress).map(Generated::Nocs)
+        }
+        SynthStyle::Instance(instance) => {
+            generate_instance_level(instance, config, out, progress).map(Generated::Instance)
+        }
+    }
 }

@@ -106,7 +106,7 @@ impl View {
     }
 }
 
-fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
+pub(crate) fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
     let h6 = (h.rem_euclid(1.0)) * 6.0;
     let c = v * s;
     let x = c * (1.0 - ((h6 % 2.0) - 1.0).abs());
@@ -122,7 +122,7 @@ fn hsv(h: f64, s: f64, v: f64) -> [f64; 3] {
     [r + m, g + m, b + m]
 }
 
-fn appearance<R: Rng + ?Sized>(class: ShapeClass, rng: &mut R) -> Appearance {
+pub(crate) fn appearance<R: Rng + ?Sized>(class: ShapeClass, rng: &mut R) -> Appearance {
     let hue = rng.random::<f64>();
     let (body, detail) = match class {
         ShapeClass::Laptop => (

@@ -286,9 +286,9 @@ pub struct SynthesizeSection {
     /// Output folder (the sources' `root`). Defaults to `data.root`, as a source's.
     #[serde(default)]
     pub root: PathBuf,
-    /// `camera` or `real`.
+    /// `camera`, `real`, `ycb` or `linemod`.
     #[serde(with = "as_text")]
-    pub style: Style,
+    pub style: dualpose_synth::SynthStyle,
     /// Images over all splits.
     pub images: usize,
     /// Seed.

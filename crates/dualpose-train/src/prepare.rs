@@ -34,7 +34,7 @@ pub fn ensure_synthetic(config: &Config, progress: &dyn Progress) -> Result<()> 
         s.style,
         s.root.display()
     ));
-    let mut synth = SynthConfig::new(s.style, s.images, s.seed);
+    let mut synth = SynthConfig::new(s.style.nocs(), s.images, s.seed);
     synth.threads = config.workers();
     if let Some(v) = s.views_per_scene {
         synth.views_per_scene = v;
@@ -46,12 +46,13 @@ pub fn ensure_synthetic(config: &Config, progress: &dyn Progress) -> Result<()> 
         synth.test_models = v;
     }
     let task = progress.task("synth", "images");
-    let summary = dualpose_synth::generate(&synth, &s.root, &|d, t| task.update(d, t, ""))
-        .with_context(|| format!("generating {}", s.root.display()))?;
+    let summary =
+        dualpose_synth::generate_style(s.style, &synth, &s.root, &|d, t| task.update(d, t, ""))
+            .with_context(|| format!("generating {}", s.root.display()))?;
     progress.note(&format!(
         "generated {} images in {:.1} s",
-        summary.images.iter().sum::<usize>(),
-        summary.seconds
+        summary.images(),
+        summary.seconds()
     ));
     Ok(())
 }

@@ -1,11 +1,12 @@
-//! `dualpose synth`: generate a synthetic dataset in the NOCS file formats.
+//! `dualpose synth`: generate a synthetic dataset in the NOCS, YCB-Video or LineMOD file
+//! formats.
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
 use dualpose_data::nocs::Style;
-use dualpose_synth::{SynthConfig, generate};
+use dualpose_synth::{Generated, InstanceStyle, SynthConfig, SynthStyle, generate_style};
 
 use dualpose_train::progress::Progress;
 
@@ -17,16 +18,17 @@ pub struct SynthArgs {
     /// Output folder (created; must be empty or missing).
     #[arg(long)]
     out: PathBuf,
-    /// File conventions and intrinsics: `camera` (CAMERA25-like) or `real` (REAL275-like).
+    /// Layout: `camera` (CAMERA25-like) or `real` (REAL275-like) category-level data, or `ycb`
+    /// (YCB-Video) or `linemod` (DenseFusion's LineMOD) instance-level data.
     #[arg(long, default_value = "camera")]
-    style: Style,
+    style: SynthStyle,
     /// Number of images over all splits.
     #[arg(long)]
     images: usize,
     /// Seed of every random choice; the same seed gives the same files.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Camera views per scene.
+    /// Camera views per scene (YCB: frames per video; LineMOD frames are all distinct scenes).
     #[arg(long, default_value_t = 10)]
     views_per_scene: usize,
     /// Training shape instances per class.
@@ -35,7 +37,7 @@ pub struct SynthArgs {
     /// Unseen shape instances per class (test split only).
     #[arg(long, default_value_t = 2)]
     test_models: usize,
-    /// Fraction of scenes in the test split.
+    /// Fraction of scenes in the test split (LineMOD: of each object's frames).
     #[arg(long, default_value_t = 0.2)]
     test_fraction: f64,
     /// Fraction of scenes in the holdout (validation) split.
@@ -63,7 +65,13 @@ pub struct SynthArgs {
 
 /// Runs `dualpose synth`.
 pub fn run(args: SynthArgs) -> Result<()> {
-    let mut config = SynthConfig::new(args.style, args.images, args.seed);
+    if args.preview.is_some() && matches!(args.style, SynthStyle::Instance(_)) {
+        anyhow::bail!(
+            "--preview draws the maps of NOCS frames (colour, depth, mask, coordinates); the {} style has no coordinate maps, so leave --preview out",
+            args.style
+        );
+    }
+    let mut config = SynthConfig::new(args.style.nocs(), args.images, args.seed);
     config.views_per_scene = args.views_per_scene;
     config.train_models = args.train_models;
     config.test_models = args.test_models;
@@ -78,14 +86,23 @@ pub fn run(args: SynthArgs) -> Result<()> {
     let bars = Bars::new();
     let task = bars.task("synth", "images");
     let progress = |done: usize, total: usize| task.update(done, total, "");
-    let summary = generate(&config, &args.out, &progress).with_context(|| {
-        format!(
-            "generating a {} dataset in {}",
-            args.style,
-            args.out.display()
-        )
-    })?;
+    let generated =
+        generate_style(args.style, &config, &args.out, &progress).with_context(|| {
+            format!(
+                "generating a {} dataset in {}",
+                args.style,
+                args.out.display()
+            )
+        })?;
     drop(task);
+    let summary = match generated {
+        Generated::Nocs(summary) => summary,
+        Generated::Instance(summary) => {
+            print_instance_summary(&args, &summary, config.threads);
+            return Ok(());
+        }
+    };
+    let style = args.style.nocs();
     let images: usize = summary.images.iter().sum();
     println!(
         "wrote {images} images to {} (train {}, holdout {}, test {}) in {:.1} s: {:.2} images/s on {} threads",
@@ -109,13 +126,13 @@ pub fn run(args: SynthArgs) -> Result<()> {
         .collect();
     println!("visible instances: {}", counts.join(", "));
     if let Some(sheet) = args.preview {
-        let (root, test) = match args.style {
+        let (root, test) = match style {
             Style::Camera => ("CAMERA", "val/00000"),
             Style::Real => ("Real", "test/scene_1"),
         };
         let mut prefix = args.out.join(root).join(test).join("0000");
         if summary.images[2] == 0 {
-            prefix = args.out.join(root).join(match args.style {
+            prefix = args.out.join(root).join(match style {
                 Style::Camera => "train/00000/0000",
                 Style::Real => "train/scene_1/0000",
             });
@@ -129,4 +146,47 @@ pub fn run(args: SynthArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Prints what an instance-level generation wrote.
+fn print_instance_summary(
+    args: &SynthArgs,
+    summary: &dualpose_synth::InstanceSummary,
+    threads: usize,
+) {
+    let images: usize = summary.frames.iter().sum();
+    let (train, val, test) = match summary.style {
+        InstanceStyle::Ycb => (
+            "image_sets/train.txt",
+            "image_sets/val.txt",
+            "image_sets/keyframe.txt",
+        ),
+        InstanceStyle::Linemod => ("data/*/train.txt", "-", "data/*/test.txt"),
+    };
+    println!(
+        "wrote {images} frames to {} (train {} in {train}, validation {} in {val}, test {} in {test}) in {:.1} s: {:.2} frames/s on {threads} threads",
+        args.out.display(),
+        summary.frames[0],
+        summary.frames[1],
+        summary.frames[2],
+        summary.seconds,
+        images as f64 / summary.seconds.max(1e-9),
+    );
+    let objects: Vec<String> = summary
+        .objects
+        .iter()
+        .map(|o| {
+            format!(
+                "{} {}{}",
+                o.label,
+                o.name,
+                if o.symmetric { " (symmetric)" } else { "" }
+            )
+        })
+        .collect();
+    println!(
+        "{} annotated objects; instances: {}",
+        summary.annotations,
+        objects.join(", ")
+    );
 }

@@ -212,9 +212,10 @@ fn write_report(
 
 /// The frame prefix of a YCB list entry, with or without the leading `data/`.
 fn find_prefix(root: &Path, entry: &str) -> Option<PathBuf> {
-    [root.join(entry), root.join("data").join(entry)]
-        .into_iter()
-        .find(|p| dualpose_data::ycb::frame_paths(p)[0].is_file())
+    let prefix = dualpose_data::ycb::find_frame(root, entry);
+    dualpose_data::ycb::frame_paths(&prefix)[0]
+        .is_file()
+        .then_some(prefix)
 }
 
 /// Evaluates a YCB-Video or LineMOD test split with `predictor`, writing a report per variant
