@@ -71,6 +71,9 @@ pub struct InstancePrediction {
     pub canonical: Option<Vec<[f32; 3]>>,
     /// The consistency loss before and after refinement, when refinement ran.
     pub refinement: Option<(f32, f32, usize)>,
+    /// The pose feature f of the last pass (what the second stage reads); `None` when no pass
+    /// ran.
+    pub feature: Option<Vec<f32>>,
 }
 
 fn host(t: Tensor<2>) -> Vec<f64> {
@@ -225,6 +228,7 @@ pub fn predict_instances<R: Rng>(
             prepared: None,
             canonical: None,
             refinement: None,
+            feature: None,
         })
         .collect();
     let mut keep: Vec<Vec<usize>> = observations
@@ -276,6 +280,11 @@ pub fn predict_instances<R: Rng>(
                 settings.filter_radius,
             );
         }
+    }
+    for (prediction, feature) in predictions.iter_mut().zip(&features) {
+        prediction.feature = feature
+            .as_ref()
+            .and_then(|f| f.clone().into_data().try_to_vec::<f32>().ok());
     }
     if canonical {
         last_pass_canonical(model, &mut predictions, features)?;

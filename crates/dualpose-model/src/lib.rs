@@ -13,6 +13,7 @@
 //!   tensor operations, for GPU backends), one update and one saved format for both.
 //! - [`refine`]: test-time refinement of pose consistency (encoder only, decoders frozen).
 //! - [`infer`]: the official 3-pass outlier-filtered inference on one observed instance.
+//! - [`iterative`]: DualPoseNet (Iterative), the second-stage residual pose refiner.
 //!
 //! Spherical maps are grid-major, `[n_lon, n_colat, B, C]` (see `dualpose_sphere`).
 
@@ -20,6 +21,7 @@ pub mod config;
 pub mod decoder;
 pub mod encoder;
 pub mod infer;
+pub mod iterative;
 pub mod loss;
 pub mod model;
 pub mod optim;

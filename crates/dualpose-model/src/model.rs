@@ -103,22 +103,34 @@ impl DualPoseNetConfig {
     /// `device` (tracked for gradients when `device` is an autodiff device). In a build without
     /// a CPU backend they are drawn on `device` itself.
     pub fn init_seeded(&self, seed: u64, device: &Device) -> Result<DualPoseNet, ModelError> {
-        let Some(host) = host_device() else {
-            device.seed(seed);
-            return self.init(device);
-        };
-        let host = if device.is_autodiff() {
-            host.autodiff()
-        } else {
-            host
-        };
-        host.seed(seed);
-        let model = self.init(&host)?;
-        // Parameters initialise lazily, and a lazy one moved to another device would draw its
-        // values there: draw them all here first.
-        model.visit(&mut Materialise);
-        Ok(model.fork(device))
+        init_on_host(seed, device, |host| self.init(host))
     }
+}
+
+/// Builds a module with `build` on the CPU backend (flex, else ndarray; autodiff when `device`
+/// is) seeded with `seed`, draws every parameter there in the module's order, then moves it to
+/// `device`: one seed gives one set of weights on every backend. Without a CPU backend in the
+/// build, `build` runs on `device` itself.
+pub fn init_on_host<M: Module>(
+    seed: u64,
+    device: &Device,
+    build: impl FnOnce(&Device) -> Result<M, ModelError>,
+) -> Result<M, ModelError> {
+    let Some(host) = host_device() else {
+        device.seed(seed);
+        return build(device);
+    };
+    let host = if device.is_autodiff() {
+        host.autodiff()
+    } else {
+        host
+    };
+    host.seed(seed);
+    let module = build(&host)?;
+    // Parameters initialise lazily, and a lazy one moved to another device would draw its
+    // values there: draw them all here first.
+    module.visit(&mut Materialise);
+    Ok(module.fork(device))
 }
 
 /// The CPU device initial weights are drawn on.

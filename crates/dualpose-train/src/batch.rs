@@ -47,6 +47,8 @@ pub struct TrainingBatch {
     pub targets: PoseTargets,
     /// Record indices over the concatenated caches.
     pub indices: Vec<usize>,
+    /// The class id (YCB class index, LineMOD object id) of each record.
+    pub classes: Vec<u8>,
 }
 
 /// Stacks records into a [`TrainingBatch`].
@@ -90,6 +92,7 @@ pub fn to_batch(batch: BatchArrays, device: &Device) -> TrainingBatch {
         input: PoseInput::from_batch_major(dis, rgb, points),
         targets,
         indices: batch.indices,
+        classes: batch.classes,
     }
 }
 

@@ -74,11 +74,36 @@ pub fn save(
     state: &TrainerState,
     keep: usize,
 ) -> Result<PathBuf> {
+    save_module(
+        checkpoints,
+        state.step,
+        model,
+        optimizer,
+        keep,
+        |checksums| {
+            let mut state = state.clone();
+            state.checksums = checksums;
+            Ok(serde_json::to_string_pretty(&state)?)
+        },
+    )
+}
+
+/// Writes the checkpoint of `step` of any module: `model.bpk`, `optim.bin`, and the
+/// `state.json` that `state` makes from their checksums; into a temporary folder renamed to
+/// `step-<N>`, keeping only the newest `keep` checkpoints of `checkpoints`.
+pub fn save_module<M: Module>(
+    checkpoints: &Path,
+    step: usize,
+    model: &M,
+    optimizer: &Adam,
+    keep: usize,
+    state: impl FnOnce(BTreeMap<String, String>) -> Result<String>,
+) -> Result<PathBuf> {
     std::fs::create_dir_all(checkpoints)
         .with_context(|| format!("creating {}", checkpoints.display()))?;
-    let target = step_dir(checkpoints, state.step);
+    let target = step_dir(checkpoints, step);
     let temporary = tempfile::Builder::new()
-        .prefix(&format!(".step-{:08}.", state.step))
+        .prefix(&format!(".step-{step:08}."))
         .tempdir_in(checkpoints)
         .with_context(|| format!("creating a temporary folder in {}", checkpoints.display()))?;
     let model_path = temporary.path().join(MODEL_FILE);
@@ -89,15 +114,14 @@ pub fn save(
     let optim_path = temporary.path().join(OPTIMIZER_FILE);
     std::fs::write(&optim_path, optimizer.to_bytes())
         .with_context(|| format!("writing {}", optim_path.display()))?;
-    let mut state = state.clone();
-    state.checksums.clear();
+    let mut checksums = BTreeMap::new();
     for (name, path) in [(MODEL_FILE, &model_path), (OPTIMIZER_FILE, &optim_path)] {
         let sum = dualpose_io::file_checksum(path)
             .with_context(|| format!("reading back {}", path.display()))?;
-        state.checksums.insert(name.to_string(), sum);
+        checksums.insert(name.to_string(), sum);
     }
     let state_path = temporary.path().join(STATE_FILE);
-    std::fs::write(&state_path, serde_json::to_string_pretty(&state)?)
+    std::fs::write(&state_path, state(checksums)?)
         .with_context(|| format!("writing {}", state_path.display()))?;
     if target.exists() {
         std::fs::remove_dir_all(&target)
@@ -125,7 +149,13 @@ pub fn read_state(dir: &Path) -> Result<TrainerState> {
 
 /// Checks the file `name` of the checkpoint `dir` against the checksum in its state.
 fn verify(dir: &Path, state: &TrainerState, name: &str) -> Result<()> {
-    let Some(expected) = state.checksums.get(name) else {
+    verify_file(dir, &state.checksums, name)
+}
+
+/// Checks the file `name` of the checkpoint `dir` against `checksums` (a file without an entry
+/// is not checked).
+pub fn verify_file(dir: &Path, checksums: &BTreeMap<String, String>, name: &str) -> Result<()> {
+    let Some(expected) = checksums.get(name) else {
         return Ok(());
     };
     let path = dir.join(name);

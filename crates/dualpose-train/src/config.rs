@@ -10,6 +10,7 @@ use dualpose_data::prepare::PoseSource;
 use dualpose_geometry::iou::IouMode;
 use dualpose_model::DualPoseNetConfig;
 use dualpose_model::infer::InferConfig;
+use dualpose_model::iterative::ResidualRefinerConfig;
 use dualpose_model::loss::LossKind;
 use dualpose_model::optim::{AdamForm, Placement};
 use dualpose_model::refine::RefineConfig;
@@ -48,6 +49,9 @@ pub struct Config {
     /// Inference.
     #[serde(default)]
     pub infer: InferSection,
+    /// DualPoseNet (Iterative), the second stage.
+    #[serde(default)]
+    pub iterative: IterativeSection,
 }
 
 /// Serde for the types that read and write themselves as text (`Style`, `IouMode`).
@@ -567,6 +571,47 @@ impl Default for RefineSection {
     }
 }
 
+/// `[iterative]`: the second-stage residual refiner (DualPoseNet (Iterative)). With `enabled`,
+/// the first stage trains steps `0..start` and the second, with the first frozen, steps
+/// `start..optim.max_steps`; `dualpose eval --iterative` and `dualpose infer --iterative` then
+/// apply it `iterations` times.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IterativeSection {
+    /// Train the second stage.
+    pub enabled: bool,
+    /// Refinement iterations, in training and at test time (DenseFusion: 2).
+    pub iterations: usize,
+    /// The first-stage step at which the second stage takes over.
+    pub start: usize,
+    /// Widths of the per-point layers.
+    pub point_widths: Vec<usize>,
+    /// Widths of the layers after pooling.
+    pub head_widths: Vec<usize>,
+    /// Learning rate (constant, halved every `lr_decay_steps` second-stage steps when that is
+    /// not 0).
+    pub lr: f64,
+    /// Halve the learning rate every this many second-stage steps (0: constant).
+    pub lr_decay_steps: usize,
+    /// Points per instance in the loss (the first of the cached points).
+    pub loss_points: usize,
+}
+
+impl Default for IterativeSection {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            iterations: 2,
+            start: 0,
+            point_widths: vec![64, 128, 256],
+            head_widths: vec![256, 128],
+            lr: 1e-4,
+            lr_decay_steps: 0,
+            loss_points: 256,
+        }
+    }
+}
+
 /// `[infer]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -736,7 +781,53 @@ impl Config {
             fail!("log.every must be at least 1");
         }
         self.model_config()?;
+        self.validate_iterative()
+    }
+
+    /// Checks `[iterative]` (only when enabled).
+    fn validate_iterative(&self) -> Result<()> {
+        let it = &self.iterative;
+        if !it.enabled {
+            return Ok(());
+        }
+        if it.start == 0 || it.start >= self.optim.max_steps {
+            fail!(
+                "iterative.start = {} must be a first-stage step between 1 and optim.max_steps - 1 ({}): the first stage trains steps 0..start, the second start..max_steps",
+                it.start,
+                self.optim.max_steps.saturating_sub(1)
+            );
+        }
+        if it.iterations == 0 || it.loss_points == 0 {
+            fail!("iterative.iterations and iterative.loss_points must be at least 1");
+        }
+        if !(it.lr > 0.0 && it.lr.is_finite()) {
+            fail!("iterative.lr = {} must be a positive number", it.lr);
+        }
+        self.iterative_config()?;
         Ok(())
+    }
+
+    /// The steps the first stage trains: `iterative.start` with the second stage enabled,
+    /// else `optim.max_steps`.
+    pub fn first_stage_steps(&self) -> usize {
+        if self.iterative.enabled {
+            self.iterative.start
+        } else {
+            self.optim.max_steps
+        }
+    }
+
+    /// The second stage's network configuration (its feature width is the first stage's).
+    pub fn iterative_config(&self) -> Result<ResidualRefinerConfig> {
+        let config = ResidualRefinerConfig {
+            feature_dim: self.model_config()?.feature_dim(),
+            point_widths: self.iterative.point_widths.clone(),
+            head_widths: self.iterative.head_widths.clone(),
+        };
+        config
+            .check()
+            .map_err(|e| TrainError::invalid(format!("[iterative]: {e}")))?;
+        Ok(config)
     }
 
     /// The network configuration: `model.preset` (`paper` or `small`, default paper), then

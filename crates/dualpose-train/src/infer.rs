@@ -65,6 +65,9 @@ pub struct ObjectPose {
     pub box_corners: [[f64; 3]; 8],
     /// The consistency loss before and after refinement and the steps, when refined.
     pub refinement: Option<(f32, f32, usize)>,
+    /// Which estimate the pose is: `explicit`, `refined`, `iterative` (after the second stage)
+    /// or `refined+iterative`.
+    pub estimate: &'static str,
 }
 
 /// The objects of a frame and the overlay.
@@ -179,7 +182,15 @@ pub fn infer_frame(
     let mut rngs: Vec<_> = kept.iter().map(|&(k, _)| object_rng(0, 0, k)).collect();
     let predictions = predictor.predict_many(&pixels_kept, &mut rngs)?;
     for (((k, id), pixels), prediction) in kept.into_iter().zip(&pixels_kept).zip(predictions) {
-        let Some(estimate) = prediction.refined.or(prediction.explicit) else {
+        let found = [
+            ("refined+iterative", prediction.refined_iterative),
+            ("iterative", prediction.iterative),
+            ("refined", prediction.refined),
+            ("explicit", prediction.explicit),
+        ]
+        .into_iter()
+        .find_map(|(name, e)| e.map(|e| (name, e)));
+        let Some((source, estimate)) = found else {
             continue;
         };
         let class_id = classes
@@ -200,6 +211,7 @@ pub fn infer_frame(
         objects.push(ObjectPose {
             passes: prediction.passes,
             refinement: prediction.refinement,
+            estimate: source,
             ..object
         });
     }
@@ -230,6 +242,7 @@ fn object_pose(
         size: [0, 1, 2].map(|j| unit[j] * pose.scale),
         box_corners: corners.map(|c| [c.x, c.y, c.z]),
         refinement: None,
+        estimate: "explicit",
     }
 }
 

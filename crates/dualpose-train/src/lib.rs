@@ -66,6 +66,7 @@
 //!     baseline: None,
 //!     overwrite: false,
 //!     gt_masks: false,
+//!     iterative: false,
 //!     limit: Some(5),
 //!     out: None,
 //! };
@@ -86,6 +87,7 @@ pub mod error;
 pub mod evaluate;
 pub mod export;
 pub mod infer;
+pub mod iterative;
 pub mod log;
 pub mod memory;
 pub mod parallel;

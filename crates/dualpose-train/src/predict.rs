@@ -7,6 +7,7 @@ use std::time::Instant;
 
 use burn::tensor::Device;
 use dualpose_data::instance::InstancePixels;
+use dualpose_geometry::nalgebra::Vector3;
 use dualpose_geometry::similarity::Similarity;
 use dualpose_model::infer::{
     InferConfig, InstancePrediction, Observation, pose_from_implicit, predict_instances,
@@ -19,6 +20,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::{self, TrainerState};
 use crate::error::{Result, TrainError};
+use crate::iterative::SecondStage;
 
 /// A pose with its unit-diagonal box extents.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -38,6 +40,10 @@ pub struct Prediction {
     pub implicit: Option<PoseEstimate>,
     /// The refined pose, when the predictor refines.
     pub refined: Option<PoseEstimate>,
+    /// The explicit pose after the second stage, when the predictor has one.
+    pub iterative: Option<PoseEstimate>,
+    /// The refined pose after the second stage, when the predictor has both.
+    pub refined_iterative: Option<PoseEstimate>,
     /// Passes of the outlier-filtered inference that ran.
     pub passes: usize,
     /// Points of the last pass.
@@ -74,6 +80,8 @@ pub struct Predictor {
     pub implicit: bool,
     /// The most objects [`Predictor::predict_many`] puts in one forward.
     pub max_batch: usize,
+    /// DualPoseNet (Iterative)'s second stage, when loaded ([`Predictor::with_second_stage`]).
+    pub second: Option<SecondStage>,
 }
 
 /// The default of [`Predictor::max_batch`]: more objects than a NOCS image usually holds, few
@@ -119,8 +127,15 @@ impl Predictor {
             refiner,
             implicit: false,
             max_batch: DEFAULT_MAX_BATCH,
+            second: None,
         };
         Ok((predictor, state))
+    }
+
+    /// Adds the second stage trained on the checkpoint `dir` (see [`SecondStage::load`]).
+    pub fn with_second_stage(mut self, dir: &Path, iterations: Option<usize>) -> Result<Self> {
+        self.second = Some(SecondStage::load(dir, iterations, &self.device)?);
+        Ok(self)
     }
 
     /// Predicts one object from its masked pixels (OpenCV frame, metres).
@@ -177,6 +192,8 @@ impl Predictor {
             explicit: None,
             implicit: None,
             refined: None,
+            iterative: None,
+            refined_iterative: None,
             passes: first.passes,
             points_used: first.points_used,
             refinement: None,
@@ -192,8 +209,10 @@ impl Predictor {
         if self.implicit {
             prediction.implicit = implicit_pose(&first);
         }
+        let observed = self.second.as_ref().and_then(|_| last_pass_points(&first));
+        prediction.iterative = self.second_stage(&first, &observed, &first.pose)?;
         if let Some(refiner) = &self.refiner {
-            let mut refined = first;
+            let mut refined = first.clone();
             let start = Instant::now();
             refine_prediction(
                 &refiner.model,
@@ -207,9 +226,54 @@ impl Predictor {
                 pose: refined.pose,
                 scales: refined.scales,
             });
+            prediction.refined_iterative = self.second_stage(&first, &observed, &refined.pose)?;
         }
         Ok(prediction)
     }
+
+    /// `pose` after the second stage (with the first stage's feature of the last pass), when
+    /// the predictor has one and the pass's points are known.
+    fn second_stage(
+        &self,
+        first: &InstancePrediction,
+        observed: &Option<Vec<Vector3<f64>>>,
+        pose: &Similarity,
+    ) -> Result<Option<PoseEstimate>> {
+        let (Some(stage), Some(points), Some(feature)) = (&self.second, observed, &first.feature)
+        else {
+            return Ok(None);
+        };
+        let pose = crate::iterative::refine(stage, pose, points, feature, &self.device)?;
+        Ok(Some(PoseEstimate {
+            pose,
+            scales: first.scales,
+        }))
+    }
+}
+
+/// The sampled points of the last pass in the OpenCV camera frame (metres): the network's
+/// centred, flipped points moved back by the centroid and flipped again.
+fn last_pass_points(first: &InstancePrediction) -> Option<Vec<Vector3<f64>>> {
+    let prepared = first.prepared.as_ref()?;
+    let p = prepared
+        .input
+        .points
+        .clone()
+        .into_data()
+        .try_to_vec::<f32>()
+        .ok()?;
+    let c = prepared.centroid;
+    Some(
+        p.chunks_exact(3)
+            .map(|q| {
+                Vector3::new(
+                    -(f64::from(q[0]) + c[0]),
+                    -(f64::from(q[1]) + c[1]),
+                    f64::from(q[2]) + c[2],
+                )
+            })
+            .collect(),
+    )
 }
 
 /// The implicit decoder's pose of the last pass: Umeyama of its canonical coordinates (computed

@@ -20,6 +20,7 @@ use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
 use crate::checkpoint::{self, TrainerState};
 use crate::config::Config;
 use crate::error::{Context, Result, TrainError, fail};
+use crate::iterative::train::{IterativeSummary, IterativeTrainer};
 use crate::log::{LogLine, TrainLog, plot_log};
 use crate::parallel::{LossSettings, LossValues, data_parallel_gradients};
 use crate::prepare::prepare_all;
@@ -45,6 +46,8 @@ pub struct TrainSummary {
     pub checkpoint: Option<PathBuf>,
     /// The logged lines, the resumed history included.
     pub log: Vec<LogLine>,
+    /// The second stage's run, when `[iterative]` is enabled.
+    pub iterative: Option<IterativeSummary>,
 }
 
 /// The losses of one step.
@@ -83,6 +86,9 @@ pub struct Trainer<'a> {
 /// Trains `config` in `run_dir` on `devices` (plain devices; their autodiff versions are used).
 /// One device trains alone; several train data-parallel (see [`crate::parallel`]), the first
 /// holding the network, the optimiser and the data; a device may repeat.
+///
+/// With `[iterative]` enabled the first stage stops at `iterative.start` and the second stage
+/// ([`crate::iterative::train`]) trains on the first device from there to `optim.max_steps`.
 pub fn train(
     config: &Config,
     run_dir: &Path,
@@ -90,7 +96,16 @@ pub fn train(
     options: TrainOptions,
     progress: &dyn Progress,
 ) -> Result<TrainSummary> {
-    Trainer::new(config, run_dir, devices, options, progress)?.run(progress)
+    let mut summary = Trainer::new(config, run_dir, devices, options, progress)?.run(progress)?;
+    if config.iterative.enabled {
+        let device = devices
+            .first()
+            .context("training needs at least one device")?;
+        let resume = options.resume || crate::iterative::newest(run_dir)?.is_none();
+        let second = IterativeTrainer::new(config, run_dir, device, resume, progress)?;
+        summary.iterative = Some(second.run(progress)?);
+    }
+    Ok(summary)
 }
 
 /// The newest checkpoint to resume from, checking the run folder against `resume`.
@@ -114,7 +129,7 @@ fn resume_point(run_dir: &Path, resume: bool, progress: &dyn Progress) -> Result
 }
 
 /// Opens the training caches (checking them against the network) and the validation cache.
-fn open_caches(
+pub(crate) fn open_caches(
     config: &Config,
     model_config: &DualPoseNetConfig,
     progress: &dyn Progress,
@@ -289,7 +304,7 @@ impl<'a> Trainer<'a> {
 
     /// Trains to `optim.max_steps`, then plots the losses.
     pub fn run(mut self, progress: &dyn Progress) -> Result<TrainSummary> {
-        let total = self.config.optim.max_steps;
+        let total = self.config.first_stage_steps();
         progress.note(&format!(
             "training {} parameters on {} instances, steps {}..{total}, batch {} on {} device(s), {} Adam; run folder {}",
             self.model()?.num_params(),
@@ -325,6 +340,7 @@ impl<'a> Trainer<'a> {
             steps: self.step,
             checkpoint: self.last_good.clone(),
             log: self.log.lines().to_vec(),
+            iterative: None,
         })
     }
 
@@ -433,7 +449,7 @@ impl<'a> Trainer<'a> {
         };
         task.update(
             self.step,
-            self.config.optim.max_steps,
+            self.config.first_stage_steps(),
             &format!(
                 "loss {:.4} (exp {:.4}, im {:.4}), lr {:.2e}, {:.1} samples/s{}",
                 l.total,

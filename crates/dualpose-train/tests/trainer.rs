@@ -311,6 +311,7 @@ fn request(out: PathBuf) -> EvalRequest {
         baseline: None,
         overwrite: false,
         gt_masks: false,
+        iterative: false,
         limit: Some(3),
         out: Some(out),
     }
@@ -350,6 +351,7 @@ fn nocs_evaluation(dir: &Path, base: &Config, run_a: &Path) {
     // The generator's detections are the ground-truth masks: --gt-masks gives the same results.
     let gt = EvalRequest {
         gt_masks: true,
+        iterative: false,
         ..request(dir.join("eval-gt"))
     };
     evaluate(base, run_a, &device, &gt, &Quiet).unwrap();
@@ -474,6 +476,7 @@ fn untrained_predictor() -> Predictor {
         refiner: None,
         implicit: false,
         max_batch: dualpose_train::predict::DEFAULT_MAX_BATCH,
+        second: None,
     }
 }
 
@@ -657,6 +660,7 @@ fn options_of_nocs_splits_are_refused_on_instance_splits() {
         (
             EvalRequest {
                 gt_masks: true,
+                iterative: false,
                 ..base.clone()
             },
             "--gt-masks",

@@ -46,6 +46,11 @@ pub struct EvalArgs {
     /// `*_meta.txt`, score 1) instead of the detections of the pickles (NOCS splits).
     #[arg(long)]
     gt_masks: bool,
+    /// Apply the run's second stage (DualPoseNet (Iterative), `[iterative]` iterations): the
+    /// `iterative` variant, and `refined+iterative` with `--refine` (YCB-Video and LineMOD
+    /// splits).
+    #[arg(long)]
+    iterative: bool,
     /// Evaluate only the first N images (frames).
     #[arg(long)]
     images: Option<usize>,
@@ -62,6 +67,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         baseline: args.baseline.map(|BaselineArg::Pca| Baseline::Pca),
         overwrite: args.overwrite,
         gt_masks: args.gt_masks,
+        iterative: args.iterative,
         limit: args.images,
         out: args.out,
     };

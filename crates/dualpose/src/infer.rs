@@ -41,6 +41,10 @@ pub struct InferArgs {
     /// epsilon 5e-5, 50 iterations at most, Huber).
     #[arg(long)]
     refine: bool,
+    /// Apply the run's second stage (DualPoseNet (Iterative), as many iterations as it was
+    /// trained with) to the pose, after refinement with `--refine`.
+    #[arg(long)]
+    iterative: bool,
     /// The configuration whose `[infer]` and `[refine]` sections apply (default: the
     /// `config.toml` that training wrote into the checkpoint's run folder).
     #[arg(long)]
@@ -91,7 +95,10 @@ pub fn run(args: InferArgs) -> Result<()> {
         eprintln!("settings: {}", path.display());
     }
     let refine = args.refine.then_some(refine);
-    let (predictor, _) = Predictor::load(&dir, &args.backend.device()?, infer, refine)?;
+    let (mut predictor, _) = Predictor::load(&dir, &args.backend.device()?, infer, refine)?;
+    if args.iterative {
+        predictor = predictor.with_second_stage(&dir, None)?;
+    }
     let frame = FrameInput {
         color: &color,
         depth: &depth,

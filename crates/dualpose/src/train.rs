@@ -70,8 +70,19 @@ pub fn run(mut args: TrainArgs) -> Result<()> {
         ),
         None => println!(
             "nothing to do: the run already has {} of {} steps",
-            summary.steps, config.optim.max_steps
+            summary.steps,
+            config.first_stage_steps()
         ),
+    }
+    if let Some(second) = &summary.iterative {
+        match &second.checkpoint {
+            Some(dir) => println!(
+                "second stage done: {} steps; checkpoint {}",
+                second.steps,
+                dir.display()
+            ),
+            None => println!("second stage: nothing to do at step {}", second.steps),
+        }
     }
     Ok(())
 }

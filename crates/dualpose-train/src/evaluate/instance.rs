@@ -31,7 +31,7 @@ pub fn refuse_nocs_options(request: &EvalRequest) -> Result<()> {
     .collect();
     if !given.is_empty() {
         fail!(
-            "{} apply to NOCS test splits only: a YCB-Video or LineMOD split evaluates the explicit pose (and the refined one with --refine) on its ground-truth or configured masks, and always recomputes",
+            "{} apply to NOCS test splits only: a YCB-Video or LineMOD split evaluates the explicit pose (the refined one with --refine, the second stage's with --iterative) on its ground-truth or configured masks, and always recomputes",
             given.join(", ")
         );
     }
@@ -88,21 +88,30 @@ struct Scored<'a> {
     diameter: Option<f64>,
 }
 
-/// The distances of every variant, filled object by object.
+/// The distances of every variant (in report order), filled object by object.
 struct Collector {
-    explicit: Distances,
-    refined: Option<Distances>,
+    variants: Vec<(Variant, Distances)>,
 }
 
 impl Collector {
-    fn new(refine: bool) -> Self {
+    fn new(refine: bool, iterative: bool) -> Self {
+        let mut variants = vec![Variant::Explicit];
+        if refine {
+            variants.push(Variant::Refined);
+        }
+        if iterative {
+            variants.push(Variant::Iterative);
+        }
+        if refine && iterative {
+            variants.push(Variant::RefinedIterative);
+        }
         Self {
-            explicit: BTreeMap::new(),
-            refined: refine.then(BTreeMap::new),
+            variants: variants.into_iter().map(|v| (v, BTreeMap::new())).collect(),
         }
     }
 
-    fn record(&mut self, object: &Scored, estimates: (Option<Similarity>, Option<Similarity>)) {
+    /// Records an object: `estimates` gives the pose of each variant (`None`: a miss).
+    fn record(&mut self, object: &Scored, estimates: impl Fn(Variant) -> Option<Similarity>) {
         let distance = |est: Option<Similarity>| match est {
             Some(pose) => {
                 let e = object.model.rigid(&pose);
@@ -116,23 +125,26 @@ impl Collector {
             }
             None => (f64::INFINITY, f64::INFINITY, false),
         };
-        let name = object.name.to_string();
-        self.explicit
-            .entry(name.clone())
-            .or_default()
-            .push(distance(estimates.0));
-        if let Some(refined) = &mut self.refined {
-            refined.entry(name).or_default().push(distance(estimates.1));
+        for (variant, distances) in &mut self.variants {
+            distances
+                .entry(object.name.to_string())
+                .or_default()
+                .push(distance(estimates(*variant)));
         }
     }
 }
 
-/// The explicit and (with refinement) refined poses of a prediction.
-fn estimates(prediction: &Prediction) -> (Option<Similarity>, Option<Similarity>) {
-    (
-        prediction.explicit.map(|e| e.pose),
-        prediction.refined.map(|e| e.pose),
-    )
+/// The pose of `variant` in a prediction.
+fn estimate(prediction: &Prediction, variant: Variant) -> Option<Similarity> {
+    match variant {
+        Variant::Explicit => prediction.explicit,
+        Variant::Refined => prediction.refined,
+        Variant::Iterative => prediction.iterative,
+        Variant::RefinedIterative => prediction.refined_iterative,
+        Variant::Implicit => prediction.implicit,
+        Variant::Pca => None,
+    }
+    .map(|e| e.pose)
 }
 
 fn summarise(distances: &Distances, linemod: bool) -> BTreeMap<String, ClassResult> {
@@ -227,7 +239,7 @@ pub fn evaluate(
     out: &Path,
     progress: &dyn Progress,
 ) -> Result<EvalSummary> {
-    let mut collector = Collector::new(predictor.refiner.is_some());
+    let mut collector = Collector::new(predictor.refiner.is_some(), predictor.second.is_some());
     let linemod = match test {
         TestSection::Linemod(split) => {
             linemod_distances(split, predictor, limit, &mut collector, progress)?;
@@ -239,12 +251,8 @@ pub fn evaluate(
         }
         TestSection::Nocs(_) => fail!("a NOCS split is evaluated by evaluate::nocs"),
     };
-    let mut variants = vec![(Variant::Explicit, collector.explicit)];
-    if let Some(refined) = collector.refined {
-        variants.push((Variant::Refined, refined));
-    }
     let mut tables = Vec::new();
-    for (variant, distances) in &variants {
+    for (variant, distances) in &collector.variants {
         let table = write_report(out, *variant, &summarise(distances, linemod), linemod)?;
         tables.push((*variant, format!("== {variant} ==\n{table}")));
     }
@@ -359,7 +367,7 @@ fn linemod_distances(
             symmetric: dualpose_data::linemod::SYMMETRIC.contains(&obj),
             diameter: Some(known.diameters[&obj]),
         };
-        collector.record(&object, estimates(&prediction));
+        collector.record(&object, |v| estimate(&prediction, v));
         task.update(k + 1, frames.len(), "");
     }
     Ok(())
@@ -440,9 +448,9 @@ fn ycb_distances(
         for (j, (object, name)) in frame.meta.objects.iter().zip(names).enumerate() {
             let c = object.class_index;
             let found = if detected.contains(&j) {
-                predictions.next().as_ref().map_or((None, None), estimates)
+                predictions.next()
             } else {
-                (None, None)
+                None
             };
             let scored = Scored {
                 name,
@@ -454,7 +462,7 @@ fn ycb_distances(
                 symmetric: dualpose_data::ycb::SYMMETRIC.contains(&(usize::from(c) - 1)),
                 diameter: None,
             };
-            collector.record(&scored, found);
+            collector.record(&scored, |v| found.as_ref().and_then(|p| estimate(p, v)));
         }
         task.update(k + 1, frames.len(), "");
     }

@@ -30,6 +30,10 @@ pub enum Variant {
     Refined,
     /// The non-learned principal-axes baseline.
     Pca,
+    /// The explicit pose after the second stage (DualPoseNet (Iterative)).
+    Iterative,
+    /// The refined pose after the second stage.
+    RefinedIterative,
 }
 
 impl Variant {
@@ -40,6 +44,8 @@ impl Variant {
             Self::Implicit => "implicit",
             Self::Refined => "refined",
             Self::Pca => "pca",
+            Self::Iterative => "iterative",
+            Self::RefinedIterative => "refined+iterative",
         }
     }
 }
@@ -70,6 +76,9 @@ pub struct EvalRequest {
     pub overwrite: bool,
     /// Use the frames' ground-truth masks instead of the detections.
     pub gt_masks: bool,
+    /// Apply the run's second stage too (instance-level splits): the `iterative` variant, and
+    /// `refined+iterative` with `refine`.
+    pub iterative: bool,
     /// Only the first N images or frames.
     pub limit: Option<usize>,
     /// Output folder (default: `<run>/eval/test`, see [`default_output`]).
@@ -131,6 +140,14 @@ pub fn evaluate(
         .refine
         .then(|| config.refine_config(config.optim.loss));
     let (mut predictor, state) = Predictor::load(&dir, device, config.infer_config(), refine)?;
+    if request.iterative {
+        if matches!(test, TestSection::Nocs(_)) {
+            fail!(
+                "--iterative applies to YCB-Video and LineMOD splits (the instance-level path of DualPoseNet (Iterative))"
+            );
+        }
+        predictor = predictor.with_second_stage(&dir, Some(config.iterative.iterations))?;
+    }
     match test {
         TestSection::Nocs(split) => {
             let variants = request.variants(state.model.implicit);
@@ -167,6 +184,7 @@ mod tests {
             baseline: None,
             overwrite: false,
             gt_masks: false,
+            iterative: false,
             limit: None,
             out: None,
         };

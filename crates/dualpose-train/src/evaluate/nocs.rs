@@ -212,6 +212,8 @@ impl NocsEval<'_> {
                     Variant::Explicit => prediction.explicit,
                     Variant::Implicit => prediction.implicit,
                     Variant::Refined => prediction.refined,
+                    Variant::Iterative => prediction.iterative,
+                    Variant::RefinedIterative => prediction.refined_iterative,
                     Variant::Pca => {
                         pca_pose(&pixels.points).map(|(pose, scales)| PoseEstimate { pose, scales })
                     }

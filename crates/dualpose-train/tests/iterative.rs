@@ -1,0 +1,187 @@
+//! DualPoseNet (Iterative) end to end on a generated YCB-style dataset: the first stage stops
+//! at `iterative.start`, the second trains from its checkpoint with its own checkpoints and log,
+//! an interrupted second stage resumes exactly, and the evaluation reports the four variants.
+
+use std::path::Path;
+
+use dualpose_train::evaluate::{EvalRequest, evaluate};
+use dualpose_train::{Config, Quiet, TrainOptions, train};
+
+fn config(dir: &Path, max_steps: usize) -> Config {
+    let text = format!(
+        r#"
+[data]
+root = "{0}/data"
+cache_dir = "{0}/cache"
+batch_size = 4
+workers = 2
+[data.synthesize]
+style = "ycb"
+images = 12
+views_per_scene = 4
+seed = 3
+[[data.train]]
+kind = "ycb"
+list = "image_sets/train.txt"
+[data.test]
+kind = "ycb"
+list = "image_sets/keyframe.txt"
+[model]
+preset = "small"
+[optim]
+lr = 1e-3
+max_steps = {max_steps}
+seed = 1
+[iterative]
+enabled = true
+start = 6
+iterations = 2
+point_widths = [16, 32]
+head_widths = [32]
+lr = 1e-3
+loss_points = 64
+[checkpoint]
+every = 3
+keep = 6
+[log]
+every = 1
+"#,
+        dir.display()
+    );
+    Config::parse(&text, &[]).expect("the test configuration")
+}
+
+fn second_stage_losses(run: &Path) -> Vec<String> {
+    std::fs::read_to_string(run.join("iterative/log.jsonl"))
+        .expect("second-stage log")
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).expect("json");
+            format!("{} {} {}", v["step"], v["loss_exp"], v["loss_im"])
+        })
+        .collect()
+}
+
+/// The refiner of a second-stage checkpoint on a fixed input (the weights files also hold
+/// parameter ids, which differ between runs).
+fn refiner_output(run: &Path, step: usize) -> Vec<f32> {
+    use burn::tensor::{Tensor, TensorData};
+    let device = burn::tensor::Device::flex();
+    let dir = run.join(format!("iterative/checkpoints/step-{step:08}"));
+    let (refiner, state) = dualpose_train::iterative::load_refiner(&dir, &device).unwrap();
+    let points: Vec<f32> = (0..30).map(|k| (k as f32 * 0.37).sin() * 0.4).collect();
+    let feature: Vec<f32> = (0..state.refiner.feature_dim)
+        .map(|k| (k as f32 * 0.11).cos())
+        .collect();
+    let (r, t) = refiner.forward(
+        Tensor::from_data(TensorData::new(points, [1, 10, 3]), &device),
+        Tensor::from_data(
+            TensorData::new(feature, [1, state.refiner.feature_dim]),
+            &device,
+        ),
+    );
+    let mut out = r.into_data().try_to_vec::<f32>().unwrap();
+    out.extend(t.into_data().try_to_vec::<f32>().unwrap());
+    out
+}
+
+#[test]
+fn the_second_stage_trains_resumes_exactly_and_is_evaluated() {
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build_global();
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let device = burn::tensor::Device::flex();
+    let full = config(dir.path(), 12);
+    let run_a = dir.path().join("a");
+    let a = train(
+        &full,
+        &run_a,
+        std::slice::from_ref(&device),
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .unwrap();
+    assert_eq!(a.steps, 6, "the first stage stops at iterative.start");
+    let second = a.iterative.expect("second stage");
+    assert_eq!(second.steps, 12);
+    assert_eq!(second.log.len(), 6);
+    assert!(
+        run_a
+            .join("iterative/checkpoints/step-00000012/model.bpk")
+            .is_file()
+    );
+
+    // Stopped after step 9 of the second stage, then resumed to 12: the same losses and weights.
+    let run_b = dir.path().join("b");
+    let b = train(
+        &config(dir.path(), 9),
+        &run_b,
+        std::slice::from_ref(&device),
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .unwrap();
+    assert_eq!(b.iterative.expect("second stage").steps, 9);
+    let resume = TrainOptions {
+        resume: true,
+        ..TrainOptions::default()
+    };
+    let err = train(
+        &full,
+        &run_b,
+        std::slice::from_ref(&device),
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("--resume"), "{err}");
+    train(&full, &run_b, std::slice::from_ref(&device), resume, &Quiet).unwrap();
+    assert_eq!(second_stage_losses(&run_a), second_stage_losses(&run_b));
+    assert_eq!(refiner_output(&run_a, 12), refiner_output(&run_b, 12));
+    assert_ne!(refiner_output(&run_a, 9), refiner_output(&run_a, 12));
+
+    // A changed [iterative] network does not resume.
+    let mut other = config(dir.path(), 15);
+    other.iterative.head_widths = vec![16];
+    let err = train(
+        &other,
+        &run_b,
+        std::slice::from_ref(&device),
+        resume,
+        &Quiet,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("[iterative]"), "{err}");
+
+    let out = dir.path().join("eval");
+    let request = EvalRequest {
+        refine: true,
+        variants: false,
+        baseline: None,
+        overwrite: false,
+        gt_masks: false,
+        iterative: true,
+        limit: Some(2),
+        out: Some(out.clone()),
+    };
+    let mut eval_config = full.clone();
+    eval_config.refine.max_iters = 2;
+    let summary = evaluate(&eval_config, &run_a, &device, &request, &Quiet).unwrap();
+    let names: Vec<&str> = summary.tables.iter().map(|(v, _)| v.name()).collect();
+    assert_eq!(
+        names,
+        ["explicit", "refined", "iterative", "refined+iterative"]
+    );
+    for name in names {
+        let report: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out.join(name).join("report.json")).expect("report"),
+        )
+        .expect("json");
+        let auc = report["mean"]["adds_auc"].as_f64().expect("ADD-S AUC");
+        assert!((0.0..=100.0).contains(&auc), "{name}: {auc}");
+    }
+    // The second stage moved the poses: its report differs from the explicit one.
+    let read = |name: &str| std::fs::read_to_string(out.join(name).join("report.json")).unwrap();
+    assert_ne!(read("explicit"), read("iterative"));
+}
