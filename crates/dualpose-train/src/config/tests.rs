@@ -87,7 +87,7 @@ fn the_shipped_configs_parse() {
             seen += 1;
         }
     }
-    assert_eq!(seen, 5);
+    assert_eq!(seen, 7);
     let real = Config::load(&dir.join("real275.toml"), &[]).unwrap();
     assert_eq!(real.data.train.len(), 2, "CAMERA + REAL");
     assert_eq!(real.model_config().unwrap(), DualPoseNetConfig::paper());
@@ -96,6 +96,35 @@ fn the_shipped_configs_parse() {
     assert!(matches!(ycb.data.test, Some(TestSection::Ycb(_))));
     let linemod = Config::load(&dir.join("linemod.toml"), &[]).unwrap();
     assert!(matches!(linemod.data.test, Some(TestSection::Linemod(_))));
+    for name in ["synthetic-ycb.toml", "synthetic-linemod.toml"] {
+        let c = Config::load(&dir.join(name), &[]).unwrap();
+        assert!(c.iterative.enabled, "{name}");
+        assert!(c.first_stage_steps() < c.optim.max_steps, "{name}");
+        assert!(c.data.synthesize.is_some(), "{name}");
+    }
+}
+
+#[test]
+fn the_iterative_section_is_checked() {
+    let base = "[data]\nroot = \"d\"\n[[data.train]]\nkind = \"ycb\"\nlist = \"l.txt\"\n\
+                [optim]\nmax_steps = 100\n[iterative]\nenabled = true\n";
+    let ok = Config::parse(base, &["iterative.start=60".into()]).unwrap();
+    assert_eq!(ok.first_stage_steps(), 60);
+    assert_eq!(
+        ok.iterative_config().unwrap().feature_dim,
+        ok.model_config().unwrap().feature_dim()
+    );
+    for (set, key) in [
+        ("iterative.start=0", "iterative.start"),
+        ("iterative.start=100", "iterative.start"),
+        ("iterative.point_widths=[]", "point_widths"),
+    ] {
+        let sets = vec!["iterative.start=60".to_string(), set.to_string()];
+        let err = Config::parse(base, &sets).unwrap_err().to_string();
+        assert!(err.contains(key), "{set}: {err}");
+    }
+    let off = Config::parse(base, &["iterative.enabled=false".into()]).unwrap();
+    assert_eq!(off.first_stage_steps(), 100);
 }
 
 #[test]
