@@ -78,6 +78,14 @@ pub fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
     dualpose_io::write_atomically(path, bytes).map_err(|e| DataError::io(path, e))
 }
 
+/// `prefix` with `suffix` appended to its last component (`data/0048/000001` + `-color.png`),
+/// as the datasets name a frame's files.
+pub fn with_suffix(prefix: &Path, suffix: &str) -> PathBuf {
+    let mut name = prefix.as_os_str().to_os_string();
+    name.push(suffix);
+    PathBuf::from(name)
+}
+
 /// Reads a whole file, naming it in the error.
 pub fn read_file(path: &Path) -> Result<Vec<u8>, DataError> {
     std::fs::read(path).map_err(|e| DataError::io(path, e))

@@ -466,11 +466,7 @@ pub struct FramePaths {
 impl FramePaths {
     /// The paths of the frame with this prefix.
     pub fn new(prefix: &Path) -> Self {
-        let with = |suffix: &str| {
-            let mut name = prefix.as_os_str().to_os_string();
-            name.push(suffix);
-            PathBuf::from(name)
-        };
+        let with = |suffix: &str| crate::with_suffix(prefix, suffix);
         Self {
             color: with("_color.png"),
             depth: with("_depth.png"),

@@ -156,11 +156,7 @@ pub fn read_meta(path: &Path) -> Result<YcbMeta, DataError> {
 
 /// The files of one frame from its prefix (`data/0048/000001`).
 pub fn frame_paths(prefix: &Path) -> [PathBuf; 4] {
-    ["-color.png", "-depth.png", "-label.png", "-meta.mat"].map(|s| {
-        let mut name = prefix.as_os_str().to_os_string();
-        name.push(s);
-        PathBuf::from(name)
-    })
+    ["-color.png", "-depth.png", "-label.png", "-meta.mat"].map(|s| crate::with_suffix(prefix, s))
 }
 
 /// One YCB-Video frame.

@@ -811,11 +811,7 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
     if let Some(parent) = prefix.parent() {
         create_dir(parent)?;
     }
-    let with = |suffix: &str| {
-        let mut name = prefix.as_os_str().to_os_string();
-        name.push(suffix);
-        PathBuf::from(name)
-    };
+    let with = |suffix: &str| dualpose_data::with_suffix(&prefix, suffix);
     let (w, h) = (WIDTH as u32, HEIGHT as u32);
     write_png_u8(&with("_color.png"), w, h, 3, &frame.color)?;
     let depth = depth_millimetres(config, &frame, &mut rng);

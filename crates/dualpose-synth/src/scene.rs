@@ -245,6 +245,18 @@ pub fn view<R: Rng + ?Sized>(
         0.0,
         rng.random_range(-0.05..0.05),
     );
+    view_towards(target, elevation, distance, 0.08, rng)
+}
+
+/// A camera looking at `target` from a random azimuth, an elevation in `elevation` (radians) and
+/// a distance in `distance` (metres), with a roll below `roll` radians and a random light.
+pub fn view_towards<R: Rng + ?Sized>(
+    target: Vector3<f64>,
+    elevation: (f64, f64),
+    distance: (f64, f64),
+    roll: f64,
+    rng: &mut R,
+) -> View {
     let e = rng.random_range(elevation.0..elevation.1);
     let a = rng.random_range(0.0..TAU);
     let d = rng.random_range(distance.0..distance.1);
@@ -255,7 +267,7 @@ pub fn view<R: Rng + ?Sized>(
         rng.random_range(-0.8..-0.1),
     );
     let mut camera = View::look_at(position, target, light);
-    camera.rotation = rot_z(rng.random_range(-0.08..0.08)) * camera.rotation;
+    camera.rotation = rot_z(rng.random_range(-roll..roll)) * camera.rotation;
     camera
 }
 

@@ -12,7 +12,6 @@
 //! `test_fraction` of each object's frames is listed in `test.txt`, the rest in `train.txt`.
 
 use std::collections::BTreeMap;
-use std::f64::consts::TAU;
 use std::path::Path;
 
 use dualpose_data::linemod::{
@@ -25,34 +24,16 @@ use dualpose_geometry::nalgebra::Vector3;
 use rand::Rng;
 
 use super::{
-    InstanceObject, InstanceStyle, InstanceSummary, apply_looks, choose_models, noisy_depth,
-    object_bbox, object_summaries, render_library, run_parallel,
+    Context, InstanceObject, InstanceStyle, InstanceSummary, apply_looks, choose_models,
+    noisy_depth, object_bbox, object_summaries, run_parallel,
 };
 use crate::SynthError;
 use crate::dataset::{SynthConfig, create_dir, rng_for};
 use crate::render::render;
-use crate::scene::{Model, View, layout};
+use crate::scene::{layout, view_towards};
 
 const WIDTH: usize = 640;
 const HEIGHT: usize = 480;
-
-/// A camera aimed at `target` from an elevation of 15 to 70 degrees, 0.5 to 1.0 m away, any
-/// azimuth, with a small roll.
-fn aimed_view<R: Rng + ?Sized>(target: Vector3<f64>, rng: &mut R) -> View {
-    let e = rng.random_range(15f64.to_radians()..70f64.to_radians());
-    let a = rng.random_range(0.0..TAU);
-    let d = rng.random_range(0.5..1.0);
-    let position = target + d * Vector3::new(e.cos() * a.sin(), e.sin(), e.cos() * a.cos());
-    let light = Vector3::new(
-        rng.random_range(-0.6..0.6),
-        rng.random_range(-1.0..-0.3),
-        rng.random_range(-0.8..-0.1),
-    );
-    let mut camera = View::look_at(position, target, light);
-    camera.rotation =
-        dualpose_geometry::rotation::rot_z(rng.random_range(-0.1..0.1)) * camera.rotation;
-    camera
-}
 
 /// What one frame contributes to the object's `gt.yml`.
 struct FrameOutput {
@@ -87,7 +68,14 @@ fn write_frame(
         c.y = 0.25 * ctx.objects[object].diagonal();
         c
     });
-    let camera = aimed_view(aim, &mut rng);
+    // Aimed at the object from 15 to 70 degrees of elevation, 0.5 to 1.0 m away.
+    let camera = view_towards(
+        aim,
+        (15f64.to_radians(), 70f64.to_radians()),
+        (0.5, 1.0),
+        0.1,
+        &mut rng,
+    );
     let rendered = render(
         &ctx.models,
         &scene,
@@ -129,13 +117,6 @@ fn write_frame(
         frame,
         pose,
     })
-}
-
-struct Context<'a> {
-    config: &'a SynthConfig,
-    objects: &'a [InstanceObject],
-    models: Vec<Model>,
-    out: &'a Path,
 }
 
 /// The model files: `obj_<id>.ply` and `models_info.yml`, millimetres.
@@ -185,12 +166,7 @@ pub(super) fn generate(
     out: &Path,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<InstanceSummary, SynthError> {
-    let ctx = Context {
-        config,
-        objects,
-        models: render_library(objects, config.seed),
-        out,
-    };
+    let ctx = Context::new(config, objects, out);
     write_models(out, objects)?;
     let per_object = config.images.div_ceil(objects.len()).max(1);
     for o in objects {

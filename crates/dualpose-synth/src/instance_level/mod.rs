@@ -192,6 +192,30 @@ pub(crate) fn render_library(objects: &[InstanceObject], seed: u64) -> Vec<Model
     models
 }
 
+/// What every frame writer of a layout reads: the settings, the objects, the render library
+/// ([`render_library`]) and the output folder.
+pub(crate) struct Context<'a> {
+    pub(crate) config: &'a SynthConfig,
+    pub(crate) objects: &'a [InstanceObject],
+    pub(crate) models: Vec<Model>,
+    pub(crate) out: &'a Path,
+}
+
+impl<'a> Context<'a> {
+    pub(crate) fn new(
+        config: &'a SynthConfig,
+        objects: &'a [InstanceObject],
+        out: &'a Path,
+    ) -> Self {
+        Self {
+            config,
+            objects,
+            models: render_library(objects, config.seed),
+            out,
+        }
+    }
+}
+
 /// `count` distinct object indices and `distractors` distractor indices for a scene, the
 /// indices of `first` (if any) leading.
 pub(crate) fn choose_models<R: Rng + ?Sized>(

@@ -11,7 +11,7 @@
 //! `views_per_scene` random viewpoints. Training and validation videos are numbered from 0000,
 //! test videos (the keyframes) from 0048 as in the dataset; each split has its own scenes.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use dualpose_data::png_io::{write_png_u8, write_png_u16};
 use dualpose_data::write_atomically;
@@ -19,8 +19,8 @@ use dualpose_data::ycb::{CAMERA_1, CLASSES, YcbMeta, YcbObject, format_points_xy
 use rand::Rng;
 
 use super::{
-    InstanceObject, InstanceStyle, InstanceSummary, apply_looks, choose_models, noisy_depth,
-    object_summaries, render_library, run_parallel, visible_pixels,
+    Context, InstanceObject, InstanceStyle, InstanceSummary, apply_looks, choose_models,
+    noisy_depth, object_summaries, run_parallel, visible_pixels,
 };
 use crate::SynthError;
 use crate::dataset::{SynthConfig, create_dir, rng_for};
@@ -133,11 +133,7 @@ fn write_frame(
     if let Some(parent) = prefix.parent() {
         create_dir(parent)?;
     }
-    let with = |suffix: &str| {
-        let mut name = prefix.as_os_str().to_os_string();
-        name.push(suffix);
-        PathBuf::from(name)
-    };
+    let with = |suffix: &str| dualpose_data::with_suffix(&prefix, suffix);
     let (w, h) = (WIDTH as u32, HEIGHT as u32);
     write_png_u8(&with("-color.png"), w, h, 3, &rendered.color)?;
     let depth: Vec<u16> = noisy_depth(config, &rendered, &mut rng)
@@ -183,13 +179,6 @@ fn write_frame(
     };
     write_meta(&with("-meta.mat"), &meta)?;
     Ok(meta.objects.len())
-}
-
-struct Context<'a> {
-    config: &'a SynthConfig,
-    objects: &'a [InstanceObject],
-    models: Vec<Model>,
-    out: &'a Path,
 }
 
 fn write_models(out: &Path, objects: &[InstanceObject]) -> Result<(), SynthError> {
@@ -238,12 +227,7 @@ pub(super) fn generate(
     out: &Path,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<InstanceSummary, SynthError> {
-    let ctx = Context {
-        config,
-        objects,
-        models: render_library(objects, config.seed),
-        out,
-    };
+    let ctx = Context::new(config, objects, out);
     write_models(out, objects)?;
     let videos = plan(config);
     let jobs: Vec<(usize, usize)> = videos
