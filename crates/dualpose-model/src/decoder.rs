@@ -5,7 +5,7 @@ use burn::prelude::*;
 use burn::tensor::activation::leaky_relu;
 
 use crate::config::DualPoseNetConfig;
-use crate::encoder::dense;
+use crate::encoder::{dense, dense_stack};
 
 /// One explicit head: hidden FCs with leaky ReLU, then a linear output.
 #[derive(Module, Debug)]
@@ -18,12 +18,7 @@ pub struct ExplicitHead {
 
 impl ExplicitHead {
     fn new(d_in: usize, hidden: &[usize], d_out: usize, device: &Device) -> Self {
-        let mut width = d_in;
-        let mut layers = Vec::with_capacity(hidden.len());
-        for &h in hidden {
-            layers.push(dense(width, h, width, true, device));
-            width = h;
-        }
+        let (layers, width) = dense_stack(d_in, hidden, device);
         Self {
             hidden: layers,
             output: dense(width, d_out, width, true, device),
@@ -106,12 +101,7 @@ impl ImplicitDecoder {
         // Glorot bounds of the official concatenated layer (fan_in = 3 + D) for both blocks.
         let first_point = dense(3, h1, 3 + d, false, device);
         let first_feature = dense(d, h1, 3 + d, true, device);
-        let mut width = h1;
-        let mut hidden = Vec::new();
-        for &h in &widths[1..] {
-            hidden.push(dense(width, h, width, true, device));
-            width = h;
-        }
+        let (hidden, width) = dense_stack(h1, &widths[1..], device);
         Some(Self {
             first_point,
             first_feature,

@@ -32,6 +32,21 @@ pub(crate) fn dense(
     layer
 }
 
+/// A stack of [`dense`] layers from `d_in` through `widths` (each with its own fan-in, with a
+/// bias), and the width of the last.
+pub(crate) fn dense_stack(d_in: usize, widths: &[usize], device: &Device) -> (Vec<Linear>, usize) {
+    let mut width = d_in;
+    let layers = widths
+        .iter()
+        .map(|&w| {
+            let layer = dense(width, w, width, true, device);
+            width = w;
+            layer
+        })
+        .collect();
+    (layers, width)
+}
+
 /// `fc.forward(x)`, except for one row on a CPU backend without autodiff (inference): there the
 /// product with the weight `[K, N]` is a matrix-vector product, which Burn's CPU matmul runs on
 /// one thread; the rows of the weight are split into one contiguous block per rayon thread,
@@ -221,16 +236,12 @@ impl PoseEncoder {
             .iter()
             .map(|&size| dense(size, config.agg_width, size, true, device))
             .collect();
-        let mut width = if config.reduce == FusionReduce::Cat {
+        let width = if config.reduce == FusionReduce::Cat {
             config.agg_width * tap_sizes.len()
         } else {
             config.agg_width
         };
-        let mut fc = Vec::with_capacity(config.enc_fc.len());
-        for &w in &config.enc_fc {
-            fc.push(dense(width, w, width, true, device));
-            width = w;
-        }
+        let (fc, _) = dense_stack(width, &config.enc_fc, device);
         Ok(Self {
             stages,
             aggregation,

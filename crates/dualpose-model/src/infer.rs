@@ -71,9 +71,9 @@ pub struct InstancePrediction {
     pub canonical: Option<Vec<[f32; 3]>>,
     /// The consistency loss before and after refinement, when refinement ran.
     pub refinement: Option<(f32, f32, usize)>,
-    /// The pose feature f of the last pass (what the second stage reads); `None` when no pass
-    /// ran.
-    pub feature: Option<Vec<f32>>,
+    /// The pose feature f of the last pass, `[1, D]` on the inference device (what the second
+    /// stage reads); `None` when no pass ran.
+    pub feature: Option<Tensor<2>>,
 }
 
 fn host(t: Tensor<2>) -> Vec<f64> {
@@ -282,9 +282,7 @@ pub fn predict_instances<R: Rng>(
         }
     }
     for (prediction, feature) in predictions.iter_mut().zip(&features) {
-        prediction.feature = feature
-            .as_ref()
-            .and_then(|f| f.clone().into_data().try_to_vec::<f32>().ok());
+        prediction.feature = feature.clone();
     }
     if canonical {
         last_pass_canonical(model, &mut predictions, features)?;

@@ -13,7 +13,7 @@
 //! points (ADD-S for symmetric objects), here on the observed points whose true object
 //! coordinates follow from the ground-truth pose ([`residual_loss`]).
 
-use burn::nn::{Linear, LinearConfig};
+use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
 use dualpose_geometry::nalgebra::{Matrix3, Vector3};
@@ -21,7 +21,7 @@ use dualpose_geometry::similarity::Similarity;
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
-use crate::encoder::dense;
+use crate::encoder::{dense, dense_stack};
 use crate::rotation::quaternion_to_matrix;
 
 /// The sizes of the residual refiner.
@@ -60,36 +60,13 @@ impl ResidualRefinerConfig {
     /// Builds the refiner (output layers zero: the identity residual).
     pub fn init(&self, device: &Device) -> Result<ResidualRefiner, ModelError> {
         self.check()?;
-        let mut width = 3;
-        let point = self
-            .point_widths
-            .iter()
-            .map(|&w| {
-                let layer = dense(width, w, width, true, device);
-                width = w;
-                layer
-            })
-            .collect();
-        let pooled = width;
+        let (point, pooled) = dense_stack(3, &self.point_widths, device);
         let feature = dense(self.feature_dim, pooled, self.feature_dim, true, device);
-        let mut width = 2 * pooled;
-        let head = self
-            .head_widths
-            .iter()
-            .map(|&w| {
-                let layer = dense(width, w, width, true, device);
-                width = w;
-                layer
-            })
-            .collect();
+        let (head, width) = dense_stack(2 * pooled, &self.head_widths, device);
         let zero = |d_out| {
-            let mut layer = LinearConfig::new(width, d_out).init(device);
-            layer.weight = burn::module::Param::from_tensor(Tensor::zeros([width, d_out], device));
-            layer.bias = Some(burn::module::Param::from_tensor(Tensor::zeros(
-                [d_out],
-                device,
-            )));
-            layer
+            LinearConfig::new(width, d_out)
+                .with_initializer(Initializer::Zeros)
+                .init(device)
         };
         Ok(ResidualRefiner {
             point,
@@ -248,22 +225,19 @@ pub fn similarity_object_frame(pose: &Similarity, points: &[Vector3<f64>]) -> Ve
 }
 
 /// Runs the refiner `iterations` times from `pose` on one object: `points` are its observed
-/// points (OpenCV frame, metres) and `feature` the first stage's pose feature of it.
+/// points (OpenCV frame, metres) and `feature` `[1, D]` the first stage's pose feature of it,
+/// on `device`.
 pub fn refine_pose(
     refiner: &ResidualRefiner,
     pose: &Similarity,
     points: &[Vector3<f64>],
-    feature: &[f32],
+    feature: Tensor<2>,
     iterations: usize,
     device: &Device,
 ) -> Result<Similarity, ModelError> {
     if points.is_empty() {
         return Ok(*pose);
     }
-    let f = Tensor::<2>::from_data(
-        TensorData::new(feature.to_vec(), [1, feature.len()]),
-        device,
-    );
     let mut current = *pose;
     for _ in 0..iterations {
         let local: Vec<f32> = similarity_object_frame(&current, points)
@@ -271,7 +245,7 @@ pub fn refine_pose(
             .flatten()
             .collect();
         let input = Tensor::<3>::from_data(TensorData::new(local, [1, points.len(), 3]), device);
-        let (dr, dt) = refiner.forward(input, f.clone());
+        let (dr, dt) = refiner.forward(input, feature.clone());
         let dr = dr
             .into_data()
             .try_to_vec_as::<f64>()
@@ -336,7 +310,8 @@ mod tests {
                 pose.translation + Vector3::new(0.01 * (k % 7) as f64, 0.003 * k as f64, -0.02)
             })
             .collect();
-        let refined = refine_pose(&refiner, &pose, &points, &[0.5; 8], 2, &device).expect("refine");
+        let feature = Tensor::<2>::full([1, 8], 0.5, &device);
+        let refined = refine_pose(&refiner, &pose, &points, feature, 2, &device).expect("refine");
         assert!((refined.rotation - pose.rotation).norm() < 1e-6);
         assert!((refined.translation - pose.translation).norm() < 1e-7);
         assert_eq!(refined.scale, pose.scale);
