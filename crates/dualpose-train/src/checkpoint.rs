@@ -141,6 +141,11 @@ pub fn save_module<M: Module>(
 
 /// Reads `state.json` of a checkpoint folder.
 pub fn read_state(dir: &Path) -> Result<TrainerState> {
+    read_state_as(dir)
+}
+
+/// Reads `state.json` of a checkpoint folder of any stage as `T`.
+pub fn read_state_as<T: serde::de::DeserializeOwned>(dir: &Path) -> Result<T> {
     let path = dir.join(STATE_FILE);
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("reading {} (is this a checkpoint folder?)", path.display()))?;
@@ -222,8 +227,13 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(DualPoseNet, TrainerSt
 /// Loads the optimizer state of a checkpoint, after verifying it. The state is the same whichever
 /// Adam and backend wrote it ([`Adam::from_host`] places it).
 pub fn load_optimizer(dir: &Path) -> Result<FusedAdam> {
-    let state = read_state(dir)?;
-    verify(dir, &state, OPTIMIZER_FILE)?;
+    read_optimizer(dir, &read_state(dir)?.checksums)
+}
+
+/// Reads `optim.bin` of the checkpoint `dir` after checking it against `checksums` (its
+/// `state.json`'s, of either stage).
+pub fn read_optimizer(dir: &Path, checksums: &BTreeMap<String, String>) -> Result<FusedAdam> {
+    verify_file(dir, checksums, OPTIMIZER_FILE)?;
     let path = dir.join(OPTIMIZER_FILE);
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
     FusedAdam::from_bytes(&bytes).with_context(|| format!("decoding {}", path.display()))

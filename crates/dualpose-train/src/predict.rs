@@ -209,10 +209,23 @@ impl Predictor {
         if self.implicit {
             prediction.implicit = implicit_pose(&first);
         }
-        let observed = self.second.as_ref().and_then(|_| last_pass_points(&first));
-        prediction.iterative = self.second_stage(&first, &observed, &first.pose)?;
+        // The second stage reads the last pass's points and feature, once for each pose.
+        let second = self.second.as_ref().and_then(|stage| {
+            let points = last_pass_points(&first)?;
+            Some((stage, points, first.feature.clone()?))
+        });
+        let scales = first.scales;
+        let iterate = |pose: &Similarity| -> Result<Option<PoseEstimate>> {
+            let Some((stage, points, feature)) = &second else {
+                return Ok(None);
+            };
+            let pose =
+                crate::iterative::refine(stage, pose, points, feature.clone(), &self.device)?;
+            Ok(Some(PoseEstimate { pose, scales }))
+        };
+        prediction.iterative = iterate(&first.pose)?;
         if let Some(refiner) = &self.refiner {
-            let mut refined = first.clone();
+            let mut refined = first;
             let start = Instant::now();
             refine_prediction(
                 &refiner.model,
@@ -226,34 +239,15 @@ impl Predictor {
                 pose: refined.pose,
                 scales: refined.scales,
             });
-            prediction.refined_iterative = self.second_stage(&first, &observed, &refined.pose)?;
+            prediction.refined_iterative = iterate(&refined.pose)?;
         }
         Ok(prediction)
     }
-
-    /// `pose` after the second stage (with the first stage's feature of the last pass), when
-    /// the predictor has one and the pass's points are known.
-    fn second_stage(
-        &self,
-        first: &InstancePrediction,
-        observed: &Option<Vec<Vector3<f64>>>,
-        pose: &Similarity,
-    ) -> Result<Option<PoseEstimate>> {
-        let (Some(stage), Some(points), Some(feature)) = (&self.second, observed, &first.feature)
-        else {
-            return Ok(None);
-        };
-        let pose = crate::iterative::refine(stage, pose, points, feature, &self.device)?;
-        Ok(Some(PoseEstimate {
-            pose,
-            scales: first.scales,
-        }))
-    }
 }
 
-/// The sampled points of the last pass in the OpenCV camera frame (metres): the network's
-/// centred, flipped points moved back by the centroid and flipped again.
-fn last_pass_points(first: &InstancePrediction) -> Option<Vec<Vector3<f64>>> {
+/// The sampled points of the last pass as the network saw them (centred, flipped frame) and
+/// their centroid.
+fn pass_points(first: &InstancePrediction) -> Option<(Vec<[f32; 3]>, [f64; 3])> {
     let prepared = first.prepared.as_ref()?;
     let p = prepared
         .input
@@ -262,9 +256,17 @@ fn last_pass_points(first: &InstancePrediction) -> Option<Vec<Vector3<f64>>> {
         .into_data()
         .try_to_vec::<f32>()
         .ok()?;
-    let c = prepared.centroid;
+    let points = p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+    Some((points, prepared.centroid))
+}
+
+/// The sampled points of the last pass in the OpenCV camera frame (metres): the network's
+/// centred, flipped points moved back by the centroid and flipped again.
+fn last_pass_points(first: &InstancePrediction) -> Option<Vec<Vector3<f64>>> {
+    let (points, c) = pass_points(first)?;
     Some(
-        p.chunks_exact(3)
+        points
+            .iter()
             .map(|q| {
                 Vector3::new(
                     -(f64::from(q[0]) + c[0]),
@@ -280,17 +282,9 @@ fn last_pass_points(first: &InstancePrediction) -> Option<Vec<Vector3<f64>>> {
 /// in that pass) onto the pass's points; `None` without the decoder or for a degenerate
 /// alignment.
 fn implicit_pose(first: &InstancePrediction) -> Option<PoseEstimate> {
-    let prepared = first.prepared.as_ref()?;
     let canonical = first.canonical.as_ref()?;
-    let p = prepared
-        .input
-        .points
-        .clone()
-        .into_data()
-        .try_to_vec::<f32>()
-        .ok()?;
-    let points: Vec<[f32; 3]> = p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-    pose_from_implicit(canonical, &points, prepared.centroid).map(|pose| PoseEstimate {
+    let (points, centroid) = pass_points(first)?;
+    pose_from_implicit(canonical, &points, centroid).map(|pose| PoseEstimate {
         pose,
         scales: first.scales,
     })

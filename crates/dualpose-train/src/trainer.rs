@@ -542,7 +542,7 @@ pub fn validation_loss(
 }
 
 /// The first parameter tensor (by its shape) holding a NaN or an infinity, if any.
-pub fn first_non_finite_parameter(model: &DualPoseNet) -> Option<String> {
+pub fn first_non_finite_parameter<M: Module>(model: &M) -> Option<String> {
     struct Check(Option<String>);
     impl ModuleVisitor for Check {
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {

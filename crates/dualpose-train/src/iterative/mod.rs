@@ -25,7 +25,7 @@ use dualpose_model::rotation::quaternion_to_matrix;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::TrainingBatch;
-use crate::checkpoint::{self, MODEL_FILE, OPTIMIZER_FILE, STATE_FILE};
+use crate::checkpoint::{self, MODEL_FILE};
 use crate::error::{Context, Result, TrainError, fail};
 
 /// The folder of the second stage inside a run folder.
@@ -79,10 +79,7 @@ impl FirstStageRef {
 
 /// Reads the state of a second-stage checkpoint.
 pub fn read_state(dir: &Path) -> Result<IterativeState> {
-    let path = dir.join(STATE_FILE);
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+    checkpoint::read_state_as(dir)
 }
 
 /// Loads a second-stage checkpoint's refiner onto `device`, after verifying it.
@@ -318,12 +315,7 @@ pub fn save(
 
 /// Loads the optimizer state of a second-stage checkpoint, after verifying it.
 pub fn load_optimizer(dir: &Path) -> Result<dualpose_model::optim::FusedAdam> {
-    let state = read_state(dir)?;
-    checkpoint::verify_file(dir, &state.checksums, OPTIMIZER_FILE)?;
-    let path = dir.join(OPTIMIZER_FILE);
-    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
-    dualpose_model::optim::FusedAdam::from_bytes(&bytes)
-        .with_context(|| format!("decoding {}", path.display()))
+    checkpoint::read_optimizer(dir, &read_state(dir)?.checksums)
 }
 
 /// Refines a first-stage pose of one object with the loaded stage: `points` are the observed
@@ -332,7 +324,7 @@ pub fn refine(
     stage: &SecondStage,
     pose: &dualpose_geometry::similarity::Similarity,
     points: &[dualpose_geometry::nalgebra::Vector3<f64>],
-    feature: &[f32],
+    feature: Tensor<2>,
     device: &Device,
 ) -> Result<dualpose_geometry::similarity::Similarity> {
     dualpose_model::iterative::refine_pose(
@@ -344,24 +336,4 @@ pub fn refine(
         device,
     )
     .map_err(|e| TrainError::invalid(format!("second stage: {e}")))
-}
-
-/// Checks that a module's parameters are finite (the second stage's checkpoint guard).
-pub fn all_finite<M: Module>(module: &M) -> bool {
-    struct Check(bool);
-    impl burn::module::ModuleVisitor for Check {
-        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-            if self.0 {
-                let values = param
-                    .val()
-                    .into_data()
-                    .try_to_vec::<f32>()
-                    .unwrap_or_default();
-                self.0 = values.iter().all(|v| v.is_finite());
-            }
-        }
-    }
-    let mut check = Check(true);
-    module.visit(&mut check);
-    check.0
 }

@@ -290,9 +290,9 @@ impl<'a> IterativeTrainer<'a> {
 
     fn save_checkpoint(&mut self) -> Result<()> {
         let refiner = self.refiner()?;
-        if !super::all_finite(refiner) {
+        if let Some(bad) = crate::trainer::first_non_finite_parameter(refiner) {
             fail!(
-                "a second-stage parameter is not finite at step {}; training stopped without saving",
+                "a second-stage parameter of {bad} is not finite at step {}; training stopped without saving",
                 self.step
             );
         }
