@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::tensor::Device;
 use dualpose_data::loader::SamplerState;
+use dualpose_model::loss::LossKind;
 use dualpose_model::optim::{Adam, FusedAdam};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig};
 use serde::{Deserialize, Serialize};
@@ -210,6 +211,33 @@ pub fn run_folder(checkpoint: &Path) -> PathBuf {
     }
 }
 
+/// The loss the checkpoint `dir` was trained with: `optim.loss` of the resolved `config.toml`
+/// that training wrote into its run folder (Huber when that file leaves it out), or `fallback`
+/// when the run folder has no `config.toml` (a checkpoint copied out of its run).
+///
+/// The refinement of pose consistency uses the training loss, whatever configuration the
+/// evaluation was given: a checkpoint trained with `l2` and evaluated with a Huber config
+/// still refines with the L2 consistency loss its decoders were trained under.
+pub fn training_loss(dir: &Path, fallback: LossKind) -> Result<LossKind> {
+    let path = run_folder(dir).join("config.toml");
+    if !path.is_file() {
+        return Ok(fallback);
+    }
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let table: toml::Table = toml::from_str(&text)
+        .map_err(|e| TrainError::invalid(format!("{}: {e}", path.display())))?;
+    let Some(loss) = table.get("optim").and_then(|o| o.get("loss")) else {
+        return Ok(LossKind::default());
+    };
+    loss.clone().try_into().map_err(|e| {
+        TrainError::invalid(format!(
+            "{}: optim.loss = {loss}: {e} (expected \"huber\" or \"l2\")",
+            path.display()
+        ))
+    })
+}
+
 /// Loads the weights of a checkpoint onto `device`, after verifying them.
 pub fn load_model(dir: &Path, device: &Device) -> Result<(DualPoseNet, TrainerState)> {
     let state = read_state(dir)?;
@@ -267,6 +295,38 @@ mod tests {
         )
         .unwrap();
         (model, path)
+    }
+
+    #[test]
+    fn the_training_loss_comes_from_the_run_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        let checkpoint = dir.path().join("checkpoints").join("step-00000007");
+        std::fs::create_dir_all(&checkpoint).unwrap();
+        // No config.toml: the fallback (the configuration the caller was given).
+        assert_eq!(
+            training_loss(&checkpoint, LossKind::L2).unwrap(),
+            LossKind::L2
+        );
+        let config = dir.path().join("config.toml");
+        std::fs::write(&config, "[optim]\nlr = 0.001\nloss = \"l2\"\n").unwrap();
+        assert_eq!(
+            training_loss(&checkpoint, LossKind::Huber).unwrap(),
+            LossKind::L2
+        );
+        // A config.toml without optim.loss was trained with the default.
+        std::fs::write(&config, "[optim]\nlr = 0.001\n").unwrap();
+        assert_eq!(
+            training_loss(&checkpoint, LossKind::L2).unwrap(),
+            LossKind::Huber
+        );
+        std::fs::write(&config, "[optim]\nloss = \"l1\"\n").unwrap();
+        let err = training_loss(&checkpoint, LossKind::Huber)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("config.toml") && err.contains("optim.loss"),
+            "{err}"
+        );
     }
 
     #[test]

@@ -300,16 +300,17 @@ pub enum SettingsSource {
 
 /// The outlier-filter and refinement settings for inference with the checkpoint `dir`, as
 /// `dualpose eval` takes them: `[infer]` and `[refine]` of `config` when given, else of the run
-/// folder's `config.toml`, with the refinement loss of that configuration's `optim.loss` (the
-/// loss the checkpoint was trained with); the defaults when there is neither.
+/// folder's `config.toml`, with the refinement loss the checkpoint was trained with
+/// ([`checkpoint::training_loss`]); the defaults when there is neither.
 pub fn frame_settings(
     dir: &Path,
     config: Option<&Config>,
 ) -> Result<(InferConfig, RefineConfig, SettingsSource)> {
     let from = |c: &Config| (c.infer_config(), c.refine_config(c.optim.loss));
     if let Some(config) = config {
-        let (infer, refine) = from(config);
-        return Ok((infer, refine, SettingsSource::Given));
+        let loss = checkpoint::training_loss(dir, config.optim.loss)?;
+        let refine = config.refine_config(loss);
+        return Ok((config.infer_config(), refine, SettingsSource::Given));
     }
     let path = checkpoint::run_folder(dir).join("config.toml");
     if path.is_file() {
@@ -355,7 +356,11 @@ mod tests {
         let given = Config::parse("[refine]\nmax_iters = 3\n", &[]).expect("config");
         let (_, refine, source) = frame_settings(&dir, Some(&given)).expect("given");
         assert_eq!((source, refine.max_iters), (SettingsSource::Given, 3));
-        assert_eq!(refine.loss, LossKind::Huber);
+        assert_eq!(
+            refine.loss,
+            LossKind::L2,
+            "the given [refine] settings, with the loss the checkpoint was trained with"
+        );
 
         std::fs::write(run.path().join("config.toml"), "[refine]\nmax_iter = 7\n").expect("bad");
         let err = frame_settings(&dir, None)
