@@ -19,7 +19,7 @@
 #   REFINE_IMAGES  test images evaluated with --refine (default 100)
 #
 # Needs python3 (3.11 or newer) for the tables (scripts/ablation_table.py, standard library).
-# On 2 CPU cores the default takes about 75 minutes (docs/ablation.md).
+# On 2 CPU cores the default takes about an hour (docs/ablation.md).
 #
 # The script can be interrupted and rerun: finished steps are skipped (a training run is marked
 # by `train.done`, an evaluation by its `summary.json`), an interrupted training run resumes.

@@ -164,10 +164,13 @@ def stat(values, digits=1, scale=1.0):
     if not values:
         return "–"
     mean = sum(values) / len(values)
+    text = f"{mean:.{digits}f}"
+    if float(text) == 0:
+        text = text.lstrip("-")  # no "-0.0"
     if len(values) == 1:
-        return f"{mean:.{digits}f}"
+        return text
     spread = (max(values) - min(values)) / 2
-    return f"{mean:.{digits}f} ± {spread:.{digits}f}"
+    return f"{text} ± {spread:.{digits}f}"
 
 
 def table(out, rows, eval_name, variant, extra_columns=True):
