@@ -130,6 +130,10 @@ for row in "${rows[@]}"; do
             eval_run real "$run" --variants --set "data.root=$real_root" \
                 --set data.test.style=real --set data.test.detections=segmentation_results/REAL275
             ;;
+        l2_loss)
+            # Refined under L2, the loss the checkpoint was trained with.
+            eval_run "test-refine-$refine_images" "$run" --variants --refine --images "$refine_images"
+            ;;
         no_implicit)
             # No refinement without the implicit decoder: the same images, explicit pose only.
             eval_run "test-refine-$refine_images" "$run" --variants --images "$refine_images"

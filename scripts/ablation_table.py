@@ -270,12 +270,13 @@ def main():
         ),
         (
             f"Refinement, the first {args.refine_images} test images: explicit",
-            table(args.out, [r for r in ROWS if r[0] in ("full", "no_implicit")], refine,
-                  "explicit", extra_columns=False),
+            table(args.out, [r for r in ROWS if r[0] in ("full", "no_implicit", "l2_loss")],
+                  refine, "explicit", extra_columns=False),
         ),
         (
-            f"Refinement, the first {args.refine_images} test images: refined (full model)",
-            table(args.out, full, refine, "refined", extra_columns=False),
+            f"Refinement, the first {args.refine_images} test images: refined",
+            table(args.out, [r for r in ROWS if r[0] in ("full", "l2_loss")], refine, "refined",
+                  extra_columns=False),
         ),
         (
             "Robustness, full model, explicit pose: noisy copy of the test split",
@@ -306,6 +307,13 @@ def main():
                 ("noisy with ground-truth masks − clean, explicit", ("noisy-gt-masks", "explicit"),
                  ("test", "explicit")),
                 ("REAL-style − CAMERA-style, explicit", ("real", "explicit"), ("test", "explicit")),
+            ]),
+        ),
+        (
+            "Paired differences, L2 loss (the same network on both sides, per seed)",
+            paired(args.out, "l2_loss", [
+                ("refined − explicit (first images)", (refine, "refined"), (refine, "explicit")),
+                ("implicit − explicit (all test images)", ("test", "implicit"), ("test", "explicit")),
             ]),
         ),
         ("Every run and evaluation", per_seed(args.out)),
