@@ -73,20 +73,6 @@ def variant_cells(run, eval_name, variant):
     return None
 
 
-def final_val_loss(run):
-    path = run / "log.jsonl"
-    last = None
-    if path.is_file():
-        for line in path.read_text().splitlines():
-            try:
-                record = json.loads(line)
-            except ValueError:
-                fail(f"{path}: a line is not JSON: {line[:80]!r}")
-            if record.get("val_loss") is not None:
-                last = record["val_loss"]
-    return last
-
-
 def logged(run, key):
     """Every logged value of `key` in the run's log.jsonl, in step order."""
     path = run / "log.jsonl"
@@ -100,6 +86,11 @@ def logged(run, key):
             if record.get(key) is not None:
                 values.append(record[key])
     return values
+
+
+def final_val_loss(run):
+    values = logged(run, "val_loss")
+    return values[-1] if values else None
 
 
 def final_train_loss_exp(run, last=10):
