@@ -905,6 +905,14 @@ impl Config {
         }
     }
 
+    /// The refinement settings of `[refine]` for the checkpoint `dir`, with the loss it was
+    /// trained with ([`crate::checkpoint::training_loss`]; this configuration's `optim.loss`
+    /// when the checkpoint has no run folder `config.toml`).
+    pub fn checkpoint_refine_config(&self, dir: &Path) -> Result<RefineConfig> {
+        let loss = crate::checkpoint::training_loss(dir, self.optim.loss)?;
+        Ok(self.refine_config(loss))
+    }
+
     /// The refinement settings of `[refine]`, with the loss kind of `loss` (a checkpoint's
     /// training loss).
     pub fn refine_config(&self, loss: LossKind) -> RefineConfig {

@@ -301,15 +301,14 @@ pub enum SettingsSource {
 /// The outlier-filter and refinement settings for inference with the checkpoint `dir`, as
 /// `dualpose eval` takes them: `[infer]` and `[refine]` of `config` when given, else of the run
 /// folder's `config.toml`, with the refinement loss the checkpoint was trained with
-/// ([`checkpoint::training_loss`]); the defaults when there is neither.
+/// ([`Config::checkpoint_refine_config`]); the defaults when there is neither.
 pub fn frame_settings(
     dir: &Path,
     config: Option<&Config>,
 ) -> Result<(InferConfig, RefineConfig, SettingsSource)> {
     let from = |c: &Config| (c.infer_config(), c.refine_config(c.optim.loss));
     if let Some(config) = config {
-        let loss = checkpoint::training_loss(dir, config.optim.loss)?;
-        let refine = config.refine_config(loss);
+        let refine = config.checkpoint_refine_config(dir)?;
         return Ok((config.infer_config(), refine, SettingsSource::Given));
     }
     let path = checkpoint::run_folder(dir).join("config.toml");

@@ -136,12 +136,10 @@ pub fn evaluate(
     };
     let dir = checkpoint::resolve(checkpoint)?;
     let out = request.out.clone().unwrap_or_else(|| default_output(&dir));
-    let refine = if request.refine {
-        let loss = checkpoint::training_loss(&dir, config.optim.loss)?;
-        Some(config.refine_config(loss))
-    } else {
-        None
-    };
+    let refine = request
+        .refine
+        .then(|| config.checkpoint_refine_config(&dir))
+        .transpose()?;
     let (mut predictor, state) = Predictor::load(&dir, device, config.infer_config(), refine)?;
     if request.iterative {
         if matches!(test, TestSection::Nocs(_)) {
