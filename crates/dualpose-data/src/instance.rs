@@ -1,6 +1,6 @@
 //! From a frame's masked pixels to the observed points of one object.
 
-use dualpose_geometry::camera::Intrinsics;
+use dualpose_geometry::camera::{Intrinsics, flip};
 use dualpose_geometry::nalgebra::Vector3;
 use dualpose_geometry::umeyama::{AlignmentFailure, RansacAlignment, RansacConfig, ransac_umeyama};
 use rand::Rng;
@@ -37,7 +37,7 @@ impl InstancePixels {
         let flipped = self
             .points
             .iter()
-            .map(|p| [-p.x as f32, -p.y as f32, p.z as f32])
+            .map(|p| flip(p).map(|v| v as f32).into())
             .collect();
         (flipped, self.colours.iter().map(normalise_colour).collect())
     }
@@ -169,11 +169,7 @@ pub fn observe<R: Rng + ?Sized>(
     if count < config.min_points.max(1) {
         return Err(Skip::TooFewPoints { count });
     }
-    let flipped: Vec<Vector3<f64>> = pixels
-        .points
-        .iter()
-        .map(|p| Vector3::new(-p.x, -p.y, p.z))
-        .collect();
+    let flipped: Vec<Vector3<f64>> = pixels.points.iter().map(flip).collect();
     let centroid = flipped.iter().sum::<Vector3<f64>>() / count as f64;
     let centred: Vec<[f32; 3]> = flipped
         .iter()
@@ -226,7 +222,7 @@ pub struct Targets {
 
 /// Whether a NOCS class is symmetric about its y axis in training (bottle, bowl, can).
 pub fn is_symmetric_class(class_id: u8) -> bool {
-    matches!(class_id, 1 | 2 | 4)
+    dualpose_geometry::datasets::nocs::is_symmetric_class(i64::from(class_id))
 }
 
 /// The targets for an instance from its pose (NOCS coordinates minus 0.5 to the OpenCV camera

@@ -12,12 +12,9 @@ use crate::nocs::{DepthMap, RgbImage, read_color};
 use crate::png_io::{Samples, read_png};
 use crate::{DataError, read_text};
 
-/// The 13 evaluated objects.
-pub const OBJECTS: [u32; 13] = [1, 2, 4, 5, 6, 8, 9, 10, 11, 12, 13, 14, 15];
-/// The symmetric ones (eggbox, glue): evaluated with ADD-S.
-pub const SYMMETRIC: [u32; 2] = [10, 11];
-/// LineMOD intrinsics.
-pub const INTRINSICS: Intrinsics = Intrinsics::LINEMOD;
+pub use dualpose_geometry::datasets::linemod::{
+    CAMERA as INTRINSICS, OBJECTS, SYMMETRIC, is_symmetric,
+};
 
 /// One annotation of `gt.yml`.
 #[derive(Debug, Clone, PartialEq)]
@@ -264,11 +261,6 @@ pub fn read_frame(
         color,
         mask,
     })
-}
-
-/// Whether object `obj_id` is one of [`SYMMETRIC`] (evaluated with ADD-S).
-pub fn is_symmetric(obj_id: u32) -> bool {
-    SYMMETRIC.contains(&obj_id)
 }
 
 /// A list of numbers in YAML flow style with fixed decimals (PyYAML reads `1e-05` without a dot

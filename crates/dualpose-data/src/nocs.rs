@@ -16,7 +16,7 @@ pub const BACKGROUND_ID: u8 = 255;
 /// CAMERA depth value meaning "no depth".
 pub const CAMERA_DEPTH_SENTINEL: u16 = 32001;
 /// NOCS class names, index = class id (0 = background / distractor).
-pub const CLASS_NAMES: [&str; 7] = ["BG", "bottle", "bowl", "camera", "can", "laptop", "mug"];
+pub use dualpose_geometry::datasets::nocs::CLASS_NAMES;
 /// ShapeNet synsets of the six classes, index = class id (0 is a distractor synset).
 pub const CLASS_SYNSETS: [&str; 7] = [
     "00000000", "02876657", "02880940", "02942699", "02946921", "03642806", "03797390",

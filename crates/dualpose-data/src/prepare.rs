@@ -242,12 +242,7 @@ impl ModelBoxes {
             Err(DataError::Missing { .. }) => Vec::new(),
             Err(e) => return Err(e),
         };
-        let found = points.first().map(|first| {
-            let (lo, hi) = points
-                .iter()
-                .fold((*first, *first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
-            ((lo + hi) / 2.0, hi - lo)
-        });
+        let found = dualpose_geometry::iou::tight_box(&points);
         if let Ok(mut known) = self.known.lock() {
             known.insert(key.to_string(), found);
         }

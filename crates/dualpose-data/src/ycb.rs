@@ -12,20 +12,7 @@ use crate::nocs::{DepthMap, RgbImage, read_color};
 use crate::png_io::{Samples, read_png};
 use crate::{DataError, read_text};
 
-/// Camera 1 (videos below 60, and the synthetic frames).
-pub const CAMERA_1: Intrinsics = Intrinsics {
-    fx: 1066.778,
-    fy: 1067.487,
-    cx: 312.9869,
-    cy: 241.3109,
-};
-/// Camera 2 (videos 60 and above, training only).
-pub const CAMERA_2: Intrinsics = Intrinsics {
-    fx: 1077.836,
-    fy: 1078.189,
-    cx: 323.7872,
-    cy: 279.6921,
-};
+pub use dualpose_geometry::datasets::ycb::{CAMERA_1, CAMERA_2, CLASSES, SYMMETRIC, is_symmetric};
 
 /// The camera of a video id (`0048` → camera 1).
 pub fn camera_of_video(video: u32) -> Intrinsics {
@@ -341,40 +328,6 @@ pub fn read_points_xyz(path: &Path) -> Result<Vec<Vector3<f64>>, DataError> {
     }
     Ok(points)
 }
-
-/// DenseFusion's symmetric classes (0-based indices into `classes.txt`): bowl, wood block,
-/// large clamp, extra-large clamp, foam brick.
-pub const SYMMETRIC: [usize; 5] = [12, 15, 18, 19, 20];
-
-/// Whether the object of label value `class_index` (1-based) is one of [`SYMMETRIC`].
-pub fn is_symmetric(class_index: u8) -> bool {
-    class_index > 0 && SYMMETRIC.contains(&(usize::from(class_index) - 1))
-}
-
-/// The 21 YCB-Video classes in `classes.txt` order.
-pub const CLASSES: [&str; 21] = [
-    "002_master_chef_can",
-    "003_cracker_box",
-    "004_sugar_box",
-    "005_tomato_soup_can",
-    "006_mustard_bottle",
-    "007_tuna_fish_can",
-    "008_pudding_box",
-    "009_gelatin_box",
-    "010_potted_meat_can",
-    "011_banana",
-    "019_pitcher_base",
-    "021_bleach_cleanser",
-    "024_bowl",
-    "025_mug",
-    "035_power_drill",
-    "036_wood_block",
-    "037_scissors",
-    "040_large_marker",
-    "051_large_clamp",
-    "052_extra_large_clamp",
-    "061_foam_brick",
-];
 
 /// The frame prefix of a list entry (`0048/000001` as `image_sets/*.txt` write it, or
 /// `data/0048/000001` as DenseFusion's lists): `root/entry` when its colour image exists, else

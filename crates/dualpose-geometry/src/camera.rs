@@ -2,6 +2,13 @@
 
 use nalgebra::Vector3;
 
+/// A point from the OpenCV camera frame to the flipped frame of NOCS and DualPoseNet (x and y
+/// negated, a half turn about z), and back: the flip is its own inverse. Poses change frame
+/// with [`crate::similarity::Similarity::flipped`] (the same half turn).
+pub fn flip(p: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(-p.x, -p.y, p.z)
+}
+
 /// Pinhole camera intrinsics in pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Intrinsics {
@@ -46,8 +53,7 @@ impl Intrinsics {
 
     /// Back-projection into the flipped frame (x and y negated), as NOCS and DualPoseNet do.
     pub fn backproject_flipped(&self, u: f64, v: f64, z: f64) -> Vector3<f64> {
-        let p = self.backproject(u, v, z);
-        Vector3::new(-p.x, -p.y, p.z)
+        flip(&self.backproject(u, v, z))
     }
 
     /// Projects an OpenCV-frame point to (column, row); `None` behind or on the camera plane.

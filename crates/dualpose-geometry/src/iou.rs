@@ -7,6 +7,16 @@ use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
 
 use crate::rotation::rot_y;
 
+/// The centre and extents of the axis-aligned box of `points` (the tight box of a model, whose
+/// centre the network's translation refers to); `None` for no point.
+pub fn tight_box(points: &[Vector3<f64>]) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    let first = *points.first()?;
+    let (lo, hi) = points
+        .iter()
+        .fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
+    Some(((lo + hi) / 2.0, hi - lo))
+}
+
 /// Which 3D IoU to compute.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum IouMode {

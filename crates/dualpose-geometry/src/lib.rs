@@ -13,6 +13,7 @@
 //! All arithmetic is `f64`; `nalgebra` is re-exported so that callers use the same version.
 
 pub mod camera;
+pub mod datasets;
 pub mod iou;
 pub mod pca;
 pub mod rotation;
