@@ -1,13 +1,12 @@
 //! The NOCS categories.
 
-/// Class names indexed by NOCS class id (0 is the background / distractor class).
-pub const NOCS_CLASSES: [&str; 7] = ["BG", "bottle", "bowl", "camera", "can", "laptop", "mug"];
+pub use dualpose_geometry::datasets::nocs::CLASS_NAMES as NOCS_CLASSES;
 
 /// The evaluated class ids, 1 to 6.
 pub const EVALUATED_CLASS_IDS: [i64; 6] = [1, 2, 3, 4, 5, 6];
 
 /// NOCS class id of mugs (symmetric only when the handle is hidden).
-pub const MUG: i64 = 6;
+pub const MUG: i64 = dualpose_geometry::datasets::nocs::MUG as i64;
 
 /// The name of a class id, or `None` outside 0..=6.
 pub fn class_name(id: i64) -> Option<&'static str> {
@@ -16,10 +15,7 @@ pub fn class_name(id: i64) -> Option<&'static str> {
         .and_then(|i| NOCS_CLASSES.get(i).copied())
 }
 
-/// Bottle, bowl and can are rotationally symmetric about their y axis.
-pub fn is_symmetric_class(id: i64) -> bool {
-    matches!(id, 1 | 2 | 4)
-}
+pub use dualpose_geometry::datasets::nocs::is_symmetric_class;
 
 /// Whether the evaluators treat an object as symmetric about y: bottle, bowl, can, and mugs whose
 /// handle is not visible.

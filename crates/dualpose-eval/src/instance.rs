@@ -96,8 +96,7 @@ pub fn accuracy_below(distances: &[f64], threshold: f64) -> f64 {
     distances.iter().filter(|&&d| d < threshold).count() as f64 / distances.len() as f64
 }
 
-/// LineMOD objects evaluated with ADD-S (eggbox and glue).
-pub const LINEMOD_SYMMETRIC_IDS: [u32; 2] = [10, 11];
+pub use dualpose_geometry::datasets::linemod::SYMMETRIC as LINEMOD_SYMMETRIC_IDS;
 
 /// The LineMOD distance of one frame: ADD, or ADD-S for eggbox and glue.
 pub fn linemod_distance(

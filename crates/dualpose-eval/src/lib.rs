@@ -8,6 +8,7 @@
 //! - [`results`]: the "final results" pickles every NOCS-family method writes.
 //! - [`report`]: the report of `dualpose metrics` (table, JSON, curves).
 //! - [`instance`]: ADD, ADD-S (k-d tree), the YCB-Video AUC and LineMOD's ADD(S) accuracy.
+//! - [`instance_report`]: the instance-level evaluator (distances per object, report, summary).
 //!
 //! The semantics follow the reference evaluators exactly (strict `>` on IoU, the IoU-0.1
 //! pre-filter for pose matching, `<=` on pose thresholds, NaN behaviour); the one rule they leave
@@ -18,6 +19,7 @@
 pub mod ap;
 pub mod classes;
 pub mod instance;
+pub mod instance_report;
 mod kdtree;
 pub mod matching;
 pub mod nocs;

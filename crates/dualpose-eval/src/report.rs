@@ -1,4 +1,6 @@
-//! The report of `dualpose metrics`: a text table, a JSON document and the mAP curves.
+//! The report of `dualpose metrics`: a text table, a JSON document and the mAP curves, and the
+//! one pipeline from a folder of result pickles to them ([`score_results_dir`],
+//! [`ScoredFolder::write`]) that `dualpose metrics` and the evaluators share.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -8,7 +10,65 @@ use serde::Serialize;
 
 use crate::EvalError;
 use crate::classes::class_name;
-use crate::nocs::{ClassAps, NocsMetrics};
+use crate::nocs::{ClassAps, EvalOptions, NocsEvaluator, NocsMetrics};
+use crate::results::load_results_dir;
+
+/// A folder of result pickles, scored.
+#[derive(Debug)]
+pub struct ScoredFolder {
+    /// The frames read.
+    pub frames: usize,
+    /// The files that could not be read (with `skip_bad`).
+    pub bad: Vec<EvalError>,
+    /// The metrics.
+    pub metrics: NocsMetrics,
+    /// Their report.
+    pub report: Report,
+}
+
+/// Reads every result pickle under `dir` (listing the unreadable ones instead of failing with
+/// `skip_bad`) and scores them with `options`; a folder with no readable file is an error
+/// naming it.
+pub fn score_results_dir(
+    dir: &Path,
+    options: EvalOptions,
+    skip_bad: bool,
+) -> Result<ScoredFolder, EvalError> {
+    let (frames, bad) = load_results_dir(dir, skip_bad)?;
+    if frames.is_empty() {
+        return Err(EvalError::Content {
+            path: dir.display().to_string(),
+            message: "no readable result files".into(),
+        });
+    }
+    let mut evaluator = NocsEvaluator::new(options);
+    for frame in &frames {
+        evaluator.add(frame);
+    }
+    let metrics = evaluator.finish();
+    let report = Report::new(&metrics);
+    Ok(ScoredFolder {
+        frames: frames.len(),
+        bad,
+        metrics,
+        report,
+    })
+}
+
+impl ScoredFolder {
+    /// Writes the JSON report to `json` (when given) and the mAP curves to `curves`.
+    pub fn write(&self, json: Option<&Path>, curves: &Path) -> Result<(), EvalError> {
+        if let Some(json) = json {
+            dualpose_io::write_atomically(json, self.report.to_json().as_bytes()).map_err(
+                |source| EvalError::Io {
+                    path: json.display().to_string(),
+                    source,
+                },
+            )?;
+        }
+        write_curves_png(&self.metrics, curves)
+    }
+}
 
 /// The NOCS metrics, in percent (`null` in JSON where undefined).
 #[derive(Debug, Clone, PartialEq, Serialize)]
