@@ -173,6 +173,20 @@ pub struct SynthSummary {
     pub seconds: f64,
 }
 
+impl SynthSummary {
+    /// The file prefix of the first frame of the generated dataset in `root` of `style`: the
+    /// first test image, or the first training image when the test split is empty (the frame
+    /// `dualpose synth --preview` draws).
+    pub fn first_frame(&self, root: &Path, style: Style) -> PathBuf {
+        let (data, train, test) = style_folders(style);
+        let split = if self.images[2] == 0 { train } else { test };
+        root.join(data)
+            .join(split)
+            .join(scene_folder(style, 0))
+            .join("0000")
+    }
+}
+
 const WIDTH: usize = 640;
 const HEIGHT: usize = 480;
 
@@ -270,6 +284,14 @@ fn style_folders(style: Style) -> (&'static str, &'static str, &'static str) {
     }
 }
 
+/// The folder of scene `number` of a split (`00012` or `scene_13`).
+fn scene_folder(style: Style, number: usize) -> String {
+    match style {
+        Style::Camera => format!("{number:05}"),
+        Style::Real => format!("scene_{}", number + 1),
+    }
+}
+
 fn plan_scenes(config: &SynthConfig) -> Vec<ScenePlan> {
     let n = config.images.div_ceil(config.views_per_scene);
     let (n_test, n_holdout) = if n < 2 {
@@ -296,10 +318,7 @@ fn plan_scenes(config: &SynthConfig) -> Vec<ScenePlan> {
         } else {
             k
         };
-        let folder = match config.style {
-            Style::Camera => format!("{number:05}"),
-            Style::Real => format!("scene_{}", number + 1),
-        };
+        let folder = scene_folder(config.style, number);
         let views = remaining.min(config.views_per_scene);
         remaining -= views;
         plans.push(ScenePlan {

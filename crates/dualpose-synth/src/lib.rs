@@ -16,12 +16,14 @@ pub mod mesh;
 pub mod preview;
 pub mod render;
 pub mod scene;
+pub mod settings;
 pub mod shapes;
 
 use std::path::PathBuf;
 
 pub use dataset::{SynthConfig, SynthSummary, generate};
 pub use instance_level::{InstanceStyle, InstanceSummary, generate_instance_level};
+pub use settings::SynthSettings;
 
 /// Every layout `dualpose synth` writes: the NOCS styles and the instance-level ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -365,6 +365,20 @@ pub struct InstanceSummary {
     pub seconds: f64,
 }
 
+impl InstanceStyle {
+    /// Where the lists of the train, validation and test splits are written (`-` for none).
+    pub fn split_lists(self) -> [&'static str; 3] {
+        match self {
+            Self::Ycb => [
+                "image_sets/train.txt",
+                "image_sets/val.txt",
+                "image_sets/keyframe.txt",
+            ],
+            Self::Linemod => ["data/*/train.txt", "-", "data/*/test.txt"],
+        }
+    }
+}
+
 /// Generates an instance-level dataset of `style` into `out` (missing or empty). Of
 /// `config`, `images`, `seed`, `views_per_scene` (YCB frames per video), `test_fraction`,
 /// `holdout_fraction` (YCB validation videos), `objects`, `distractors`, the depth noise and
