@@ -51,6 +51,68 @@ pub struct TrainingBatch {
     pub classes: Vec<u8>,
 }
 
+impl TrainingBatch {
+    /// Instances in the batch.
+    pub fn len(&self) -> usize {
+        self.input.batch()
+    }
+
+    /// Whether the batch holds no instance.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The batch in `parts` consecutive shares of equal size (for data-parallel replicas); a
+    /// batch that does not split evenly is an error.
+    pub fn split(&self, parts: usize) -> Result<Vec<TrainingBatch>, String> {
+        let batch = self.len();
+        if parts == 0 || !batch.is_multiple_of(parts) {
+            return Err(format!(
+                "a batch of {batch} does not split evenly over {parts} devices"
+            ));
+        }
+        let size = batch / parts;
+        Ok((0..parts).map(|r| self.narrow(r * size, size)).collect())
+    }
+
+    /// Instances `at..at + size`.
+    fn narrow(&self, at: usize, size: usize) -> TrainingBatch {
+        let (input, targets) = (&self.input, &self.targets);
+        TrainingBatch {
+            input: PoseInput {
+                dis: input.dis.clone().narrow(2, at, size),
+                rgb: input.rgb.clone().narrow(2, at, size),
+                points: input.points.clone().narrow(0, at, size),
+            },
+            targets: PoseTargets {
+                quaternion: targets.quaternion.clone().narrow(0, at, size),
+                translation: targets.translation.clone().narrow(0, at, size),
+                size: targets.size.clone().narrow(0, at, size),
+            },
+            indices: self.indices[at..at + size].to_vec(),
+            classes: self.classes[at..at + size].to_vec(),
+        }
+    }
+
+    /// The batch on `device`.
+    pub fn moved_to(self, device: &Device) -> TrainingBatch {
+        TrainingBatch {
+            input: PoseInput {
+                dis: self.input.dis.to_device(device),
+                rgb: self.input.rgb.to_device(device),
+                points: self.input.points.to_device(device),
+            },
+            targets: PoseTargets {
+                quaternion: self.targets.quaternion.to_device(device),
+                translation: self.targets.translation.to_device(device),
+                size: self.targets.size.to_device(device),
+            },
+            indices: self.indices,
+            classes: self.classes,
+        }
+    }
+}
+
 /// Stacks records into a [`TrainingBatch`].
 #[derive(Debug, Clone, Copy, Default)]
 pub struct PoseBatcher;

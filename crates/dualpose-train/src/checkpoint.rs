@@ -168,7 +168,7 @@ pub fn verify_file(dir: &Path, checksums: &BTreeMap<String, String>, name: &str)
     let actual =
         dualpose_io::file_checksum(&path).with_context(|| format!("reading {}", path.display()))?;
     if &actual != expected {
-        fail!(
+        fail!(Corrupted;
             "{}: checksum {actual} differs from {expected} in {STATE_FILE}: the file is corrupted (use an earlier checkpoint)",
             path.display()
         );

@@ -12,7 +12,7 @@ use dualpose_model::DualPoseNetConfig;
 use dualpose_model::infer::InferConfig;
 use dualpose_model::iterative::ResidualRefinerConfig;
 use dualpose_model::loss::LossKind;
-use dualpose_model::optim::{AdamForm, Placement};
+use dualpose_model::optim::{AdamForm, AdamSettings, Placement};
 use dualpose_model::refine::RefineConfig;
 use serde::{Deserialize, Serialize};
 
@@ -283,32 +283,6 @@ impl TestSection {
     }
 }
 
-/// A synthetic dataset to generate when its folder has no `synth.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SynthesizeSection {
-    /// Output folder (the sources' `root`). Defaults to `data.root`, as a source's.
-    #[serde(default)]
-    pub root: PathBuf,
-    /// `camera`, `real`, `ycb` or `linemod`.
-    #[serde(with = "as_text")]
-    pub style: dualpose_synth::SynthStyle,
-    /// Images over all splits.
-    pub images: usize,
-    /// Seed.
-    #[serde(default)]
-    pub seed: u64,
-    /// Camera views per scene (default 10).
-    #[serde(default)]
-    pub views_per_scene: Option<usize>,
-    /// Training shape instances per class (default 6).
-    #[serde(default)]
-    pub train_models: Option<usize>,
-    /// Unseen test shape instances per class (default 2).
-    #[serde(default)]
-    pub test_models: Option<usize>,
-}
-
 /// `[data]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -330,7 +304,7 @@ pub struct DataSection {
     pub test: Option<TestSection>,
     /// Generate a synthetic dataset first when missing.
     #[serde(default)]
-    pub synthesize: Option<SynthesizeSection>,
+    pub synthesize: Option<dualpose_synth::SynthSettings>,
     /// Where the caches go (`<cache_dir>/train-<k>`, `<cache_dir>/val`).
     #[serde(default = "default_cache_dir")]
     pub cache_dir: PathBuf,
@@ -392,7 +366,7 @@ impl DataSection {
     fn resolve_roots(&mut self) -> Result<()> {
         let base = self.root.take();
         if base.as_ref().is_some_and(|b| b.as_os_str().is_empty()) {
-            fail!("data.root is empty: name the dataset folder, or leave the key out");
+            fail!(Config; "data.root is empty: name the dataset folder, or leave the key out");
         }
         let resolve = |root: &mut PathBuf, key: &str| -> Result<()> {
             match &base {
@@ -400,7 +374,7 @@ impl DataSection {
                 Some(base) if root.is_relative() => *root = base.join(&*root),
                 Some(_) => {}
                 None if root.as_os_str().is_empty() => {
-                    fail!("{key}.root is missing: give it, or a dataset root as data.root")
+                    fail!(Config; "{key}.root is missing: give it, or a dataset root as data.root")
                 }
                 None => {}
             }
@@ -439,7 +413,7 @@ pub struct OptimSection {
     /// Adam on the others), `host` or `device`. Both compute the same update and save the same
     /// state.
     pub optimizer: Placement,
-    /// Steps between learning-rate decays.
+    /// Steps between learning-rate decays (0: a constant rate, as in `[iterative]`).
     pub lr_decay_steps: usize,
     /// Factor of each decay.
     pub lr_decay_rate: f64,
@@ -471,6 +445,19 @@ impl Default for OptimSection {
             lambda_implicit: 10.0,
             seed: 0,
         }
+    }
+}
+
+impl OptimSection {
+    /// Adam's settings and placement (the one conversion, used by every stage).
+    pub fn adam(&self) -> (AdamSettings, Placement) {
+        let settings = AdamSettings {
+            beta_1: self.betas[0] as f32,
+            beta_2: self.betas[1] as f32,
+            epsilon: self.eps as f32,
+            form: self.adam_form,
+        };
+        (settings, self.optimizer)
     }
 }
 
@@ -637,12 +624,12 @@ impl Default for InferSection {
 /// Applies `key=value` (dotted path; the value parsed as TOML, or taken as a string) to `table`.
 pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<()> {
     let Some((key, raw)) = assignment.split_once('=') else {
-        fail!("--set `{assignment}`: expected key=value");
+        fail!(Config; "--set `{assignment}`: expected key=value");
     };
     let key = key.trim();
     let path: Vec<&str> = key.split('.').collect();
     if path.iter().any(|p| p.is_empty()) {
-        fail!("--set `{assignment}`: empty key segment");
+        fail!(Config; "--set `{assignment}`: empty key segment");
     }
     let value = match toml::from_str::<toml::Table>(&format!("v = {}", raw.trim())) {
         Ok(mut t) => t
@@ -662,9 +649,9 @@ pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<()> {
         node = match entry {
             toml::Value::Table(t) => t,
             toml::Value::Array(_) => {
-                fail!("--set `{key}`: `{segment}` is a list; set it whole, e.g. {segment}=[...]")
+                fail!(Config; "--set `{key}`: `{segment}` is a list; set it whole, e.g. {segment}=[...]")
             }
-            _ => fail!("--set `{key}`: `{segment}` is not a table"),
+            _ => fail!(Config; "--set `{key}`: `{segment}` is not a table"),
         };
     }
     Ok(())
@@ -688,20 +675,20 @@ fn check_dataset_sections(table: &mut toml::Table) -> Result<()> {
             source
                 .clone()
                 .try_into::<SourceSection>()
-                .map_err(|e| TrainError::invalid(format!("data.train[{k}]: {}", e.message())))?;
+                .map_err(|e| TrainError::Config(format!("data.train[{k}]: {}", e.message())))?;
         }
     }
     if let Some(val) = data.get_mut("val") {
         with_kind(val);
         val.clone()
             .try_into::<SourceSection>()
-            .map_err(|e| TrainError::invalid(format!("data.val: {}", e.message())))?;
+            .map_err(|e| TrainError::Config(format!("data.val: {}", e.message())))?;
     }
     if let Some(test) = data.get_mut("test") {
         with_kind(test);
         test.clone()
             .try_into::<TestSection>()
-            .map_err(|e| TrainError::invalid(format!("data.test: {}", e.message())))?;
+            .map_err(|e| TrainError::Config(format!("data.test: {}", e.message())))?;
     }
     Ok(())
 }
@@ -717,14 +704,14 @@ impl Config {
     /// Parses TOML text with overrides and validates.
     pub fn parse(text: &str, sets: &[String]) -> Result<Self> {
         let mut table: toml::Table =
-            toml::from_str(text).map_err(|e| TrainError::invalid(format!("invalid TOML: {e}")))?;
+            toml::from_str(text).map_err(|e| TrainError::Config(format!("invalid TOML: {e}")))?;
         for assignment in sets {
             apply_set(&mut table, assignment)?;
         }
         check_dataset_sections(&mut table)?;
         let mut config: Config = table
             .try_into()
-            .map_err(|e| TrainError::invalid(format!("invalid configuration: {e}")))?;
+            .map_err(|e| TrainError::Config(format!("invalid configuration: {e}")))?;
         config.data.resolve_roots()?;
         config.validate()?;
         Ok(config)
@@ -734,14 +721,17 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         let d = &self.data;
         if d.batch_size == 0 {
-            fail!("data.batch_size must be at least 1");
+            fail!(Config; "data.batch_size must be at least 1");
         }
         if d.shard_records == 0 {
-            fail!("data.shard_records must be at least 1");
+            fail!(Config; "data.shard_records must be at least 1");
+        }
+        if d.synthesize.as_ref().is_some_and(|s| s.images == 0) {
+            fail!(Config; "data.synthesize.images must be at least 1");
         }
         let replicas = self.train.devices.len();
         if replicas > 1 && !d.batch_size.is_multiple_of(replicas) {
-            fail!(
+            fail!(Config;
                 "data.batch_size = {} does not split evenly over the {replicas} devices of train.devices",
                 d.batch_size
             );
@@ -750,7 +740,7 @@ impl Config {
             .iter()
             .any(|v| !v.is_finite() || *v < 0.0)
         {
-            fail!("data.augment values must be >= 0");
+            fail!(Config; "data.augment values must be >= 0");
         }
         let o = &self.optim;
         let positive = [
@@ -760,25 +750,22 @@ impl Config {
         ];
         for (key, v) in positive {
             if !(v > 0.0 && v.is_finite()) {
-                fail!("{key} = {v} must be a positive number");
+                fail!(Config; "{key} = {v} must be a positive number");
             }
         }
         if !(o.lr_floor.is_finite() && o.lr_floor >= 0.0)
             || o.betas.iter().any(|b| !(0.0..1.0).contains(b))
         {
-            fail!("optim.lr_floor must be >= 0 and optim.betas in [0, 1)");
-        }
-        if o.lr_decay_steps == 0 {
-            fail!("optim.lr_decay_steps must be at least 1");
+            fail!(Config; "optim.lr_floor must be >= 0 and optim.betas in [0, 1)");
         }
         if !(o.lambda_implicit.is_finite() && o.lambda_implicit >= 0.0) {
-            fail!("optim.lambda_implicit must be >= 0");
+            fail!(Config; "optim.lambda_implicit must be >= 0");
         }
         if self.checkpoint.every == 0 || self.checkpoint.keep == 0 {
-            fail!("checkpoint.every and checkpoint.keep must be at least 1");
+            fail!(Config; "checkpoint.every and checkpoint.keep must be at least 1");
         }
         if self.log.every == 0 {
-            fail!("log.every must be at least 1");
+            fail!(Config; "log.every must be at least 1");
         }
         self.model_config()?;
         self.validate_iterative()
@@ -791,17 +778,17 @@ impl Config {
             return Ok(());
         }
         if it.start == 0 || it.start >= self.optim.max_steps {
-            fail!(
+            fail!(Config;
                 "iterative.start = {} must be a first-stage step between 1 and optim.max_steps - 1 ({}): the first stage trains steps 0..start, the second start..max_steps",
                 it.start,
                 self.optim.max_steps.saturating_sub(1)
             );
         }
         if it.iterations == 0 || it.loss_points == 0 {
-            fail!("iterative.iterations and iterative.loss_points must be at least 1");
+            fail!(Config; "iterative.iterations and iterative.loss_points must be at least 1");
         }
         if !(it.lr > 0.0 && it.lr.is_finite()) {
-            fail!("iterative.lr = {} must be a positive number", it.lr);
+            fail!(Config; "iterative.lr = {} must be a positive number", it.lr);
         }
         self.iterative_config()?;
         Ok(())
@@ -826,7 +813,7 @@ impl Config {
         };
         config
             .check()
-            .map_err(|e| TrainError::invalid(format!("[iterative]: {e}")))?;
+            .map_err(|e| TrainError::Config(format!("[iterative]: {e}")))?;
         Ok(config)
     }
 
@@ -837,7 +824,9 @@ impl Config {
         let mut base = match self.model.get("preset").map(|v| v.as_str()) {
             None | Some(Some("paper")) => DualPoseNetConfig::paper(),
             Some(Some("small")) => DualPoseNetConfig::small(),
-            Some(other) => fail!("model.preset = {other:?}: expected \"paper\" or \"small\""),
+            Some(other) => {
+                fail!(Config; "model.preset = {other:?}: expected \"paper\" or \"small\"")
+            }
         };
         match self.model.get("variant").map(|v| v.as_str()) {
             None | Some(Some("full")) => {}
@@ -846,7 +835,7 @@ impl Config {
                 base.encoder = dualpose_model::EncoderVariant::EarlyFusion
             }
             Some(Some("late_fusion")) => base.encoder = dualpose_model::EncoderVariant::LateFusion,
-            Some(other) => fail!(
+            Some(other) => fail!(Config;
                 "model.variant = {other:?}: expected full, no_implicit, early_fusion or late_fusion"
             ),
         }
@@ -861,7 +850,7 @@ impl Config {
             if !fields.contains_key(key) {
                 let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
                 known.sort();
-                fail!(
+                fail!(Config;
                     "unknown key model.{key}; known: preset, variant, {}",
                     known.join(", ")
                 );
@@ -873,7 +862,7 @@ impl Config {
             serde_json::from_value(json).context("invalid value in [model]")?;
         config
             .plan()
-            .map_err(|e| TrainError::invalid(format!("[model]: {e}")))?;
+            .map_err(|e| TrainError::Config(format!("[model]: {e}")))?;
         Ok(config)
     }
 
@@ -882,9 +871,9 @@ impl Config {
         let mut resolved = self.clone();
         let model = serde_json::to_value(self.model_config()?)?;
         resolved.model = toml::Table::try_from(model)
-            .map_err(|e| TrainError::invalid(format!("model section as TOML: {e}")))?;
+            .map_err(|e| TrainError::Config(format!("model section as TOML: {e}")))?;
         toml::to_string_pretty(&resolved)
-            .map_err(|e| TrainError::invalid(format!("writing the resolved configuration: {e}")))
+            .map_err(|e| TrainError::Config(format!("writing the resolved configuration: {e}")))
     }
 
     /// Threads for preparation.

@@ -28,7 +28,24 @@ pub enum TrainError {
     /// JSON encoding or decoding.
     #[error(transparent)]
     Json(#[from] serde_json::Error),
-    /// An invalid configuration, argument or state, described in full.
+    /// A configuration key or value is unknown or invalid (the message names the key).
+    #[error("{0}")]
+    Config(String),
+    /// Another process is training in the run folder (the message names the folder and the
+    /// process).
+    #[error("{0}")]
+    RunFolderInUse(String),
+    /// A stage folder already holds checkpoints and the run was not asked to resume.
+    #[error("{0}")]
+    WouldOverwrite(String),
+    /// A loss or a parameter became NaN or infinite (the message names the step and the last
+    /// good checkpoint).
+    #[error("{0}")]
+    NonFinite(String),
+    /// A checkpoint file does not match the checksum its `state.json` records.
+    #[error("{0}")]
+    Corrupted(String),
+    /// An invalid argument or state, described in full.
     #[error("{0}")]
     Invalid(String),
     /// Another error with what was being done when it happened.
@@ -48,6 +65,14 @@ impl TrainError {
     /// An [`TrainError::Invalid`] error with `message`.
     pub fn invalid(message: impl Into<String>) -> Self {
         Self::Invalid(message.into())
+    }
+
+    /// The error under any [`TrainError::Context`] layers: what to match on.
+    pub fn root(&self) -> &TrainError {
+        match self {
+            Self::Context { source, .. } => source.root(),
+            other => other,
+        }
     }
 }
 
@@ -85,8 +110,12 @@ impl<T> Context<T> for Option<T> {
     }
 }
 
-/// Returns early with a [`TrainError::Invalid`] built by `format!`.
+/// Returns early with a [`TrainError::Invalid`] built by `format!`, or with the variant named
+/// before a `;` (`fail!(NonFinite; "...", ...)`).
 macro_rules! fail {
+    ($variant:ident; $($arg:tt)*) => {
+        return Err($crate::error::TrainError::$variant(format!($($arg)*)))
+    };
     ($($arg:tt)*) => {
         return Err($crate::error::TrainError::Invalid(format!($($arg)*)))
     };

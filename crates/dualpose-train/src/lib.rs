@@ -6,9 +6,12 @@
 //! - [`prepare`]: from dataset sections to training caches (generating the synthetic dataset
 //!   when asked), and cache verification.
 //! - [`batch`]: the caches as a Burn `Dataset` and a `Batcher` of input and target tensors.
-//! - [`trainer`]: the [`Trainer`]: the two-term loss, Adam on the step schedule
-//!   ([`schedule`]), the JSONL log and loss plots ([`log`]), validation, atomic checkpoints
-//!   with checksums and exact resume ([`checkpoint`]), a lock on the run folder.
+//! - [`run`]: the one training loop for every [`Stage`] ([`stage`]): a lock on the run folder
+//!   for the whole run, Adam on the step schedule ([`schedule`]), the JSONL log with the
+//!   stage's named terms and loss plots ([`log`]), validation, atomic checkpoints with
+//!   checksums and exact resume ([`checkpoint`]), data-parallel gradients ([`parallel`]).
+//! - [`trainer`]: [`train`], a configuration's stages chained in one run: DualPoseNet
+//!   ([`pose_stage`]) and the second stage ([`iterative`]).
 //! - [`predict`]: the one prediction pipeline (3-pass inference, implicit pose, refinement).
 //! - [`evaluate`]: a checkpoint over a NOCS, YCB-Video or LineMOD test split.
 //! - [`infer`]: poses, boxes and an overlay for one RGB-D frame.
@@ -61,14 +64,9 @@
 //! println!("loss at step {}: {:.4}", summary.steps, summary.log[summary.log.len() - 1].loss);
 //!
 //! let request = EvalRequest {
-//!     refine: false,
 //!     variants: true,
-//!     baseline: None,
-//!     overwrite: false,
-//!     gt_masks: false,
-//!     iterative: false,
 //!     limit: Some(5),
-//!     out: None,
+//!     ..EvalRequest::default()
 //! };
 //! let report = evaluate(&config, run, &device, &request, &Quiet)?;
 //! println!("{}", report.summary);
@@ -80,6 +78,7 @@
 
 #![warn(missing_docs)]
 
+pub mod backend;
 pub mod batch;
 pub mod checkpoint;
 pub mod config;
@@ -91,13 +90,18 @@ pub mod iterative;
 pub mod log;
 pub mod memory;
 pub mod parallel;
+pub mod pose_stage;
 pub mod predict;
 pub mod prepare;
 pub mod progress;
+pub mod run;
 pub mod schedule;
+pub mod stage;
 pub mod trainer;
 
 pub use config::Config;
 pub use error::{Result, TrainError};
 pub use progress::{Progress, Quiet, Task};
-pub use trainer::{TrainOptions, TrainSummary, Trainer, train};
+pub use run::{Run, RunFolder, RunSettings, StageSummary, TrainOptions};
+pub use stage::Stage;
+pub use trainer::{TrainSummary, train};

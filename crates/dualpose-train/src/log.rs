@@ -7,17 +7,22 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Context, Result, TrainError};
 
-/// One line of `log.jsonl`.
+/// One line of `log.jsonl`: `step`, `loss`, the stage's own loss terms by name, `lr`,
+/// `samples_per_s` and, when validation ran, `val_loss`.
+///
+/// The first stage's terms are `loss_exp` and `loss_im` (the explicit and implicit terms), so
+/// its lines read as before terms were named; the second stage's are `add_1` … `add_K` (the
+/// ADD of each iteration, in units of the box diagonal). Logs written before the second stage
+/// named its terms hold `loss_exp` / `loss_im` there too, and read and plot as they are.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LogLine {
     /// Steps completed.
     pub step: usize,
     /// Total loss of the step's batch.
     pub loss: f64,
-    /// Explicit term.
-    pub loss_exp: f64,
-    /// Implicit term.
-    pub loss_im: f64,
+    /// The stage's loss terms, in the stage's order.
+    #[serde(flatten)]
+    pub terms: Terms,
     /// Learning rate used.
     pub lr: f64,
     /// Training throughput since the previous line.
@@ -25,6 +30,68 @@ pub struct LogLine {
     /// Validation loss when validation ran at this step.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub val_loss: Option<f64>,
+}
+
+impl LogLine {
+    /// The value of the term `name`, if the line has it.
+    pub fn term(&self, name: &str) -> Option<f64> {
+        self.terms.get(name)
+    }
+}
+
+/// Named loss terms in a fixed order, written as JSON keys of the log line.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Terms(pub Vec<(String, f64)>);
+
+impl Terms {
+    /// The terms `names` with `values` (zipped; the shorter decides).
+    pub fn new(names: &[String], values: &[f64]) -> Self {
+        Self(names.iter().cloned().zip(values.iter().copied()).collect())
+    }
+
+    /// The value of `name`.
+    pub fn get(&self, name: &str) -> Option<f64> {
+        self.0.iter().find(|(n, _)| n == name).map(|&(_, v)| v)
+    }
+
+    /// The names, in order.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.0.iter().map(|(n, _)| n.as_str())
+    }
+}
+
+impl Serialize for Terms {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut map = s.serialize_map(Some(self.0.len()))?;
+        for (name, value) in &self.0 {
+            map.serialize_entry(name, value)?;
+        }
+        map.end()
+    }
+}
+
+impl<'de> Deserialize<'de> for Terms {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = Terms;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("loss terms: names with numbers")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut map: A,
+            ) -> std::result::Result<Terms, A::Error> {
+                let mut terms = Vec::new();
+                while let Some((name, value)) = map.next_entry::<String, f64>()? {
+                    terms.push((name, value));
+                }
+                Ok(Terms(terms))
+            }
+        }
+        d.deserialize_map(Visit)
+    }
 }
 
 /// Reads a `log.jsonl`, keeping the lines up to `last_step`. A missing file is an empty log; a
@@ -102,37 +169,81 @@ impl TrainLog {
     }
 }
 
-/// Loss curves (and validation loss) of a log as a PNG.
+/// The legend of a term: the first stage's two terms by what they are, others by their name.
+fn term_label(name: &str) -> &str {
+    match name {
+        "loss_exp" => "explicit",
+        "loss_im" => "implicit",
+        other => other,
+    }
+}
+
+/// The term names of a log, in the order they first appear.
+pub fn term_names(lines: &[LogLine]) -> Vec<String> {
+    let mut names: Vec<String> = Vec::new();
+    for line in lines {
+        for name in line.terms.names() {
+            if !names.iter().any(|n| n == name) {
+                names.push(name.to_string());
+            }
+        }
+    }
+    names
+}
+
+/// The points `(step, value)` of a log that are finite and positive (the axis is logarithmic).
+fn points(lines: &[LogLine], value: impl Fn(&LogLine) -> Option<f64>) -> Vec<(f64, f64)> {
+    lines
+        .iter()
+        .filter_map(|l| {
+            value(l)
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .map(|v| (l.step as f64, v))
+        })
+        .collect()
+}
+
+/// The series of the loss chart, as `(legend, points)`: the total, every named term (in the
+/// order they first appear) and, when any step has one, the validation loss.
+pub fn loss_series(lines: &[LogLine]) -> Vec<(String, Vec<(f64, f64)>)> {
+    let mut series = vec![("total".to_string(), points(lines, |l| Some(l.loss)))];
+    for name in term_names(lines) {
+        series.push((
+            term_label(&name).to_string(),
+            points(lines, |l| l.term(&name)),
+        ));
+    }
+    let val = points(lines, |l| l.val_loss);
+    if !val.is_empty() {
+        series.push(("validation".to_string(), val));
+    }
+    series
+}
+
+/// Loss curves ([`loss_series`]) and the learning rate of a log, as a PNG.
 pub fn plot_log(lines: &[LogLine], path: &Path) -> Result<()> {
     use dualpose_plot::{Chart, Figure, Series};
-    let series = |f: &dyn Fn(&LogLine) -> Option<f64>| -> Vec<(f64, f64)> {
-        lines
-            .iter()
-            .filter_map(|l| {
-                f(l).filter(|v| v.is_finite() && *v > 0.0)
-                    .map(|v| (l.step as f64, v))
-            })
-            .collect()
-    };
-    let mut losses = Chart::new("training loss", "step", "loss")
-        .with_log_y()
-        .with_series(Series::new("total", series(&|l| Some(l.loss))).styled([0, 0, 0], 2))
-        .with_series(Series::new("explicit", series(&|l| Some(l.loss_exp))))
-        .with_series(Series::new("implicit", series(&|l| Some(l.loss_im))));
-    let val = series(&|l| l.val_loss);
-    if !val.is_empty() {
-        losses = losses.with_series(Series::new("validation", val).styled([200, 30, 30], 2));
+    let mut losses = Chart::new("training loss", "step", "loss").with_log_y();
+    for (label, points) in loss_series(lines) {
+        let series = Series::new(&label, points);
+        losses = losses.with_series(match label.as_str() {
+            "total" => series.styled([0, 0, 0], 2),
+            "validation" => series.styled([200, 30, 30], 2),
+            _ => series,
+        });
     }
     let lr = Chart::new("learning rate", "step", "lr")
         .with_log_y()
-        .with_series(Series::new("lr", series(&|l| Some(l.lr))));
+        .with_series(Series::new("lr", points(lines, |l| Some(l.lr))));
     Figure::new(vec![losses, lr], 2).save_png(path)?;
     Ok(())
 }
 
-/// Plots the log of the run folder `run` to `out` (default `<run>/plots/loss.png`), also while
-/// the run trains; returns the plotted lines.
-pub fn plot_run(run: &Path, out: Option<&Path>) -> Result<(Vec<LogLine>, PathBuf)> {
+/// Plots the logs of the run folder `run`, also while it trains: its own (to `out`, default
+/// `<run>/plots/loss.png`) and, when the run has one, its second stage's (to
+/// `<run>/iterative/plots/loss.png`, or `out` with `-iterative` before the extension). Returns
+/// each plotted log with its file.
+pub fn plot_run(run: &Path, out: Option<&Path>) -> Result<Vec<(Vec<LogLine>, PathBuf)>> {
     let log_path = run.join("log.jsonl");
     if !log_path.is_file() {
         return Err(TrainError::invalid(format!(
@@ -140,14 +251,31 @@ pub fn plot_run(run: &Path, out: Option<&Path>) -> Result<(Vec<LogLine>, PathBuf
             run.display()
         )));
     }
-    let lines = read_log(&log_path, usize::MAX)?;
+    let mut plotted = vec![plot_file(&log_path, out, &run.join("plots"))?];
+    let stage = crate::iterative::stage_dir(run);
+    let stage_log = stage.join("log.jsonl");
+    if stage_log.is_file() && !read_log(&stage_log, usize::MAX)?.is_empty() {
+        let out = out.map(|o| {
+            let stem = o
+                .file_stem()
+                .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+            o.with_file_name(format!("{stem}-iterative.png"))
+        });
+        plotted.push(plot_file(&stage_log, out.as_deref(), &stage.join("plots"))?);
+    }
+    Ok(plotted)
+}
+
+/// Plots the log `log_path` to `out` (default `<plots>/loss.png`).
+fn plot_file(log_path: &Path, out: Option<&Path>, plots: &Path) -> Result<(Vec<LogLine>, PathBuf)> {
+    let lines = read_log(log_path, usize::MAX)?;
     if lines.is_empty() {
         return Err(TrainError::invalid(format!(
             "{}: no logged step yet",
             log_path.display()
         )));
     }
-    let out = out.map_or_else(|| run.join("plots").join("loss.png"), Path::to_path_buf);
+    let out = out.map_or_else(|| plots.join("loss.png"), Path::to_path_buf);
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent)
             .with_context(|| format!("creating {}", parent.display()))?;
@@ -164,8 +292,7 @@ mod tests {
         LogLine {
             step,
             loss: 1.0 / step as f64,
-            loss_exp: 0.5,
-            loss_im: 0.05,
+            terms: Terms::new(&["loss_exp".into(), "loss_im".into()], &[0.5, 0.05]),
             lr: 1e-3,
             samples_per_s: 10.0,
             val_loss: None,
@@ -216,10 +343,66 @@ mod tests {
             ..line(2)
         })
         .unwrap();
-        let (lines, out) = plot_run(dir.path(), None).unwrap();
-        assert_eq!(lines.len(), 2);
+        let plotted = plot_run(dir.path(), None).unwrap();
+        let (lines, out) = &plotted[0];
+        assert_eq!((plotted.len(), lines.len()), (1, 2));
         assert!(out.ends_with("plots/loss.png") && out.is_file());
         let other = tempfile::tempdir().unwrap();
         assert!(plot_run(other.path(), None).is_err());
+        // The chart holds what the log says.
+        let series = loss_series(lines);
+        let names: Vec<&str> = series.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["total", "explicit", "implicit", "validation"]);
+        assert_eq!(series[0].1, [(1.0, 1.0), (2.0, 0.5)]);
+        assert_eq!(series[1].1, [(1.0, 0.5), (2.0, 0.5)]);
+        assert_eq!(series[3].1, [(2.0, 0.7)]);
+        // A second stage's log plots beside the run's, with its own terms.
+        let stage = crate::iterative::stage_dir(dir.path());
+        std::fs::create_dir_all(&stage).unwrap();
+        std::fs::write(
+            stage.join("log.jsonl"),
+            "{\"step\":3,\"loss\":0.2,\"add_1\":0.3,\"add_2\":0.1,\"lr\":0.001,\"samples_per_s\":9.0}\n",
+        )
+        .unwrap();
+        let plotted = plot_run(dir.path(), None).unwrap();
+        assert_eq!(plotted.len(), 2);
+        assert!(plotted[1].1.ends_with("iterative/plots/loss.png") && plotted[1].1.is_file());
+        let names: Vec<String> = loss_series(&plotted[1].0)
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        assert_eq!(names, ["total", "add_1", "add_2"]);
+    }
+
+    #[test]
+    fn first_stage_lines_keep_their_format_and_older_logs_still_read() {
+        let first = LogLine {
+            step: 2,
+            loss: 0.5,
+            terms: Terms::new(&["loss_exp".into(), "loss_im".into()], &[0.25, 0.025]),
+            lr: 1e-3,
+            samples_per_s: 10.0,
+            val_loss: Some(0.75),
+        };
+        let text = serde_json::to_string(&first).unwrap();
+        assert_eq!(
+            text,
+            r#"{"step":2,"loss":0.5,"loss_exp":0.25,"loss_im":0.025,"lr":0.001,"samples_per_s":10.0,"val_loss":0.75}"#
+        );
+        assert_eq!(serde_json::from_str::<LogLine>(&text).unwrap(), first);
+        // A second-stage line of the code before terms were named: its keys become terms.
+        let old = r#"{"step":7,"loss":0.2,"loss_exp":0.3,"loss_im":0.1,"lr":0.0001,"samples_per_s":850.5}"#;
+        let line: LogLine = serde_json::from_str(old).unwrap();
+        assert_eq!(
+            (line.term("loss_exp"), line.term("loss_im")),
+            (Some(0.3), Some(0.1))
+        );
+        assert_eq!(line.val_loss, None);
+        // Term order is the line's, not alphabetical.
+        let line: LogLine = serde_json::from_str(
+            r#"{"step":1,"loss":1.0,"add_10":0.5,"add_2":0.25,"lr":0.1,"samples_per_s":1.0}"#,
+        )
+        .unwrap();
+        assert_eq!(line.terms.names().collect::<Vec<_>>(), ["add_10", "add_2"]);
     }
 }

@@ -8,7 +8,6 @@ use std::time::Instant;
 use dualpose_data::cache::Cache;
 use dualpose_data::nocs::{CLASS_NAMES, read_image_list};
 use dualpose_data::prepare::{DatasetKind, PipelineSettings, PrepareJob, Prepared, prepare};
-use dualpose_synth::SynthConfig;
 
 use crate::config::{Config, SourceSection};
 use crate::error::{Context, Result, fail};
@@ -34,17 +33,7 @@ pub fn ensure_synthetic(config: &Config, progress: &dyn Progress) -> Result<()> 
         s.style,
         s.root.display()
     ));
-    let mut synth = SynthConfig::new(s.style.nocs(), s.images, s.seed);
-    synth.threads = config.workers();
-    if let Some(v) = s.views_per_scene {
-        synth.views_per_scene = v;
-    }
-    if let Some(v) = s.train_models {
-        synth.train_models = v;
-    }
-    if let Some(v) = s.test_models {
-        synth.test_models = v;
-    }
+    let synth = s.config(config.workers());
     let task = progress.task("synth", "images");
     let summary =
         dualpose_synth::generate_style(s.style, &synth, &s.root, &|d, t| task.update(d, t, ""))

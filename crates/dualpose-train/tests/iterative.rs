@@ -1,6 +1,7 @@
 //! DualPoseNet (Iterative) end to end on a generated YCB-style dataset: the first stage stops
 //! at `iterative.start`, the second trains from its checkpoint with its own checkpoints and log,
-//! an interrupted second stage resumes exactly, and the evaluation reports the four variants.
+//! an interrupted second stage resumes exactly, a second stage added to a finished first-stage
+//! run trains the same, and the evaluation reports the four variants.
 
 use std::path::Path;
 
@@ -57,7 +58,10 @@ fn second_stage_losses(run: &Path) -> Vec<String> {
         .lines()
         .map(|l| {
             let v: serde_json::Value = serde_json::from_str(l).expect("json");
-            format!("{} {} {}", v["step"], v["loss_exp"], v["loss_im"])
+            format!(
+                "{} {} {} {} {}",
+                v["step"], v["loss"], v["add_1"], v["add_2"], v["lr"]
+            )
         })
         .collect()
 }
@@ -111,6 +115,54 @@ fn the_second_stage_trains_resumes_exactly_and_is_evaluated() {
             .join("iterative/checkpoints/step-00000012/model.bpk")
             .is_file()
     );
+    let names: Vec<&str> = second.log[0].terms.names().collect();
+    assert_eq!(names, ["add_1", "add_2"], "the second stage's own terms");
+    assert!(second_stage_losses(&run_a)[0].starts_with("7 "));
+
+    // A run trained without a second stage gets one with `second_stage_only`: the same
+    // second stage as the chained run's.
+    let run_c = dir.path().join("c");
+    let mut first_only = full.clone();
+    first_only.iterative.enabled = false;
+    first_only.optim.max_steps = 6;
+    let c = train(
+        &first_only,
+        &run_c,
+        std::slice::from_ref(&device),
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .unwrap();
+    assert!(c.iterative.is_none() && c.steps == 6);
+    let second_only = TrainOptions {
+        second_stage_only: true,
+        ..TrainOptions::default()
+    };
+    let c = train(
+        &full,
+        &run_c,
+        std::slice::from_ref(&device),
+        second_only,
+        &Quiet,
+    )
+    .unwrap();
+    assert_eq!(c.iterative.expect("second stage").steps, 12);
+    assert_eq!(second_stage_losses(&run_a), second_stage_losses(&run_c));
+    assert_eq!(c.log.len(), 6, "the first stage's log, untouched");
+    let resolved = std::fs::read_to_string(run_c.join("config.toml")).unwrap();
+    assert!(
+        resolved.contains("start = 6") && resolved.contains("max_steps = 12"),
+        "{resolved}"
+    );
+    let err = train(
+        &first_only,
+        &run_c,
+        std::slice::from_ref(&device),
+        second_only,
+        &Quiet,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("[iterative] enabled"), "{err}");
 
     // Stopped after step 9 of the second stage, then resumed to 12: the same losses and weights.
     let run_b = dir.path().join("b");
@@ -157,13 +209,10 @@ fn the_second_stage_trains_resumes_exactly_and_is_evaluated() {
     let out = dir.path().join("eval");
     let request = EvalRequest {
         refine: true,
-        variants: false,
-        baseline: None,
-        overwrite: false,
-        gt_masks: false,
         iterative: true,
         limit: Some(2),
         out: Some(out.clone()),
+        ..EvalRequest::default()
     };
     let mut eval_config = full.clone();
     eval_config.refine.max_iters = 2;
@@ -181,6 +230,17 @@ fn the_second_stage_trains_resumes_exactly_and_is_evaluated() {
         let auc = report["mean"]["adds_auc"].as_f64().expect("ADD-S AUC");
         assert!((0.0..=100.0).contains(&auc), "{name}: {auc}");
     }
+    // The variants side by side, as for NOCS splits.
+    let rows: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).expect("summary"))
+            .expect("json");
+    assert_eq!(rows.as_array().map(Vec::len), Some(4));
+    assert_eq!(rows[2]["variant"], "iterative");
+    assert!(
+        std::fs::read_to_string(out.join("summary.md"))
+            .unwrap()
+            .contains("| refined+iterative |")
+    );
     // The second stage moved the poses: its report differs from the explicit one.
     let read = |name: &str| std::fs::read_to_string(out.join(name).join("report.json")).unwrap();
     assert_ne!(read("explicit"), read("iterative"));

@@ -12,11 +12,11 @@ use dualpose_model::infer::InferConfig;
 use dualpose_model::refine::RefineConfig;
 use dualpose_model::{DualPoseNetConfig, PoseInput};
 use dualpose_train::config::{LinemodSplit, LinemodTest, TestSection, YcbTest};
-use dualpose_train::evaluate::{Baseline, EvalRequest, evaluate, instance};
+use dualpose_train::evaluate::{Baseline, EvalRequest, Variant, evaluate, instance};
 use dualpose_train::export::{export, safetensors_index};
 use dualpose_train::infer::{FrameInput, infer_frame};
 use dualpose_train::predict::Predictor;
-use dualpose_train::{Config, Quiet, TrainOptions, TrainSummary, train};
+use dualpose_train::{Config, Quiet, TrainError, TrainOptions, TrainSummary, train};
 
 /// One rayon thread for every test of this binary, so that floating-point reductions repeat
 /// exactly between a run and its resumed copy.
@@ -96,14 +96,38 @@ fn names(dir: &Path) -> Vec<String> {
     v
 }
 
+/// The run every scenario below starts from: the test configuration trained once to step 12
+/// in `<dir>/a` (generating the dataset and the caches in `<dir>`), shared by the tests of
+/// this binary.
+struct Trained {
+    dir: PathBuf,
+    base: Config,
+    run_a: PathBuf,
+    a: TrainSummary,
+}
+
+fn trained() -> &'static Trained {
+    static TRAINED: std::sync::OnceLock<Trained> = std::sync::OnceLock::new();
+    TRAINED.get_or_init(|| {
+        single_threaded();
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("trainer-scenarios");
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let base = config(&dir, &[]);
+        let run_a = dir.join("a");
+        let a = run(&base, &run_a, TrainOptions::default()).unwrap();
+        Trained {
+            dir,
+            base,
+            run_a,
+            a,
+        }
+    })
+}
+
 #[test]
-fn training_resumes_exactly_stops_on_nan_and_evaluates() {
-    single_threaded();
-    let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path();
-    let base = config(dir, &[]);
-    let run_a = dir.join("a");
-    let a = run(&base, &run_a, TrainOptions::default()).unwrap();
+fn training_logs_validates_keeps_checkpoints_and_plots() {
+    let Trained { base, run_a, a, .. } = trained();
     assert_eq!(
         a.log.iter().map(|l| l.step).collect::<Vec<_>>(),
         [2, 4, 6, 8, 10, 12]
@@ -126,9 +150,17 @@ fn training_resumes_exactly_stops_on_nan_and_evaluates() {
     assert!(resolved.contains("max_steps = 12"));
 
     // The same run folder again without resume is refused.
-    let err = run(&base, &run_a, TrainOptions::default()).unwrap_err();
+    let err = run(base, run_a, TrainOptions::default()).unwrap_err();
     assert!(err.to_string().contains("--resume"), "{err}");
+    assert!(
+        matches!(err.root(), TrainError::WouldOverwrite(_)),
+        "{err:?}"
+    );
+}
 
+#[test]
+fn an_interrupted_run_resumes_to_the_same_losses() {
+    let Trained { dir, base, a, .. } = trained();
     // Interrupted at step 6, resumed to 12: the same losses.
     let run_b = dir.join("b");
     run(
@@ -141,32 +173,62 @@ fn training_resumes_exactly_stops_on_nan_and_evaluates() {
         resume: true,
         ..TrainOptions::default()
     };
-    let b = run(&base, &run_b, resume).unwrap();
+    let b = run(base, &run_b, resume).unwrap();
     assert_eq!(b.log.len(), a.log.len());
-    for ((sa, la), (sb, lb)) in losses(&a).into_iter().zip(losses(&b)) {
+    for ((sa, la), (sb, lb)) in losses(a).into_iter().zip(losses(&b)) {
         assert_eq!(sa, sb);
         assert!(
             (la - lb).abs() <= 1e-6 * la.abs().max(1.0),
             "step {sa}: {la} vs {lb}"
         );
     }
+}
 
-    nan_stops(dir, &base);
-    replicas_train_like_one_device(dir);
-    locked_run_folders_are_refused(dir, &base);
-    exported_weights_match(dir, &run_a);
-    nocs_evaluation(dir, &base, &run_a);
-    frame_inference(dir, &run_a);
+#[test]
+fn a_non_finite_loss_stops_training() {
+    let t = trained();
+    nan_stops(&t.dir, &t.base);
+}
+
+#[test]
+fn two_replicas_train_like_one_device() {
+    replicas_train_like_one_device(&trained().dir);
+}
+
+#[test]
+fn a_locked_run_folder_is_refused() {
+    let t = trained();
+    locked_run_folders_are_refused(&t.dir, &t.base);
+}
+
+#[test]
+fn exported_weights_load_with_equal_outputs() {
+    let t = trained();
+    exported_weights_match(&t.dir, &t.run_a);
+}
+
+#[test]
+fn a_nocs_split_is_evaluated_with_every_variant() {
+    let t = trained();
+    nocs_evaluation(&t.dir, &t.base, &t.run_a);
+}
+
+#[test]
+fn a_frame_is_inferred_with_an_overlay() {
+    let t = trained();
+    frame_inference(&t.dir, &t.run_a);
 }
 
 /// A NaN stops training, keeps the last good checkpoint and says which (or that none exists).
 fn nan_stops(dir: &Path, base: &Config) {
     let run_c = dir.join("c");
     let nan_at = |step| TrainOptions {
-        resume: false,
         inject_nan_at: Some(step),
+        ..TrainOptions::default()
     };
-    let err = run(base, &run_c, nan_at(6)).unwrap_err().to_string();
+    let err = run(base, &run_c, nan_at(6)).unwrap_err();
+    assert!(matches!(err.root(), TrainError::NonFinite(_)), "{err:?}");
+    let err = err.to_string();
     assert!(
         err.contains("at step 6 (batch of cache records ")
             && err.contains("The last good checkpoint is")
@@ -249,9 +311,12 @@ fn assert_close(a: &[(usize, f64)], b: &[(usize, f64)], relative: f64) {
 fn locked_run_folders_are_refused(dir: &Path, base: &Config) {
     let run_d = dir.join("d");
     let held = dualpose_io::FolderLock::acquire(&run_d).unwrap();
-    let err = run(base, &run_d, TrainOptions::default())
-        .unwrap_err()
-        .to_string();
+    let err = run(base, &run_d, TrainOptions::default()).unwrap_err();
+    assert!(
+        matches!(err.root(), TrainError::RunFolderInUse(_)),
+        "{err:?}"
+    );
+    let err = err.to_string();
     assert!(
         err.contains(&run_d.display().to_string())
             && err.contains(&format!("process {}", std::process::id())),
@@ -306,14 +371,9 @@ fn exported_weights_match(dir: &Path, run_a: &Path) {
 
 fn request(out: PathBuf) -> EvalRequest {
     EvalRequest {
-        refine: false,
-        variants: false,
-        baseline: None,
-        overwrite: false,
-        gt_masks: false,
-        iterative: false,
         limit: Some(3),
         out: Some(out),
+        ..EvalRequest::default()
     }
 }
 
@@ -562,7 +622,9 @@ fn ycb_and_linemod_splits_give_reports() {
     instance::evaluate(
         &TestSection::Ycb(ycb.clone()),
         &predictor,
+        &[Variant::Explicit],
         None,
+        0,
         &out,
         &Quiet,
     )
@@ -593,16 +655,33 @@ fn ycb_and_linemod_splits_give_reports() {
     });
     let out2 = dir.join("ycb-posecnn");
     std::fs::create_dir_all(&out2).unwrap();
-    instance::evaluate(&with_posecnn, &predictor, None, &out2, &Quiet).unwrap();
+    instance::evaluate(
+        &with_posecnn,
+        &predictor,
+        &[Variant::Explicit],
+        None,
+        0,
+        &out2,
+        &Quiet,
+    )
+    .unwrap();
     let again = read_report(&out2);
     assert!((auc(&again, "can") - auc(&report, "can")).abs() < 1e-6);
     assert_eq!(again["e"]["failed"], 1);
     // A keyframe without its results file is an error naming the file.
     std::fs::remove_file(posecnn.join("000000.mat")).unwrap();
-    let err = instance::evaluate(&with_posecnn, &predictor, None, &out2, &Quiet)
-        .err()
-        .map(|e| e.to_string())
-        .unwrap_or_default();
+    let err = instance::evaluate(
+        &with_posecnn,
+        &predictor,
+        &[Variant::Explicit],
+        None,
+        0,
+        &out2,
+        &Quiet,
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
     assert!(err.contains("000000.mat"), "{err}");
 
     let lm = linemod_split(dir);
@@ -611,7 +690,9 @@ fn ycb_and_linemod_splits_give_reports() {
     instance::evaluate(
         &TestSection::Linemod(lm.clone()),
         &predictor,
+        &[Variant::Explicit],
         None,
+        0,
         &out3,
         &Quiet,
     )
@@ -629,10 +710,18 @@ fn ycb_and_linemod_splits_give_reports() {
         .map(|rest| format!("2:{rest}"))
         .unwrap_or_default();
     std::fs::write(&info, without_1).unwrap();
-    let err = instance::evaluate(&TestSection::Linemod(lm), &predictor, None, &out3, &Quiet)
-        .err()
-        .map(|e| e.to_string())
-        .unwrap_or_default();
+    let err = instance::evaluate(
+        &TestSection::Linemod(lm),
+        &predictor,
+        &[Variant::Explicit],
+        None,
+        0,
+        &out3,
+        &Quiet,
+    )
+    .err()
+    .map(|e| e.to_string())
+    .unwrap_or_default();
     assert!(
         err.contains("models_info.yml") && err.contains("object 1"),
         "{err}"

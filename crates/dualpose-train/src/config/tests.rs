@@ -18,11 +18,16 @@ n_points = 32
 max_steps = 20
 "#;
 
+/// The message of a configuration that must be refused, checking that it is a
+/// [`TrainError::Config`].
 fn err(text: &str, sets: &[&str]) -> String {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
     match Config::parse(text, &sets) {
         Ok(_) => panic!("accepted {sets:?}"),
-        Err(e) => e.to_string(),
+        Err(e) => {
+            assert!(matches!(e.root(), TrainError::Config(_)), "{e:?}");
+            e.to_string()
+        }
     }
 }
 
@@ -234,4 +239,44 @@ fn each_dataset_kind_takes_exactly_its_own_keys() {
         (source.list, source.objects.as_slice()),
         (LinemodSplit::Train, &[1, 2][..])
     );
+}
+
+#[test]
+fn data_synthesize_takes_every_setting_of_dualpose_synth() {
+    let text = format!(
+        "{BASE}\n[data.synthesize]\nroot = \"gen\"\nstyle = \"real\"\nimages = 40\nseed = 4\nviews_per_scene = 5\ntrain_models = 3\ntest_models = 1\ntest_fraction = 0.3\nholdout_fraction = 0.0\ndepth_noise_mm = 3.0\ndepth_holes = 0.05\ndetection_noise = true\nthreads = 1\n"
+    );
+    let c = Config::parse(&text, &[]).unwrap();
+    let s = c.data.synthesize.as_ref().expect("synthesize");
+    let generated = s.config(7);
+    assert_eq!(generated.style.to_string(), "real");
+    assert_eq!(
+        (generated.images, generated.seed, generated.views_per_scene),
+        (40, 4, 5)
+    );
+    assert_eq!((generated.train_models, generated.test_models), (3, 1));
+    assert_eq!(
+        (generated.test_fraction, generated.holdout_fraction),
+        (0.3, 0.0)
+    );
+    assert_eq!(
+        (generated.depth_noise_mm, generated.depth_holes),
+        (3.0, 0.05)
+    );
+    assert!(generated.detection_noise);
+    assert_eq!(generated.threads, 1, "threads given: not data.workers");
+    // Left out, a setting takes the generator's default.
+    let c = Config::parse(&format!("{BASE}\n[data.synthesize]\nimages = 8\n"), &[]).unwrap();
+    let defaults = dualpose_synth::SynthConfig::new(dualpose_data::nocs::Style::Camera, 8, 0);
+    assert_eq!(
+        c.data.synthesize.unwrap().config(defaults.threads),
+        defaults
+    );
+    let e = err(&format!("{BASE}\n[data.synthesize]\nimages = 0\n"), &[]);
+    assert!(e.contains("data.synthesize.images"), "{e}");
+    let e = err(
+        &format!("{BASE}\n[data.synthesize]\nimages = 8\nshadows = 1\n"),
+        &[],
+    );
+    assert!(e.contains("shadows"), "{e}");
 }

@@ -6,10 +6,11 @@ use std::path::{Path, PathBuf};
 
 use dualpose_data::instance::masked_pixels;
 use dualpose_data::nocs::read_image_list;
-use dualpose_eval::instance::{RigidPose, accuracy_below, add, add_s, adds_auc, linemod_passes};
-use dualpose_geometry::nalgebra::Vector3;
+use dualpose_eval::instance::RigidPose;
+use dualpose_eval::instance_report::{
+    InstanceEvaluator, InstanceReport, ObjectModel, Protocol, Truth, write_summary,
+};
 use dualpose_geometry::similarity::Similarity;
-use serde::Serialize;
 
 use super::{EvalRequest, EvalSummary, Variant};
 use crate::config::{LinemodTest, TestSection, YcbTest};
@@ -38,98 +39,25 @@ pub fn refuse_nocs_options(request: &EvalRequest) -> Result<()> {
     Ok(())
 }
 
-/// Model points and the box centre the network's translation refers to.
-struct ObjectModel {
-    points: Vec<Vector3<f64>>,
-    centre: Vector3<f64>,
-}
-
-impl ObjectModel {
-    fn new(points: Vec<Vector3<f64>>) -> Option<Self> {
-        let first = *points.first()?;
-        let (lo, hi) = points
-            .iter()
-            .fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p)));
-        Some(Self {
-            points,
-            centre: (lo + hi) / 2.0,
-        })
-    }
-
-    /// The rigid model-to-camera pose of a prediction (whose translation is the box centre).
-    fn rigid(&self, pose: &Similarity) -> RigidPose {
-        RigidPose {
-            rotation: pose.rotation,
-            translation: pose.translation - pose.rotation * self.centre,
-        }
-    }
-}
-
-/// Per-class results of one variant.
-#[derive(Debug, Default, Serialize)]
-struct ClassResult {
-    instances: usize,
-    failed: usize,
-    adds_auc: f64,
-    add_auc: f64,
-    below_2cm: f64,
-    accuracy: Option<f64>,
-}
-
-/// Distances of one variant per class: (ADD-S, ADD or ADD(-S), passed).
-type Distances = BTreeMap<String, Vec<(f64, f64, bool)>>;
-
-/// What one object contributes: its model, ground truth, symmetry and LineMOD diameter.
-struct Scored<'a> {
-    name: &'a str,
-    model: &'a ObjectModel,
-    gt: RigidPose,
-    symmetric: bool,
-    diameter: Option<f64>,
-}
-
-/// The distances of every variant (in report order), filled object by object.
+/// The evaluators of every variant (in report order), filled object by object.
 struct Collector {
-    variants: Vec<(Variant, Distances)>,
+    variants: Vec<(Variant, InstanceEvaluator)>,
 }
 
 impl Collector {
-    fn new(refine: bool, iterative: bool) -> Self {
-        let mut variants = vec![Variant::Explicit];
-        if refine {
-            variants.push(Variant::Refined);
-        }
-        if iterative {
-            variants.push(Variant::Iterative);
-        }
-        if refine && iterative {
-            variants.push(Variant::RefinedIterative);
-        }
+    fn new(variants: &[Variant], protocol: Protocol) -> Self {
         Self {
-            variants: variants.into_iter().map(|v| (v, BTreeMap::new())).collect(),
+            variants: variants
+                .iter()
+                .map(|&v| (v, InstanceEvaluator::new(protocol)))
+                .collect(),
         }
     }
 
     /// Records an object: `estimates` gives the pose of each variant (`None`: a miss).
-    fn record(&mut self, object: &Scored, estimates: impl Fn(Variant) -> Option<Similarity>) {
-        let distance = |est: Option<Similarity>| match est {
-            Some(pose) => {
-                let e = object.model.rigid(&pose);
-                let s = add_s(&object.model.points, &object.gt, &e);
-                let x = if object.symmetric {
-                    s
-                } else {
-                    add(&object.model.points, &object.gt, &e)
-                };
-                (s, x, object.diameter.is_some_and(|d| linemod_passes(x, d)))
-            }
-            None => (f64::INFINITY, f64::INFINITY, false),
-        };
-        for (variant, distances) in &mut self.variants {
-            distances
-                .entry(object.name.to_string())
-                .or_default()
-                .push(distance(estimates(*variant)));
+    fn record(&mut self, object: &Truth, estimates: impl Fn(Variant) -> Option<Similarity>) {
+        for (variant, evaluator) in &mut self.variants {
+            evaluator.add(object, estimates(*variant).as_ref());
         }
     }
 }
@@ -147,81 +75,6 @@ fn estimate(prediction: &Prediction, variant: Variant) -> Option<Similarity> {
     .map(|e| e.pose)
 }
 
-fn summarise(distances: &Distances, linemod: bool) -> BTreeMap<String, ClassResult> {
-    let mut out = BTreeMap::new();
-    let mut all = Vec::new();
-    for (name, d) in distances {
-        let adds: Vec<f64> = d.iter().map(|x| x.0).collect();
-        let addx: Vec<f64> = d.iter().map(|x| x.1).collect();
-        out.insert(
-            name.clone(),
-            ClassResult {
-                instances: d.len(),
-                failed: d.iter().filter(|x| !x.0.is_finite()).count(),
-                adds_auc: 100.0 * adds_auc(&adds, 0.1),
-                add_auc: 100.0 * adds_auc(&addx, 0.1),
-                below_2cm: 100.0 * accuracy_below(&adds, 0.02),
-                accuracy: linemod.then(|| {
-                    100.0 * d.iter().filter(|x| x.2).count() as f64 / d.len().max(1) as f64
-                }),
-            },
-        );
-        all.extend(d.iter().copied());
-    }
-    let mean = |f: &dyn Fn(&ClassResult) -> f64| {
-        out.values().map(f).sum::<f64>() / out.len().max(1) as f64
-    };
-    let summary = ClassResult {
-        instances: all.len(),
-        failed: all.iter().filter(|x| !x.0.is_finite()).count(),
-        adds_auc: mean(&|c| c.adds_auc),
-        add_auc: mean(&|c| c.add_auc),
-        below_2cm: mean(&|c| c.below_2cm),
-        accuracy: linemod.then(|| mean(&|c| c.accuracy.unwrap_or(0.0))),
-    };
-    out.insert("mean".into(), summary);
-    out
-}
-
-fn write_report(
-    out: &Path,
-    variant: Variant,
-    results: &BTreeMap<String, ClassResult>,
-    linemod: bool,
-) -> Result<String> {
-    let dir = out.join(variant.name());
-    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-    let mut table = if linemod {
-        String::from(
-            "| object | instances | ADD(-S) < 0.1 d (%) | ADD-S AUC | ADD AUC |\n|---|---|---|---|---|\n",
-        )
-    } else {
-        String::from(
-            "| class | instances | ADD-S AUC | ADD(-S) AUC | ADD-S < 2 cm (%) |\n|---|---|---|---|---|\n",
-        )
-    };
-    for (name, r) in results {
-        let figures = if linemod {
-            [r.accuracy.unwrap_or(0.0), r.adds_auc, r.add_auc]
-        } else {
-            [r.adds_auc, r.add_auc, r.below_2cm]
-        };
-        table.push_str(&format!(
-            "| {name} | {} | {:.1} | {:.1} | {:.1} |\n",
-            r.instances, figures[0], figures[1], figures[2]
-        ));
-    }
-    dualpose_data::write_atomically(
-        &dir.join("report.json"),
-        serde_json::to_string_pretty(results)?.as_bytes(),
-    )?;
-    dualpose_data::write_atomically(
-        &dir.join("report.md"),
-        format!("# {variant}\n\n{table}").as_bytes(),
-    )?;
-    Ok(table)
-}
-
 /// The frame prefix of a YCB list entry, with or without the leading `data/`.
 fn find_prefix(root: &Path, entry: &str) -> Option<PathBuf> {
     let prefix = dualpose_data::ycb::find_frame(root, entry);
@@ -230,37 +83,43 @@ fn find_prefix(root: &Path, entry: &str) -> Option<PathBuf> {
         .then_some(prefix)
 }
 
-/// Evaluates a YCB-Video or LineMOD test split with `predictor`, writing a report per variant
-/// into `out`.
+/// Evaluates a YCB-Video or LineMOD test split with `predictor` (`seed`: the points' sampling),
+/// writing a report per variant into `out` and the variants side by side in `summary.{md,json}`.
 pub fn evaluate(
     test: &TestSection,
     predictor: &Predictor,
+    variants: &[Variant],
     limit: Option<usize>,
+    seed: u64,
     out: &Path,
     progress: &dyn Progress,
 ) -> Result<EvalSummary> {
-    let mut collector = Collector::new(predictor.refiner.is_some(), predictor.second.is_some());
-    let linemod = match test {
+    let protocol = match test {
+        TestSection::Linemod(_) => Protocol::Linemod,
+        _ => Protocol::Ycb,
+    };
+    let mut collector = Collector::new(variants, protocol);
+    match test {
         TestSection::Linemod(split) => {
-            linemod_distances(split, predictor, limit, &mut collector, progress)?;
-            true
+            linemod_distances(split, predictor, limit, seed, &mut collector, progress)?
         }
         TestSection::Ycb(split) => {
-            ycb_distances(split, predictor, limit, &mut collector, progress)?;
-            false
+            ycb_distances(split, predictor, limit, seed, &mut collector, progress)?
         }
         TestSection::Nocs(_) => fail!("a NOCS split is evaluated by evaluate::nocs"),
-    };
-    let mut tables = Vec::new();
-    for (variant, distances) in &collector.variants {
-        let table = write_report(out, *variant, &summarise(distances, linemod), linemod)?;
-        tables.push((*variant, format!("== {variant} ==\n{table}")));
     }
-    let summary = tables
-        .iter()
-        .map(|(_, t)| t.as_str())
-        .collect::<Vec<_>>()
-        .join("\n");
+    let mut tables = Vec::new();
+    let mut reports = Vec::new();
+    for (variant, evaluator) in &collector.variants {
+        let report = evaluator.finish();
+        let dir = out.join(variant.name());
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        report.write(&dir, variant.name())?;
+        tables.push((*variant, format!("== {variant} ==\n{}", report.table())));
+        reports.push((variant.name(), report));
+    }
+    let named: Vec<(&str, &InstanceReport)> = reports.iter().map(|(n, r)| (*n, r)).collect();
+    let summary = write_summary(out, &named)?;
     Ok(EvalSummary {
         out: out.to_path_buf(),
         tables,
@@ -314,6 +173,7 @@ fn linemod_distances(
     split: &LinemodTest,
     predictor: &Predictor,
     limit: Option<usize>,
+    seed: u64,
     collector: &mut Collector,
     progress: &dyn Progress,
 ) -> Result<()> {
@@ -355,16 +215,16 @@ fn linemod_distances(
             None,
             &dualpose_data::linemod::INTRINSICS,
         );
-        let prediction = predictor.predict(&pixels, &mut object_rng(0, k, 0))?;
+        let prediction = predictor.predict(&pixels, &mut object_rng(seed, k, 0))?;
         let name = format!("{obj:02}");
-        let object = Scored {
+        let object = Truth {
             name: &name,
             model: &known.models[&obj],
             gt: RigidPose {
                 rotation: pose.rotation,
                 translation: pose.translation_mm / 1000.0,
             },
-            symmetric: dualpose_data::linemod::SYMMETRIC.contains(&obj),
+            symmetric: dualpose_data::linemod::is_symmetric(obj),
             diameter: Some(known.diameters[&obj]),
         };
         collector.record(&object, |v| estimate(&prediction, v));
@@ -377,6 +237,7 @@ fn ycb_distances(
     split: &YcbTest,
     predictor: &Predictor,
     limit: Option<usize>,
+    seed: u64,
     collector: &mut Collector,
     progress: &dyn Progress,
 ) -> Result<()> {
@@ -443,7 +304,7 @@ fn ycb_distances(
                 )
             })
             .collect();
-        let mut rngs: Vec<_> = detected.iter().map(|&j| object_rng(0, k, j)).collect();
+        let mut rngs: Vec<_> = detected.iter().map(|&j| object_rng(seed, k, j)).collect();
         let mut predictions = predictor.predict_many(&pixels, &mut rngs)?.into_iter();
         for (j, (object, name)) in frame.meta.objects.iter().zip(names).enumerate() {
             let c = object.class_index;
@@ -452,14 +313,14 @@ fn ycb_distances(
             } else {
                 None
             };
-            let scored = Scored {
+            let scored = Truth {
                 name,
                 model: &models[&c],
                 gt: RigidPose {
                     rotation: object.rotation,
                     translation: object.translation,
                 },
-                symmetric: dualpose_data::ycb::SYMMETRIC.contains(&(usize::from(c) - 1)),
+                symmetric: dualpose_data::ycb::is_symmetric(c),
                 diameter: None,
             };
             collector.record(&scored, |v| found.as_ref().and_then(|p| estimate(p, v)));

@@ -63,8 +63,9 @@ pub enum Baseline {
     Pca,
 }
 
-/// What `dualpose eval` asks for.
-#[derive(Debug, Clone, PartialEq)]
+/// What `dualpose eval` asks for (the default: the explicit pose of every image, into the run
+/// folder's `eval/test`).
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct EvalRequest {
     /// Refine each instance (the paper's refined learning of pose consistency).
     pub refine: bool,
@@ -85,9 +86,45 @@ pub struct EvalRequest {
     pub out: Option<PathBuf>,
 }
 
+/// The two kinds of test split, which report different variants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SplitKind {
+    /// NOCS-format (CAMERA25, REAL275, generated): category level.
+    Nocs,
+    /// YCB-Video or LineMOD: instance level.
+    Instance,
+}
+
+impl SplitKind {
+    /// The kind of `test`.
+    pub fn of(test: &TestSection) -> Self {
+        match test {
+            TestSection::Nocs(_) => Self::Nocs,
+            TestSection::Ycb(_) | TestSection::Linemod(_) => Self::Instance,
+        }
+    }
+}
+
 impl EvalRequest {
-    /// The variants evaluated, in report order.
-    pub fn variants(&self, has_implicit: bool) -> Vec<Variant> {
+    /// The variants evaluated, in report order. On NOCS splits: the explicit pose (left out
+    /// when only `refine` is asked), the implicit one with `variants` (and an implicit
+    /// decoder), the refined one with `refine`, and the PCA baseline. On instance-level splits:
+    /// the explicit pose, the refined one with `refine`, the second stage's with `iterative`, and
+    /// `refined+iterative` with both.
+    pub fn variants(&self, kind: SplitKind, has_implicit: bool) -> Vec<Variant> {
+        if kind == SplitKind::Instance {
+            let mut variants = vec![Variant::Explicit];
+            if self.refine {
+                variants.push(Variant::Refined);
+            }
+            if self.iterative {
+                variants.push(Variant::Iterative);
+            }
+            if self.refine && self.iterative {
+                variants.push(Variant::RefinedIterative);
+            }
+            return variants;
+        }
         let mut variants = Vec::new();
         if self.variants || !self.refine {
             variants.push(Variant::Explicit);
@@ -149,16 +186,18 @@ pub fn evaluate(
         }
         predictor = predictor.with_second_stage(&dir, Some(config.iterative.iterations))?;
     }
+    // One sampling seed for both kinds of split: the configuration's.
+    let seed = config.optim.seed;
+    let variants = request.variants(SplitKind::of(test), state.model.implicit);
     match test {
         TestSection::Nocs(split) => {
-            let variants = request.variants(state.model.implicit);
             predictor.implicit = variants.contains(&Variant::Implicit);
             let run = nocs::NocsEval {
                 split,
                 predictor: &predictor,
                 variants: &variants,
                 request,
-                seed: config.optim.seed,
+                seed,
                 iou_mode: config.eval.iou_mode,
                 step: state.step,
                 out: &out,
@@ -168,7 +207,15 @@ pub fn evaluate(
         TestSection::Ycb(_) | TestSection::Linemod(_) => {
             instance::refuse_nocs_options(request)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            instance::evaluate(test, &predictor, request.limit, &out, progress)
+            instance::evaluate(
+                test,
+                &predictor,
+                &variants,
+                request.limit,
+                seed,
+                &out,
+                progress,
+            )
         }
     }
 }
@@ -189,7 +236,8 @@ mod tests {
             limit: None,
             out: None,
         };
-        assert_eq!(request.variants(true), [Variant::Explicit]);
+        let nocs = SplitKind::Nocs;
+        assert_eq!(request.variants(nocs, true), [Variant::Explicit]);
         let all = EvalRequest {
             refine: true,
             variants: true,
@@ -197,7 +245,7 @@ mod tests {
             ..request.clone()
         };
         assert_eq!(
-            all.variants(true),
+            all.variants(nocs, true),
             [
                 Variant::Explicit,
                 Variant::Implicit,
@@ -205,12 +253,28 @@ mod tests {
                 Variant::Pca
             ]
         );
-        assert_eq!(all.variants(false).len(), 3, "no implicit decoder");
+        assert_eq!(all.variants(nocs, false).len(), 3, "no implicit decoder");
+        let instance = SplitKind::Instance;
+        assert_eq!(request.variants(instance, true), [Variant::Explicit]);
+        let both = EvalRequest {
+            refine: true,
+            iterative: true,
+            ..request.clone()
+        };
+        assert_eq!(
+            both.variants(instance, true),
+            [
+                Variant::Explicit,
+                Variant::Refined,
+                Variant::Iterative,
+                Variant::RefinedIterative
+            ]
+        );
         let refine_only = EvalRequest {
             refine: true,
             ..request
         };
-        assert_eq!(refine_only.variants(true), [Variant::Refined]);
+        assert_eq!(refine_only.variants(nocs, true), [Variant::Refined]);
         assert_eq!(
             default_output(Path::new("runs/a/checkpoints/step-00000010")),
             Path::new("runs/a/eval/test")

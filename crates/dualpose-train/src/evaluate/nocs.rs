@@ -10,9 +10,9 @@ use dualpose_data::nocs::{
     Detection, FramePaths, find_frame, ground_truth_detections, read_color, read_depth,
     read_detections,
 };
-use dualpose_eval::nocs::{EvalOptions, NocsEvaluator};
-use dualpose_eval::report::{Report, write_curves_png};
-use dualpose_eval::results::{FrameResult, PredictedObject, load_results_dir, write_results_file};
+use dualpose_eval::nocs::EvalOptions;
+use dualpose_eval::report::score_results_dir;
+use dualpose_eval::results::{FrameResult, PredictedObject, write_results_file};
 use dualpose_geometry::iou::IouMode;
 use dualpose_geometry::nalgebra::{Matrix4, Vector3};
 use dualpose_geometry::pca::pca_pose;
@@ -238,30 +238,25 @@ impl NocsEval<'_> {
         let mut tables = Vec::new();
         for v in self.variants {
             let dir = self.out.join(v.name());
-            let (frames, _) = load_results_dir(&dir.join("results"), false)?;
-            let mut evaluator = NocsEvaluator::new(EvalOptions {
+            let options = EvalOptions {
                 iou_mode: self.iou_mode,
                 ..EvalOptions::default()
-            });
-            for f in &frames {
-                evaluator.add(f);
-            }
-            let metrics = evaluator.finish();
-            let report = Report::new(&metrics);
-            dualpose_data::write_atomically(&dir.join("report.json"), report.to_json().as_bytes())?;
+            };
+            let scored = score_results_dir(&dir.join("results"), options, false)?;
+            scored.write(Some(&dir.join("report.json")), &dir.join("curves.png"))?;
+            let report = &scored.report;
             let md = format!(
                 "# Evaluation: {v}\n\nCheckpoint step {}, {} images of `{}`, IoU mode `{}`.\n\n```\n{}```\n",
                 self.step,
-                frames.len(),
+                scored.frames,
                 detections_dir.display(),
                 self.iou_mode,
                 report.table()
             );
             dualpose_data::write_atomically(&dir.join("report.md"), md.as_bytes())?;
-            write_curves_png(&metrics, &dir.join("curves.png"))?;
             tables.push((
                 *v,
-                format!("== {v} ({} images) ==\n{}", frames.len(), report.table()),
+                format!("== {v} ({} images) ==\n{}", scored.frames, report.table()),
             ));
             summaries.push(VariantSummary {
                 variant: v.name().to_string(),

@@ -1,6 +1,7 @@
 //! DualPoseNet (Iterative), the second stage: its checkpoints (`<run>/iterative/checkpoints/`,
-//! each naming the first-stage checkpoint it was trained on), its training ([`train`]) and the
-//! loaded stage that prediction applies ([`SecondStage`]).
+//! each naming the first-stage checkpoint it was trained on), its training stage
+//! ([`stage::IterativeStage`], trained by the one loop of [`crate::run`]) and the loaded stage
+//! that prediction applies ([`SecondStage`]).
 //!
 //! The loss of one batch ([`stage_loss`]): the frozen first stage predicts each instance's pose
 //! and feature; the observed points are mapped into the estimate's object frame; the refiner
@@ -9,7 +10,7 @@
 //! estimate, as DenseFusion) and the next iteration starts from it. The loss is the mean over
 //! the iterations.
 
-pub mod train;
+pub mod stage;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -28,9 +29,12 @@ use crate::batch::TrainingBatch;
 use crate::checkpoint::{self, MODEL_FILE};
 use crate::error::{Context, Result, TrainError, fail};
 
+/// The second stage's folder inside a run folder.
+pub const FOLDER: &str = "iterative";
+
 /// The folder of the second stage inside a run folder.
 pub fn stage_dir(run: &Path) -> PathBuf {
-    run.join("iterative")
+    run.join(FOLDER)
 }
 
 /// `state.json` of a second-stage checkpoint.
@@ -289,33 +293,6 @@ pub fn family_of(config: &crate::config::Config) -> Result<DatasetFamily> {
         family = Some(f);
     }
     Ok(family.unwrap_or(DatasetFamily::Nocs))
-}
-
-/// Writes a second-stage checkpoint (see [`checkpoint::save_module`]).
-pub fn save(
-    run: &Path,
-    refiner: &ResidualRefiner,
-    optimizer: &dualpose_model::optim::Adam,
-    state: &IterativeState,
-    keep: usize,
-) -> Result<PathBuf> {
-    checkpoint::save_module(
-        &stage_dir(run).join("checkpoints"),
-        state.step,
-        refiner,
-        optimizer,
-        keep,
-        |checksums| {
-            let mut state = state.clone();
-            state.checksums = checksums;
-            Ok(serde_json::to_string_pretty(&state)?)
-        },
-    )
-}
-
-/// Loads the optimizer state of a second-stage checkpoint, after verifying it.
-pub fn load_optimizer(dir: &Path) -> Result<dualpose_model::optim::FusedAdam> {
-    checkpoint::read_optimizer(dir, &read_state(dir)?.checksums)
 }
 
 /// Refines a first-stage pose of one object with the loaded stage: `points` are the observed

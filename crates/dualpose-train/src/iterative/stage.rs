@@ -1,0 +1,171 @@
+//! Training the second stage: steps `iterative.start..optim.max_steps` on the training caches,
+//! the first stage frozen at its checkpoint of step `start`, with checkpoints, exact resume and
+//! a log in `<run>/iterative/`, through the one loop of [`crate::run`].
+
+use std::path::{Path, PathBuf};
+
+use burn::tensor::Device;
+use dualpose_model::DualPoseNet;
+use dualpose_model::iterative::{ResidualRefiner, ResidualRefinerConfig};
+use dualpose_model::optim::{AdamSettings, Placement};
+
+use super::{
+    DatasetFamily, FOLDER, FirstStageRef, IterativeState, family_of, first_stage, load_refiner,
+    stage_loss, symmetric_of,
+};
+use crate::batch::TrainingBatch;
+use crate::checkpoint;
+use crate::config::Config;
+use crate::error::{Result, TrainError, fail};
+use crate::schedule::Schedule;
+use crate::stage::{CheckpointHeader, Fresh, Stage, StepLoss};
+
+/// The second stage: the residual refiner of `[iterative]` on the frozen first stage.
+pub struct IterativeStage<'a> {
+    config: &'a Config,
+    device: Device,
+    autodiff: Device,
+    first: DualPoseNet,
+    first_dir: PathBuf,
+    first_ref: FirstStageRef,
+    refiner_config: ResidualRefinerConfig,
+    family: DatasetFamily,
+}
+
+impl<'a> IterativeStage<'a> {
+    /// The second stage of the run folder `run_dir` on `device`: loads the first stage's
+    /// checkpoint of step `iterative.start` (which must exist).
+    pub fn new(config: &'a Config, run_dir: &Path, device: &Device) -> Result<Self> {
+        let start = config.iterative.start;
+        let first_dir = checkpoint::step_dir(&run_dir.join("checkpoints"), start);
+        if !first_dir.join(checkpoint::STATE_FILE).is_file() {
+            fail!(
+                "the second stage starts from the first stage's checkpoint of step {start}, and {} is missing",
+                first_dir.display()
+            );
+        }
+        let first_ref = FirstStageRef::of(&first_dir)?;
+        let (first, state) = checkpoint::load_model(&first_dir, device)?;
+        if state.model != config.model_config()? {
+            fail!(
+                "the [model] section differs from the first-stage checkpoint {} that the second stage refines",
+                first_dir.display()
+            );
+        }
+        Ok(Self {
+            config,
+            device: device.clone(),
+            autodiff: device.clone().autodiff(),
+            first,
+            first_dir,
+            first_ref,
+            refiner_config: config.iterative_config()?,
+            family: family_of(config)?,
+        })
+    }
+}
+
+impl Stage for IterativeStage<'_> {
+    type Module = ResidualRefiner;
+
+    fn label(&self) -> &str {
+        "second stage"
+    }
+
+    fn folder(&self) -> &str {
+        FOLDER
+    }
+
+    fn lr_key(&self) -> &str {
+        "iterative.lr"
+    }
+
+    /// `add_1` … `add_K`: the ADD (ADD-S for symmetric objects) of each iteration, in units of
+    /// the box diagonal.
+    fn term_names(&self) -> Vec<String> {
+        (1..=self.config.iterative.iterations.max(1))
+            .map(|k| format!("add_{k}"))
+            .collect()
+    }
+
+    fn last_step(&self) -> usize {
+        self.config.optim.max_steps
+    }
+
+    fn first_step(&self) -> usize {
+        self.first_ref.step
+    }
+
+    fn schedule(&self) -> Schedule {
+        Schedule::of_iterative(&self.config.iterative)
+    }
+
+    fn adam(&self) -> (AdamSettings, Placement) {
+        self.config.optim.adam()
+    }
+
+    fn device(&self) -> &Device {
+        &self.device
+    }
+
+    fn batch_device(&self) -> Device {
+        self.device.clone()
+    }
+
+    /// A new refiner (zero output layers: the identity) at step `iterative.start`, the data
+    /// order continuing the first stage's.
+    fn fresh(&self) -> Result<Fresh<ResidualRefiner>> {
+        let module = self
+            .refiner_config
+            .init_seeded(self.config.optim.seed.wrapping_add(1), &self.autodiff)
+            .map_err(|e| TrainError::invalid(format!("[iterative]: {e}")))?;
+        Ok(Fresh {
+            module,
+            step: self.first_ref.step,
+            sampler: checkpoint::read_state(&self.first_dir)?.sampler,
+        })
+    }
+
+    fn load(&self, dir: &Path) -> Result<ResidualRefiner> {
+        let (refiner, state) = load_refiner(dir, &self.autodiff)?;
+        if state.refiner != self.refiner_config || state.first_stage != self.first_ref {
+            fail!(
+                "{} was trained with another [iterative] network or first stage (a resumed run keeps both)",
+                dir.display()
+            );
+        }
+        Ok(refiner)
+    }
+
+    fn loss(&self, refiner: &ResidualRefiner, batch: &TrainingBatch) -> Result<StepLoss> {
+        let it = &self.config.iterative;
+        let first = first_stage(&self.first, batch, it.loss_points);
+        let symmetric = symmetric_of(&batch.classes, self.family);
+        let (total, terms) = stage_loss(refiner, first, &symmetric, it.iterations, &self.autodiff);
+        let value = terms.iter().sum::<f64>() / terms.len().max(1) as f64;
+        Ok(StepLoss {
+            total,
+            value,
+            terms,
+        })
+    }
+
+    fn state_json(&self, header: CheckpointHeader) -> Result<String> {
+        let state = IterativeState {
+            step: header.step,
+            sampler: header.sampler,
+            refiner: self.refiner_config.clone(),
+            iterations: self.config.iterative.iterations,
+            first_stage: self.first_ref.clone(),
+            checksums: header.checksums,
+        };
+        Ok(serde_json::to_string_pretty(&state)?)
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "{} iterations, first stage frozen at step {}",
+            self.config.iterative.iterations, self.first_ref.step
+        )
+    }
+}

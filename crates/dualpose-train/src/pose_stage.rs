@@ -1,0 +1,190 @@
+//! DualPoseNet's own training, the first stage of a run: the network, the two-term loss
+//! (explicit + λ·implicit), validation on `[data.val]`, and `state.json` with the network's
+//! configuration.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor};
+use dualpose_data::loader::SamplerState;
+use dualpose_model::loss::training_loss;
+use dualpose_model::optim::{AdamSettings, Placement};
+use dualpose_model::{DualPoseNet, DualPoseNetConfig};
+
+use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
+use crate::checkpoint::{self, TrainerState};
+use crate::config::Config;
+use crate::error::{Context, Result, fail};
+use crate::schedule::Schedule;
+use crate::stage::{CheckpointHeader, Fresh, Stage, StepLoss};
+
+/// The first stage: DualPoseNet trained from `[model]` and `[optim]`.
+pub struct PoseStage<'a> {
+    config: &'a Config,
+    model_config: DualPoseNetConfig,
+    device: Device,
+    val_set: Option<CacheDataset>,
+}
+
+impl<'a> PoseStage<'a> {
+    /// The stage of `config` on `device` (plain; its autodiff version holds the network), with
+    /// the validation records `val_set`.
+    pub fn new(config: &'a Config, device: &Device, val_set: Option<CacheDataset>) -> Result<Self> {
+        Ok(Self {
+            config,
+            model_config: config.model_config()?,
+            device: device.clone(),
+            val_set,
+        })
+    }
+}
+
+/// The value of a one-element loss tensor.
+fn scalar(t: Tensor<1>) -> f64 {
+    f64::from(t.into_scalar::<f32>())
+}
+
+impl Stage for PoseStage<'_> {
+    type Module = DualPoseNet;
+
+    fn label(&self) -> &str {
+        "first stage"
+    }
+
+    fn folder(&self) -> &str {
+        ""
+    }
+
+    fn lr_key(&self) -> &str {
+        "optim.lr"
+    }
+
+    fn term_names(&self) -> Vec<String> {
+        vec!["loss_exp".into(), "loss_im".into()]
+    }
+
+    fn last_step(&self) -> usize {
+        self.config.first_stage_steps()
+    }
+
+    fn first_step(&self) -> usize {
+        0
+    }
+
+    fn schedule(&self) -> Schedule {
+        Schedule::of(&self.config.optim)
+    }
+
+    fn adam(&self) -> (AdamSettings, Placement) {
+        self.config.optim.adam()
+    }
+
+    fn device(&self) -> &Device {
+        &self.device
+    }
+
+    fn batch_device(&self) -> Device {
+        self.device.clone().autodiff()
+    }
+
+    fn data_parallel(&self) -> bool {
+        true
+    }
+
+    /// A network drawn on the host from `optim.seed`, so every backend starts from the same one.
+    fn fresh(&self) -> Result<Fresh<DualPoseNet>> {
+        let seed = self.config.optim.seed;
+        let module = self
+            .model_config
+            .init_seeded(seed, &self.device.clone().autodiff())
+            .context("building the network")?;
+        Ok(Fresh {
+            module,
+            step: 0,
+            sampler: SamplerState {
+                seed,
+                epoch: 0,
+                position: 0,
+            },
+        })
+    }
+
+    fn load(&self, dir: &Path) -> Result<DualPoseNet> {
+        let (model, state) = checkpoint::load_model(dir, &self.device.clone().autodiff())?;
+        if state.model != self.model_config {
+            fail!(
+                "the [model] section differs from the checkpoint {} (a resumed run keeps its network)",
+                dir.display()
+            );
+        }
+        Ok(model)
+    }
+
+    fn loss(&self, model: &DualPoseNet, batch: &TrainingBatch) -> Result<StepLoss> {
+        let o = &self.config.optim;
+        let TrainingBatch { input, targets, .. } = batch;
+        let out = model.forward(input.clone());
+        let terms = training_loss(
+            &out,
+            targets,
+            input.points.clone(),
+            o.loss,
+            o.lambda_implicit,
+        );
+        Ok(StepLoss {
+            value: scalar(terms.total.clone()),
+            terms: vec![scalar(terms.explicit), scalar(terms.implicit)],
+            total: terms.total,
+        })
+    }
+
+    fn validate(&self, model: &DualPoseNet) -> Result<Option<f64>> {
+        self.val_set
+            .as_ref()
+            .map(|val| validation_loss(&model.valid(), val, self.config, &self.device))
+            .transpose()
+    }
+
+    fn state_json(&self, header: CheckpointHeader) -> Result<String> {
+        let state = TrainerState {
+            step: header.step,
+            sampler: header.sampler,
+            model: self.model_config.clone(),
+            checksums: header.checksums,
+        };
+        Ok(serde_json::to_string_pretty(&state)?)
+    }
+}
+
+/// Mean total loss over the validation cache (batches of the training size, no gradients).
+pub fn validation_loss(
+    model: &DualPoseNet,
+    dataset: &CacheDataset,
+    config: &Config,
+    device: &Device,
+) -> Result<f64> {
+    use burn::data::dataset::Dataset;
+    let batch = config.data.batch_size.max(1);
+    let (mut sum, mut count) = (0.0, 0usize);
+    let indices: Vec<usize> = (0..dataset.len()).collect();
+    for chunk in indices.chunks(batch) {
+        let records = dataset.get_many(chunk.to_vec())?;
+        let TrainingBatch { input, targets, .. } =
+            PoseBatcher.stack(records, chunk.to_vec(), device)?;
+        let out = model.forward(input.clone());
+        let terms = training_loss(
+            &out,
+            &targets,
+            input.points,
+            config.optim.loss,
+            config.optim.lambda_implicit,
+        );
+        sum += scalar(terms.total) * chunk.len() as f64;
+        count += chunk.len();
+    }
+    Ok(if count == 0 {
+        f64::NAN
+    } else {
+        sum / count as f64
+    })
+}
