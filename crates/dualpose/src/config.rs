@@ -1,5 +1,5 @@
-//! The `--config FILE` and `--set key=value` options shared by the commands that read a
-//! configuration.
+//! The options shared by several commands: `--config FILE` with `--set key=value` (required or
+//! optional) and `--checkpoint`.
 
 use std::path::PathBuf;
 
@@ -29,4 +29,35 @@ impl ConfigArgs {
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
     }
+}
+
+/// `--config` and `--set` where the configuration is optional (`dualpose infer`: default, the
+/// run folder's `config.toml`).
+#[derive(Debug, clap::Args)]
+pub struct OptionalConfigArgs {
+    /// The configuration whose `[infer]` and `[refine]` sections apply (default: the
+    /// `config.toml` that training wrote into the checkpoint's run folder).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Override a configuration value (repeatable), e.g. `--set refine.max_iters=20`.
+    #[arg(long = "set", value_name = "KEY=VALUE", requires = "config")]
+    pub set: Vec<String>,
+}
+
+impl OptionalConfigArgs {
+    /// The configuration with the overrides, when one was given.
+    pub fn load(&self) -> Result<Option<Config>> {
+        self.config
+            .as_ref()
+            .map(|path| Ok(Config::load(path, &self.set)?))
+            .transpose()
+    }
+}
+
+/// `--checkpoint`.
+#[derive(Debug, clap::Args)]
+pub struct CheckpointArg {
+    /// A checkpoint folder, its `model.bpk`, or a run folder (its newest checkpoint).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
 }

@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use dualpose_train::evaluate::{Baseline, EvalRequest, evaluate};
 
 use crate::backend::BackendArg;
-use crate::config::ConfigArgs;
+use crate::config::{CheckpointArg, ConfigArgs};
 use crate::progress::Bars;
 
 /// A non-learned baseline.
@@ -23,9 +23,8 @@ pub struct EvalArgs {
     /// The configuration and its overrides.
     #[command(flatten)]
     config: ConfigArgs,
-    /// A checkpoint folder, its `model.bpk`, or a run folder (its newest checkpoint).
-    #[arg(long)]
-    checkpoint: PathBuf,
+    #[command(flatten)]
+    checkpoint: CheckpointArg,
     /// Refine each instance (the paper's refined learning of pose consistency).
     #[arg(long)]
     refine: bool,
@@ -73,7 +72,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     };
     let summary = evaluate(
         &config,
-        &args.checkpoint,
+        &args.checkpoint.checkpoint,
         &args.backend.device()?,
         &request,
         &Bars::new(),

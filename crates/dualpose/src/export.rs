@@ -8,13 +8,13 @@ use clap::Args;
 use dualpose_train::export::{export, safetensors_index};
 
 use crate::backend::BackendArg;
+use crate::config::CheckpointArg;
 
 /// Options of `dualpose export`.
 #[derive(Debug, Args)]
 pub struct ExportArgs {
-    /// A checkpoint folder, its `model.bpk`, or a run folder (its newest checkpoint).
-    #[arg(long)]
-    checkpoint: PathBuf,
+    #[command(flatten)]
+    checkpoint: CheckpointArg,
     /// Output `.safetensors` file.
     #[arg(long)]
     out: PathBuf,
@@ -27,7 +27,11 @@ pub struct ExportArgs {
 
 /// Runs `dualpose export`.
 pub fn run(args: ExportArgs) -> Result<()> {
-    export(&args.checkpoint, &args.out, &args.backend.device()?)?;
+    export(
+        &args.checkpoint.checkpoint,
+        &args.out,
+        &args.backend.device()?,
+    )?;
     let index = safetensors_index(&args.out)?;
     let values: usize = index
         .iter()

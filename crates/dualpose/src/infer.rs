@@ -7,20 +7,19 @@ use anyhow::Result;
 use clap::Args;
 use dualpose_data::nocs::{read_color, read_depth, read_mask};
 use dualpose_geometry::camera::Intrinsics;
-use dualpose_train::Config;
 use dualpose_train::checkpoint;
 use dualpose_train::infer::{FrameInput, SettingsSource, frame_settings, infer_frame};
 use dualpose_train::predict::Predictor;
 
 use crate::backend::BackendArg;
+use crate::config::{CheckpointArg, OptionalConfigArgs};
 use crate::progress::Bars;
 
 /// Options of `dualpose infer`.
 #[derive(Debug, Args)]
 pub struct InferArgs {
-    /// A checkpoint folder, its `model.bpk`, or a run folder.
-    #[arg(long)]
-    checkpoint: PathBuf,
+    #[command(flatten)]
+    checkpoint: CheckpointArg,
     /// Colour image (8-bit RGB or RGBA PNG).
     #[arg(long)]
     color: PathBuf,
@@ -36,22 +35,17 @@ pub struct InferArgs {
     /// Camera intrinsics `fx,fy,cx,cy` (pixels).
     #[arg(long, value_parser = parse_intrinsics)]
     intrinsics: Intrinsics,
-    /// Refine each instance, with the `[refine]` settings and the training loss of the
-    /// configuration (`--config`, else the run folder's `config.toml`, else the defaults: lr 1e-6,
-    /// epsilon 5e-5, 50 iterations at most, Huber).
+    /// Refine each instance, with the `[refine]` settings of the configuration (`--config`,
+    /// else the run folder's `config.toml`, else their defaults) and the training loss of the
+    /// checkpoint.
     #[arg(long)]
     refine: bool,
     /// Apply the run's second stage (DualPoseNet (Iterative), as many iterations as it was
     /// trained with) to the pose, after refinement with `--refine`.
     #[arg(long)]
     iterative: bool,
-    /// The configuration whose `[infer]` and `[refine]` sections apply (default: the
-    /// `config.toml` that training wrote into the checkpoint's run folder).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Override a configuration value (repeatable), e.g. `--set refine.max_iters=20`.
-    #[arg(long = "set", value_name = "KEY=VALUE", requires = "config")]
-    set: Vec<String>,
+    #[command(flatten)]
+    config: OptionalConfigArgs,
     /// Overlay PNG to write.
     #[arg(long, default_value = "overlay.png")]
     overlay: PathBuf,
@@ -85,11 +79,8 @@ pub fn run(args: InferArgs) -> Result<()> {
     let color = read_color(&args.color)?;
     let depth = read_depth(&args.depth, true)?;
     let mask = read_mask(&args.mask)?;
-    let dir = checkpoint::resolve(&args.checkpoint)?;
-    let config = match &args.config {
-        Some(path) => Some(Config::load(path, &args.set)?),
-        None => None,
-    };
+    let dir = checkpoint::resolve(&args.checkpoint.checkpoint)?;
+    let config = args.config.load()?;
     let (infer, refine, source) = frame_settings(&dir, config.as_ref())?;
     if let SettingsSource::RunFolder(path) = &source {
         eprintln!("settings: {}", path.display());

@@ -2,13 +2,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Args;
-use dualpose_eval::nocs::{EvalOptions, NocsEvaluator};
-use dualpose_eval::report::{Report, write_curves_png};
-use dualpose_eval::results::load_results_dir;
+use dualpose_eval::nocs::EvalOptions;
+use dualpose_eval::report::score_results_dir;
 use dualpose_geometry::iou::IouMode;
-use dualpose_io::write_atomically;
 
 /// Arguments of `dualpose metrics`.
 #[derive(Debug, Args)]
@@ -39,37 +37,26 @@ pub fn run(args: MetricsArgs) -> Result<()> {
     if !args.results.is_dir() {
         bail!("--results {}: not a folder", args.results.display());
     }
-    let (frames, bad) = load_results_dir(&args.results, args.skip_bad)?;
-    for error in &bad {
-        eprintln!("skipped: {error}");
-    }
-    if frames.is_empty() {
-        bail!("no readable result files under {}", args.results.display());
-    }
-    let mut evaluator = NocsEvaluator::new(EvalOptions {
+    let options = EvalOptions {
         iou_mode: args.iou,
         ..EvalOptions::default()
-    });
-    for frame in &frames {
-        evaluator.add(frame);
+    };
+    let scored = score_results_dir(&args.results, options, args.skip_bad)?;
+    for error in &scored.bad {
+        eprintln!("skipped: {error}");
     }
-    let metrics = evaluator.finish();
-    let report = Report::new(&metrics);
-    print!("{}", report.table());
-    if !bad.is_empty() {
-        println!("\n{} unreadable file(s) skipped", bad.len());
-    }
-
-    if let Some(json) = &args.json {
-        write_atomically(json, report.to_json().as_bytes())
-            .with_context(|| format!("writing {}", json.display()))?;
-        println!("\nreport: {}", json.display());
+    print!("{}", scored.report.table());
+    if !scored.bad.is_empty() {
+        println!("\n{} unreadable file(s) skipped", scored.bad.len());
     }
     let curves = args.curves.clone().unwrap_or_else(|| match &args.json {
         Some(json) => json.with_extension("curves.png"),
         None => args.results.join("mAP_curves.png"),
     });
-    write_curves_png(&metrics, &curves)?;
+    scored.write(args.json.as_deref(), &curves)?;
+    if let Some(json) = &args.json {
+        println!("\nreport: {}", json.display());
+    }
     println!("curves: {}", curves.display());
     Ok(())
 }

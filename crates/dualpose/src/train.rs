@@ -23,6 +23,11 @@ pub struct TrainArgs {
     /// Continue from the newest checkpoint of the run folder.
     #[arg(long)]
     resume: bool,
+    /// Train only the second stage (DualPoseNet (Iterative)) on the newest first-stage
+    /// checkpoint of the run folder: `iterative.start` becomes that checkpoint's step and the
+    /// second stage trains the configuration's `optim.max_steps - iterative.start` steps.
+    #[arg(long)]
+    second_stage: bool,
     #[command(flatten)]
     backend: BackendArg,
     /// Data-parallel training over these device indices of the backend, e.g. `0,1` (sets
@@ -49,6 +54,7 @@ pub fn run(mut args: TrainArgs) -> Result<()> {
     });
     let options = TrainOptions {
         resume: args.resume,
+        second_stage_only: args.second_stage,
         inject_nan_at: args.inject_nan_at,
     };
     let bars = Bars::new();
@@ -63,6 +69,7 @@ pub fn run(mut args: TrainArgs) -> Result<()> {
     );
     let summary = train(&config, &run_dir, &devices, options, &bars)?;
     match &summary.checkpoint {
+        Some(_) if args.second_stage => {}
         Some(dir) => println!(
             "done: {} steps; checkpoint {}",
             summary.steps,
@@ -98,14 +105,16 @@ pub struct PlotArgs {
     out: Option<PathBuf>,
 }
 
-/// Runs `dualpose plot`: the loss curves of a run so far (also while it trains).
+/// Runs `dualpose plot`: the loss curves of a run so far (also while it trains), and of its
+/// second stage when it has one.
 pub fn plot(args: PlotArgs) -> Result<()> {
-    let (lines, out) = plot_run(&args.run, args.out.as_deref())?;
-    let last = lines.last().map_or(0, |l| l.step);
-    println!(
-        "{} logged steps (last {last}) plotted to {}",
-        lines.len(),
-        out.display()
-    );
+    for (lines, out) in plot_run(&args.run, args.out.as_deref())? {
+        let last = lines.last().map_or(0, |l| l.step);
+        println!(
+            "{} logged steps (last {last}) plotted to {}",
+            lines.len(),
+            out.display()
+        );
+    }
     Ok(())
 }

@@ -1,12 +1,11 @@
 //! `dualpose bench data`: generation, preparation and loading speed on a generated dataset.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
 use burn::data::dataset::Dataset;
-use clap::Args;
+use burn::tensor::Device;
 use dualpose_data::loader::{
     Augment, EpochSampler, Loader, SamplerState, TrainingSet, fetch, stack,
 };
@@ -16,97 +15,116 @@ use dualpose_synth::SynthConfig;
 use serde::Serialize;
 
 use dualpose_train::batch::{CacheDataset, PoseBatcher};
+use dualpose_train::error::Context;
 
-use crate::backend::BackendArg;
+use crate::{Result, TrainError};
 
-/// Options of `dualpose bench data`.
-#[derive(Debug, Args)]
-pub struct DataBenchArgs {
+/// What `dualpose bench data` measures.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
+pub struct DataSettings {
     /// Images to generate.
-    #[arg(long, default_value_t = 200)]
-    images: usize,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 200))]
+    pub images: usize,
     /// Dataset style.
-    #[arg(long, default_value = "camera")]
-    style: Style,
+    #[cfg_attr(feature = "clap", arg(long, default_value = "camera"))]
+    pub style: Style,
     /// Worker threads for generation and preparation (default: all cores).
-    #[arg(long)]
-    threads: Option<usize>,
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub threads: Option<usize>,
     /// Grid of the cached maps.
-    #[arg(long, default_value_t = 64)]
-    grid: usize,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 64))]
+    pub grid: usize,
     /// Points per instance.
-    #[arg(long, default_value_t = 1024)]
-    points: usize,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 1024))]
+    pub points: usize,
     /// Batch size of the loader.
-    #[arg(long, default_value_t = 64)]
-    batch: usize,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 64))]
+    pub batch: usize,
     /// Batches to time.
-    #[arg(long, default_value_t = 50)]
-    batches: usize,
-    /// The backend the batches are moved to.
-    #[command(flatten)]
-    backend: BackendArg,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 50))]
+    pub batches: usize,
     /// Working folder (default: a temporary folder, removed afterwards).
-    #[arg(long)]
-    dir: Option<PathBuf>,
-    /// Also write the result to this JSON file.
-    #[arg(long)]
-    json: Option<PathBuf>,
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub dir: Option<PathBuf>,
 }
 
-#[derive(Debug, Serialize)]
-struct DataRecord {
-    style: String,
-    threads: usize,
-    images: usize,
-    synth_images_per_second: f64,
-    instances: usize,
-    prepare_instances_per_second: f64,
-    record_bytes: usize,
-    batch: usize,
-    loader_batches_per_second: f64,
-    loader_samples_per_second: f64,
-    to_device_batches_per_second: f64,
-    backend: String,
+impl Default for DataSettings {
+    fn default() -> Self {
+        Self {
+            images: 200,
+            style: Style::Camera,
+            threads: None,
+            grid: 64,
+            points: 1024,
+            batch: 64,
+            batches: 50,
+            dir: None,
+        }
+    }
 }
 
-/// Runs `dualpose bench data`.
-pub fn run(args: DataBenchArgs) -> Result<()> {
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let temporary = args.dir.is_none();
-    let dir = args.dir.clone().unwrap_or_else(|| {
+/// The result (the JSON record of `bench data --json`).
+#[derive(Debug, Clone, Serialize)]
+#[allow(missing_docs)]
+pub struct DataRecord {
+    pub style: String,
+    pub threads: usize,
+    pub images: usize,
+    pub synth_images_per_second: f64,
+    pub instances: usize,
+    pub prepare_instances_per_second: f64,
+    pub record_bytes: usize,
+    pub batch: usize,
+    pub loader_batches_per_second: f64,
+    pub loader_samples_per_second: f64,
+    pub to_device_batches_per_second: f64,
+    pub backend: String,
+}
+
+/// Generates, prepares and loads a dataset of `settings`, the batches moved to `device` (named
+/// `backend`).
+pub fn measure(backend: &str, device: &Device, settings: &DataSettings) -> Result<DataRecord> {
+    let threads = settings.threads.unwrap_or_else(crate::cores);
+    let temporary = settings.dir.is_none();
+    let dir = settings.dir.clone().unwrap_or_else(|| {
         std::env::temp_dir().join(format!("dualpose-bench-data-{}", std::process::id()))
     });
-    let result = measure(&args, threads, &dir);
+    let result = measure_in(backend, device, settings, threads, &dir);
     if temporary {
         let _ = std::fs::remove_dir_all(&dir);
     }
-    let record = result?;
-    println!(
-        "{} style, {} threads: synth {:.1} images/s; prepare {:.1} instances/s ({} instances, {} KiB each); \
-         loader {:.1} batches/s of {} ({:.0} samples/s); with the move to {} {:.1} batches/s",
-        record.style,
-        record.threads,
-        record.synth_images_per_second,
-        record.prepare_instances_per_second,
-        record.instances,
-        record.record_bytes / 1024,
-        record.loader_batches_per_second,
-        record.batch,
-        record.loader_samples_per_second,
-        record.backend,
-        record.to_device_batches_per_second
-    );
-    if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&record)?)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    Ok(())
+    result
 }
 
-fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Result<DataRecord> {
+impl DataRecord {
+    /// The one-line summary.
+    pub fn summary(&self) -> String {
+        format!(
+            "{} style, {} threads: synth {:.1} images/s; prepare {:.1} instances/s ({} instances, {} KiB each); \
+             loader {:.1} batches/s of {} ({:.0} samples/s); with the move to {} {:.1} batches/s",
+            self.style,
+            self.threads,
+            self.synth_images_per_second,
+            self.prepare_instances_per_second,
+            self.instances,
+            self.record_bytes / 1024,
+            self.loader_batches_per_second,
+            self.batch,
+            self.loader_samples_per_second,
+            self.backend,
+            self.to_device_batches_per_second
+        )
+    }
+}
+
+fn measure_in(
+    backend: &str,
+    device: &Device,
+    args: &DataSettings,
+    threads: usize,
+    dir: &Path,
+) -> Result<DataRecord> {
     let data = dir.join("data");
     let mut synth = SynthConfig::new(args.style, args.images, 0);
     synth.threads = threads;
@@ -149,7 +167,7 @@ fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Resul
         position: 0,
     };
     let batch = args.batch.min(set.len());
-    let sampler = EpochSampler::new(set.len(), batch, state).map_err(anyhow::Error::msg)?;
+    let sampler = EpochSampler::new(set.len(), batch, state).map_err(TrainError::invalid)?;
     // The loader alone: records fetched, stacked into flat arrays.
     let loader = {
         let set = set.clone();
@@ -171,7 +189,6 @@ fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Resul
     drop(loader);
 
     // What the trainer runs: the Burn dataset and batcher, up to tensors on the device.
-    let device = args.backend.device()?;
     let loader = {
         let (dataset, device) = (CacheDataset::new(set), device.clone());
         Loader::start(
@@ -202,6 +219,6 @@ fn measure(args: &DataBenchArgs, threads: usize, dir: &std::path::Path) -> Resul
         loader_batches_per_second: args.batches as f64 / loader_seconds,
         loader_samples_per_second: (args.batches * batch) as f64 / loader_seconds,
         to_device_batches_per_second: args.batches as f64 / device_seconds,
-        backend: args.backend.backend.name().to_string(),
+        backend: backend.to_string(),
     })
 }

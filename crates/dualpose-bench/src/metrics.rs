@@ -1,50 +1,58 @@
 //! `dualpose bench metrics`: speed of the NOCS evaluator on generated result frames.
 
-use std::path::PathBuf;
-
-use anyhow::{Result, bail};
-use clap::Args;
 use dualpose_eval::nocs::{EvalOptions, NocsEvaluator};
 use dualpose_eval::results::{FrameResult, GtObject, PredictedObject};
 use dualpose_geometry::iou::IouMode;
 use dualpose_geometry::nalgebra::Vector3;
 use dualpose_geometry::rotation::{rot_x, rot_y};
 use dualpose_geometry::similarity::Similarity;
-use dualpose_io::write_atomically;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::median_seconds;
+use crate::{Result, bail, median_seconds};
 
-/// Options of `dualpose bench metrics`.
-#[derive(Debug, Args)]
-pub struct MetricsBenchArgs {
+/// What `dualpose bench metrics` measures.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
+pub struct MetricsSettings {
     /// Number of generated images (REAL275's test split has 2,754).
-    #[arg(long, default_value_t = 2754)]
-    images: usize,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 2754))]
+    pub images: usize,
     /// Timed repetitions (after one warm-up run).
-    #[arg(long, default_value_t = 3)]
-    iters: usize,
-    /// Also write the result to this JSON file.
-    #[arg(long)]
-    json: Option<PathBuf>,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 3))]
+    pub iters: usize,
 }
 
-#[derive(Debug, Serialize)]
-struct MetricsRecord {
-    images: usize,
-    gt_objects: usize,
-    predictions: usize,
-    iou_mode: String,
+impl Default for MetricsSettings {
+    fn default() -> Self {
+        Self {
+            images: 2754,
+            iters: 3,
+        }
+    }
+}
+
+/// The result (the JSON record of `bench metrics --json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct MetricsRecord {
+    /// Images evaluated.
+    pub images: usize,
+    /// Ground-truth objects.
+    pub gt_objects: usize,
+    /// Predictions.
+    pub predictions: usize,
+    /// The 3D IoU mode.
+    pub iou_mode: String,
     /// Median seconds of one full evaluation (all grids, all classes).
-    seconds: f64,
-    images_per_second: f64,
+    pub seconds: f64,
+    /// Images per second.
+    pub images_per_second: f64,
 }
 
 /// REAL275-like frames: 2 to 6 objects, predictions a few degrees and centimetres off, misses,
 /// class confusions and false positives, deterministic from `seed`.
-pub(crate) fn generated_frames(images: usize, seed: u64) -> Vec<FrameResult> {
+pub fn generated_frames(images: usize, seed: u64) -> Vec<FrameResult> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..images)
         .map(|i| {
@@ -111,12 +119,12 @@ pub(crate) fn generated_frames(images: usize, seed: u64) -> Vec<FrameResult> {
         .collect()
 }
 
-/// Runs the benchmark and prints one line.
-pub fn run(args: &MetricsBenchArgs) -> Result<()> {
-    if args.images == 0 {
+/// Measures a full evaluation of generated frames.
+pub fn measure(settings: &MetricsSettings) -> Result<MetricsRecord> {
+    if settings.images == 0 {
         bail!("--images must be at least 1");
     }
-    let frames = generated_frames(args.images, 7);
+    let frames = generated_frames(settings.images, 7);
     let evaluate = || {
         let mut evaluator = NocsEvaluator::new(EvalOptions {
             iou_mode: IouMode::Legacy,
@@ -128,27 +136,25 @@ pub fn run(args: &MetricsBenchArgs) -> Result<()> {
         std::hint::black_box(evaluator.finish());
         Ok(())
     };
-    let seconds = median_seconds(args.iters, evaluate)?;
-    let record = MetricsRecord {
+    let seconds = median_seconds(settings.iters, evaluate)?;
+    Ok(MetricsRecord {
         images: frames.len(),
         gt_objects: frames.iter().map(|f| f.gt.len()).sum(),
         predictions: frames.iter().map(|f| f.predictions.len()).sum(),
         iou_mode: IouMode::Legacy.to_string(),
         seconds,
         images_per_second: frames.len() as f64 / seconds,
-    };
-    println!(
-        "metrics: {} images ({} GT, {} predictions), {:.3} s per full evaluation, {:.0} images/s",
-        record.images,
-        record.gt_objects,
-        record.predictions,
-        record.seconds,
-        record.images_per_second
-    );
-    if let Some(path) = &args.json {
-        write_atomically(path, serde_json::to_string_pretty(&[&record])?.as_bytes())?;
+    })
+}
+
+impl MetricsRecord {
+    /// The one-line summary.
+    pub fn summary(&self) -> String {
+        format!(
+            "metrics: {} images ({} GT, {} predictions), {:.3} s per full evaluation, {:.0} images/s",
+            self.images, self.gt_objects, self.predictions, self.seconds, self.images_per_second
+        )
     }
-    Ok(())
 }
 
 #[cfg(test)]
@@ -166,24 +172,19 @@ mod tests {
         let metrics = evaluator.finish();
         let iou25 = metrics.iou_at(&metrics.mean, 0.25).unwrap_or(f64::NAN);
         assert!(iou25 > 0.5 && iou25 <= 1.0, "{iou25}");
-        let dir =
-            std::env::temp_dir().join(format!("dualpose-bench-metrics-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).ok();
-        let json = dir.join("m.json");
-        run(&MetricsBenchArgs {
+        let record = measure(&MetricsSettings {
             images: 5,
             iters: 1,
-            json: Some(json.clone()),
         })
         .expect("bench");
-        let text = std::fs::read_to_string(&json).expect("json written");
-        assert!(text.contains("images_per_second"));
-        std::fs::remove_dir_all(&dir).ok();
+        assert_eq!(record.images, 5);
+        assert!(record.images_per_second > 0.0);
+        let json = serde_json::to_string(&[&record]).unwrap();
+        assert!(json.contains("images_per_second"));
         assert!(
-            run(&MetricsBenchArgs {
+            measure(&MetricsSettings {
                 images: 0,
                 iters: 1,
-                json: None
             })
             .is_err()
         );

@@ -1,103 +1,115 @@
 //! `dualpose bench model`: training throughput, inference latency and refinement time of
 //! DualPoseNet.
 
-use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{Context, Result, bail};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use clap::Args;
-use dualpose_io::write_atomically;
 use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
 use dualpose_model::optim::{Adam, AdamSettings, Placement};
 use dualpose_model::refine::{RefineConfig, refine_instance};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig, PoseInput};
 use serde::Serialize;
 
-use super::median_seconds;
-use crate::backend::BackendArg;
+use dualpose_train::error::Context;
 
-/// Options of `dualpose bench model`.
-#[derive(Debug, Args)]
-pub struct ModelBenchArgs {
+use crate::{Result, TrainError, bail, median_seconds};
+
+/// What `dualpose bench model` measures.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
+pub struct ModelSettings {
     /// `paper`, `small`, or a JSON file holding a `DualPoseNetConfig`.
-    #[arg(long, default_value = "paper")]
-    config: String,
+    #[cfg_attr(feature = "clap", arg(long, default_value = "paper"))]
+    pub config: String,
     /// Training batch size.
-    #[arg(long, default_value_t = 8)]
-    batch: usize,
-    /// The backend measured.
-    #[command(flatten)]
-    backend: BackendArg,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 8))]
+    pub batch: usize,
     /// Timed repetitions per measurement (after one warm-up run).
-    #[arg(long, default_value_t = 3)]
-    iters: usize,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 3))]
+    pub iters: usize,
     /// Refinement iteration cap (the paper's lr 1e-6 and epsilon 5e-5 are used).
-    #[arg(long, default_value_t = 50)]
-    refine_iters: usize,
-    /// Also write the result to this JSON file.
-    #[arg(long)]
-    json: Option<PathBuf>,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 50))]
+    pub refine_iters: usize,
 }
 
-#[derive(Debug, Serialize)]
-struct ModelRecord {
-    config: String,
-    backend: String,
+impl Default for ModelSettings {
+    fn default() -> Self {
+        Self {
+            config: "paper".into(),
+            batch: 8,
+            iters: 3,
+            refine_iters: 50,
+        }
+    }
+}
+
+/// The result (the JSON record of `bench model --json`).
+#[derive(Debug, Clone, Serialize)]
+#[allow(missing_docs)]
+pub struct ModelRecord {
+    pub config: String,
+    pub backend: String,
     /// The adapter's own name on a GPU backend (`NVIDIA H100 ...`), else the backend's.
-    device_name: String,
-    threads: usize,
-    params: usize,
-    batch: usize,
-    train_samples_per_s: f64,
-    train_step_s: f64,
+    pub device_name: String,
+    pub threads: usize,
+    pub params: usize,
+    pub batch: usize,
+    pub train_samples_per_s: f64,
+    pub train_step_s: f64,
     /// Training samples per second with Burn's own Adam instead of the fused one (same run).
-    train_samples_per_s_burn_adam: f64,
+    pub train_samples_per_s_burn_adam: f64,
+    /// Seconds of a whole training step with Burn's Adam (shown in the summary, not written).
+    #[serde(skip)]
+    pub burn_train_step_s: f64,
     /// Forward + loss alone, on the autodiff device.
-    train_forward_s: f64,
+    pub train_forward_s: f64,
     /// The parts of the training forward (batch `batch`, on the autodiff device), as
     /// `forward_parts_ms`.
-    train_forward_parts_ms: ForwardParts,
+    pub train_forward_parts_ms: ForwardParts,
     /// Forward + loss + backward (no optimizer step).
-    train_forward_backward_s: f64,
+    pub train_forward_backward_s: f64,
     /// The Adam that trains on this backend (`host` on flex / ndarray, `device` elsewhere);
     /// `train_step_s` and `train_samples_per_s` are measured with it.
-    optimizer: String,
+    pub optimizer: String,
     /// The host (fused) Adam step alone (median, gradients computed outside the timing).
-    fused_adam_step_s: f64,
+    pub fused_adam_step_s: f64,
     /// The device Adam step alone, the same way.
-    device_adam_step_s: f64,
+    pub device_adam_step_s: f64,
     /// Burn's Adam step alone, the same way.
-    burn_adam_step_s: f64,
+    pub burn_adam_step_s: f64,
     /// The batch-1 forward of inference (the encoder and the explicit decoder, as the passes of
     /// the outlier-filtered inference run it).
-    infer_ms_per_instance: f64,
+    pub infer_ms_per_instance: f64,
     /// The whole batch-1 forward, the implicit decoder on `n_points` points included.
-    infer_full_ms_per_instance: f64,
+    pub infer_full_ms_per_instance: f64,
     /// Parts of the whole batch-1 forward, each timed alone: the spherical streams and fusion,
     /// the aggregation FCs with `fc1`/`fc2`, the explicit heads, the implicit decoder.
-    forward_parts_ms: ForwardParts,
+    pub forward_parts_ms: ForwardParts,
     /// This machine's memory read bandwidth (GB/s), and the time to read the aggregation FCs'
     /// weights once at that rate: the lower bound of a batch-1 forward.
-    memory_read_gb_s: f64,
-    aggregation_weights_mb: f64,
-    aggregation_read_bound_ms: f64,
-    refine_s_per_instance: f64,
-    refine_iters: usize,
+    pub memory_read_gb_s: f64,
+    pub aggregation_weights_mb: f64,
+    pub aggregation_read_bound_ms: f64,
+    pub refine_s_per_instance: f64,
+    pub refine_iters: usize,
     /// `refine_s_per_instance / refine_iters`.
-    refine_s_per_iter: f64,
+    pub refine_s_per_iter: f64,
 }
 
 /// Milliseconds of each part of a batch-1 forward.
-#[derive(Debug, Serialize)]
-struct ForwardParts {
-    spherical: f64,
-    aggregation: f64,
-    explicit: f64,
-    implicit: f64,
+#[derive(Debug, Clone, Serialize)]
+pub struct ForwardParts {
+    /// The spherical streams and fusion.
+    pub spherical: f64,
+    /// The aggregation FCs with `fc1` / `fc2`.
+    pub aggregation: f64,
+    /// The explicit heads.
+    pub explicit: f64,
+    /// The implicit decoder.
+    pub implicit: f64,
 }
 
 /// Times the parts of a batch-1 forward of `model` (median of `iters` after a warm-up).
@@ -151,6 +163,12 @@ fn load_config(name: &str) -> Result<DualPoseNetConfig> {
     }
 }
 
+fn wait(device: &Device) -> Result<()> {
+    device
+        .sync()
+        .map_err(|e| TrainError::invalid(format!("waiting for the device: {e:?}")))
+}
+
 fn random_input(config: &DualPoseNetConfig, batch: usize, device: &Device) -> PoseInput {
     let n = config.grid;
     PoseInput {
@@ -194,15 +212,11 @@ fn timed_training_steps(
         let _ = loss.total.into_data();
         drop(out);
         // The gradients may still be queued on a GPU backend.
-        device
-            .sync()
-            .map_err(|e| anyhow::anyhow!("waiting for the device: {e:?}"))?;
+        wait(device)?;
         let start = Instant::now();
         let stepped = step(model, grads)?;
         // A GPU backend queues the update: wait for it, so the time is the update's own.
-        device
-            .sync()
-            .map_err(|e| anyhow::anyhow!("waiting for the device: {e:?}"))?;
+        wait(device)?;
         step_times.push(start.elapsed().as_secs_f64());
         slot = Some(stepped);
         Ok(())
@@ -224,13 +238,14 @@ fn device_name(device: &Device, fallback: &str) -> String {
     fallback.to_string()
 }
 
-/// Runs the benchmark.
-pub fn run(args: &ModelBenchArgs) -> Result<()> {
+/// Measures the network of `settings` on `base` (a plain device, named `backend`).
+pub fn measure(backend: &str, base: &Device, settings: &ModelSettings) -> Result<ModelRecord> {
+    let args = settings;
     if args.batch == 0 {
         bail!("--batch must be at least 1");
     }
     let config = load_config(&args.config)?;
-    let base = args.backend.device()?;
+    let base = base.clone();
     let device = base.clone().autodiff();
     let model = config.init_seeded(0, &device)?;
     let params = model.num_params();
@@ -296,7 +311,7 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         .iter()
         .map(|fc| fc.weight.shape().num_elements())
         .sum();
-    let memory_read_gb_s = super::memory::read_bandwidth_gb_s();
+    let memory_read_gb_s = crate::memory::read_bandwidth_gb_s();
     let aggregation_weights_mb = (aggregation_weights * 4) as f64 / 1e6;
 
     // Refinement of one instance at the paper's settings.
@@ -313,18 +328,17 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         (f64::NAN, 0)
     };
 
-    let record = ModelRecord {
+    Ok(ModelRecord {
         config: args.config.clone(),
-        backend: args.backend.backend.name().to_string(),
-        device_name: device_name(&base, args.backend.backend.name()),
-        threads: std::thread::available_parallelism()
-            .map(usize::from)
-            .unwrap_or(1),
+        backend: backend.to_string(),
+        device_name: device_name(&base, backend),
+        threads: crate::cores(),
         params,
         batch: args.batch,
         train_samples_per_s: args.batch as f64 / train_step_s,
         train_step_s,
         train_samples_per_s_burn_adam: args.batch as f64 / burn_step_s,
+        burn_train_step_s: burn_step_s,
         train_forward_s,
         train_forward_parts_ms,
         train_forward_backward_s,
@@ -341,95 +355,97 @@ pub fn run(args: &ModelBenchArgs) -> Result<()> {
         refine_s_per_instance: refine_s,
         refine_iters,
         refine_s_per_iter: refine_s / refine_iters.max(1) as f64,
-    };
-    println!("device: {}", record.device_name);
-    println!(
-        "{:<10} {:<8} {:>7} {:>12} {:>6} {:>16} {:>14} {:>12} {:>8}",
-        "config",
-        "backend",
-        "threads",
-        "params",
-        "batch",
-        "train samples/s",
-        "infer ms/inst",
-        "refine s",
-        "iters"
-    );
-    println!(
-        "{:<10} {:<8} {:>7} {:>12} {:>6} {:>16.2} {:>14.1} {:>12.3} {:>8}",
-        record.config,
-        record.backend,
-        record.threads,
-        record.params,
-        record.batch,
-        record.train_samples_per_s,
-        record.infer_ms_per_instance,
-        record.refine_s_per_instance,
-        record.refine_iters
-    );
-    println!(
-        "training step {:.3} s ({} Adam) = forward {:.3} s + backward {:.3} s + Adam alone: host {:.3} s, device {:.3} s (Burn's Adam: {:.3} s alone, {:.3} s per step, {:.2} samples/s)",
-        record.train_step_s,
-        record.optimizer,
-        record.train_forward_s,
-        record.train_forward_backward_s - record.train_forward_s,
-        record.fused_adam_step_s,
-        record.device_adam_step_s,
-        record.burn_adam_step_s,
-        burn_step_s,
-        record.train_samples_per_s_burn_adam
-    );
-    let parts = &record.train_forward_parts_ms;
-    println!(
-        "training forward (batch {}): spherical {:.1} + aggregation {:.1} + explicit {:.1} + implicit {:.1} ms",
-        record.batch, parts.spherical, parts.aggregation, parts.explicit, parts.implicit
-    );
-    let parts = &record.forward_parts_ms;
-    println!(
-        "batch-1 forward: {:.1} ms for the pose (encoder + explicit decoder), {:.1} ms whole = spherical {:.1} + aggregation {:.1} + explicit {:.1} + implicit {:.1} ms; reading the {:.0} MB of aggregation weights at {:.1} GB/s takes {:.1} ms",
-        record.infer_ms_per_instance,
-        record.infer_full_ms_per_instance,
-        parts.spherical,
-        parts.aggregation,
-        parts.explicit,
-        parts.implicit,
-        record.aggregation_weights_mb,
-        record.memory_read_gb_s,
-        record.aggregation_read_bound_ms
-    );
-    println!(
-        "refinement: {:.3} s per iteration ({} iterations)",
-        record.refine_s_per_iter, record.refine_iters
-    );
-    if let Some(path) = &args.json {
-        write_atomically(path, serde_json::to_string_pretty(&record)?.as_bytes())
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    Ok(())
+    })
 }
 
-#[cfg(test)]
+impl ModelRecord {
+    /// The summary lines the command prints.
+    pub fn summary(&self) -> String {
+        let mut text = String::new();
+        text += &format!("device: {}", self.device_name);
+        text.push('\n');
+        text += &format!(
+            "{:<10} {:<8} {:>7} {:>12} {:>6} {:>16} {:>14} {:>12} {:>8}",
+            "config",
+            "backend",
+            "threads",
+            "params",
+            "batch",
+            "train samples/s",
+            "infer ms/inst",
+            "refine s",
+            "iters"
+        );
+        text.push('\n');
+        text += &format!(
+            "{:<10} {:<8} {:>7} {:>12} {:>6} {:>16.2} {:>14.1} {:>12.3} {:>8}",
+            self.config,
+            self.backend,
+            self.threads,
+            self.params,
+            self.batch,
+            self.train_samples_per_s,
+            self.infer_ms_per_instance,
+            self.refine_s_per_instance,
+            self.refine_iters
+        );
+        text.push('\n');
+        text += &format!(
+            "training step {:.3} s ({} Adam) = forward {:.3} s + backward {:.3} s + Adam alone: host {:.3} s, device {:.3} s (Burn's Adam: {:.3} s alone, {:.3} s per step, {:.2} samples/s)",
+            self.train_step_s,
+            self.optimizer,
+            self.train_forward_s,
+            self.train_forward_backward_s - self.train_forward_s,
+            self.fused_adam_step_s,
+            self.device_adam_step_s,
+            self.burn_adam_step_s,
+            self.burn_train_step_s,
+            self.train_samples_per_s_burn_adam
+        );
+        text.push('\n');
+        let parts = &self.train_forward_parts_ms;
+        text += &format!(
+            "training forward (batch {}): spherical {:.1} + aggregation {:.1} + explicit {:.1} + implicit {:.1} ms",
+            self.batch, parts.spherical, parts.aggregation, parts.explicit, parts.implicit
+        );
+        text.push('\n');
+        let parts = &self.forward_parts_ms;
+        text += &format!(
+            "batch-1 forward: {:.1} ms for the pose (encoder + explicit decoder), {:.1} ms whole = spherical {:.1} + aggregation {:.1} + explicit {:.1} + implicit {:.1} ms; reading the {:.0} MB of aggregation weights at {:.1} GB/s takes {:.1} ms",
+            self.infer_ms_per_instance,
+            self.infer_full_ms_per_instance,
+            parts.spherical,
+            parts.aggregation,
+            parts.explicit,
+            parts.implicit,
+            self.aggregation_weights_mb,
+            self.memory_read_gb_s,
+            self.aggregation_read_bound_ms
+        );
+        text.push('\n');
+        text += &format!(
+            "refinement: {:.3} s per iteration ({} iterations)",
+            self.refine_s_per_iter, self.refine_iters
+        );
+        text.push('\n');
+        text
+    }
+}
+
+#[cfg(all(test, feature = "flex"))]
 mod tests {
     use super::*;
 
     #[test]
     fn small_model_bench_writes_every_key() {
-        let dir = std::env::temp_dir().join(format!("dualpose-bench-model-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).expect("temporary dir");
-        let json = dir.join("model.json");
-        let args = ModelBenchArgs {
+        let settings = ModelSettings {
             config: "small".into(),
             batch: 2,
-            backend: crate::backend::BackendArg {
-                backend: crate::backend::Backend::Flex,
-            },
             iters: 1,
             refine_iters: 2,
-            json: Some(json.clone()),
         };
-        run(&args).expect("bench");
-        let value: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).expect("json")).expect("parse");
+        let record = measure("flex", &Device::flex(), &settings).expect("bench");
+        let value = serde_json::to_value(&record).expect("json");
         for key in [
             "params",
             "train_samples_per_s",
@@ -459,13 +475,11 @@ mod tests {
                 .as_f64()
                 .is_some_and(|v| v > 0.0)
         );
-        std::fs::remove_dir_all(&dir).ok();
-        assert!(
-            run(&ModelBenchArgs {
-                config: "/nonexistent.json".into(),
-                ..args
-            })
-            .is_err()
-        );
+        assert!(record.summary().contains("refinement:"));
+        let missing = ModelSettings {
+            config: "/nonexistent.json".into(),
+            ..settings
+        };
+        assert!(measure("flex", &Device::flex(), &missing).is_err());
     }
 }
