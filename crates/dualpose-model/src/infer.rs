@@ -15,9 +15,10 @@ use crate::config::DualPoseNetConfig;
 use crate::model::{DualPoseNet, PoseInput};
 use crate::refine::{RefineConfig, refine_instance};
 
-/// Settings of the outlier-filtered inference.
+/// Settings of the outlier-filtered inference (also a configuration's `[infer]` section, every
+/// key optional).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct InferConfig {
     /// Maximum passes (1 disables the filtering).
     pub passes: usize,

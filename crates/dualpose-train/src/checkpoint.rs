@@ -100,13 +100,41 @@ pub fn save_module<M: Module>(
     keep: usize,
     state: impl FnOnce(BTreeMap<String, String>) -> Result<String>,
 ) -> Result<PathBuf> {
-    std::fs::create_dir_all(checkpoints)
-        .with_context(|| format!("creating {}", checkpoints.display()))?;
     let target = step_dir(checkpoints, step);
+    write_module(&target, model, optimizer, state)?;
+    let all = list(checkpoints)?;
+    if all.len() > keep {
+        for (_, old) in &all[..all.len() - keep] {
+            let _ = std::fs::remove_dir_all(old);
+        }
+    }
+    Ok(target)
+}
+
+/// The folder of the best checkpoint (lowest validation loss) among `checkpoints`.
+pub fn best_dir(checkpoints: &Path) -> PathBuf {
+    checkpoints.join("best")
+}
+
+/// Writes a checkpoint of any module into the folder `target` (replacing it), through a
+/// temporary folder beside it that is renamed, so `target` is always complete.
+pub fn write_module<M: Module>(
+    target: &Path,
+    model: &M,
+    optimizer: &Adam,
+    state: impl FnOnce(BTreeMap<String, String>) -> Result<String>,
+) -> Result<()> {
+    let parent = target
+        .parent()
+        .with_context(|| format!("{}: no parent folder", target.display()))?;
+    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let name = target
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
     let temporary = tempfile::Builder::new()
-        .prefix(&format!(".step-{step:08}."))
-        .tempdir_in(checkpoints)
-        .with_context(|| format!("creating a temporary folder in {}", checkpoints.display()))?;
+        .prefix(&format!(".{name}."))
+        .tempdir_in(parent)
+        .with_context(|| format!("creating a temporary folder in {}", parent.display()))?;
     let model_path = temporary.path().join(MODEL_FILE);
     model
         .clone()
@@ -125,19 +153,13 @@ pub fn save_module<M: Module>(
     std::fs::write(&state_path, state(checksums)?)
         .with_context(|| format!("writing {}", state_path.display()))?;
     if target.exists() {
-        std::fs::remove_dir_all(&target)
+        std::fs::remove_dir_all(target)
             .with_context(|| format!("replacing {}", target.display()))?;
     }
     let written = temporary.keep();
-    std::fs::rename(&written, &target)
+    std::fs::rename(&written, target)
         .with_context(|| format!("renaming {} to {}", written.display(), target.display()))?;
-    let all = list(checkpoints)?;
-    if all.len() > keep {
-        for (_, old) in &all[..all.len() - keep] {
-            let _ = std::fs::remove_dir_all(old);
-        }
-    }
-    Ok(target)
+    Ok(())
 }
 
 /// Reads `state.json` of a checkpoint folder.

@@ -48,7 +48,7 @@ pub struct Config {
     pub refine: RefineSection,
     /// Inference.
     #[serde(default)]
-    pub infer: InferSection,
+    pub infer: InferConfig,
     /// DualPoseNet (Iterative), the second stage.
     #[serde(default)]
     pub iterative: IterativeSection,
@@ -480,6 +480,9 @@ pub struct CheckpointSection {
     pub every: usize,
     /// Checkpoints kept.
     pub keep: usize,
+    /// Also keep the checkpoint of the lowest validation loss in `checkpoints/best/` (written
+    /// whenever validation improves on it; needs `[data.val]` and `eval.every`).
+    pub keep_best: bool,
 }
 
 impl Default for CheckpointSection {
@@ -487,6 +490,7 @@ impl Default for CheckpointSection {
         Self {
             every: 5000,
             keep: 3,
+            keep_best: true,
         }
     }
 }
@@ -547,13 +551,15 @@ pub struct RefineSection {
 }
 
 impl Default for RefineSection {
+    /// The defaults of [`RefineConfig`] (the paper's lr 1e-6, epsilon 5e-5, 50 iterations).
     fn default() -> Self {
+        let d = RefineConfig::default();
         Self {
-            lr: 1e-6,
-            epsilon: 5e-5,
-            max_iters: 50,
-            adam_form: AdamForm::TensorFlow,
-            optimizer: Placement::Auto,
+            lr: d.lr,
+            epsilon: d.epsilon,
+            max_iters: d.max_iters,
+            adam_form: d.adam_form,
+            optimizer: d.optimizer,
         }
     }
 }
@@ -595,28 +601,6 @@ impl Default for IterativeSection {
             lr: 1e-4,
             lr_decay_steps: 0,
             loss_points: 256,
-        }
-    }
-}
-
-/// `[infer]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct InferSection {
-    /// Passes of the outlier-filtered inference.
-    pub passes: usize,
-    /// Canonical radius of the filter.
-    pub filter_radius: f64,
-    /// Points needed to filter.
-    pub min_points: usize,
-}
-
-impl Default for InferSection {
-    fn default() -> Self {
-        Self {
-            passes: 3,
-            filter_radius: 0.6,
-            min_points: 32,
         }
     }
 }
@@ -887,11 +871,7 @@ impl Config {
 
     /// The outlier-filtered inference settings of `[infer]`.
     pub fn infer_config(&self) -> InferConfig {
-        InferConfig {
-            passes: self.infer.passes,
-            filter_radius: self.infer.filter_radius,
-            min_points: self.infer.min_points,
-        }
+        self.infer
     }
 
     /// The refinement settings of `[refine]` for the checkpoint `dir`, with the loss it was

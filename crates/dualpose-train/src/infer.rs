@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use dualpose_data::instance::masked_pixels;
+use dualpose_data::instance::{InstancePixels, masked_pixels};
 use dualpose_data::nocs::{CLASS_NAMES, DepthMap, InstanceMask, RgbImage, read_meta};
 use dualpose_geometry::camera::Intrinsics;
 use dualpose_geometry::iou::transformed_corners;
@@ -133,22 +133,7 @@ pub fn infer_frame(
     predictor: &Predictor,
     progress: &dyn Progress,
 ) -> Result<FrameInference> {
-    let size = (frame.color.width, frame.color.height);
-    for (path, other) in [
-        (frame.depth_path, (frame.depth.width, frame.depth.height)),
-        (frame.mask_path, (frame.mask.width, frame.mask.height)),
-    ] {
-        if other != size {
-            fail!(
-                "{} is {}x{} but the colour image is {}x{}",
-                path.display(),
-                other.0,
-                other.1,
-                size.0,
-                size.1
-            );
-        }
-    }
+    let size = check_sizes(frame)?;
     let ids = instance_ids(frame.mask, frame.mask_path)?;
     let classes = match &frame.meta {
         Some(path) => read_meta(path)?,
@@ -157,27 +142,7 @@ pub fn infer_frame(
     let mut objects = Vec::new();
     let mut overlay = Image::from_rgb(size.0, size.1, frame.color.data.clone())
         .context("the colour image has an unexpected size")?;
-    let mut kept = Vec::new();
-    let mut pixels_kept = Vec::new();
-    for (k, &id) in ids.iter().enumerate() {
-        let pixels = masked_pixels(
-            frame.color,
-            frame.depth,
-            |i| frame.mask.ids[i] == id,
-            None,
-            &frame.intrinsics,
-        );
-        if pixels.len() <= predictor.infer.min_points {
-            progress.note(&format!(
-                "instance {id}: {} pixels with depth, too few for a pose (more than {} needed); skipped",
-                pixels.len(),
-                predictor.infer.min_points
-            ));
-            continue;
-        }
-        kept.push((k, id));
-        pixels_kept.push(pixels);
-    }
+    let (kept, pixels_kept) = usable_instances(frame, &ids, predictor.infer.min_points, progress);
     // Every instance of the frame in one batched forward per pass.
     let mut rngs: Vec<_> = kept.iter().map(|&(k, _)| object_rng(0, 0, k)).collect();
     let predictions = predictor.predict_many(&pixels_kept, &mut rngs)?;
@@ -216,6 +181,58 @@ pub fn infer_frame(
         });
     }
     Ok(FrameInference { objects, overlay })
+}
+
+/// The frame's size, after checking that the depth and the mask have the colour image's.
+fn check_sizes(frame: &FrameInput) -> Result<(u32, u32)> {
+    let size = (frame.color.width, frame.color.height);
+    for (path, other) in [
+        (frame.depth_path, (frame.depth.width, frame.depth.height)),
+        (frame.mask_path, (frame.mask.width, frame.mask.height)),
+    ] {
+        if other != size {
+            fail!(
+                "{} is {}x{} but the colour image is {}x{}",
+                path.display(),
+                other.0,
+                other.1,
+                size.0,
+                size.1
+            );
+        }
+    }
+    Ok(size)
+}
+
+/// The instances with more than `min_points` pixels with depth (their index among `ids`, id
+/// and pixels); the others are skipped with a note.
+fn usable_instances(
+    frame: &FrameInput,
+    ids: &[u8],
+    min_points: usize,
+    progress: &dyn Progress,
+) -> (Vec<(usize, u8)>, Vec<InstancePixels>) {
+    let mut kept = Vec::new();
+    let mut pixels_kept = Vec::new();
+    for (k, &id) in ids.iter().enumerate() {
+        let pixels = masked_pixels(
+            frame.color,
+            frame.depth,
+            |i| frame.mask.ids[i] == id,
+            None,
+            &frame.intrinsics,
+        );
+        if pixels.len() <= min_points {
+            progress.note(&format!(
+                "instance {id}: {} pixels with depth, too few for a pose (more than {min_points} needed); skipped",
+                pixels.len(),
+            ));
+            continue;
+        }
+        kept.push((k, id));
+        pixels_kept.push(pixels);
+    }
+    (kept, pixels_kept)
 }
 
 fn object_pose(

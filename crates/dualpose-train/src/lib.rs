@@ -76,7 +76,7 @@
 //!
 //! The same steps run as a test in `tests/trainer.rs`.
 
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 pub mod backend;
 pub mod batch;

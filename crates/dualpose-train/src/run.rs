@@ -50,6 +50,8 @@ pub struct RunSettings {
     pub checkpoint_every: usize,
     /// Checkpoints kept per stage.
     pub keep: usize,
+    /// Keep the checkpoint of the lowest validation loss in `checkpoints/best/`.
+    pub keep_best: bool,
     /// Validate every this many steps (0: never).
     pub eval_every: usize,
     /// Plot the losses at the end of each stage.
@@ -65,6 +67,7 @@ impl RunSettings {
             log_every: config.log.every,
             checkpoint_every: config.checkpoint.every,
             keep: config.checkpoint.keep,
+            keep_best: config.checkpoint.keep_best,
             eval_every: config.eval.every,
             plots: config.log.plots,
         }
@@ -127,7 +130,7 @@ impl RunFolder {
     /// The newest checkpoint of the stage folder `folder` to resume from; a stage folder with
     /// checkpoints is refused without `resume`, so that nothing is overwritten.
     pub fn resume_point(&self, folder: &str, resume: bool) -> Result<Option<PathBuf>> {
-        let stage = self.dir.join(folder);
+        let stage = stage_dir(&self.dir, folder);
         let existing = checkpoint::list(&stage.join("checkpoints"))?;
         match (existing.last(), resume) {
             (Some(_), false) => fail!(WouldOverwrite;
@@ -137,6 +140,15 @@ impl RunFolder {
             (Some((_, dir)), true) => Ok(Some(dir.clone())),
             (None, _) => Ok(None),
         }
+    }
+}
+
+/// The folder of the stage folder `folder` inside the run folder `run` (`""`: the run folder).
+fn stage_dir(run: &Path, folder: &str) -> PathBuf {
+    if folder.is_empty() {
+        run.to_path_buf()
+    } else {
+        run.join(folder)
     }
 }
 
@@ -204,13 +216,15 @@ struct StageLoop<'r, S: Stage> {
     log: TrainLog,
     names: Vec<String>,
     last_good: Option<PathBuf>,
+    /// The lowest validation loss so far (of the resumed log too).
+    best: Option<f64>,
     window: (Instant, usize),
 }
 
 impl<'r, S: Stage> StageLoop<'r, S> {
     /// The stage's module, optimiser, step, data order, log and loader, resumed or fresh.
     fn start(run: &'r Run, stage: &'r S, progress: &dyn Progress) -> Result<Self> {
-        let dir = run.dir().join(stage.folder());
+        let dir = stage_dir(run.dir(), stage.folder());
         let resume_from = run
             .folder
             .resume_point(stage.folder(), run.options.resume)?;
@@ -254,6 +268,7 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         };
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         let log = TrainLog::open(&dir.join("log.jsonl"), step, resume_from.is_some())?;
+        let best = lowest_validation_loss(log.lines());
         let replicas = match run.devices.len() {
             n if n > 1 && stage.data_parallel() => {
                 run.devices.iter().map(|d| d.clone().autodiff()).collect()
@@ -273,6 +288,7 @@ impl<'r, S: Stage> StageLoop<'r, S> {
             replicas,
             log,
             names: stage.term_names(),
+            best,
             last_good: resume_from,
             window: (Instant::now(), 0),
         })
@@ -294,6 +310,9 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         while self.step < total {
             let (values, lr) = self.train_step()?;
             let val_loss = self.validate_if_due()?;
+            if let Some(loss) = val_loss {
+                self.keep_if_best(loss)?;
+            }
             if self.step.is_multiple_of(settings.log_every)
                 || self.step == total
                 || val_loss.is_some()
@@ -467,6 +486,29 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         Ok(())
     }
 
+    /// Writes `checkpoints/best/` when `val_loss` is the lowest so far (and keeping it is on).
+    fn keep_if_best(&mut self, val_loss: f64) -> Result<()> {
+        let improved = val_loss.is_finite() && self.best.is_none_or(|b| val_loss < b);
+        if !self.run.settings.keep_best || !improved {
+            return Ok(());
+        }
+        let module = self.module()?;
+        if first_non_finite_parameter(module).is_some() {
+            return Ok(());
+        }
+        let header = |checksums| CheckpointHeader {
+            step: self.step,
+            sampler: self.sampler,
+            checksums,
+        };
+        let target = checkpoint::best_dir(&self.dir.join("checkpoints"));
+        checkpoint::write_module(&target, module, &self.optimizer, |checksums| {
+            self.stage.state_json(header(checksums))
+        })?;
+        self.best = Some(val_loss);
+        Ok(())
+    }
+
     /// Where to continue from, for the stop messages.
     fn last_good_sentence(&self) -> String {
         match &self.last_good {
@@ -477,6 +519,15 @@ impl<'r, S: Stage> StageLoop<'r, S> {
             None => "No checkpoint was written yet, so a new run starts from step 0".to_string(),
         }
     }
+}
+
+/// The lowest finite validation loss of a log.
+fn lowest_validation_loss(lines: &[LogLine]) -> Option<f64> {
+    lines
+        .iter()
+        .filter_map(|l| l.val_loss)
+        .filter(|v| v.is_finite())
+        .min_by(f64::total_cmp)
 }
 
 /// The prefetching loader over the run's records from `sampler`, batches on `device`.

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use burn::module::Module;
-use burn::nn::{Linear, LinearConfig};
+use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 use dualpose_data::cache::{CacheWriter, Manifest, Record, Skipped};
 use dualpose_data::instance::{Observed, Targets};
@@ -148,10 +148,12 @@ impl Stage for ToyStage {
     }
 
     fn fresh(&self) -> dualpose_train::Result<Fresh<Linear>> {
-        let device = self.autodiff();
-        device.seed(7);
+        // A fixed start, not the device's random generator, which tests running beside this
+        // one share.
+        let linear =
+            LinearConfig::new(3, 3).with_initializer(Initializer::Constant { value: 0.05 });
         Ok(Fresh {
-            module: LinearConfig::new(3, 3).init(&device),
+            module: linear.init(&self.autodiff()),
             step: 0,
             sampler: SamplerState {
                 seed: 3,
@@ -201,6 +203,7 @@ fn settings() -> RunSettings {
         log_every: 1,
         checkpoint_every: 10,
         keep: 2,
+        keep_best: true,
         eval_every: 0,
         plots: true,
     }

@@ -142,10 +142,19 @@ fn training_logs_validates_keeps_checkpoints_and_plots() {
     assert_eq!(validated, [6, 12]);
     assert_eq!(
         names(&run_a.join("checkpoints")),
-        ["step-00000008", "step-00000012"],
-        "keep = 2"
+        ["best", "step-00000008", "step-00000012"],
+        "keep = 2, and the best"
     );
     assert!(run_a.join("plots/loss.png").is_file());
+    // The checkpoint of the lowest validation loss is kept apart from the newest ones.
+    let best = a
+        .log
+        .iter()
+        .filter_map(|l| l.val_loss.map(|v| (v, l.step)))
+        .min_by(|x, y| x.0.total_cmp(&y.0))
+        .map(|(_, step)| step);
+    let kept = dualpose_train::checkpoint::read_state(&run_a.join("checkpoints/best")).unwrap();
+    assert_eq!(Some(kept.step), best);
     let resolved = std::fs::read_to_string(run_a.join("config.toml")).unwrap();
     assert!(resolved.contains("max_steps = 12"));
 

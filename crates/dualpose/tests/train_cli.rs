@@ -76,7 +76,7 @@ fn train_plot_export_eval_and_infer_through_the_binary() {
     assert!(ok && text.contains("done: 6 steps"), "{text}");
     // Not a terminal: plain progress lines with the losses.
     assert!(
-        text.contains("train 6/6 steps") && text.contains("loss "),
+        text.contains("first stage 6/6 steps") && text.contains("step 6/6, loss "),
         "{text}"
     );
     let (ok, text) = dualpose(&["plot", "--run", run_s]);

@@ -266,13 +266,20 @@ fn data_synthesize_takes_every_setting_of_dualpose_synth() {
     assert!(generated.detection_noise);
     assert_eq!(generated.threads, 1, "threads given: not data.workers");
     // Left out, a setting takes the generator's default.
-    let c = Config::parse(&format!("{BASE}\n[data.synthesize]\nimages = 8\n"), &[]).unwrap();
+    let c = Config::parse(
+        &format!("{BASE}\n[data.synthesize]\nroot = \"gen\"\nimages = 8\n"),
+        &[],
+    )
+    .unwrap();
     let defaults = dualpose_synth::SynthConfig::new(dualpose_data::nocs::Style::Camera, 8, 0);
     assert_eq!(
         c.data.synthesize.unwrap().config(defaults.threads),
         defaults
     );
-    let e = err(&format!("{BASE}\n[data.synthesize]\nimages = 0\n"), &[]);
+    let e = err(
+        &format!("{BASE}\n[data.synthesize]\nroot = \"gen\"\nimages = 0\n"),
+        &[],
+    );
     assert!(e.contains("data.synthesize.images"), "{e}");
     let e = err(
         &format!("{BASE}\n[data.synthesize]\nimages = 8\nshadows = 1\n"),

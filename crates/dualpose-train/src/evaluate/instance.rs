@@ -233,6 +233,48 @@ fn linemod_distances(
     Ok(())
 }
 
+/// PoseCNN's segmentation of keyframe `k` (`NNNNNN.mat` by position in the list), when the
+/// split names its folder.
+fn posecnn_segmentation(
+    split: &YcbTest,
+    k: usize,
+    frame: &dualpose_data::ycb::YcbFrame,
+) -> Result<Option<dualpose_data::ycb::PosecnnSegmentation>> {
+    if split.posecnn.as_os_str().is_empty() {
+        return Ok(None);
+    }
+    let path = split.root.join(&split.posecnn).join(format!("{k:06}.mat"));
+    let (w, h) = (frame.color.width as usize, frame.color.height as usize);
+    Ok(Some(dualpose_data::ycb::read_posecnn(&path, w, h)?))
+}
+
+/// The class names of a frame's objects, loading the model of each class on first use.
+fn frame_models<'c>(
+    split: &YcbTest,
+    classes: &'c [String],
+    frame: &dualpose_data::ycb::YcbFrame,
+    prefix: &Path,
+    models: &mut BTreeMap<u8, ObjectModel>,
+) -> Result<Vec<&'c String>> {
+    let mut names = Vec::with_capacity(frame.meta.objects.len());
+    for object in &frame.meta.objects {
+        let c = object.class_index;
+        let Some(name) = classes.get(usize::from(c).wrapping_sub(1)) else {
+            fail!("{}: class index {c} beyond classes.txt", prefix.display());
+        };
+        if let std::collections::btree_map::Entry::Vacant(slot) = models.entry(c) {
+            let path = split.root.join(&split.models).join(name).join("points.xyz");
+            let points = dualpose_data::ycb::read_points_xyz(&path)?;
+            slot.insert(
+                ObjectModel::new(points)
+                    .with_context(|| format!("{}: no points", path.display()))?,
+            );
+        }
+        names.push(name);
+    }
+    Ok(names)
+}
+
 fn ycb_distances(
     split: &YcbTest,
     predictor: &Predictor,
@@ -254,31 +296,9 @@ fn ycb_distances(
         let prefix = find_prefix(&split.root, entry)
             .with_context(|| format!("frame `{entry}` not found under {}", split.root.display()))?;
         let frame = dualpose_data::ycb::read_frame(&prefix)?;
-        // PoseCNN's segmentation of keyframe k is `NNNNNN.mat` by position in the list.
-        let segmentation = if split.posecnn.as_os_str().is_empty() {
-            None
-        } else {
-            let path = split.root.join(&split.posecnn).join(format!("{k:06}.mat"));
-            let (w, h) = (frame.color.width as usize, frame.color.height as usize);
-            Some(dualpose_data::ycb::read_posecnn(&path, w, h)?)
-        };
+        let segmentation = posecnn_segmentation(split, k, &frame)?;
         let intrinsics = dualpose_data::ycb::frame_intrinsics(&frame.meta, entry, &prefix)?;
-        let mut names = Vec::with_capacity(frame.meta.objects.len());
-        for object in &frame.meta.objects {
-            let c = object.class_index;
-            let Some(name) = classes.get(usize::from(c) - 1) else {
-                fail!("{}: class index {c} beyond classes.txt", prefix.display());
-            };
-            if let std::collections::btree_map::Entry::Vacant(slot) = models.entry(c) {
-                let path = split.root.join(&split.models).join(name).join("points.xyz");
-                let points = dualpose_data::ycb::read_points_xyz(&path)?;
-                slot.insert(
-                    ObjectModel::new(points)
-                        .with_context(|| format!("{}: no points", path.display()))?,
-                );
-            }
-            names.push(name);
-        }
+        let names = frame_models(split, &classes, &frame, &prefix, &mut models)?;
         // The mask from PoseCNN's label image when given, else the ground truth's; a class
         // PoseCNN did not detect is a miss. The detected objects of the frame are predicted
         // together.

@@ -154,7 +154,7 @@ fn onto<const D: usize>(tensor: Tensor<D>, device: &Device) -> Tensor<D> {
 }
 
 /// What the frozen first stage gives a batch, on its (plain) device.
-pub struct FirstStageOutput {
+pub(crate) struct FirstStageOutput {
     /// The points of the loss `[B, M, 3]` (centred, flipped frame).
     pub points: Tensor<3>,
     /// Their true object coordinates divided by the estimated diagonal `[B, M, 3]`.
@@ -171,7 +171,7 @@ pub struct FirstStageOutput {
 
 /// Runs the first stage (a plain, non-autodiff network) on `batch`, keeping the first
 /// `loss_points` points for the loss.
-pub fn first_stage(
+pub(crate) fn first_stage(
     first: &DualPoseNet,
     batch: &TrainingBatch,
     loss_points: usize,
@@ -201,7 +201,7 @@ pub fn first_stage(
 /// The second stage's loss on one batch: the mean over `iterations` of [`residual_loss`], on
 /// the refiner's (autodiff) device, and each iteration's value. `symmetric[i]` says whether
 /// instance i is scored with ADD-S.
-pub fn stage_loss(
+pub(crate) fn stage_loss(
     refiner: &ResidualRefiner,
     first: FirstStageOutput,
     symmetric: &[bool],
@@ -253,7 +253,7 @@ pub fn stage_loss(
 /// Whether the instances of a batch are scored with ADD-S: the datasets' symmetric objects
 /// (YCB-Video class indices, LineMOD object ids); NOCS sources have none (their symmetric
 /// classes are canonicalised in the targets).
-pub fn symmetric_of(classes: &[u8], dataset: DatasetFamily) -> Vec<bool> {
+pub(crate) fn symmetric_of(classes: &[u8], dataset: DatasetFamily) -> Vec<bool> {
     classes
         .iter()
         .map(|&c| match dataset {
@@ -266,7 +266,7 @@ pub fn symmetric_of(classes: &[u8], dataset: DatasetFamily) -> Vec<bool> {
 
 /// The dataset family of the training sources (the symmetric objects differ).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum DatasetFamily {
+pub(crate) enum DatasetFamily {
     /// NOCS-format.
     Nocs,
     /// YCB-Video.
@@ -276,7 +276,7 @@ pub enum DatasetFamily {
 }
 
 /// The family of `config`'s training sources; mixing instance-level families is refused.
-pub fn family_of(config: &crate::config::Config) -> Result<DatasetFamily> {
+pub(crate) fn family_of(config: &crate::config::Config) -> Result<DatasetFamily> {
     use crate::config::SourceSection;
     let mut family = None;
     for source in &config.data.train {
