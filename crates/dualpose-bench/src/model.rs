@@ -152,15 +152,12 @@ fn forward_parts(model: &DualPoseNet, input: &PoseInput, iters: usize) -> Result
 }
 
 fn load_config(name: &str) -> Result<DualPoseNetConfig> {
-    match name {
-        "paper" => Ok(DualPoseNetConfig::paper()),
-        "small" => Ok(DualPoseNetConfig::small()),
-        path => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading model config {path}"))?;
-            serde_json::from_str(&text).with_context(|| format!("parsing model config {path}"))
-        }
+    if let Some(preset) = DualPoseNetConfig::preset(name) {
+        return Ok(preset);
     }
+    let text =
+        std::fs::read_to_string(name).with_context(|| format!("reading model config {name}"))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing model config {name}"))
 }
 
 fn wait(device: &Device) -> Result<()> {

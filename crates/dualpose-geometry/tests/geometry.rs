@@ -258,7 +258,40 @@ fn ransac_ignores_outliers_and_reports_failure() {
 }
 
 #[test]
-fn pose_matrices_from_nalgebra_are_homogeneous() {
-    let m: Matrix4<f64> = Similarity::identity().to_matrix();
-    assert_eq!(m, Matrix4::identity());
+fn pose_matrices_are_homogeneous_with_the_scaled_rotation_and_the_translation() {
+    assert_eq!(
+        Similarity::identity().to_matrix(),
+        Matrix4::<f64>::identity()
+    );
+    let rotation = rot_z(0.3) * rot_x(-0.7);
+    let pose = Similarity {
+        scale: 2.5,
+        rotation,
+        translation: Vector3::new(0.1, -0.2, 0.9),
+    };
+    let m = pose.to_matrix();
+    for r in 0..3 {
+        for c in 0..3 {
+            assert!(
+                (m[(r, c)] - 2.5 * rotation[(r, c)]).abs() < 1e-12,
+                "({r}, {c})"
+            );
+        }
+        assert_eq!(
+            m[(r, 3)],
+            pose.translation[r],
+            "translation in the last column"
+        );
+        assert_eq!(m[(3, r)], 0.0, "last row");
+    }
+    assert_eq!(m[(3, 3)], 1.0);
+    // A point maps as s R x + t, and the matrix comes back to the pose.
+    let x = Vector3::new(0.3, 0.4, -0.5);
+    let mapped = m * x.push(1.0);
+    let expected = 2.5 * rotation * x + pose.translation;
+    assert!((mapped.xyz() - expected).norm() < 1e-12);
+    let back = Similarity::from_matrix(&m).expect("a similarity");
+    assert!((back.scale - 2.5).abs() < 1e-12);
+    assert!((back.rotation - rotation).norm() < 1e-12);
+    assert!((back.translation - pose.translation).norm() < 1e-12);
 }

@@ -107,6 +107,19 @@ pub struct LayerPlan {
 }
 
 impl DualPoseNetConfig {
+    /// The names of the presets, for messages.
+    pub const PRESETS: [&str; 2] = ["paper", "small"];
+
+    /// The preset `name` ([`DualPoseNetConfig::paper`] or [`DualPoseNetConfig::small`]); `None`
+    /// for another name. The one preset parser of the project.
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "small" => Some(Self::small()),
+            _ => None,
+        }
+    }
+
     /// The paper configuration (the defaults).
     pub fn paper() -> Self {
         Self::new()

@@ -66,33 +66,10 @@ pub fn list(checkpoints: &Path) -> Result<Vec<(usize, PathBuf)>> {
     Ok(found)
 }
 
-/// Writes a checkpoint atomically (with the checksums of its files in `state.json`) and keeps
-/// only the newest `keep`. `state.checksums` is filled in here.
-pub fn save(
-    checkpoints: &Path,
-    model: &DualPoseNet,
-    optimizer: &Adam,
-    state: &TrainerState,
-    keep: usize,
-) -> Result<PathBuf> {
-    save_module(
-        checkpoints,
-        state.step,
-        model,
-        optimizer,
-        keep,
-        |checksums| {
-            let mut state = state.clone();
-            state.checksums = checksums;
-            Ok(serde_json::to_string_pretty(&state)?)
-        },
-    )
-}
-
 /// Writes the checkpoint of `step` of any module: `model.bpk`, `optim.bin`, and the
 /// `state.json` that `state` makes from their checksums; into a temporary folder renamed to
 /// `step-<N>`, keeping only the newest `keep` checkpoints of `checkpoints`.
-pub fn save_module<M: Module>(
+pub(crate) fn save_module<M: Module>(
     checkpoints: &Path,
     step: usize,
     model: &M,
@@ -118,7 +95,7 @@ pub fn best_dir(checkpoints: &Path) -> PathBuf {
 
 /// Writes a checkpoint of any module into the folder `target` (replacing it), through a
 /// temporary folder beside it that is renamed, so `target` is always complete.
-pub fn write_module<M: Module>(
+pub(crate) fn write_module<M: Module>(
     target: &Path,
     model: &M,
     optimizer: &Adam,
@@ -274,15 +251,12 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(DualPoseNet, TrainerSt
     Ok((model, state))
 }
 
-/// Loads the optimizer state of a checkpoint, after verifying it. The state is the same whichever
-/// Adam and backend wrote it ([`Adam::from_host`] places it).
-pub fn load_optimizer(dir: &Path) -> Result<FusedAdam> {
-    read_optimizer(dir, &read_state(dir)?.checksums)
-}
-
 /// Reads `optim.bin` of the checkpoint `dir` after checking it against `checksums` (its
 /// `state.json`'s, of either stage).
-pub fn read_optimizer(dir: &Path, checksums: &BTreeMap<String, String>) -> Result<FusedAdam> {
+pub(crate) fn read_optimizer(
+    dir: &Path,
+    checksums: &BTreeMap<String, String>,
+) -> Result<FusedAdam> {
     verify_file(dir, checksums, OPTIMIZER_FILE)?;
     let path = dir.join(OPTIMIZER_FILE);
     let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
@@ -292,6 +266,35 @@ pub fn read_optimizer(dir: &Path, checksums: &BTreeMap<String, String>) -> Resul
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Writes a checkpoint atomically (with the checksums of its files in `state.json`) and keeps
+    /// only the newest `keep`. `state.checksums` is filled in here.
+    fn save(
+        checkpoints: &Path,
+        model: &DualPoseNet,
+        optimizer: &Adam,
+        state: &TrainerState,
+        keep: usize,
+    ) -> Result<PathBuf> {
+        save_module(
+            checkpoints,
+            state.step,
+            model,
+            optimizer,
+            keep,
+            |checksums| {
+                let mut state = state.clone();
+                state.checksums = checksums;
+                Ok(serde_json::to_string_pretty(&state)?)
+            },
+        )
+    }
+
+    /// Loads the optimizer state of a checkpoint, after verifying it. The state is the same whichever
+    /// Adam and backend wrote it ([`Adam::from_host`] places it).
+    fn load_optimizer(dir: &Path) -> Result<FusedAdam> {
+        read_optimizer(dir, &read_state(dir)?.checksums)
+    }
 
     fn saved(dir: &Path) -> (DualPoseNet, PathBuf) {
         let device = Device::flex();

@@ -805,12 +805,17 @@ impl Config {
     /// `model.variant` (`full`, `no_implicit`, `early_fusion`, `late_fusion`), then any
     /// `DualPoseNetConfig` field.
     pub fn model_config(&self) -> Result<DualPoseNetConfig> {
-        let mut base = match self.model.get("preset").map(|v| v.as_str()) {
-            None | Some(Some("paper")) => DualPoseNetConfig::paper(),
-            Some(Some("small")) => DualPoseNetConfig::small(),
-            Some(other) => {
-                fail!(Config; "model.preset = {other:?}: expected \"paper\" or \"small\"")
-            }
+        let preset = match self.model.get("preset") {
+            None => Some("paper"),
+            Some(value) => value.as_str(),
+        };
+        let Some(mut base) = preset.and_then(DualPoseNetConfig::preset) else {
+            let given = self.model.get("preset").map(|v| v.to_string());
+            fail!(Config;
+                "model.preset = {}: expected one of {:?}",
+                given.unwrap_or_default(),
+                DualPoseNetConfig::PRESETS
+            )
         };
         match self.model.get("variant").map(|v| v.as_str()) {
             None | Some(Some("full")) => {}

@@ -119,7 +119,7 @@ pub fn read_log(path: &Path, last_step: usize) -> Result<Vec<LogLine>> {
 
 /// The log of a run: the lines so far and the file they are appended to.
 #[derive(Debug)]
-pub struct TrainLog {
+pub(crate) struct TrainLog {
     path: PathBuf,
     lines: Vec<LogLine>,
     file: std::fs::File,
@@ -205,7 +205,7 @@ fn points(lines: &[LogLine], value: impl Fn(&LogLine) -> Option<f64>) -> Vec<(f6
 
 /// The series of the loss chart, as `(legend, points)`: the total, every named term (in the
 /// order they first appear) and, when any step has one, the validation loss.
-pub fn loss_series(lines: &[LogLine]) -> Vec<(String, Vec<(f64, f64)>)> {
+pub(crate) fn loss_series(lines: &[LogLine]) -> Vec<(String, Vec<(f64, f64)>)> {
     let mut series = vec![("total".to_string(), points(lines, |l| Some(l.loss)))];
     for name in term_names(lines) {
         series.push((
@@ -221,7 +221,7 @@ pub fn loss_series(lines: &[LogLine]) -> Vec<(String, Vec<(f64, f64)>)> {
 }
 
 /// Loss curves ([`loss_series`]) and the learning rate of a log, as a PNG.
-pub fn plot_log(lines: &[LogLine], path: &Path) -> Result<()> {
+pub(crate) fn plot_log(lines: &[LogLine], path: &Path) -> Result<()> {
     use dualpose_plot::{Chart, Figure, Series};
     let mut losses = Chart::new("training loss", "step", "loss").with_log_y();
     for (label, points) in loss_series(lines) {

@@ -157,7 +157,7 @@ impl Stage for PoseStage<'_> {
 }
 
 /// Mean total loss over the validation cache (batches of the training size, no gradients).
-pub fn validation_loss(
+pub(crate) fn validation_loss(
     model: &DualPoseNet,
     dataset: &CacheDataset,
     config: &Config,

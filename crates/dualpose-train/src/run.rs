@@ -550,7 +550,7 @@ fn start_loader(run: &Run, sampler: SamplerState, device: Device) -> Result<Load
 }
 
 /// The first parameter tensor (by its shape) holding a NaN or an infinity, if any.
-pub fn first_non_finite_parameter<M: Module>(model: &M) -> Option<String> {
+pub(crate) fn first_non_finite_parameter<M: Module>(model: &M) -> Option<String> {
     struct Check(Option<String>);
     impl ModuleVisitor for Check {
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
