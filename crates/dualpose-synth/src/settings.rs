@@ -14,7 +14,7 @@ use crate::{SynthConfig, SynthStyle};
 pub struct SynthSettings {
     /// Output folder (created; must be empty or missing). In a configuration: `root`, by
     /// default `data.root`.
-    #[cfg_attr(feature = "clap", arg(long = "out"))]
+    #[cfg_attr(feature = "clap", arg(long = "out", value_name = "DIR"))]
     pub root: PathBuf,
     /// Layout: `camera` (CAMERA25-like) or `real` (REAL275-like) category-level data, or `ycb`
     /// (YCB-Video) or `linemod` (DenseFusion's LineMOD) instance-level data.

@@ -79,6 +79,9 @@ fn train_plot_export_eval_and_infer_through_the_binary() {
         text.contains("first stage 6/6 steps") && text.contains("step 6/6, loss "),
         "{text}"
     );
+    // --second-stage reaches the library: this configuration has no [iterative] section.
+    let (ok, text) = dualpose(&["train", "--config", cfg, "--out", run_s, "--second-stage"]);
+    assert!(!ok && text.contains("[iterative] enabled = true"), "{text}");
     let (ok, text) = dualpose(&["plot", "--run", run_s]);
     assert!(ok && text.contains("3 logged steps"), "{text}");
 
