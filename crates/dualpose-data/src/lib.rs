@@ -17,6 +17,7 @@ pub mod nocs;
 pub mod ply;
 pub mod png_io;
 pub mod prepare;
+pub mod synthesize;
 pub mod ycb;
 
 use std::path::{Path, PathBuf};

@@ -38,6 +38,7 @@ use crate::mesh::Part;
 use crate::render::{NO_OBJECT, Rendered, gaussian, render};
 use crate::scene::{Layout, Model, layout, view};
 use crate::shapes::{ShapeClass, generate as generate_shape};
+use crate::{SynthSettings, SynthStyle};
 
 /// Settings of a synthetic dataset.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -82,21 +83,36 @@ impl SynthConfig {
     /// scene, 6 training and 2 test instances per class, 20 % test and 10 % holdout scenes, exact
     /// depth, ground-truth detections.
     pub fn new(style: Style, images: usize, seed: u64) -> Self {
-        Self {
-            style,
+        let settings = SynthSettings {
+            style: SynthStyle::Nocs(style),
             images,
             seed,
-            views_per_scene: 10,
-            train_models: 6,
-            test_models: 2,
-            test_fraction: 0.2,
-            holdout_fraction: 0.1,
+            ..SynthSettings::default()
+        };
+        Self::from_settings(
+            &settings,
+            std::thread::available_parallelism().map_or(1, |n| n.get()),
+        )
+    }
+
+    /// The generator's configuration of `settings` (one default each, [`SynthSettings`]'s;
+    /// threads: `settings.threads`, else `default_threads`).
+    pub fn from_settings(settings: &SynthSettings, default_threads: usize) -> Self {
+        Self {
+            style: settings.style.nocs(),
+            images: settings.images,
+            seed: settings.seed,
+            views_per_scene: settings.views_per_scene,
+            train_models: settings.train_models,
+            test_models: settings.test_models,
+            test_fraction: settings.test_fraction,
+            holdout_fraction: settings.holdout_fraction,
             objects: (3, 6),
             distractors: (0, 2),
-            depth_noise_mm: 0.0,
-            depth_holes: 0.0,
-            detection_noise: false,
-            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            depth_noise_mm: settings.depth_noise_mm,
+            depth_holes: settings.depth_holes,
+            detection_noise: settings.detection_noise,
+            threads: settings.threads.unwrap_or(default_threads),
         }
     }
 

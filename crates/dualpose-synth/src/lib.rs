@@ -16,57 +16,13 @@ pub mod mesh;
 pub mod preview;
 pub mod render;
 pub mod scene;
-pub mod settings;
 pub mod shapes;
 
 use std::path::PathBuf;
 
 pub use dataset::{SynthConfig, SynthSummary, generate};
-pub use instance_level::{InstanceStyle, InstanceSummary, generate_instance_level};
-pub use settings::SynthSettings;
-
-/// Every layout `dualpose synth` writes: the NOCS styles and the instance-level ones.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SynthStyle {
-    /// NOCS CAMERA or REAL ([`generate`]).
-    Nocs(dualpose_data::nocs::Style),
-    /// YCB-Video or LineMOD ([`generate_instance_level`]).
-    Instance(InstanceStyle),
-}
-
-impl std::str::FromStr for SynthStyle {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "ycb" => Ok(Self::Instance(InstanceStyle::Ycb)),
-            "linemod" => Ok(Self::Instance(InstanceStyle::Linemod)),
-            other => other.parse().map(Self::Nocs).map_err(|_| {
-                format!("unknown style `{other}` (expected camera, real, ycb or linemod)")
-            }),
-        }
-    }
-}
-
-impl std::fmt::Display for SynthStyle {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Self::Nocs(style) => write!(f, "{style}"),
-            Self::Instance(InstanceStyle::Ycb) => f.write_str("ycb"),
-            Self::Instance(InstanceStyle::Linemod) => f.write_str("linemod"),
-        }
-    }
-}
-
-impl SynthStyle {
-    /// The NOCS style of the generator's settings (instance-level layouts keep CAMERA's
-    /// defaults, which they do not read).
-    pub fn nocs(self) -> dualpose_data::nocs::Style {
-        match self {
-            Self::Nocs(style) => style,
-            Self::Instance(_) => dualpose_data::nocs::Style::Camera,
-        }
-    }
-}
+pub use dualpose_data::synthesize::{InstanceStyle, SynthSettings, SynthStyle};
+pub use instance_level::{InstanceSummary, generate_instance_level};
 
 /// Errors of the generator.
 #[derive(Debug, thiserror::Error)]

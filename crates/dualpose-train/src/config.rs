@@ -304,7 +304,7 @@ pub struct DataSection {
     pub test: Option<TestSection>,
     /// Generate a synthetic dataset first when missing.
     #[serde(default)]
-    pub synthesize: Option<dualpose_synth::SynthSettings>,
+    pub synthesize: Option<dualpose_data::synthesize::SynthSettings>,
     /// Where the caches go (`<cache_dir>/train-<k>`, `<cache_dir>/val`).
     #[serde(default = "default_cache_dir")]
     pub cache_dir: PathBuf,

@@ -17,6 +17,7 @@ pub enum TrainError {
     #[error(transparent)]
     Eval(#[from] dualpose_eval::EvalError),
     /// Dataset generation.
+    #[cfg(feature = "synth")]
     #[error(transparent)]
     Synth(#[from] dualpose_synth::SynthError),
     /// A plot could not be drawn or written.

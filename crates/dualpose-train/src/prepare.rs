@@ -27,13 +27,23 @@ pub fn ensure_synthetic(config: &Config, progress: &dyn Progress) -> Result<()> 
             s.root.display()
         );
     }
+    generate(s, config.workers(), progress)
+}
+
+/// Generates the dataset of `s` (with the `synth` feature).
+#[cfg(feature = "synth")]
+fn generate(
+    s: &dualpose_data::synthesize::SynthSettings,
+    workers: usize,
+    progress: &dyn Progress,
+) -> Result<()> {
     progress.note(&format!(
         "generating {} {} images into {}",
         s.images,
         s.style,
         s.root.display()
     ));
-    let synth = s.config(config.workers());
+    let synth = dualpose_synth::SynthConfig::from_settings(s, workers);
     let task = progress.task("synth", "images");
     let summary =
         dualpose_synth::generate_style(s.style, &synth, &s.root, &|d, t| task.update(d, t, ""))
@@ -44,6 +54,19 @@ pub fn ensure_synthetic(config: &Config, progress: &dyn Progress) -> Result<()> 
         summary.seconds()
     ));
     Ok(())
+}
+
+/// Without the `synth` feature a missing generated dataset is an error that says so.
+#[cfg(not(feature = "synth"))]
+fn generate(
+    s: &dualpose_data::synthesize::SynthSettings,
+    _workers: usize,
+    _progress: &dyn Progress,
+) -> Result<()> {
+    fail!(Config;
+        "{} has no synth.json and this build of dualpose-train has no dataset generator (enable its `synth` feature, or generate it with `dualpose synth`)",
+        s.root.display()
+    )
 }
 
 /// The cache folders of the training sources and of the validation split under `out`.

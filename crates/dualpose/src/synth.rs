@@ -35,7 +35,7 @@ pub fn run(args: SynthArgs) -> Result<()> {
         );
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let config = s.config(cores);
+    let config = dualpose_synth::SynthConfig::from_settings(s, cores);
     let bars = Bars::new();
     let task = bars.task("synth", "images");
     let progress = |done: usize, total: usize| task.update(done, total, "");
@@ -92,7 +92,7 @@ fn print_instance_summary(
     threads: usize,
 ) {
     let images: usize = summary.frames.iter().sum();
-    let [train, val, test] = summary.style.split_lists();
+    let [train, val, test] = dualpose_synth::instance_level::split_lists(summary.style);
     println!(
         "wrote {images} frames to {} (train {} in {train}, validation {} in {val}, test {} in {test}) in {:.1} s: {:.2} frames/s on {threads} threads",
         args.settings.root.display(),

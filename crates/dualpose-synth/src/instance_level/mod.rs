@@ -15,22 +15,12 @@ use rand::Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::SynthError;
 use crate::dataset::{SynthConfig, rng_for};
 use crate::mesh::{Mesh, Part, cuboid};
 use crate::render::{NO_OBJECT, Rendered, gaussian};
 use crate::scene::{Appearance, Layout, Model, appearance};
 use crate::shapes::{ShapeClass, generate as generate_shape};
-
-/// Which instance-level layout to write.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum InstanceStyle {
-    /// YCB-Video.
-    Ycb,
-    /// LineMOD (DenseFusion's preprocessing).
-    Linemod,
-}
+use crate::{InstanceStyle, SynthError};
 
 /// One object instance of the dataset.
 #[derive(Debug, Clone)]
@@ -365,17 +355,16 @@ pub struct InstanceSummary {
     pub seconds: f64,
 }
 
-impl InstanceStyle {
-    /// Where the lists of the train, validation and test splits are written (`-` for none).
-    pub fn split_lists(self) -> [&'static str; 3] {
-        match self {
-            Self::Ycb => [
-                "image_sets/train.txt",
-                "image_sets/val.txt",
-                "image_sets/keyframe.txt",
-            ],
-            Self::Linemod => ["data/*/train.txt", "-", "data/*/test.txt"],
-        }
+/// Where the generator writes the lists of the train, validation and test splits of `style`
+/// (`-` for none).
+pub fn split_lists(style: InstanceStyle) -> [&'static str; 3] {
+    match style {
+        InstanceStyle::Ycb => [
+            "image_sets/train.txt",
+            "image_sets/val.txt",
+            "image_sets/keyframe.txt",
+        ],
+        InstanceStyle::Linemod => ["data/*/train.txt", "-", "data/*/test.txt"],
     }
 }
 

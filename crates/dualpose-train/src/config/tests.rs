@@ -248,7 +248,7 @@ fn data_synthesize_takes_every_setting_of_dualpose_synth() {
     );
     let c = Config::parse(&text, &[]).unwrap();
     let s = c.data.synthesize.as_ref().expect("synthesize");
-    let generated = s.config(7);
+    let generated = dualpose_synth::SynthConfig::from_settings(s, 7);
     assert_eq!(generated.style.to_string(), "real");
     assert_eq!(
         (generated.images, generated.seed, generated.views_per_scene),
@@ -273,7 +273,10 @@ fn data_synthesize_takes_every_setting_of_dualpose_synth() {
     .unwrap();
     let defaults = dualpose_synth::SynthConfig::new(dualpose_data::nocs::Style::Camera, 8, 0);
     assert_eq!(
-        c.data.synthesize.unwrap().config(defaults.threads),
+        dualpose_synth::SynthConfig::from_settings(
+            &c.data.synthesize.expect("synthesize"),
+            defaults.threads
+        ),
         defaults
     );
     let e = err(

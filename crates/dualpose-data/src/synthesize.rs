@@ -1,11 +1,66 @@
-//! The settings of a generated dataset, one type for `dualpose synth` (its arguments, with the
-//! `clap` feature) and for a configuration's `[data.synthesize]`, with one default each.
+//! What a generated dataset is, for `dualpose synth` (its arguments, with the `clap` feature)
+//! and a configuration's `[data.synthesize]` alike: the layouts ([`SynthStyle`]) and the
+//! settings ([`SynthSettings`]), with one default each. The generator itself is
+//! `dualpose-synth`; the training library reads these settings without depending on it.
 
 use std::path::PathBuf;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::{SynthConfig, SynthStyle};
+use crate::nocs::Style;
+
+/// Which instance-level layout to write.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InstanceStyle {
+    /// YCB-Video.
+    Ycb,
+    /// LineMOD (DenseFusion's preprocessing).
+    Linemod,
+}
+
+/// Every layout `dualpose synth` writes: the NOCS styles and the instance-level ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SynthStyle {
+    /// NOCS CAMERA or REAL.
+    Nocs(Style),
+    /// YCB-Video or LineMOD.
+    Instance(InstanceStyle),
+}
+
+impl std::str::FromStr for SynthStyle {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ycb" => Ok(Self::Instance(InstanceStyle::Ycb)),
+            "linemod" => Ok(Self::Instance(InstanceStyle::Linemod)),
+            other => other.parse().map(Self::Nocs).map_err(|_| {
+                format!("unknown style `{other}` (expected camera, real, ycb or linemod)")
+            }),
+        }
+    }
+}
+
+impl std::fmt::Display for SynthStyle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Nocs(style) => write!(f, "{style}"),
+            Self::Instance(InstanceStyle::Ycb) => f.write_str("ycb"),
+            Self::Instance(InstanceStyle::Linemod) => f.write_str("linemod"),
+        }
+    }
+}
+
+impl SynthStyle {
+    /// The NOCS style of the generator's settings (instance-level layouts keep CAMERA's
+    /// defaults, which they do not read).
+    pub fn nocs(self) -> Style {
+        match self {
+            Self::Nocs(style) => style,
+            Self::Instance(_) => Style::Camera,
+        }
+    }
+}
 
 /// What to generate and where.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -57,41 +112,24 @@ pub struct SynthSettings {
 }
 
 impl Default for SynthSettings {
-    /// No images yet; otherwise the generator's defaults ([`SynthConfig::new`]).
+    /// No images yet; 10 views per scene, 6 training and 2 test shape instances per class, 20 %
+    /// test and 10 % holdout scenes, exact depth, ground-truth detections, all cores.
     fn default() -> Self {
-        let base = SynthConfig::new(dualpose_data::nocs::Style::Camera, 0, 0);
         Self {
             root: PathBuf::new(),
-            style: SynthStyle::Nocs(base.style),
+            style: SynthStyle::Nocs(Style::Camera),
             images: 0,
             seed: 0,
-            views_per_scene: base.views_per_scene,
-            train_models: base.train_models,
-            test_models: base.test_models,
-            test_fraction: base.test_fraction,
-            holdout_fraction: base.holdout_fraction,
-            depth_noise_mm: base.depth_noise_mm,
-            depth_holes: base.depth_holes,
-            detection_noise: base.detection_noise,
+            views_per_scene: 10,
+            train_models: 6,
+            test_models: 2,
+            test_fraction: 0.2,
+            holdout_fraction: 0.1,
+            depth_noise_mm: 0.0,
+            depth_holes: 0.0,
+            detection_noise: false,
             threads: None,
         }
-    }
-}
-
-impl SynthSettings {
-    /// The generator's configuration (threads: `threads`, else `default_threads`).
-    pub fn config(&self, default_threads: usize) -> SynthConfig {
-        let mut config = SynthConfig::new(self.style.nocs(), self.images, self.seed);
-        config.views_per_scene = self.views_per_scene;
-        config.train_models = self.train_models;
-        config.test_models = self.test_models;
-        config.test_fraction = self.test_fraction;
-        config.holdout_fraction = self.holdout_fraction;
-        config.depth_noise_mm = self.depth_noise_mm;
-        config.depth_holes = self.depth_holes;
-        config.detection_noise = self.detection_noise;
-        config.threads = self.threads.unwrap_or(default_threads);
-        config
     }
 }
 
@@ -114,28 +152,23 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_defaults_are_the_generators_and_a_configuration_names_every_field() {
-        let base = SynthConfig::new(dualpose_data::nocs::Style::Camera, 5, 3);
-        let settings = SynthSettings {
-            images: 5,
-            seed: 3,
-            ..SynthSettings::default()
-        };
-        assert_eq!(settings.config(base.threads), base);
-        let text = "style = \"ycb\"\nimages = 12\ndepth_noise_mm = 3.0\ndetection_noise = true\n";
-        let parsed: SynthSettings = toml_like(text);
-        assert_eq!(parsed.style.to_string(), "ycb");
+    fn styles_read_and_write_by_name_and_settings_take_every_field() {
+        for name in ["camera", "real", "ycb", "linemod"] {
+            let style: SynthStyle = name.parse().expect(name);
+            assert_eq!(style.to_string(), name);
+        }
+        assert!("cad".parse::<SynthStyle>().is_err());
+        let parsed: SynthSettings = serde_json::from_str(
+            r#"{"style": "ycb", "images": 12, "depth_noise_mm": 3.0, "detection_noise": true}"#,
+        )
+        .expect("settings");
+        assert_eq!(parsed.style, SynthStyle::Instance(InstanceStyle::Ycb));
         assert_eq!((parsed.images, parsed.depth_noise_mm), (12, 3.0));
         assert!(parsed.detection_noise && parsed.threads.is_none());
-    }
-
-    /// A tiny `key = value` reader for the test (the workspace's TOML parser sits above).
-    fn toml_like(text: &str) -> SynthSettings {
-        let mut map = serde_json::Map::new();
-        for line in text.lines() {
-            let (key, value) = line.split_once(" = ").expect("key = value");
-            map.insert(key.into(), serde_json::from_str(value).expect("value"));
-        }
-        serde_json::from_value(serde_json::Value::Object(map)).expect("settings")
+        assert_eq!(
+            parsed.views_per_scene,
+            SynthSettings::default().views_per_scene
+        );
+        assert!(serde_json::from_str::<SynthSettings>(r#"{"images": 1, "shadows": 1}"#).is_err());
     }
 }
