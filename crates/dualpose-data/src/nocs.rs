@@ -17,6 +17,8 @@ pub const BACKGROUND_ID: u8 = 255;
 pub const CAMERA_DEPTH_SENTINEL: u16 = 32001;
 /// NOCS class names, index = class id (0 = background / distractor).
 pub use dualpose_geometry::datasets::nocs::CLASS_NAMES;
+
+pub mod pickles;
 /// ShapeNet synsets of the six classes, index = class id (0 is a distractor synset).
 pub const CLASS_SYNSETS: [&str; 7] = [
     "00000000", "02876657", "02880940", "02942699", "02946921", "03642806", "03797390",

@@ -21,6 +21,9 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
+use dualpose_data::nocs::pickles::{
+    AnnotatedObject, DetectedObject, label_value, segmentation_value, write_pickle,
+};
 use dualpose_data::nocs::{
     CAMERA_DEPTH_SENTINEL, CLASS_NAMES, CLASS_SYNSETS, MetaEntry, ModelRef, Style,
     encode_camera_depth, encode_coord, format_meta,
@@ -28,7 +31,6 @@ use dualpose_data::nocs::{
 use dualpose_data::png_io::{write_png_u8, write_png_u16};
 use dualpose_data::{DataError, write_atomically};
 use dualpose_geometry::similarity::Similarity;
-use dualpose_pickle::{NdArray, Value};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -481,88 +483,29 @@ fn visible_instances(library: &Library, layout: &Layout, frame: &Rendered) -> Ve
         .collect()
 }
 
-fn f32_array(shape: Vec<usize>, values: impl IntoIterator<Item = f64>) -> Value {
-    let v: Vec<f32> = values.into_iter().map(|x| x as f32).collect();
-    Value::Array(NdArray::from_f32(shape, &v))
-}
-
-fn i32_array(shape: Vec<usize>, values: impl IntoIterator<Item = i32>) -> Value {
-    Value::Array(NdArray::from_i32(
-        shape,
-        &values.into_iter().collect::<Vec<_>>(),
-    ))
-}
-
-fn i64_array(shape: Vec<usize>, values: impl IntoIterator<Item = i64>) -> Value {
-    Value::Array(NdArray::from_i64(
-        shape,
-        &values.into_iter().collect::<Vec<_>>(),
-    ))
-}
-
-fn pose_values(pose: &Similarity) -> Vec<f64> {
-    let m = pose.to_matrix();
-    (0..4)
-        .flat_map(|r| (0..4).map(move |c| m[(r, c)]))
-        .collect()
-}
-
-/// The SPD `_label.pkl` dict of the visible objects of classes 1 to 6.
-fn label_value(
+/// The pickles' view of the visible objects of classes 1 to 6.
+fn annotated(
     library: &Library,
     layout: &Layout,
     poses: &[Similarity],
     visible: &[&Visible],
-) -> Value {
-    let n = visible.len();
-    let mut rotations = Vec::with_capacity(9 * n);
-    let mut translations = Vec::with_capacity(3 * n);
-    let mut sizes = Vec::with_capacity(3 * n);
-    let mut pose_list = Vec::with_capacity(16 * n);
-    for v in visible {
-        let pose = &poses[v.index];
-        rotations.extend((0..3).flat_map(|r| (0..3).map(move |c| pose.rotation[(r, c)])));
-        translations.extend(pose.translation.iter().copied());
-        let extents = library.models[layout.objects[v.index].model].mesh.extents();
-        sizes.extend(extents.iter().copied());
-        pose_list.extend(pose_values(pose));
-    }
-    let ints = |values: Vec<i64>| Value::List(values.into_iter().map(Value::Int).collect());
-    Value::dict([
-        (
-            "class_ids",
-            ints(visible.iter().map(|v| i64::from(v.class_id)).collect()),
-        ),
-        (
-            "instance_ids",
-            ints(visible.iter().map(|v| v.index as i64 + 1).collect()),
-        ),
-        (
-            "model_list",
-            Value::List(
-                visible
-                    .iter()
-                    .map(|v| Value::Str(library.models[layout.objects[v.index].model].name.clone()))
-                    .collect(),
-            ),
-        ),
-        (
-            "bboxes",
-            i32_array(vec![n, 4], visible.iter().flat_map(|v| v.bbox)),
-        ),
-        (
-            "scales",
-            f32_array(vec![n], visible.iter().map(|v| poses[v.index].scale)),
-        ),
-        ("rotations", f32_array(vec![n, 3, 3], rotations)),
-        ("translations", f32_array(vec![n, 3], translations)),
-        ("size", f32_array(vec![n, 3], sizes)),
-        ("poses", f32_array(vec![n, 4, 4], pose_list)),
-        (
-            "handle_visibility",
-            i64_array(vec![n], visible.iter().map(|v| i64::from(v.handle_visible))),
-        ),
-    ])
+) -> Vec<AnnotatedObject> {
+    visible
+        .iter()
+        .map(|v| {
+            let model = &library.models[layout.objects[v.index].model];
+            let extents = model.mesh.extents();
+            AnnotatedObject {
+                class_id: v.class_id,
+                instance_id: v.index as i64 + 1,
+                model: model.name.clone(),
+                bbox: v.bbox,
+                pose: poses[v.index],
+                extents: [extents[0], extents[1], extents[2]],
+                handle_visible: v.handle_visible,
+            }
+        })
+        .collect()
 }
 
 /// A mask grown (`radius > 0`) or shrunk (`radius < 0`) by a square structuring element.
@@ -589,40 +532,16 @@ fn morph(mask: &[bool], width: usize, height: usize, radius: i32) -> Vec<bool> {
     out
 }
 
-fn mask_bbox(mask: &[bool], width: usize) -> [i32; 4] {
-    let mut b = [i32::MAX, i32::MAX, i32::MIN, i32::MIN];
-    for (index, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
-        let (y, x) = ((index / width) as i32, (index % width) as i32);
-        b = [b[0].min(y), b[1].min(x), b[2].max(y + 1), b[3].max(x + 1)];
-    }
-    if b[0] == i32::MAX { [0; 4] } else { b }
-}
-
-/// DualPoseNet's segmentation-results dict for a test image: ground truth plus detections
-/// (ground-truth masks with score 1, or perturbed ones with `noise`).
-#[allow(clippy::too_many_arguments)]
-fn segmentation_value<R: Rng + ?Sized>(
-    library: &Library,
-    layout: &Layout,
-    poses: &[Similarity],
+/// The detections of a test image: the ground-truth masks with score 1, or perturbed ones
+/// with `noise` (jittered masks, misses, swapped classes, a false detection, by score).
+fn detections<R: Rng + ?Sized>(
     visible: &[&Visible],
     frame: &Rendered,
-    image_path: String,
-    image_id: i64,
     noise: bool,
     rng: &mut R,
-) -> Value {
+) -> Vec<DetectedObject> {
     let (w, h) = (frame.width, frame.height);
-    let n = visible.len();
-    let mut gt_poses = Vec::with_capacity(16 * n);
-    let mut gt_scales = Vec::with_capacity(3 * n);
-    for v in visible {
-        gt_poses.extend(pose_values(&poses[v.index]));
-        let extents = library.models[layout.objects[v.index].model].mesh.extents();
-        gt_scales.extend(extents.iter().copied());
-    }
-    // Detections: (class, score, mask).
-    let mut detections: Vec<(i32, f64, Vec<bool>)> = Vec::new();
+    let mut detections: Vec<DetectedObject> = Vec::new();
     for v in visible {
         let mask: Vec<bool> = frame
             .object
@@ -630,7 +549,11 @@ fn segmentation_value<R: Rng + ?Sized>(
             .map(|&o| o as usize == v.index)
             .collect();
         if !noise {
-            detections.push((i32::from(v.class_id), 1.0, mask));
+            detections.push(DetectedObject {
+                class_id: i32::from(v.class_id),
+                score: 1.0,
+                mask,
+            });
             continue;
         }
         if rng.random::<f64>() < 0.1 {
@@ -642,12 +565,17 @@ fn segmentation_value<R: Rng + ?Sized>(
         } else {
             morph(&mask, w, h, radius)
         };
-        let class = if rng.random::<f64>() < 0.03 {
+        let class_id = if rng.random::<f64>() < 0.03 {
             rng.random_range(1..=6)
         } else {
             i32::from(v.class_id)
         };
-        detections.push((class, rng.random_range(0.7..1.0), mask));
+        let score = rng.random_range(0.7..1.0);
+        detections.push(DetectedObject {
+            class_id,
+            score,
+            mask,
+        });
     }
     if noise && rng.random::<f64>() < 0.3 {
         let (cy, cx) = (
@@ -661,61 +589,18 @@ fn segmentation_value<R: Rng + ?Sized>(
                 ((y - cy) / ry).powi(2) + ((x - cx) / rx).powi(2) <= 1.0
             })
             .collect();
-        detections.push((rng.random_range(1..=6), rng.random_range(0.3..0.7), mask));
+        let class_id = rng.random_range(1..=6);
+        let score = rng.random_range(0.3..0.7);
+        detections.push(DetectedObject {
+            class_id,
+            score,
+            mask,
+        });
     }
     if noise {
-        detections.sort_by(|a, b| b.1.total_cmp(&a.1));
+        detections.sort_by(|a, b| b.score.total_cmp(&a.score));
     }
-    let m = detections.len();
-    let mut masks = vec![false; w * h * m];
-    for (k, (_, _, mask)) in detections.iter().enumerate() {
-        for (p, &on) in mask.iter().enumerate() {
-            masks[p * m + k] = on;
-        }
-    }
-    Value::dict([
-        ("image_path", Value::Str(image_path)),
-        ("image_id", Value::Int(image_id)),
-        (
-            "gt_class_ids",
-            i32_array(vec![n], visible.iter().map(|v| i32::from(v.class_id))),
-        ),
-        (
-            "gt_bboxes",
-            i32_array(vec![n, 4], visible.iter().flat_map(|v| v.bbox)),
-        ),
-        (
-            "gt_RTs",
-            Value::Array(NdArray::from_f64(vec![n, 4, 4], &gt_poses)),
-        ),
-        (
-            "gt_scales",
-            Value::Array(NdArray::from_f64(vec![n, 3], &gt_scales)),
-        ),
-        (
-            "gt_handle_visibility",
-            i64_array(vec![n], visible.iter().map(|v| i64::from(v.handle_visible))),
-        ),
-        (
-            "pred_class_ids",
-            i32_array(vec![m], detections.iter().map(|d| d.0)),
-        ),
-        (
-            "pred_scores",
-            f32_array(vec![m], detections.iter().map(|d| d.1)),
-        ),
-        (
-            "pred_bboxes",
-            i32_array(
-                vec![m, 4],
-                detections.iter().flat_map(|d| mask_bbox(&d.2, w)),
-            ),
-        ),
-        (
-            "pred_masks",
-            Value::Array(NdArray::from_bool(vec![h, w, m], &masks)),
-        ),
-    ])
+    detections
 }
 
 /// Depth in millimetres per pixel for the style: REAL sees the table, CAMERA only objects
@@ -900,8 +785,8 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
     write_atomically(&with("_meta.txt"), format_meta(&meta).as_bytes())?;
 
     let objects: Vec<&Visible> = visible.iter().filter(|v| v.class_id > 0).collect();
-    let label = label_value(ctx.library, &layout, &poses, &objects);
-    write_pickle(&with("_label.pkl"), &label)?;
+    let annotated = annotated(ctx.library, &layout, &poses, &objects);
+    write_pickle(&with("_label.pkl"), &label_value(&annotated))?;
 
     if plan.split == Split::Test {
         let (root, _, test) = style_folders(config.style);
@@ -916,16 +801,14 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
             plan.folder, job.view
         ));
         let image_path = format!("data/{root}/{test}/{}/{:04}", plan.folder, job.view);
+        let detected = detections(&objects, &frame, config.detection_noise, &mut rng);
         let value = segmentation_value(
-            ctx.library,
-            &layout,
-            &poses,
-            &objects,
-            &frame,
             image_path,
             job.global as i64,
-            config.detection_noise,
-            &mut rng,
+            &annotated,
+            &detected,
+            frame.width,
+            frame.height,
         );
         write_pickle(&file, &value)?;
     }
@@ -939,15 +822,6 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
         split: plan.split,
         instances,
     })
-}
-
-fn write_pickle(path: &Path, value: &Value) -> Result<(), SynthError> {
-    let bytes = dualpose_pickle::to_bytes(value, 3).map_err(|e| SynthError::Encode {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    write_atomically(path, &bytes)?;
-    Ok(())
 }
 
 pub(crate) fn check_output(out: &Path) -> Result<(), SynthError> {
@@ -1194,6 +1068,9 @@ mod tests {
         let grown = morph(&mask, 5, 5, 1);
         assert_eq!(grown.iter().filter(|m| **m).count(), 9);
         assert_eq!(morph(&grown, 5, 5, -1), mask);
-        assert_eq!(mask_bbox(&grown, 5), [1, 1, 4, 4]);
+        assert_eq!(
+            dualpose_data::nocs::pickles::mask_bbox(&grown, 5),
+            [1, 1, 4, 4]
+        );
     }
 }
