@@ -25,9 +25,10 @@ pub struct Config {
     /// Datasets, caches and batching.
     #[serde(default)]
     pub data: DataSection,
-    /// The network: a preset plus any `DualPoseNetConfig` field.
-    #[serde(default)]
-    pub model: toml::Table,
+    /// The network, resolved when the file is read from `[model]`: a preset (`paper`, the
+    /// default, or `small`), a Table 1 `variant`, and any [`DualPoseNetConfig`] field over them.
+    #[serde(default = "DualPoseNetConfig::paper")]
+    pub model: DualPoseNetConfig,
     /// Optimisation.
     #[serde(default)]
     pub optim: OptimSection,
@@ -605,6 +606,70 @@ impl Default for IterativeSection {
     }
 }
 
+/// Replaces the `[model]` table of a configuration by every field of the network it names (its
+/// preset, variant and overrides resolved), so that `[model]` deserializes into
+/// [`DualPoseNetConfig`]; an unknown key or invalid value is an error naming it.
+fn resolve_model_section(table: &mut toml::Table) -> Result<()> {
+    let model = match table.get("model") {
+        None => toml::Table::new(),
+        Some(toml::Value::Table(model)) => model.clone(),
+        Some(other) => fail!(Config; "[model] must be a table, not {other}"),
+    };
+    let resolved = resolve_model(&model)?;
+    let as_table = toml::Table::try_from(&resolved)
+        .map_err(|e| TrainError::Config(format!("model section as TOML: {e}")))?;
+    table.insert("model".into(), toml::Value::Table(as_table));
+    Ok(())
+}
+
+/// The network of a `[model]` table: its preset, then its variant, then its other keys.
+fn resolve_model(model: &toml::Table) -> Result<DualPoseNetConfig> {
+    let preset = match model.get("preset") {
+        None => Some("paper"),
+        Some(value) => value.as_str(),
+    };
+    let Some(mut base) = preset.and_then(DualPoseNetConfig::preset) else {
+        let given = model.get("preset").map(|v| v.to_string());
+        fail!(Config;
+            "model.preset = {}: expected one of {:?}",
+            given.unwrap_or_default(),
+            DualPoseNetConfig::PRESETS
+        )
+    };
+    match model.get("variant").map(|v| v.as_str()) {
+        None | Some(Some("full")) => {}
+        Some(Some("no_implicit")) => base.implicit = false,
+        Some(Some("early_fusion")) => base.encoder = dualpose_model::EncoderVariant::EarlyFusion,
+        Some(Some("late_fusion")) => base.encoder = dualpose_model::EncoderVariant::LateFusion,
+        Some(other) => fail!(Config;
+            "model.variant = {other:?}: expected full, no_implicit, early_fusion or late_fusion"
+        ),
+    }
+    let mut fields = toml::Table::try_from(&base)
+        .map_err(|e| TrainError::Config(format!("model preset as TOML: {e}")))?;
+    for (key, value) in model {
+        if key == "preset" || key == "variant" {
+            continue;
+        }
+        if !fields.contains_key(key) {
+            let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
+            known.sort();
+            fail!(Config;
+                "unknown key model.{key}; known: preset, variant, {}",
+                known.join(", ")
+            );
+        }
+        fields.insert(key.clone(), value.clone());
+    }
+    let config: DualPoseNetConfig = toml::Value::Table(fields)
+        .try_into()
+        .map_err(|e| TrainError::Config(format!("invalid value in [model]: {e}")))?;
+    config
+        .plan()
+        .map_err(|e| TrainError::Config(format!("[model]: {e}")))?;
+    Ok(config)
+}
+
 /// Applies `key=value` (dotted path; the value parsed as TOML, or taken as a string) to `table`.
 pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<()> {
     let Some((key, raw)) = assignment.split_once('=') else {
@@ -693,6 +758,7 @@ impl Config {
             apply_set(&mut table, assignment)?;
         }
         check_dataset_sections(&mut table)?;
+        resolve_model_section(&mut table)?;
         let mut config: Config = table
             .try_into()
             .map_err(|e| TrainError::Config(format!("invalid configuration: {e}")))?;
@@ -805,63 +871,12 @@ impl Config {
     /// `model.variant` (`full`, `no_implicit`, `early_fusion`, `late_fusion`), then any
     /// `DualPoseNetConfig` field.
     pub fn model_config(&self) -> Result<DualPoseNetConfig> {
-        let preset = match self.model.get("preset") {
-            None => Some("paper"),
-            Some(value) => value.as_str(),
-        };
-        let Some(mut base) = preset.and_then(DualPoseNetConfig::preset) else {
-            let given = self.model.get("preset").map(|v| v.to_string());
-            fail!(Config;
-                "model.preset = {}: expected one of {:?}",
-                given.unwrap_or_default(),
-                DualPoseNetConfig::PRESETS
-            )
-        };
-        match self.model.get("variant").map(|v| v.as_str()) {
-            None | Some(Some("full")) => {}
-            Some(Some("no_implicit")) => base.implicit = false,
-            Some(Some("early_fusion")) => {
-                base.encoder = dualpose_model::EncoderVariant::EarlyFusion
-            }
-            Some(Some("late_fusion")) => base.encoder = dualpose_model::EncoderVariant::LateFusion,
-            Some(other) => fail!(Config;
-                "model.variant = {other:?}: expected full, no_implicit, early_fusion or late_fusion"
-            ),
-        }
-        let mut json = serde_json::to_value(&base).context("serialising the model preset")?;
-        let fields = json
-            .as_object_mut()
-            .context("the model configuration is not a table")?;
-        for (key, value) in &self.model {
-            if key == "preset" || key == "variant" {
-                continue;
-            }
-            if !fields.contains_key(key) {
-                let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
-                known.sort();
-                fail!(Config;
-                    "unknown key model.{key}; known: preset, variant, {}",
-                    known.join(", ")
-                );
-            }
-            let v = serde_json::to_value(value).with_context(|| format!("model.{key}"))?;
-            fields.insert(key.clone(), v);
-        }
-        let config: DualPoseNetConfig =
-            serde_json::from_value(json).context("invalid value in [model]")?;
-        config
-            .plan()
-            .map_err(|e| TrainError::Config(format!("[model]: {e}")))?;
-        Ok(config)
+        Ok(self.model.clone())
     }
 
     /// The resolved configuration as TOML (the model section expanded to every field).
     pub fn resolved_toml(&self) -> Result<String> {
-        let mut resolved = self.clone();
-        let model = serde_json::to_value(self.model_config()?)?;
-        resolved.model = toml::Table::try_from(model)
-            .map_err(|e| TrainError::Config(format!("model section as TOML: {e}")))?;
-        toml::to_string_pretty(&resolved)
+        toml::to_string_pretty(self)
             .map_err(|e| TrainError::Config(format!("writing the resolved configuration: {e}")))
     }
 
