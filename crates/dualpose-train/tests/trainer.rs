@@ -26,56 +26,28 @@ fn single_threaded() {
         .build_global();
 }
 
+/// The shared tiny configuration (`tests/fixtures/configs/tiny-real.toml`) in `dir`.
 fn config_text(dir: &Path) -> String {
-    format!(
-        r#"
-[data]
-cache_dir = "{0}/cache"
-batch_size = 4
-workers = 2
-[data.synthesize]
-root = "{0}/data"
-style = "real"
-images = 40
-views_per_scene = 4
-train_models = 2
-test_models = 1
-seed = 2
-[[data.train]]
-root = "{0}/data"
-style = "real"
-list = "train_list.txt"
-pose_source = "labels"
-[data.val]
-root = "{0}/data"
-style = "real"
-list = "holdout_list.txt"
-pose_source = "labels"
-[data.test]
-root = "{0}/data"
-style = "real"
-detections = "segmentation_results/REAL275"
-[model]
-preset = "small"
-[optim]
-lr = 1e-3
-lr_decay_steps = 5
-max_steps = 12
-seed = 1
-[checkpoint]
-every = 4
-keep = 2
-[log]
-every = 2
-[eval]
-every = 6
-"#,
-        dir.display()
-    )
+    include_str!("../../../tests/fixtures/configs/tiny-real.toml")
+        .replace("@DIR@", &dir.display().to_string())
 }
 
+/// What this binary's runs set beyond the shared configuration.
+const TRAINER_SETS: [&str; 6] = [
+    "optim.lr_decay_steps=5",
+    "optim.max_steps=12",
+    "optim.seed=1",
+    "checkpoint.every=4",
+    "checkpoint.keep=2",
+    "eval.every=6",
+];
+
 fn config(dir: &Path, sets: &[&str]) -> Config {
-    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let sets: Vec<String> = TRAINER_SETS
+        .iter()
+        .chain(sets)
+        .map(|s| s.to_string())
+        .collect();
     Config::parse(&config_text(dir), &sets).expect("the test configuration")
 }
 
@@ -390,7 +362,7 @@ fn request(out: PathBuf) -> EvalRequest {
 /// finished images; ground-truth masks equal the generator's detections.
 fn nocs_evaluation(dir: &Path, base: &Config, run_a: &Path) {
     let device = Device::flex();
-    let config = Config::parse(&config_text(dir), &["refine.max_iters=2".into()]).unwrap();
+    let config = config(dir, &["refine.max_iters=2"]);
     let all = EvalRequest {
         refine: true,
         variants: true,

@@ -14,33 +14,10 @@ fn temp(name: &str) -> PathBuf {
 fn prepare_generates_the_data_and_builds_up_to_date_caches() {
     let dir = temp("prepare");
     let config = dir.join("c.toml");
-    std::fs::write(
-        &config,
-        format!(
-            r#"
-[data]
-root = "{0}/data"
-cache_dir = "{0}/cache"
-workers = 2
-[data.synthesize]
-style = "real"
-images = 40
-views_per_scene = 4
-seed = 3
-[[data.train]]
-style = "real"
-list = "train_list.txt"
-pose_source = "labels"
-[data.val]
-style = "real"
-list = "holdout_list.txt"
-[model]
-preset = "small"
-"#,
-            dir.display()
-        ),
-    )
-    .unwrap();
+    // The shared tiny configuration of the training tests.
+    let text = include_str!("../../../tests/fixtures/configs/tiny-real.toml")
+        .replace("@DIR@", &dir.display().to_string());
+    std::fs::write(&config, text).unwrap();
     let run = |extra: &[&str]| {
         let output = Command::new(env!("CARGO_BIN_EXE_dualpose"))
             .arg("prepare")

@@ -13,41 +13,11 @@ fn temp(name: &str) -> PathBuf {
     dir
 }
 
+/// The shared tiny configuration (`tests/fixtures/configs/tiny-real.toml`), written into `dir`.
 fn config(dir: &Path) -> PathBuf {
     let path = dir.join("train.toml");
-    let text = format!(
-        r#"
-[data]
-root = "{0}/data"
-cache_dir = "{0}/cache"
-batch_size = 4
-workers = 2
-[data.synthesize]
-style = "real"
-images = 40
-views_per_scene = 4
-train_models = 2
-test_models = 1
-seed = 2
-[[data.train]]
-style = "real"
-list = "train_list.txt"
-pose_source = "labels"
-[data.test]
-style = "real"
-detections = "segmentation_results/REAL275"
-[model]
-preset = "small"
-[optim]
-lr = 1e-3
-max_steps = 6
-[checkpoint]
-every = 3
-[log]
-every = 2
-"#,
-        dir.display()
-    );
+    let text = include_str!("../../../tests/fixtures/configs/tiny-real.toml")
+        .replace("@DIR@", &dir.display().to_string());
     std::fs::write(&path, text).unwrap();
     path
 }
