@@ -140,7 +140,7 @@ impl Batcher<Record, Result<TrainingBatch, DataError>> for PoseBatcher {
 
 /// Moves a batch onto `device`: maps `[B, n, n, C]` (turned grid-major by the model's input
 /// helper), points `[B, N, 3]`, and the targets.
-pub fn to_batch(batch: BatchArrays, device: &Device) -> TrainingBatch {
+pub(crate) fn to_batch(batch: BatchArrays, device: &Device) -> TrainingBatch {
     let (b, n, p) = (batch.batch, batch.grid, batch.n_points);
     let dis = Tensor::<4>::from_data(TensorData::new(batch.dis, [b, n, n, 1]), device);
     let rgb = Tensor::<4>::from_data(TensorData::new(batch.rgb, [b, n, n, 3]), device);

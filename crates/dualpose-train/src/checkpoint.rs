@@ -40,7 +40,7 @@ pub struct TrainerState {
 }
 
 /// The folder of the checkpoint at `step`.
-pub fn step_dir(checkpoints: &Path, step: usize) -> PathBuf {
+pub(crate) fn step_dir(checkpoints: &Path, step: usize) -> PathBuf {
     checkpoints.join(format!("step-{step:08}"))
 }
 

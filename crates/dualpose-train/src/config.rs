@@ -434,8 +434,8 @@ impl Default for OptimSection {
     fn default() -> Self {
         Self {
             lr: 1e-4,
-            betas: [0.9, 0.999],
-            eps: 1e-8,
+            betas: dualpose_model::optim::DEFAULT_BETAS,
+            eps: dualpose_model::optim::DEFAULT_EPSILON,
             adam_form: AdamForm::TensorFlow,
             optimizer: Placement::Auto,
             lr_decay_steps: 50_000,

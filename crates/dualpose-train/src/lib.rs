@@ -1,23 +1,25 @@
 //! Training, evaluation and inference of DualPoseNet: everything the `dualpose` command runs,
-//! as a library.
+//! as a library. The face of the crate, in the order a user meets it (re-exported at the root):
 //!
-//! - [`config`]: the TOML configuration (`[data]`, `[model]`, `[optim]`, …) with `--set`
-//!   overrides; errors name the key.
-//! - [`prepare`]: from dataset sections to training caches (generating the synthetic dataset
-//!   when asked), and cache verification.
-//! - [`batch`]: the caches as a Burn `Dataset` and a `Batcher` of input and target tensors.
-//! - [`run`]: the one training loop for every [`Stage`] ([`stage`]): a lock on the run folder
-//!   for the whole run, Adam on the step schedule ([`schedule`]), the JSONL log with the
-//!   stage's named terms and loss plots ([`log`]), validation, atomic checkpoints with
-//!   checksums and exact resume ([`checkpoint`]), data-parallel gradients ([`parallel`]).
-//! - [`trainer`]: [`train`], a configuration's stages chained in one run: DualPoseNet
-//!   ([`pose_stage`]) and the second stage ([`iterative`]).
-//! - [`predict`]: the one prediction pipeline (3-pass inference, implicit pose, refinement).
-//! - [`evaluate`]: a checkpoint over a NOCS, YCB-Video or LineMOD test split.
-//! - [`infer`]: poses, boxes and an overlay for one RGB-D frame.
-//! - [`export`]: weights as safetensors.
-//! - [`progress`]: how long tasks report (the binary draws bars; [`Quiet`] shows nothing).
+//! 1. **Configure**: [`Config::load`] / [`Config::parse`] read the TOML configuration with
+//!    `--set` overrides ([`config`]); an error names the key ([`TrainError::Config`]).
+//! 2. **Train**: [`train`] runs a configuration's stages (DualPoseNet, then the second stage of
+//!    [`iterative`]) in one locked run folder, with [`TrainOptions`] (resume, second stage
+//!    only) and a [`Progress`] ([`Quiet`] shows nothing); it returns a [`TrainSummary`].
+//! 3. **Load a checkpoint**: [`checkpoint::resolve`] finds it in a run folder,
+//!    [`checkpoint::load_model`] loads it (checksums verified).
+//! 4. **Predict**: [`Predictor`] runs the 3-pass inference, the implicit pose and refinement;
+//!    [`infer_frame`] gives the poses, boxes and overlay of one RGB-D frame.
+//! 5. **Evaluate**: [`evaluate`] scores a checkpoint on the NOCS, YCB-Video or LineMOD test
+//!    split of the configuration ([`EvalRequest`], [`EvalSummary`]).
+//! 6. **Export**: [`export`] writes the weights as safetensors.
 //!
+//! Underneath, for a new stage or a custom run: [`Stage`] ([`stage`]) is what a stage owns and
+//! [`Run`] ([`run`]) the one loop that trains any stage: the run-folder lock, resume, Adam on
+//! the step schedule ([`schedule`]), the loader over the caches ([`batch`], [`prepare`]), the
+//! JSONL log with the stage's named terms and its plots ([`log`]), validation, atomic
+//! checkpoints ([`checkpoint`]) and the stop rules; [`backend`] chooses a device by name.
+
 //! Every fallible function returns [`TrainError`], which names the file, key or value.
 //!
 //! # Training in code
@@ -29,8 +31,7 @@
 //! use std::path::Path;
 //!
 //! use burn::tensor::Device;
-//! use dualpose_train::evaluate::{EvalRequest, evaluate};
-//! use dualpose_train::{Config, Quiet, TrainOptions, train};
+//! use dualpose_train::{Config, EvalRequest, Quiet, TrainOptions, evaluate, train};
 //!
 //! # fn main() -> Result<(), dualpose_train::TrainError> {
 //! let config = Config::parse(
@@ -89,7 +90,7 @@ pub mod infer;
 pub mod iterative;
 pub mod log;
 pub mod memory;
-pub mod parallel;
+pub(crate) mod parallel;
 pub mod pose_stage;
 pub mod predict;
 pub mod prepare;
@@ -101,6 +102,10 @@ pub mod trainer;
 
 pub use config::Config;
 pub use error::{Result, TrainError};
+pub use evaluate::{EvalRequest, EvalSummary, evaluate};
+pub use export::export;
+pub use infer::infer_frame;
+pub use predict::Predictor;
 pub use progress::{Progress, Quiet, Task};
 pub use run::{Run, RunFolder, RunSettings, StageSummary, TrainOptions};
 pub use stage::Stage;

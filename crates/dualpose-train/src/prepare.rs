@@ -14,7 +14,7 @@ use crate::error::{Context, Result, fail};
 use crate::progress::Progress;
 
 /// Generates `[data.synthesize]` when its folder has no `synth.json` yet.
-pub fn ensure_synthetic(config: &Config, progress: &dyn Progress) -> Result<()> {
+pub(crate) fn ensure_synthetic(config: &Config, progress: &dyn Progress) -> Result<()> {
     let Some(s) = &config.data.synthesize else {
         return Ok(());
     };
@@ -70,7 +70,7 @@ fn generate(
 }
 
 /// The cache folders of the training sources and of the validation split under `out`.
-pub fn cache_dirs(config: &Config, out: &Path) -> (Vec<PathBuf>, Option<PathBuf>) {
+pub(crate) fn cache_dirs(config: &Config, out: &Path) -> (Vec<PathBuf>, Option<PathBuf>) {
     let train = (0..config.data.train.len())
         .map(|k| out.join(format!("train-{k}")))
         .collect();
@@ -121,7 +121,7 @@ fn frames_and_kind(source: &SourceSection) -> Result<(DatasetKind, Vec<String>)>
 }
 
 /// The preparation job of one source.
-pub fn job(config: &Config, source: &SourceSection) -> Result<PrepareJob> {
+pub(crate) fn job(config: &Config, source: &SourceSection) -> Result<PrepareJob> {
     let model = config.model_config()?;
     let (dataset, images) = frames_and_kind(source)?;
     // Only NOCS sources have conventions and a pose source; the others keep the defaults (which

@@ -129,7 +129,7 @@ impl RunFolder {
 
     /// The newest checkpoint of the stage folder `folder` to resume from; a stage folder with
     /// checkpoints is refused without `resume`, so that nothing is overwritten.
-    pub fn resume_point(&self, folder: &str, resume: bool) -> Result<Option<PathBuf>> {
+    pub(crate) fn resume_point(&self, folder: &str, resume: bool) -> Result<Option<PathBuf>> {
         let stage = stage_dir(&self.dir, folder);
         let existing = checkpoint::list(&stage.join("checkpoints"))?;
         match (existing.last(), resume) {

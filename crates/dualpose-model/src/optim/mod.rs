@@ -163,13 +163,19 @@ pub struct AdamSettings {
     pub form: AdamForm,
 }
 
+/// The default betas of Adam (the official code's and TensorFlow's), as a configuration writes
+/// them.
+pub const DEFAULT_BETAS: [f64; 2] = [0.9, 0.999];
+/// The default epsilon of Adam.
+pub const DEFAULT_EPSILON: f64 = 1e-8;
+
 impl Default for AdamSettings {
-    /// beta_1 0.9, beta_2 0.999, epsilon 1e-8, TensorFlow's form.
+    /// [`DEFAULT_BETAS`], [`DEFAULT_EPSILON`], TensorFlow's form.
     fn default() -> Self {
         Self {
-            beta_1: 0.9,
-            beta_2: 0.999,
-            epsilon: 1e-8,
+            beta_1: DEFAULT_BETAS[0] as f32,
+            beta_2: DEFAULT_BETAS[1] as f32,
+            epsilon: DEFAULT_EPSILON as f32,
             form: AdamForm::TensorFlow,
         }
     }

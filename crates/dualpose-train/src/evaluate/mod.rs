@@ -6,7 +6,7 @@
 //! - [`instance`]: YCB-Video and LineMOD: ADD-S AUC, ADD(-S) AUC, < 2 cm, ADD(-S) < 10 % d.
 
 pub mod instance;
-pub mod nocs;
+pub(crate) mod nocs;
 
 use std::fmt;
 use std::path::{Path, PathBuf};

@@ -25,7 +25,7 @@ use crate::predict::{PoseEstimate, Predictor, object_rng};
 use crate::progress::Progress;
 
 /// One NOCS evaluation run.
-pub struct NocsEval<'a> {
+pub(crate) struct NocsEval<'a> {
     /// The test split.
     pub split: &'a NocsTest,
     /// The network.
@@ -77,7 +77,7 @@ struct Frame {
 
 impl NocsEval<'_> {
     /// Runs the evaluation: results for every image not done yet, then the reports.
-    pub fn run(&self, progress: &dyn Progress) -> Result<EvalSummary> {
+    pub(crate) fn run(&self, progress: &dyn Progress) -> Result<EvalSummary> {
         let detections_dir = self.split.root.join(&self.split.detections);
         let mut files: Vec<PathBuf> = dualpose_eval::results::result_files(&detections_dir)
             .with_context(|| format!("listing the detections in {}", detections_dir.display()))?;

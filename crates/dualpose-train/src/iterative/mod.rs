@@ -30,7 +30,7 @@ use crate::checkpoint::{self, MODEL_FILE};
 use crate::error::{Context, Result, TrainError, fail};
 
 /// The second stage's folder inside a run folder.
-pub const FOLDER: &str = "iterative";
+pub(crate) const FOLDER: &str = "iterative";
 
 /// The folder of the second stage inside a run folder.
 pub fn stage_dir(run: &Path) -> PathBuf {
@@ -82,7 +82,7 @@ impl FirstStageRef {
 }
 
 /// Reads the state of a second-stage checkpoint.
-pub fn read_state(dir: &Path) -> Result<IterativeState> {
+pub(crate) fn read_state(dir: &Path) -> Result<IterativeState> {
     checkpoint::read_state_as(dir)
 }
 
@@ -101,7 +101,7 @@ pub fn load_refiner(dir: &Path, device: &Device) -> Result<(ResidualRefiner, Ite
 }
 
 /// The newest second-stage checkpoint of the run folder `run`, if any.
-pub fn newest(run: &Path) -> Result<Option<PathBuf>> {
+pub(crate) fn newest(run: &Path) -> Result<Option<PathBuf>> {
     Ok(checkpoint::list(&stage_dir(run).join("checkpoints"))?
         .pop()
         .map(|(_, dir)| dir))
@@ -297,7 +297,7 @@ pub(crate) fn family_of(config: &crate::config::Config) -> Result<DatasetFamily>
 
 /// Refines a first-stage pose of one object with the loaded stage: `points` are the observed
 /// points (OpenCV frame, metres) and `feature` the first stage's pose feature.
-pub fn refine(
+pub(crate) fn refine(
     stage: &SecondStage,
     pose: &dualpose_geometry::similarity::Similarity,
     points: &[dualpose_geometry::nalgebra::Vector3<f64>],
