@@ -9,9 +9,10 @@ use crate::loss::{LossKind, consistency_loss};
 use crate::model::{DualPoseNet, PoseInput};
 use crate::optim::{Adam, AdamForm, AdamSettings, Placement};
 
-/// Refinement settings (network-spec section 9.5).
+/// Refinement settings (network-spec section 9.5); also a configuration's `[refine]` section,
+/// every key optional, without `loss`, which is the checkpoint's training loss.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct RefineConfig {
     /// Adam learning rate (constant).
     pub lr: f64,
@@ -19,7 +20,8 @@ pub struct RefineConfig {
     pub epsilon: f64,
     /// Maximum Adam steps.
     pub max_iters: usize,
-    /// Loss kind (the training loss's).
+    /// Loss kind (the training loss's; not read from or written to a configuration).
+    #[serde(skip)]
     pub loss: LossKind,
     /// Where Adam's epsilon enters (TensorFlow's form, as the official code, by default).
     #[serde(default)]

@@ -46,7 +46,7 @@ pub struct Config {
     pub eval: EvalSection,
     /// Test-time refinement.
     #[serde(default)]
-    pub refine: RefineSection,
+    pub refine: RefineConfig,
     /// Inference.
     #[serde(default)]
     pub infer: InferConfig,
@@ -535,36 +535,6 @@ impl Default for EvalSection {
     }
 }
 
-/// `[refine]`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RefineSection {
-    /// Learning rate.
-    pub lr: f64,
-    /// Stop when the consistency loss falls below this.
-    pub epsilon: f64,
-    /// Iterations at most.
-    pub max_iters: usize,
-    /// Where Adam's epsilon enters: `tensorflow` (default, the official code) or `pytorch`.
-    pub adam_form: AdamForm,
-    /// Which Adam runs: `auto` (default), `host` or `device` (as `optim.optimizer`).
-    pub optimizer: Placement,
-}
-
-impl Default for RefineSection {
-    /// The defaults of [`RefineConfig`] (the paper's lr 1e-6, epsilon 5e-5, 50 iterations).
-    fn default() -> Self {
-        let d = RefineConfig::default();
-        Self {
-            lr: d.lr,
-            epsilon: d.epsilon,
-            max_iters: d.max_iters,
-            adam_form: d.adam_form,
-            optimizer: d.optimizer,
-        }
-    }
-}
-
 /// `[iterative]`: the second-stage residual refiner (DualPoseNet (Iterative)). With `enabled`,
 /// the first stage trains steps `0..start` and the second, with the first frozen, steps
 /// `start..optim.max_steps`; `dualpose eval --iterative` and `dualpose infer --iterative` then
@@ -906,12 +876,8 @@ impl Config {
     /// training loss).
     pub fn refine_config(&self, loss: LossKind) -> RefineConfig {
         RefineConfig {
-            lr: self.refine.lr,
-            epsilon: self.refine.epsilon,
-            max_iters: self.refine.max_iters,
             loss,
-            adam_form: self.refine.adam_form,
-            optimizer: self.refine.optimizer,
+            ..self.refine
         }
     }
 }
