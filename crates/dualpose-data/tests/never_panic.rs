@@ -156,3 +156,96 @@ proptest! {
         }
     }
 }
+
+/// A complete cache of three records in `dir`.
+fn small_cache(dir: &Path) {
+    use dualpose_data::cache::{CacheWriter, Manifest, Record, Skipped};
+    use dualpose_data::instance::{Observed, Targets};
+    let mut writer = CacheWriter::create(dir, 4, 8, 2).expect("cache");
+    for r in 0..3u8 {
+        let record = Record {
+            class_id: r + 1,
+            instance_id: 1,
+            image: u32::from(r),
+            observed: Observed {
+                dis: vec![0.1; 16],
+                rgb: vec![0.2; 48],
+                points: vec![[0.01, 0.02, 0.03]; 8],
+                centroid: Default::default(),
+                pixel_count: 100,
+            },
+            targets: Some(Targets {
+                translation: [0.0; 3],
+                size: [0.1, 0.2, 0.3],
+                quaternion: [1.0, 0.0, 0.0, 0.0],
+            }),
+        };
+        writer.push(&record).expect("record");
+    }
+    let manifest = Manifest {
+        format: 0,
+        config_hash: "test".into(),
+        grid: 0,
+        n_points: 0,
+        record_bytes: 0,
+        shards: Vec::new(),
+        images: vec!["a".into(), "b".into(), "c".into()],
+        classes: Vec::new(),
+        skipped: Skipped::default(),
+        warnings: Vec::new(),
+        source: serde_json::Value::Null,
+    };
+    writer.finish(manifest).expect("manifest");
+}
+
+/// Opens the cache in `dir` and reads every record: no panic, and an error names a file of it.
+fn read_cache(dir: &Path) -> Result<(), String> {
+    use dualpose_data::cache::Cache;
+    let named = |e: DataError| {
+        let text = e.to_string();
+        if text.contains(&dir.display().to_string()) {
+            Ok(())
+        } else {
+            Err(format!(
+                "the error does not name a file of the cache: {text}"
+            ))
+        }
+    };
+    let cache = match Cache::open(dir) {
+        Ok(cache) => cache,
+        Err(e) => return named(e),
+    };
+    for i in 0..cache.len() {
+        if let Err(e) = cache.get(i) {
+            return named(e);
+        }
+    }
+    Ok(())
+}
+
+#[test]
+fn damaged_cache_manifests_and_shards_are_refused_naming_the_file() {
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let cache = dir.path().join("cache");
+    small_cache(&cache);
+    read_cache(&cache).expect("the intact cache reads");
+    for name in ["manifest.json", "shard-00000.bin", "shard-00001.bin"] {
+        let path = cache.join(name);
+        let original = std::fs::read(&path).expect("a cache file");
+        for cut in 0..original.len() {
+            std::fs::write(&path, &original[..cut]).expect("write");
+            if let Err(message) = read_cache(&cache) {
+                panic!("{name} cut at {cut} of {}: {message}", original.len());
+            }
+        }
+        for at in (0..original.len()).step_by((original.len() / 64).max(1)) {
+            let mut bytes = original.clone();
+            bytes[at] ^= 0x5a;
+            std::fs::write(&path, &bytes).expect("write");
+            if let Err(message) = read_cache(&cache) {
+                panic!("{name} flipped at {at}: {message}");
+            }
+        }
+        std::fs::write(&path, &original).expect("restore");
+    }
+}

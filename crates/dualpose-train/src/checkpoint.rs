@@ -389,6 +389,43 @@ mod tests {
         }
     }
 
+    /// Every truncation of a checkpoint's `state.json`, and arbitrary bytes in its place, is
+    /// refused by `read_state` and `load_model` with an error naming the file; never a panic.
+    #[test]
+    fn a_damaged_state_json_is_refused_naming_it() {
+        use proptest::prelude::*;
+        let dir = tempfile::tempdir().unwrap();
+        let (_, path) = saved(dir.path());
+        let state = path.join(STATE_FILE);
+        let original = std::fs::read(&state).unwrap();
+        let check = |bytes: &[u8]| -> Result<(), String> {
+            std::fs::write(&state, bytes).map_err(|e| e.to_string())?;
+            let name = state.display().to_string();
+            match read_state(&path) {
+                Ok(_) => Ok(()),
+                Err(e) if e.to_string().contains(&name) => Ok(()),
+                Err(e) => Err(format!("read_state: {e}")),
+            }?;
+            match load_model(&path, &Device::flex()) {
+                Ok(_) => Ok(()),
+                Err(e) if e.to_string().contains(&path.display().to_string()) => Ok(()),
+                Err(e) => Err(format!("load_model: {e}")),
+            }
+        };
+        for cut in 0..original.len() {
+            check(&original[..cut]).unwrap_or_else(|m| panic!("cut at {cut}: {m}"));
+        }
+        let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(64));
+        runner
+            .run(&proptest::collection::vec(any::<u8>(), 0..400), |bytes| {
+                prop_assert!(check(&bytes).is_ok());
+                Ok(())
+            })
+            .unwrap();
+        std::fs::write(&state, &original).unwrap();
+        assert!(load_model(&path, &Device::flex()).is_ok());
+    }
+
     #[test]
     fn run_folders_and_paths_resolve() {
         let dir = tempfile::tempdir().unwrap();
