@@ -57,6 +57,39 @@ fn fixture(relative: &str) -> PathBuf {
         .join(relative)
 }
 
+/// A label pickle and a segmentation-results pickle of one object, written by the writers
+/// beside the readers.
+fn nocs_pickles(dir: &Path) -> (PathBuf, PathBuf) {
+    use dualpose_data::nocs::pickles::{
+        AnnotatedObject, DetectedObject, label_value, segmentation_value, write_pickle,
+    };
+    use dualpose_geometry::similarity::Similarity;
+    let object = AnnotatedObject {
+        class_id: 6,
+        instance_id: 1,
+        model: "mug_1".into(),
+        bbox: [1, 2, 4, 6],
+        pose: Similarity {
+            scale: 0.2,
+            rotation: dualpose_geometry::rotation::rot_y(0.4),
+            translation: dualpose_geometry::nalgebra::Vector3::new(0.1, -0.05, 0.8),
+        },
+        extents: [0.6, 0.5, 0.62],
+        handle_visible: true,
+    };
+    let detection = DetectedObject {
+        class_id: 6,
+        score: 0.9,
+        mask: (0..8 * 6).map(|i| i % 5 == 0).collect(),
+    };
+    let label = dir.join("valid_label.pkl");
+    write_pickle(&label, &label_value(std::slice::from_ref(&object))).expect("label");
+    let results = dir.join("valid_results.pkl");
+    let value = segmentation_value("data/x".into(), 0, &[object], &[detection], 8, 6);
+    write_pickle(&results, &value).expect("results");
+    (label, results)
+}
+
 /// Valid files of each kind: committed fixtures and small files written here.
 fn valid_files(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
     let png = dir.join("valid.png");
@@ -69,6 +102,7 @@ fn valid_files(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
     let mm: Vec<u16> = (0..8 * 6).map(|i| 400 + i as u16).collect();
     png_io::write_png_u16(&depth, 8, 6, &mm).expect("a depth map");
     let read = |p: PathBuf| std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let (label, detections) = nocs_pickles(dir);
     vec![
         ("x_color.png", read(png.clone())),
         ("x_mask.png", read(mask)),
@@ -83,7 +117,8 @@ fn valid_files(dir: &Path) -> Vec<(&'static str, Vec<u8>)> {
             "model.obj",
             b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n".to_vec(),
         ),
-        ("results_x.pkl", read(fixture("pickle/numpy_p3.pkl"))),
+        ("results_x.pkl", read(detections)),
+        ("x_label.pkl", read(label)),
         (
             "train_list.txt",
             b"train/00000/0000\ntrain/00000/0001\n".to_vec(),
@@ -248,4 +283,35 @@ fn damaged_cache_manifests_and_shards_are_refused_naming_the_file() {
         }
         std::fs::write(&path, &original).expect("restore");
     }
+}
+
+#[test]
+fn the_pickle_writers_write_what_the_readers_read() {
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let (label, results) = nocs_pickles(dir.path());
+    let objects = nocs::read_label(&label).expect("label");
+    assert_eq!(objects.len(), 1);
+    let o = &objects[0];
+    assert_eq!(
+        (o.class_id, o.instance_id, o.model.as_str()),
+        (6, 1, "mug_1")
+    );
+    assert_eq!(o.bbox, [1, 2, 4, 6]);
+    assert!((o.scale - 0.2).abs() < 1e-6);
+    assert!((o.translation.z - 0.8).abs() < 1e-6);
+    let expected = dualpose_geometry::rotation::rot_y(0.4);
+    assert!((o.rotation - expected).norm() < 1e-6);
+    let detections = nocs::read_detections(&results).expect("results");
+    assert_eq!((detections.width, detections.height), (8, 6));
+    assert_eq!(detections.detections.len(), 1);
+    assert_eq!(detections.image_path.as_deref(), Some("data/x"));
+    let d = &detections.detections[0];
+    assert_eq!(
+        (d.class_id, d.bbox),
+        (6, [0, 0, 6, 8]),
+        "rows 0..6, columns 0..8"
+    );
+    assert!((d.score - 0.9).abs() < 1e-6);
+    let expected: Vec<bool> = (0..8 * 6).map(|i| i % 5 == 0).collect();
+    assert_eq!(d.mask, expected);
 }
