@@ -18,6 +18,9 @@ use crate::error::{Context, Result, fail};
 use crate::schedule::Schedule;
 use crate::stage::{CheckpointHeader, Fresh, Stage, StepLoss};
 
+/// The first stage's folder inside the run folder: the run folder itself.
+pub const FOLDER: &str = "";
+
 /// The first stage: DualPoseNet trained from `[model]` and `[optim]`.
 pub struct PoseStage<'a> {
     config: &'a Config,
@@ -52,7 +55,7 @@ impl Stage for PoseStage<'_> {
     }
 
     fn folder(&self) -> &str {
-        ""
+        FOLDER
     }
 
     fn lr_key(&self) -> &str {

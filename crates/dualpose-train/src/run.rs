@@ -72,9 +72,7 @@ impl RunSettings {
             plots: config.log.plots,
         }
     }
-}
 
-impl RunSettings {
     /// Checks that the batch splits evenly over `devices` (at least one).
     pub fn check_devices(&self, devices: usize) -> Result<()> {
         if devices == 0 {
@@ -185,11 +183,6 @@ impl Run {
     /// The run folder.
     pub fn dir(&self) -> &Path {
         self.folder.dir()
-    }
-
-    /// The training records.
-    pub fn set(&self) -> &Arc<TrainingSet> {
-        &self.set
     }
 
     /// Trains `stage` from its newest checkpoint (with `resume`) or from its fresh start to its
@@ -469,18 +462,13 @@ impl<'r, S: Stage> StageLoop<'r, S> {
                 self.last_good_sentence()
             );
         }
-        let header = |checksums| CheckpointHeader {
-            step: self.step,
-            sampler: self.sampler,
-            checksums,
-        };
         let saved = checkpoint::save_module(
             &self.dir.join("checkpoints"),
             self.step,
             module,
             &self.optimizer,
             self.run.settings.keep,
-            |checksums| self.stage.state_json(header(checksums)),
+            |checksums| self.state_json(checksums),
         )?;
         self.last_good = Some(saved);
         Ok(())
@@ -496,17 +484,21 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         if first_non_finite_parameter(module).is_some() {
             return Ok(());
         }
-        let header = |checksums| CheckpointHeader {
-            step: self.step,
-            sampler: self.sampler,
-            checksums,
-        };
         let target = checkpoint::best_dir(&self.dir.join("checkpoints"));
         checkpoint::write_module(&target, module, &self.optimizer, |checksums| {
-            self.stage.state_json(header(checksums))
+            self.state_json(checksums)
         })?;
         self.best = Some(val_loss);
         Ok(())
+    }
+
+    /// The `state.json` of a checkpoint of the current step with the files' `checksums`.
+    fn state_json(&self, checksums: std::collections::BTreeMap<String, String>) -> Result<String> {
+        self.stage.state_json(CheckpointHeader {
+            step: self.step,
+            sampler: self.sampler,
+            checksums,
+        })
     }
 
     /// Where to continue from, for the stop messages.

@@ -31,13 +31,6 @@ pub struct StepLoss {
     pub terms: Vec<f64>,
 }
 
-impl StepLoss {
-    /// Whether the total and every term are finite.
-    pub fn is_finite(&self) -> bool {
-        self.value.is_finite() && self.terms.iter().all(|v| v.is_finite())
-    }
-}
-
 /// The fields every stage's `state.json` has: the step, the data order after it and the
 /// checksums of `model.bpk` and `optim.bin`. A stage's own state adds its configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -63,7 +63,7 @@ pub fn train(
     let folder = RunFolder::lock(run_dir)?;
     let mut stages = Vec::new();
     if !options.second_stage_only {
-        stages.push("");
+        stages.push(crate::pose_stage::FOLDER);
     }
     if config.iterative.enabled {
         stages.push(crate::iterative::FOLDER);
