@@ -78,6 +78,16 @@ struct Trained {
     a: TrainSummary,
 }
 
+/// Runs this binary's tests one at a time. Seeded initialisation (`init_seeded`) and the tests'
+/// own random tensors draw from the CPU backend's one process-wide generator, so a test
+/// initialising a network while another draws would get other weights than its twin run.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 fn trained() -> &'static Trained {
     static TRAINED: std::sync::OnceLock<Trained> = std::sync::OnceLock::new();
     TRAINED.get_or_init(|| {
@@ -99,6 +109,7 @@ fn trained() -> &'static Trained {
 
 #[test]
 fn training_logs_validates_keeps_checkpoints_and_plots() {
+    let _serial = one_at_a_time();
     let Trained { base, run_a, a, .. } = trained();
     assert_eq!(
         a.log.iter().map(|l| l.step).collect::<Vec<_>>(),
@@ -141,6 +152,7 @@ fn training_logs_validates_keeps_checkpoints_and_plots() {
 
 #[test]
 fn an_interrupted_run_resumes_to_the_same_losses() {
+    let _serial = one_at_a_time();
     let Trained { dir, base, a, .. } = trained();
     // Interrupted at step 6, resumed to 12: the same losses.
     let run_b = dir.join("b");
@@ -167,35 +179,41 @@ fn an_interrupted_run_resumes_to_the_same_losses() {
 
 #[test]
 fn a_non_finite_loss_stops_training() {
+    let _serial = one_at_a_time();
     let t = trained();
     nan_stops(&t.dir, &t.base);
 }
 
 #[test]
 fn two_replicas_train_like_one_device() {
+    let _serial = one_at_a_time();
     replicas_train_like_one_device(&trained().dir);
 }
 
 #[test]
 fn a_locked_run_folder_is_refused() {
+    let _serial = one_at_a_time();
     let t = trained();
     locked_run_folders_are_refused(&t.dir, &t.base);
 }
 
 #[test]
 fn exported_weights_load_with_equal_outputs() {
+    let _serial = one_at_a_time();
     let t = trained();
     exported_weights_match(&t.dir, &t.run_a);
 }
 
 #[test]
 fn a_nocs_split_is_evaluated_with_every_variant() {
+    let _serial = one_at_a_time();
     let t = trained();
     nocs_evaluation(&t.dir, &t.base, &t.run_a);
 }
 
 #[test]
 fn a_frame_is_inferred_with_an_overlay() {
+    let _serial = one_at_a_time();
     let t = trained();
     frame_inference(&t.dir, &t.run_a);
 }
@@ -593,6 +611,7 @@ fn linemod_split(dir: &Path) -> LinemodTest {
 
 #[test]
 fn ycb_and_linemod_splits_give_reports() {
+    let _serial = one_at_a_time();
     single_threaded();
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
@@ -711,6 +730,7 @@ fn ycb_and_linemod_splits_give_reports() {
 
 #[test]
 fn options_of_nocs_splits_are_refused_on_instance_splits() {
+    let _serial = one_at_a_time();
     let base = request(PathBuf::from("out"));
     for (request, flag) in [
         (
@@ -763,6 +783,7 @@ fn options_of_nocs_splits_are_refused_on_instance_splits() {
 #[test]
 #[ignore = "needs a Vulkan driver; CI runs it on Mesa lavapipe with --ignored"]
 fn training_on_wgpu_matches_flex_and_resumes_across_backends() {
+    let _serial = one_at_a_time();
     single_threaded();
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
