@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use burn::data::dataset::Dataset;
 use burn::tensor::Device;
+use dualpose_data::cache::RecordForm;
 use dualpose_data::loader::{
     Augment, EpochSampler, Loader, SamplerState, TrainingSet, fetch, stack,
 };
@@ -47,6 +48,10 @@ pub struct DataSettings {
     /// Working folder (default: a temporary folder, removed afterwards).
     #[cfg_attr(feature = "clap", arg(long))]
     pub dir: Option<PathBuf>,
+    /// Cache record forms, each prepared and loaded from the same generated data, side by side
+    /// (repeatable: `--form exact --form compact`; default exact).
+    #[cfg_attr(feature = "clap", arg(long = "form"))]
+    pub forms: Vec<RecordForm>,
 }
 
 impl Default for DataSettings {
@@ -60,6 +65,7 @@ impl Default for DataSettings {
             batch: 64,
             batches: 50,
             dir: None,
+            forms: Vec::new(),
         }
     }
 }
@@ -73,13 +79,24 @@ pub struct DataRecord {
     pub images: usize,
     pub synth_images_per_second: f64,
     pub instances: usize,
-    pub prepare_instances_per_second: f64,
-    pub record_bytes: usize,
     pub batch: usize,
+    pub backend: String,
+    /// One entry per record form, in the order asked.
+    pub forms: Vec<FormRecord>,
+}
+
+/// Preparation and loading in one record form.
+#[derive(Debug, Clone, Serialize)]
+#[allow(missing_docs)]
+pub struct FormRecord {
+    pub form: String,
+    pub record_bytes: usize,
+    /// Bytes of the whole cache folder over its instances (shards, headers and manifest).
+    pub cache_bytes_per_instance: f64,
+    pub prepare_instances_per_second: f64,
     pub loader_batches_per_second: f64,
     pub loader_samples_per_second: f64,
     pub to_device_batches_per_second: f64,
-    pub backend: String,
 }
 
 /// Generates, prepares and loads a dataset of `settings`, the batches moved to `device` (named
@@ -98,23 +115,30 @@ pub fn measure(backend: &str, device: &Device, settings: &DataSettings) -> Resul
 }
 
 impl DataRecord {
-    /// The one-line summary.
+    /// The summary: generation, then one line per record form.
     pub fn summary(&self) -> String {
-        format!(
-            "{} style, {} threads: synth {:.1} images/s; prepare {:.1} instances/s ({} instances, {} KiB each); \
-             loader {:.1} batches/s of {} ({:.0} samples/s); with the move to {} {:.1} batches/s",
+        let mut out = format!(
+            "{} style, {} threads: synth {:.1} images/s; {} instances; batches of {}, moved to {}",
             self.style,
             self.threads,
             self.synth_images_per_second,
-            self.prepare_instances_per_second,
             self.instances,
-            self.record_bytes / 1024,
-            self.loader_batches_per_second,
             self.batch,
-            self.loader_samples_per_second,
-            self.backend,
-            self.to_device_batches_per_second
-        )
+            self.backend
+        );
+        for f in &self.forms {
+            out.push_str(&format!(
+                "\n  {}: {} bytes per record ({:.0} on disk); prepare {:.1} instances/s; loader {:.1} batches/s ({:.0} samples/s); with the move {:.1} batches/s",
+                f.form,
+                f.record_bytes,
+                f.cache_bytes_per_instance,
+                f.prepare_instances_per_second,
+                f.loader_batches_per_second,
+                f.loader_samples_per_second,
+                f.to_device_batches_per_second
+            ));
+        }
+        out
     }
 }
 
@@ -153,14 +177,55 @@ fn measure_in(
         seed: 0,
         shard_records: 4096,
         threads,
+        policy: Default::default(),
+        form: RecordForm::Exact,
     };
-    let cache = dir.join("cache");
+    let forms = if args.forms.is_empty() {
+        vec![RecordForm::Exact]
+    } else {
+        args.forms.clone()
+    };
+    let mut measured = Vec::new();
+    let mut instances = 0;
+    let mut batch = args.batch;
+    for form in forms {
+        let job = PrepareJob {
+            form,
+            ..job.clone()
+        };
+        let cache = dir.join(format!("cache-{form}"));
+        let (record, count, used_batch) = measure_form(device, args, &job, &cache)?;
+        (instances, batch) = (count, used_batch);
+        measured.push(record);
+    }
+    Ok(DataRecord {
+        style: args.style.to_string(),
+        threads,
+        images: args.images,
+        synth_images_per_second: args.images as f64 / synth_seconds,
+        instances,
+        batch,
+        backend: backend.to_string(),
+        forms: measured,
+    })
+}
+
+/// Prepares `job` into `cache` and times the loader over it: the record, the instances and
+/// the batch size used.
+fn measure_form(
+    device: &Device,
+    args: &DataSettings,
+    job: &PrepareJob,
+    cache: &Path,
+) -> Result<(FormRecord, usize, usize)> {
     let start = Instant::now();
-    let prepared = prepare(&job, &cache, &|_, _| {}).context("preparing the cache")?;
+    let prepared = prepare(job, cache, &|_, _| {}).context("preparing the cache")?;
     let prepare_seconds = start.elapsed().as_secs_f64();
     let instances = prepared.manifest().len();
+    let record_bytes = prepared.manifest().record_bytes;
+    let cache_bytes = folder_bytes(cache)?;
 
-    let set = Arc::new(TrainingSet::open(std::slice::from_ref(&cache))?);
+    let set = Arc::new(TrainingSet::open(&[cache.to_path_buf()])?);
     let state = SamplerState {
         seed: 0,
         epoch: 0,
@@ -207,18 +272,24 @@ fn measure_in(
         let _ = b?.input.points.sum().into_scalar::<f32>();
     }
     let device_seconds = start.elapsed().as_secs_f64();
-    Ok(DataRecord {
-        style: args.style.to_string(),
-        threads,
-        images: args.images,
-        synth_images_per_second: args.images as f64 / synth_seconds,
-        instances,
+    let record = FormRecord {
+        form: job.form.to_string(),
+        record_bytes,
+        cache_bytes_per_instance: cache_bytes as f64 / instances.max(1) as f64,
         prepare_instances_per_second: instances as f64 / prepare_seconds,
-        record_bytes: dualpose_data::cache::record_bytes(args.grid, args.points),
-        batch,
         loader_batches_per_second: args.batches as f64 / loader_seconds,
         loader_samples_per_second: (args.batches * batch) as f64 / loader_seconds,
         to_device_batches_per_second: args.batches as f64 / device_seconds,
-        backend: backend.to_string(),
-    })
+    };
+    Ok((record, instances, batch))
+}
+
+/// The bytes of the files directly in `dir`.
+fn folder_bytes(dir: &Path) -> Result<u64> {
+    let entries = std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))?;
+    let mut total = 0;
+    for entry in entries.flatten() {
+        total += entry.metadata().map(|m| m.len()).unwrap_or(0);
+    }
+    Ok(total)
 }

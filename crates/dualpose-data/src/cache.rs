@@ -2,10 +2,14 @@
 //! mapping, with a manifest that marks a complete cache.
 //!
 //! Shard file: a 64-byte header (`DPCACHE1`, format version, grid, points, record size, record
-//! count, all little-endian) followed by the records. A record is 16 bytes of integers (class id,
-//! instance id, has-targets flag, a reserved byte, image index u32, pixel count u32, reserved u32),
-//! 16 f32 (centroid 3, translation 3, size 3, quaternion 4, padding 3), then the distance map
-//! `[n_lon, n_colat]`, the colour map `[n_lon, n_colat, 3]` and the points `[N, 3]`, all f32.
+//! count, record form, all little-endian) followed by the records. A record is 16 bytes of
+//! integers (class id, instance id, has-targets flag, a reserved byte, image index u32, pixel
+//! count u32, reserved u32), 16 f32 (centroid 3, translation 3, size 3, quaternion 4, padding 3),
+//! then the distance map `[n_lon, n_colat]`, the colour map `[n_lon, n_colat, 3]` and the points
+//! `[N, 3]`: all f32 in the [`RecordForm::Exact`] form (the default), or distances and points in
+//! IEEE half precision and colours as the 8-bit values they were normalised from in the
+//! [`RecordForm::Compact`] form (a third of the size; colours exact, distances and points to a
+//! relative 2^-11).
 //!
 //! Shards and the manifest are written to temporary names and renamed; the manifest is renamed
 //! last, so a cache without a manifest (an interrupted prepare) is never mistaken for a complete
@@ -42,22 +46,116 @@ pub struct Record {
     pub targets: Option<Targets>,
 }
 
-/// Bytes of one record for a grid and point count.
+/// Bytes of one exact record for a grid and point count.
 pub fn record_bytes(grid: usize, n_points: usize) -> usize {
-    FIXED_BYTES + 4 * (4 * grid * grid + 3 * n_points)
+    RecordLayout::exact(grid, n_points).bytes()
 }
 
-fn put_f32s(out: &mut Vec<u8>, values: impl IntoIterator<Item = f32>) {
-    for v in values {
-        out.extend_from_slice(&v.to_le_bytes());
+/// How a cache stores the maps and points of a record (`data.cache_form`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RecordForm {
+    /// Every value as f32, as the pipeline computed it.
+    #[default]
+    Exact,
+    /// Distances and points as f16, colours as their 8-bit values (exact).
+    Compact,
+}
+
+impl RecordForm {
+    /// Whether this is the exact form (which fingerprints leave out, so caches made before the
+    /// compact form existed stay up to date).
+    pub fn is_exact(&self) -> bool {
+        *self == Self::Exact
+    }
+
+    /// The form's code in a shard header.
+    fn code(self) -> u32 {
+        match self {
+            Self::Exact => 0,
+            Self::Compact => 1,
+        }
     }
 }
 
-/// Encodes a record (the maps and points must have the sizes of `grid` and `n_points`).
-pub fn encode_record(record: &Record, grid: usize, n_points: usize, out: &mut Vec<u8>) {
+impl std::str::FromStr for RecordForm {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "exact" => Ok(Self::Exact),
+            "compact" => Ok(Self::Compact),
+            other => Err(format!(
+                "unknown record form `{other}` (expected exact or compact)"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for RecordForm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Exact => "exact",
+            Self::Compact => "compact",
+        })
+    }
+}
+
+/// The size and form of a cache's records.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RecordLayout {
+    /// How values are stored.
+    pub form: RecordForm,
+    /// Grid size of the maps.
+    pub grid: usize,
+    /// Points per record.
+    pub n_points: usize,
+}
+
+impl RecordLayout {
+    /// The exact form.
+    pub fn exact(grid: usize, n_points: usize) -> Self {
+        Self {
+            form: RecordForm::Exact,
+            grid,
+            n_points,
+        }
+    }
+
+    /// Bytes of one record.
+    pub fn bytes(&self) -> usize {
+        let (cells, points) = (self.grid * self.grid, 3 * self.n_points);
+        FIXED_BYTES
+            + match self.form {
+                RecordForm::Exact => 4 * (4 * cells + points),
+                RecordForm::Compact => 2 * cells + 3 * cells + 2 * points,
+            }
+    }
+
+    /// Appends the encoding of `record` (its maps and points of this layout's sizes).
+    pub fn encode(&self, record: &Record, out: &mut Vec<u8>) {
+        match self.form {
+            RecordForm::Exact => encode_record(record, self.grid, self.n_points, out),
+            RecordForm::Compact => encode_compact(record, out),
+        }
+    }
+
+    /// Decodes a record of [`RecordLayout::bytes`] bytes.
+    pub fn decode(&self, bytes: &[u8]) -> Record {
+        match self.form {
+            RecordForm::Exact => decode_record(bytes, self.grid, self.n_points),
+            RecordForm::Compact => decode_compact(bytes, self.grid, self.n_points),
+        }
+    }
+}
+
+/// The 8-bit colour a normalised colour value came from (`normalise_colour` inverted).
+fn colour_byte(value: f32, channel: usize) -> u8 {
+    let raw = value * 255.0 + crate::instance::RGB_MEAN[channel];
+    raw.round().clamp(0.0, 255.0) as u8
+}
+
+fn encode_fixed(record: &Record, out: &mut Vec<u8>) {
     let o = &record.observed;
-    debug_assert_eq!(o.dis.len(), grid * grid);
-    debug_assert_eq!(o.points.len(), n_points);
     out.extend_from_slice(&[
         record.class_id,
         record.instance_id,
@@ -77,6 +175,63 @@ pub fn encode_record(record: &Record, grid: usize, n_points: usize, out: &mut Ve
     put_f32s(out, t.size);
     put_f32s(out, t.quaternion);
     put_f32s(out, [0.0; 3]);
+}
+
+fn encode_compact(record: &Record, out: &mut Vec<u8>) {
+    let o = &record.observed;
+    encode_fixed(record, out);
+    let half = |v: f32| half::f16::from_f32(v).to_le_bytes();
+    out.extend(o.dis.iter().flat_map(|&d| half(d)));
+    // An empty cell (distance 0) has colour 0, which is no 8-bit value: it is rebuilt from the
+    // distance.
+    out.extend(
+        o.rgb
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| colour_byte(c, i % 3)),
+    );
+    out.extend(o.points.iter().flatten().flat_map(|&p| half(p)));
+}
+
+fn decode_compact(bytes: &[u8], grid: usize, n_points: usize) -> Record {
+    let cells = grid * grid;
+    let half_at =
+        |offset: usize| half::f16::from_le_bytes([bytes[offset], bytes[offset + 1]]).to_f32();
+    let mut record = decode_fixed(bytes);
+    let dis: Vec<f32> = (0..cells).map(|i| half_at(FIXED_BYTES + 2 * i)).collect();
+    let colours = FIXED_BYTES + 2 * cells;
+    let rgb = (0..3 * cells)
+        .map(|i| {
+            if dis[i / 3] == 0.0 {
+                0.0
+            } else {
+                (f32::from(bytes[colours + i]) - crate::instance::RGB_MEAN[i % 3]) / 255.0
+            }
+        })
+        .collect();
+    let points_at = colours + 3 * cells;
+    let points = (0..n_points)
+        .map(|k| [0, 1, 2].map(|j| half_at(points_at + 2 * (3 * k + j))))
+        .collect();
+    record.observed.dis = dis;
+    record.observed.rgb = rgb;
+    record.observed.points = points;
+    record
+}
+
+fn put_f32s(out: &mut Vec<u8>, values: impl IntoIterator<Item = f32>) {
+    for v in values {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
+/// Encodes a record in the exact form (the maps and points must have the sizes of `grid` and
+/// `n_points`).
+pub fn encode_record(record: &Record, grid: usize, n_points: usize, out: &mut Vec<u8>) {
+    let o = &record.observed;
+    debug_assert_eq!(o.dis.len(), grid * grid);
+    debug_assert_eq!(o.points.len(), n_points);
+    encode_fixed(record, out);
     put_f32s(out, o.dis.iter().copied());
     put_f32s(out, o.rgb.iter().copied());
     put_f32s(out, o.points.iter().flatten().copied());
@@ -94,17 +249,9 @@ fn u32_at(bytes: &[u8], offset: usize) -> u32 {
     u32::from_le_bytes(b)
 }
 
-/// Decodes a record of `record_bytes(grid, n_points)` bytes.
-pub fn decode_record(bytes: &[u8], grid: usize, n_points: usize) -> Record {
-    let floats = |offset: usize, n: usize| -> Vec<f32> {
-        (0..n).map(|i| f32_at(bytes, offset + 4 * i)).collect()
-    };
-    let fixed = floats(16, 16);
-    let cells = grid * grid;
-    let dis = floats(FIXED_BYTES, cells);
-    let rgb = floats(FIXED_BYTES + 4 * cells, 3 * cells);
-    let flat = floats(FIXED_BYTES + 16 * cells, 3 * n_points);
-    let points = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+/// The integers, centroid and targets of a record, with empty maps and points.
+fn decode_fixed(bytes: &[u8]) -> Record {
+    let fixed: Vec<f32> = (0..16).map(|i| f32_at(bytes, 16 + 4 * i)).collect();
     let targets = (bytes[2] != 0).then(|| Targets {
         translation: [fixed[3], fixed[4], fixed[5]],
         size: [fixed[6], fixed[7], fixed[8]],
@@ -115,9 +262,9 @@ pub fn decode_record(bytes: &[u8], grid: usize, n_points: usize) -> Record {
         instance_id: bytes[1],
         image: u32_at(bytes, 4),
         observed: Observed {
-            dis,
-            rgb,
-            points,
+            dis: Vec::new(),
+            rgb: Vec::new(),
+            points: Vec::new(),
             centroid: dualpose_geometry::nalgebra::Vector3::new(
                 f64::from(fixed[0]),
                 f64::from(fixed[1]),
@@ -127,6 +274,20 @@ pub fn decode_record(bytes: &[u8], grid: usize, n_points: usize) -> Record {
         },
         targets,
     }
+}
+
+/// Decodes an exact record of `record_bytes(grid, n_points)` bytes.
+pub fn decode_record(bytes: &[u8], grid: usize, n_points: usize) -> Record {
+    let floats = |offset: usize, n: usize| -> Vec<f32> {
+        (0..n).map(|i| f32_at(bytes, offset + 4 * i)).collect()
+    };
+    let cells = grid * grid;
+    let mut record = decode_fixed(bytes);
+    record.observed.dis = floats(FIXED_BYTES, cells);
+    record.observed.rgb = floats(FIXED_BYTES + 4 * cells, 3 * cells);
+    let flat = floats(FIXED_BYTES + 16 * cells, 3 * n_points);
+    record.observed.points = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+    record
 }
 
 /// Counts of instances left out and why.
@@ -197,6 +358,9 @@ pub struct Manifest {
     pub n_points: usize,
     /// Bytes per record.
     pub record_bytes: usize,
+    /// How records store their values (`exact` for caches made before the compact form).
+    #[serde(default)]
+    pub record_form: RecordForm,
     /// The shards in order.
     pub shards: Vec<ShardInfo>,
     /// Source image prefixes (records refer to them by index).
@@ -209,6 +373,14 @@ pub struct Manifest {
     /// `bbox.txt` diagonal is not 1).
     #[serde(default)]
     pub warnings: Vec<String>,
+    /// Frames left out because files are missing (the official rule for an incomplete image,
+    /// under either `data.on_error`), the missing files of each.
+    #[serde(default)]
+    pub incomplete: Vec<crate::check::Problem>,
+    /// Frames left out because they could not be read (`data.on_error = "skip"`), one problem
+    /// each, in frame order.
+    #[serde(default)]
+    pub unreadable: Vec<crate::check::Problem>,
     /// Free-form description of the source.
     pub source: serde_json::Value,
 }
@@ -254,8 +426,7 @@ pub fn read_manifest(dir: &Path) -> Result<Option<Manifest>, DataError> {
 /// Writes records into shards of at most `shard_records` records.
 pub struct CacheWriter {
     dir: PathBuf,
-    grid: usize,
-    n_points: usize,
+    layout: RecordLayout,
     shard_records: usize,
     shards: Vec<ShardInfo>,
     current: Option<(BufWriter<File>, PathBuf, usize)>,
@@ -287,8 +458,7 @@ impl CacheWriter {
         }
         Ok(Self {
             dir: dir.to_path_buf(),
-            grid,
-            n_points,
+            layout: RecordLayout::exact(grid, n_points),
             shard_records: shard_records.max(1),
             shards: Vec::new(),
             current: None,
@@ -297,21 +467,32 @@ impl CacheWriter {
         })
     }
 
+    /// Writes records in `form` (the exact form unless asked).
+    pub fn with_form(mut self, form: RecordForm) -> Self {
+        self.layout.form = form;
+        self.buffer = Vec::with_capacity(self.layout.bytes());
+        self
+    }
+
     fn header(&self, count: usize) -> [u8; HEADER_BYTES] {
+        let l = &self.layout;
         let mut h = [0u8; HEADER_BYTES];
         h[..8].copy_from_slice(MAGIC);
         h[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
-        h[12..16].copy_from_slice(&(self.grid as u32).to_le_bytes());
-        h[16..20].copy_from_slice(&(self.n_points as u32).to_le_bytes());
-        h[20..24].copy_from_slice(&(record_bytes(self.grid, self.n_points) as u32).to_le_bytes());
+        h[12..16].copy_from_slice(&(l.grid as u32).to_le_bytes());
+        h[16..20].copy_from_slice(&(l.n_points as u32).to_le_bytes());
+        h[20..24].copy_from_slice(&(l.bytes() as u32).to_le_bytes());
         h[24..32].copy_from_slice(&(count as u64).to_le_bytes());
+        h[32..36].copy_from_slice(&l.form.code().to_le_bytes());
         h
     }
 
     /// Appends a record.
     pub fn push(&mut self, record: &Record) -> Result<(), DataError> {
-        if record.observed.dis.len() != self.grid * self.grid
-            || record.observed.points.len() != self.n_points
+        let (grid, n_points) = (self.layout.grid, self.layout.n_points);
+        if record.observed.dis.len() != grid * grid
+            || record.observed.rgb.len() != 3 * grid * grid
+            || record.observed.points.len() != n_points
         {
             return Err(DataError::format(
                 &self.dir,
@@ -319,9 +500,9 @@ impl CacheWriter {
                     "a record with a {}-cell map and {} points does not fit a {}x{} / {}-point cache",
                     record.observed.dis.len(),
                     record.observed.points.len(),
-                    self.grid,
-                    self.grid,
-                    self.n_points
+                    grid,
+                    grid,
+                    n_points
                 ),
             ));
         }
@@ -337,7 +518,7 @@ impl CacheWriter {
             self.current = Some((writer, temporary, 0));
         }
         self.buffer.clear();
-        encode_record(record, self.grid, self.n_points, &mut self.buffer);
+        self.layout.encode(record, &mut self.buffer);
         if let Some((writer, path, count)) = &mut self.current {
             writer
                 .write_all(&self.buffer)
@@ -389,9 +570,10 @@ impl CacheWriter {
     pub fn finish(mut self, mut manifest: Manifest) -> Result<Manifest, DataError> {
         self.close_shard()?;
         manifest.format = FORMAT_VERSION;
-        manifest.grid = self.grid;
-        manifest.n_points = self.n_points;
-        manifest.record_bytes = record_bytes(self.grid, self.n_points);
+        manifest.grid = self.layout.grid;
+        manifest.n_points = self.layout.n_points;
+        manifest.record_bytes = self.layout.bytes();
+        manifest.record_form = self.layout.form;
         manifest.shards = std::mem::take(&mut self.shards);
         manifest.classes = std::mem::take(&mut self.classes);
         let path = manifest_path(&self.dir);
@@ -433,7 +615,12 @@ impl Cache {
                 "no manifest: the cache is missing or its preparation was interrupted (run `dualpose prepare` again)",
             )
         })?;
-        let expected_record = record_bytes(manifest.grid, manifest.n_points);
+        let layout = RecordLayout {
+            form: manifest.record_form,
+            grid: manifest.grid,
+            n_points: manifest.n_points,
+        };
+        let expected_record = layout.bytes();
         if manifest.record_bytes != expected_record {
             return Err(DataError::format(
                 &manifest_path(dir),
@@ -475,6 +662,7 @@ impl Cache {
             if header_count != shard.records as u64
                 || u32_at(&map, 12) as usize != manifest.grid
                 || u32_at(&map, 16) as usize != manifest.n_points
+                || u32_at(&map, 32) != manifest.record_form.code()
             {
                 return Err(DataError::format(
                     &path,
@@ -554,10 +742,19 @@ impl Cache {
             .ok_or_else(past_end)
     }
 
+    /// The size and form of the records.
+    pub fn layout(&self) -> RecordLayout {
+        RecordLayout {
+            form: self.manifest.record_form,
+            grid: self.manifest.grid,
+            n_points: self.manifest.n_points,
+        }
+    }
+
     /// Record `index`.
     pub fn get(&self, index: usize) -> Result<Record, DataError> {
-        self.bytes(index)
-            .map(|b| decode_record(b, self.manifest.grid, self.manifest.n_points))
+        let layout = self.layout();
+        self.bytes(index).map(|b| layout.decode(b))
     }
 
     /// The class id of record `index` (without decoding the rest).

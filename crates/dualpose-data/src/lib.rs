@@ -9,6 +9,7 @@
 //! malformed input.
 
 pub mod cache;
+pub mod check;
 pub mod instance;
 pub mod linemod;
 pub mod loader;
@@ -47,6 +48,22 @@ pub enum DataError {
         /// The file.
         path: PathBuf,
     },
+    /// With `data.on_error = "skip"`, more frames could not be read than `data.max_skipped`
+    /// allows.
+    #[error(
+        "{}: {count} frames could not be read, more than data.max_skipped allows ({limit}); the first of each kind:\n{first}",
+        path.display()
+    )]
+    TooManyUnreadable {
+        /// The split's root.
+        path: PathBuf,
+        /// Frames that could not be read so far.
+        count: usize,
+        /// The limit, as configured and in frames.
+        limit: String,
+        /// The first few of each kind, one per line.
+        first: String,
+    },
 }
 
 impl DataError {
@@ -55,6 +72,28 @@ impl DataError {
         Self::Format {
             path: path.to_path_buf(),
             message: message.into(),
+        }
+    }
+
+    /// The file the error is about.
+    pub fn path(&self) -> &Path {
+        match self {
+            Self::Io { path, .. }
+            | Self::Format { path, .. }
+            | Self::Missing { path }
+            | Self::TooManyUnreadable { path, .. } => path,
+        }
+    }
+
+    /// What is wrong, without the file name.
+    pub fn message(&self) -> String {
+        match self {
+            Self::Io { source, .. } => source.to_string(),
+            Self::Format { message, .. } => message.clone(),
+            Self::Missing { .. } => "missing file".to_string(),
+            Self::TooManyUnreadable { count, limit, .. } => {
+                format!("{count} frames could not be read, more than {limit}")
+            }
         }
     }
 

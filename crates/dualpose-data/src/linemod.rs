@@ -191,6 +191,29 @@ pub struct LinemodFrame {
     pub mask: Vec<bool>,
 }
 
+/// The model of object `obj_id`: `<root>/models/obj_XX.ply` (vertices in millimetres).
+pub fn model_path(root: &Path, obj_id: u32) -> PathBuf {
+    root.join("models").join(format!("obj_{obj_id:02}.ply"))
+}
+
+/// The files of frame `frame` of object `obj_id`: colour, depth and mask (the SegNet mask
+/// `segnet_results/<XX>_label/<NNNN>_label.png` with `segnet`).
+pub fn frame_paths(root: &Path, obj_id: u32, frame: u32, segnet: bool) -> [PathBuf; 3] {
+    let dir = object_dir(root, obj_id);
+    let mask = if segnet {
+        root.join("segnet_results")
+            .join(format!("{obj_id:02}_label"))
+            .join(format!("{frame:04}_label.png"))
+    } else {
+        dir.join("mask").join(format!("{frame:04}.png"))
+    };
+    [
+        dir.join("rgb").join(format!("{frame:04}.png")),
+        dir.join("depth").join(format!("{frame:04}.png")),
+        mask,
+    ]
+}
+
 /// The object folder `data/<XX>` of a dataset root.
 pub fn object_dir(root: &Path, obj_id: u32) -> PathBuf {
     root.join("data").join(format!("{obj_id:02}"))
@@ -220,9 +243,8 @@ pub fn read_frame(
     frame: u32,
     segnet: bool,
 ) -> Result<LinemodFrame, DataError> {
-    let dir = object_dir(root, obj_id);
-    let color = read_color(&dir.join("rgb").join(format!("{frame:04}.png")))?;
-    let depth_path = dir.join("depth").join(format!("{frame:04}.png"));
+    let [color_path, depth_path, mask_path] = frame_paths(root, obj_id, frame, segnet);
+    let color = read_color(&color_path)?;
     let depth_png = read_png(&depth_path)?;
     let millimetres = match (&depth_png.samples, depth_png.channels) {
         (Samples::U16(d), 1) => d.clone(),
@@ -232,13 +254,6 @@ pub fn read_frame(
                 "LineMOD depth must be 16-bit single-channel",
             ));
         }
-    };
-    let mask_path = if segnet {
-        root.join("segnet_results")
-            .join(format!("{obj_id:02}_label"))
-            .join(format!("{frame:04}_label.png"))
-    } else {
-        dir.join("mask").join(format!("{frame:04}.png"))
     };
     let (mw, mh, mask) = read_mask_png(&mask_path)?;
     for (path, size) in [

@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::DataError;
-use crate::cache::{Cache, Record, decode_record};
+use crate::cache::{Cache, Record};
 
 /// Several caches read as one sequence of records.
 #[derive(Debug)]
@@ -89,9 +89,7 @@ impl TrainingSet {
             .checked_sub(1)
             .and_then(|k| Some((k, self.caches.get(k)?)));
         match cache {
-            Some((k, cache)) => cache
-                .bytes(index - self.starts[k])
-                .map(|b| decode_record(b, self.grid, self.n_points)),
+            Some((k, cache)) => cache.get(index - self.starts[k]),
             None => Err(DataError::format(
                 &PathBuf::from("."),
                 format!("record {index} is past the end ({})", self.len()),

@@ -351,6 +351,49 @@ fn parse_floats(path: &Path, text: &str) -> Result<Vec<f64>, DataError> {
         .collect()
 }
 
+/// The candidate extents files of a meta line's model under `obj_models/`, in lookup order:
+/// CAMERA `{train,val}/<synset>/<id>/bbox.txt`, REAL `{real_train,real_test}/<name>.txt`.
+pub fn model_extents_files(models: &Path, model: &ModelRef) -> [PathBuf; 2] {
+    match model {
+        ModelRef::Camera { synset, model_id } => ["train", "val"].map(|split| {
+            models
+                .join(split)
+                .join(synset)
+                .join(model_id)
+                .join("bbox.txt")
+        }),
+        ModelRef::Real { name } => {
+            ["real_train", "real_test"].map(|split| models.join(split).join(format!("{name}.txt")))
+        }
+    }
+}
+
+/// The extents of a meta line's model from the first of [`model_extents_files`] that reads, as
+/// CAMERA's `bbox.txt` or REAL's unit-diagonal extents: `Missing` naming the first candidate when
+/// none exists, else the first candidate's error when none reads.
+pub fn read_model_extents(
+    models: &Path,
+    model: &ModelRef,
+) -> Result<(PathBuf, Vector3<f64>), DataError> {
+    let candidates = model_extents_files(models, model);
+    let mut first_error = None;
+    for path in candidates.iter().filter(|p| p.is_file()) {
+        let read = match model {
+            ModelRef::Camera { .. } => read_bbox_extents(path),
+            ModelRef::Real { .. } => read_real_extents(path),
+        };
+        match read {
+            Ok(extents) => return Ok((path.clone(), extents)),
+            Err(e) => {
+                first_error.get_or_insert(e);
+            }
+        }
+    }
+    Err(first_error.unwrap_or_else(|| DataError::Missing {
+        path: candidates[0].clone(),
+    }))
+}
+
 /// CAMERA `bbox.txt` (2 x 3, row 0 the maximum, row 1 the minimum) as extents `row 0 - row 1`.
 pub fn read_bbox_extents(path: &Path) -> Result<Vector3<f64>, DataError> {
     let values = parse_floats(path, &read_text(path)?)?;
@@ -594,7 +637,7 @@ pub fn read_label(path: &Path) -> Result<Vec<LabelInstance>, DataError> {
     parse_label(&value).map_err(|m| DataError::format(path, m))
 }
 
-fn parse_label(dict: &Value) -> Result<Vec<LabelInstance>, String> {
+pub(crate) fn parse_label(dict: &Value) -> Result<Vec<LabelInstance>, String> {
     let class_ids = integers(required(dict, "class_ids")?, "class_ids")?;
     let n = class_ids.len();
     let check = |key: &str, len: usize| {
@@ -689,7 +732,7 @@ pub fn read_detections(path: &Path) -> Result<Detections, DataError> {
     parse_detections(value).map_err(|m| DataError::format(path, m))
 }
 
-fn parse_detections(dict: Value) -> Result<Detections, String> {
+pub(crate) fn parse_detections(dict: Value) -> Result<Detections, String> {
     let (classes, scores, boxes, masks) = if dict.get("pred_class_ids").is_some() {
         ("pred_class_ids", "pred_scores", "pred_bboxes", "pred_masks")
     } else {

@@ -77,6 +77,117 @@ fn decode_png(bytes: &[u8]) -> Result<PngImage, String> {
     })
 }
 
+/// What a PNG's header says, from [`inspect_png`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PngHeader {
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// Bits per sample as stored (1, 2, 4, 8 or 16).
+    pub bit_depth: u8,
+    /// Samples per pixel as stored: 1 grey or palette, 2 grey-alpha, 3 RGB, 4 RGBA.
+    pub channels: usize,
+}
+
+/// Why [`inspect_png`] refused a file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PngDefect {
+    /// The file ends inside a chunk or before `IEND`.
+    Truncated(String),
+    /// Not a PNG, or a chunk whose length, type or checksum is wrong.
+    Corrupt(String),
+}
+
+impl std::fmt::Display for PngDefect {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Truncated(m) | Self::Corrupt(m) => f.write_str(m),
+        }
+    }
+}
+
+/// Checks a PNG's structure without inflating its pixels: the signature, an `IHDR` first, every
+/// chunk complete with a matching CRC, and an `IEND` at the end. A file that passes decodes
+/// unless its compressed stream itself is damaged under valid checksums.
+pub fn inspect_png(bytes: &[u8]) -> Result<PngHeader, PngDefect> {
+    const SIGNATURE: &[u8; 8] = b"\x89PNG\r\n\x1a\n";
+    if bytes.len() < SIGNATURE.len() {
+        return Err(PngDefect::Truncated(format!(
+            "{} bytes, shorter than the PNG signature",
+            bytes.len()
+        )));
+    }
+    if &bytes[..8] != SIGNATURE {
+        return Err(PngDefect::Corrupt("not a PNG (bad signature)".into()));
+    }
+    let mut at = 8;
+    let mut header = None;
+    loop {
+        let Some(head) = bytes.get(at..at + 8) else {
+            return Err(PngDefect::Truncated(format!(
+                "ends at byte {} before the IEND chunk",
+                bytes.len()
+            )));
+        };
+        let length = u32::from_be_bytes([head[0], head[1], head[2], head[3]]) as usize;
+        let kind = [head[4], head[5], head[6], head[7]];
+        let name = String::from_utf8_lossy(&kind).into_owned();
+        if length > i32::MAX as usize || !kind.iter().all(u8::is_ascii_alphabetic) {
+            return Err(PngDefect::Corrupt(format!(
+                "a bad chunk header at byte {at}"
+            )));
+        }
+        let end = at + 8 + length + 4;
+        let Some(chunk) = bytes.get(at + 4..end) else {
+            return Err(PngDefect::Truncated(format!(
+                "ends at byte {} inside the {name} chunk at byte {at}",
+                bytes.len()
+            )));
+        };
+        let (typed, crc) = chunk.split_at(chunk.len() - 4);
+        if crc32fast::hash(typed).to_be_bytes() != crc {
+            return Err(PngDefect::Corrupt(format!(
+                "the {name} chunk at byte {at} fails its CRC"
+            )));
+        }
+        match (&kind, header) {
+            (b"IHDR", None) if length == 13 => header = Some(parse_ihdr(&typed[4..])?),
+            (_, None) => {
+                return Err(PngDefect::Corrupt(format!(
+                    "{name} before IHDR at byte {at}"
+                )));
+            }
+            (b"IEND", Some(h)) => return Ok(h),
+            _ => {}
+        }
+        at = end;
+    }
+}
+
+fn parse_ihdr(data: &[u8]) -> Result<PngHeader, PngDefect> {
+    let word = |k: usize| u32::from_be_bytes([data[k], data[k + 1], data[k + 2], data[k + 3]]);
+    let (width, height, bit_depth) = (word(0), word(4), data[8]);
+    let channels = match data[9] {
+        0 | 3 => 1,
+        4 => 2,
+        2 => 3,
+        6 => 4,
+        other => return Err(PngDefect::Corrupt(format!("colour type {other} in IHDR"))),
+    };
+    if width == 0 || height == 0 || ![1, 2, 4, 8, 16].contains(&bit_depth) {
+        return Err(PngDefect::Corrupt(format!(
+            "IHDR says {width}x{height} at {bit_depth} bits"
+        )));
+    }
+    Ok(PngHeader {
+        width,
+        height,
+        bit_depth,
+        channels,
+    })
+}
+
 /// Encodes and atomically writes an 8-bit PNG with 1 (grey), 3 (RGB) or 4 (RGBA) channels.
 pub fn write_png_u8(
     path: &Path,
@@ -149,6 +260,28 @@ mod tests {
         let image = decode_png(&encoded).unwrap();
         assert_eq!((image.width, image.height, image.channels), (3, 2, 1));
         assert_eq!(image.samples, Samples::U16(data.to_vec()));
+    }
+
+    #[test]
+    fn inspection_reads_the_header_and_finds_truncation_and_damage() {
+        let encoded = encode(3, 2, 3, png::BitDepth::Eight, &[7; 18]).unwrap();
+        let header = inspect_png(&encoded).unwrap();
+        assert_eq!((header.width, header.height, header.channels), (3, 2, 3));
+        assert_eq!(header.bit_depth, 8);
+        for cut in 0..encoded.len() {
+            assert!(
+                matches!(inspect_png(&encoded[..cut]), Err(PngDefect::Truncated(_))),
+                "cut at {cut}"
+            );
+        }
+        for at in 8..encoded.len() {
+            let mut damaged = encoded.clone();
+            damaged[at] ^= 0x10;
+            assert!(inspect_png(&damaged).is_err(), "flipped byte {at}");
+        }
+        let mut wrong = encoded.clone();
+        wrong[0] = b'X';
+        assert!(matches!(inspect_png(&wrong), Err(PngDefect::Corrupt(_))));
     }
 
     #[test]

@@ -14,13 +14,15 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::DataError;
-use crate::cache::{CacheWriter, Manifest, Record, Skipped, fingerprint, read_manifest};
+use crate::cache::{
+    CacheWriter, Manifest, Record, RecordForm, Skipped, fingerprint, read_manifest,
+};
+use crate::check::{FrameChecker, FramePolicy, OnError, Problem, ProblemKind, Skips, SplitCheck};
 use crate::instance::{
     PipelineConfig, instance_pixels, is_symmetric_class, observe, pose_from_coord, targets,
 };
 use crate::nocs::{
-    BACKGROUND_ID, Frame, FramePaths, ModelRef, Style, read_bbox_extents, read_label,
-    read_real_extents,
+    BACKGROUND_ID, Frame, FramePaths, ModelRef, Style, read_label, read_model_extents,
 };
 
 /// The CAMERA training mug the official preparation skips (an improper model).
@@ -91,9 +93,17 @@ pub struct PrepareJob {
     pub seed: u64,
     /// Records per shard.
     pub shard_records: usize,
+    /// How records store their values (`data.cache_form`; the exact form is left out of the
+    /// fingerprint, so caches made before the compact form existed stay up to date).
+    #[serde(skip_serializing_if = "RecordForm::is_exact")]
+    pub form: RecordForm,
     /// Worker threads (not part of the fingerprint: the output does not depend on it).
     #[serde(skip)]
     pub threads: usize,
+    /// What to do with a frame that cannot be read (not part of the fingerprint: a cache that
+    /// left frames out is rebuilt under `stop`).
+    #[serde(skip)]
+    pub policy: FramePolicy,
 }
 
 /// The revision of the preparation's semantics, raised whenever the same inputs would give
@@ -148,7 +158,6 @@ impl PrepareJob {
 /// noted in `warnings`), REAL's extents normalised to a unit diagonal.
 struct Extents {
     models: PathBuf,
-    style: Style,
     known: Mutex<HashMap<String, Option<Vector3<f64>>>>,
     warnings: Mutex<Vec<String>>,
 }
@@ -164,31 +173,21 @@ impl Extents {
         {
             return *found;
         }
-        let found = match (model, self.style) {
-            (ModelRef::Camera { synset, model_id }, _) => {
-                ["train", "val"].iter().find_map(|split| {
-                    let path = self
-                        .models
-                        .join(split)
-                        .join(synset)
-                        .join(model_id)
-                        .join("bbox.txt");
-                    let extents = read_bbox_extents(&path).ok()?;
-                    if (extents.norm() - 1.0).abs() > UNIT_DIAGONAL_TOLERANCE
-                        && let Ok(mut warnings) = self.warnings.lock()
-                    {
-                        warnings.push(format!(
-                            "{}: box diagonal {:.6}, not 1 (used as it is, as the official code)",
-                            path.display(),
-                            extents.norm()
-                        ));
-                    }
-                    Some(extents)
-                })
+        let found = match read_model_extents(&self.models, model) {
+            Ok((path, extents)) => {
+                if matches!(model, ModelRef::Camera { .. })
+                    && (extents.norm() - 1.0).abs() > UNIT_DIAGONAL_TOLERANCE
+                    && let Ok(mut warnings) = self.warnings.lock()
+                {
+                    warnings.push(format!(
+                        "{}: box diagonal {:.6}, not 1 (used as it is, as the official code)",
+                        path.display(),
+                        extents.norm()
+                    ));
+                }
+                Some(extents)
             }
-            (ModelRef::Real { name }, _) => ["real_train", "real_test"].iter().find_map(|split| {
-                read_real_extents(&self.models.join(split).join(format!("{name}.txt"))).ok()
-            }),
+            Err(_) => None,
         };
         if let Ok(mut known) = self.known.lock() {
             known.insert(key, found);
@@ -341,7 +340,7 @@ fn prepare_ycb_image(
             skipped.not_in_mask += 1;
             continue;
         }
-        let points_path = job.root.join(models).join(name).join("points.xyz");
+        let points_path = crate::ycb::model_points_path(&job.root, models, name);
         let Some(model_box) = boxes.lookup(name, || crate::ycb::read_points_xyz(&points_path))?
         else {
             skipped.missing_model += 1;
@@ -400,7 +399,7 @@ fn prepare_linemod_image(
         ));
     };
     let frame = crate::linemod::read_frame(&job.root, obj, frame_id, false)?;
-    let ply = job.root.join("models").join(format!("obj_{obj:02}.ply"));
+    let ply = crate::linemod::model_path(&job.root, obj);
     let key = format!("{obj}");
     // Model points are in millimetres.
     let Some(model_box) = boxes.lookup(&key, || {
@@ -548,6 +547,36 @@ fn prepare_nocs_image(
     Ok(ImageOutcome { records, skipped })
 }
 
+/// The missing files of the incomplete frame `index` (one missing entry when it has none).
+fn missing_files(checker: &FrameChecker, index: usize) -> Vec<Problem> {
+    let mut found = checker.problems(index);
+    found.retain(|p| matches!(p.kind, ProblemKind::MissingEntry | ProblemKind::MissingFile));
+    found
+}
+
+/// The problem that made frame `index` unreadable: the check's finding about the file the
+/// reader named, else the reader's own error.
+fn unreadable_frame(
+    checker: &FrameChecker,
+    job: &PrepareJob,
+    index: usize,
+    error: &DataError,
+) -> Problem {
+    let found = checker.problems(index);
+    found
+        .into_iter()
+        .find(|p| p.path == error.path())
+        .unwrap_or_else(|| Problem {
+            kind: match error {
+                DataError::Missing { .. } => ProblemKind::MissingFile,
+                _ => ProblemKind::Unreadable,
+            },
+            frame: job.images[index].clone(),
+            path: error.path().to_path_buf(),
+            message: error.message(),
+        })
+}
+
 /// Whether an instance box `[y_min, x_min, y_max, x_max]` (inclusive pixel bounds) drops its
 /// image: the official `x2 - x1 > 600 or y2 - y1 > 440` with exclusive `x2 = x_max + 1`,
 /// `y2 = y_max + 1` (an object spanning nearly the whole image is a CAMERA rendering error).
@@ -574,8 +603,12 @@ impl Prepared {
 }
 
 /// Builds the cache of `job` in `out`, unless a complete cache with the same fingerprint is
-/// there. A folder without a manifest (an interrupted run) is rebuilt. `progress(done, total)`
-/// is called after each image.
+/// there (and, under `on_error = "stop"`, left no frame out). A folder without a manifest (an
+/// interrupted run) is rebuilt. `progress(done, total)` is called after each image.
+///
+/// A frame that cannot be read stops preparation with its error under `on_error = "stop"`;
+/// under `"skip"` it is left out and listed in the manifest's `unreadable` with the kind of its
+/// problem, until more than `max_skipped` are.
 pub fn prepare(
     job: &PrepareJob,
     out: &Path,
@@ -584,13 +617,13 @@ pub fn prepare(
     let hash = job.fingerprint();
     if let Some(existing) = read_manifest(out)?
         && existing.config_hash == hash
+        && (existing.unreadable.is_empty() || job.policy.on_error == OnError::Skip)
         && crate::cache::Cache::open(out).is_ok()
     {
         return Ok(Prepared::UpToDate(existing));
     }
     let extents = Extents {
         models: job.root.join("obj_models"),
-        style: job.style,
         known: Mutex::new(HashMap::new()),
         warnings: Mutex::new(Vec::new()),
     };
@@ -603,7 +636,8 @@ pub fn prepare(
         classes,
     };
     let config = PipelineConfig::from(job.pipeline);
-    let mut writer = CacheWriter::create(out, config.grid, config.n_points, job.shard_records)?;
+    let mut writer = CacheWriter::create(out, config.grid, config.n_points, job.shard_records)?
+        .with_form(job.form);
     let total = job.images.len();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(job.threads.max(1))
@@ -620,11 +654,25 @@ pub fn prepare(
             .collect()
     };
     let mut skipped = Skipped::default();
+    let split = SplitCheck::of_job("", job);
+    let checker = FrameChecker::new(&split);
+    let mut skips = Skips::new(job.policy, total, &job.root);
+    let mut incomplete = Vec::new();
     let mut write = |start: usize, outcomes: Vec<Result<ImageOutcome, DataError>>| {
         for (k, outcome) in outcomes.into_iter().enumerate() {
-            let o = outcome?;
-            skipped.add(&o.skipped);
-            o.records.iter().try_for_each(|r| writer.push(r))?;
+            match outcome {
+                Ok(o) => {
+                    if o.skipped.incomplete_images > 0 {
+                        incomplete.extend(missing_files(&checker, start + k));
+                    }
+                    skipped.add(&o.skipped);
+                    o.records.iter().try_for_each(|r| writer.push(r))?;
+                }
+                Err(e) if skips.skipping() => {
+                    skips.leave_out(unreadable_frame(&checker, job, start + k, &e))?;
+                }
+                Err(e) => return Err(e),
+            }
             progress(start + k + 1, total);
         }
         Ok::<(), DataError>(())
@@ -648,10 +696,13 @@ pub fn prepare(
         grid: 0,
         n_points: 0,
         record_bytes: 0,
+        record_form: Default::default(),
         shards: Vec::new(),
         images: job.images.clone(),
         classes: Vec::new(),
         skipped,
+        incomplete,
+        unreadable: skips.into_left_out(),
         // Threads looking up the same new model at once may each note it: keep one of each.
         warnings: extents
             .warnings

@@ -223,6 +223,12 @@ pub struct PosecnnSegmentation {
     pub classes: Vec<u32>,
 }
 
+/// PoseCNN's results file of keyframe `k` (by position in the keyframe list):
+/// `<root>/<folder>/NNNNNN.mat`.
+pub fn posecnn_path(root: &Path, folder: &Path, k: usize) -> PathBuf {
+    root.join(folder).join(format!("{k:06}.mat"))
+}
+
 /// Reads a PoseCNN results file: `labels` (`height x width` class indices) and `rois` (one row
 /// per detection, `[batch, class, x1, y1, x2, y2, ...]`); the labels must match the frame size.
 pub fn read_posecnn(
@@ -303,6 +309,11 @@ pub fn read_classes(path: &Path) -> Result<Vec<String>, DataError> {
         return Err(DataError::format(path, "no class names"));
     }
     Ok(names)
+}
+
+/// The model points of class `name`: `<root>/<models>/<name>/points.xyz`.
+pub fn model_points_path(root: &Path, models: &Path, name: &str) -> PathBuf {
+    root.join(models).join(name).join("points.xyz")
 }
 
 /// `points.xyz`: three numbers per line, metres.

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use dualpose_data::DataError;
+use dualpose_data::check::{ProblemKind, SplitCheck, check_split};
 use dualpose_data::linemod::{self, read_frame_list, read_gt, read_info, read_models_info};
 use dualpose_data::mat::{parse_mat, read_mat};
 use dualpose_data::ply::read_ply_vertices;
@@ -322,6 +323,8 @@ fn job(
         seed: 0,
         shard_records: 8,
         threads: 2,
+        policy: Default::default(),
+        form: Default::default(),
     }
 }
 
@@ -465,4 +468,64 @@ fn ycb_and_linemod_prepare_into_caches() {
     .unwrap_err()
     .to_string();
     assert!(err.contains("gt.yml") && err.contains("frame 7"), "{err}");
+
+    // The data check of both frames, then with defects planted.
+    ycb_and_linemod_frames_are_checked(&ycb_root, &lm_root, &label);
+}
+
+/// The problems `check_split` finds in the frames of `job`, as (kind, file name).
+fn problems(job: &dualpose_data::prepare::PrepareJob) -> Vec<(ProblemKind, String)> {
+    let split = SplitCheck::of_job("train", job);
+    let report = check_split(&split, 2, &|_, _| {}).unwrap();
+    report
+        .problems
+        .iter()
+        .flat_map(|k| k.first.iter())
+        .map(|p| {
+            let name = p.path.file_name().unwrap_or_default().to_string_lossy();
+            (p.kind, name.into_owned())
+        })
+        .collect()
+}
+
+fn ycb_and_linemod_frames_are_checked(ycb_root: &Path, lm_root: &Path, label: &Path) {
+    use dualpose_data::prepare::DatasetKind;
+    let ycb = DatasetKind::Ycb {
+        classes: "classes.txt".into(),
+        models: "models".into(),
+    };
+    let frames = vec!["data/0048/000001".to_string(), "0048/000002".to_string()];
+    let ycb_job = job(ycb_root, ycb, frames);
+    // Class 5 (`e`) is in the meta (not visible) without a model: reported, though preparation
+    // never needs it. The second entry is not there.
+    assert_eq!(
+        problems(&ycb_job),
+        [
+            (ProblemKind::MissingEntry, "000002".to_string()),
+            (ProblemKind::MissingModel, "points.xyz".to_string()),
+        ]
+    );
+    write_png_u8(label, 8, 8, 1, &[1; 64]).unwrap();
+    assert!(problems(&ycb_job).contains(&(ProblemKind::SizeMismatch, "000001-label.png".into())));
+
+    let lm_job = job(lm_root, DatasetKind::Linemod, vec!["01/0000".into()]);
+    assert!(problems(&lm_job).is_empty());
+    let depth = linemod::object_dir(lm_root, 1).join("depth/0000.png");
+    let bytes = std::fs::read(&depth).unwrap();
+    std::fs::write(&depth, &bytes[..bytes.len() - 12]).unwrap();
+    std::fs::remove_file(lm_root.join("models/obj_01.ply")).unwrap();
+    let broken = job(
+        lm_root,
+        DatasetKind::Linemod,
+        vec!["01/0000".into(), "01/0003".into(), "1/x".into()],
+    );
+    let found = problems(&broken);
+    for expected in [
+        (ProblemKind::MissingEntry, "0003".to_string()),
+        (ProblemKind::MissingEntry, "linemod".to_string()),
+        (ProblemKind::Truncated, "0000.png".to_string()),
+        (ProblemKind::MissingModel, "obj_01.ply".to_string()),
+    ] {
+        assert!(found.contains(&expected), "{expected:?} in {found:?}");
+    }
 }

@@ -223,11 +223,14 @@ fn small_cache(dir: &Path) {
         grid: 0,
         n_points: 0,
         record_bytes: 0,
+        record_form: Default::default(),
         shards: Vec::new(),
         images: vec!["a".into(), "b".into(), "c".into()],
         classes: Vec::new(),
         skipped: Skipped::default(),
         warnings: Vec::new(),
+        incomplete: Vec::new(),
+        unreadable: Vec::new(),
         source: serde_json::Value::Null,
     };
     writer.finish(manifest).expect("manifest");

@@ -1,30 +1,15 @@
 //! `prepare` on generated datasets: records, targets, determinism, the atomicity of the cache.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use dualpose_data::cache::{Cache, read_manifest};
-use dualpose_data::nocs::{Style, read_image_list};
-use dualpose_data::prepare::{
-    DatasetKind, PipelineSettings, PoseSource, PrepareJob, Prepared, prepare,
-};
+use dualpose_data::nocs::Style;
+use dualpose_data::prepare::{PoseSource, PrepareJob, Prepared, prepare};
 use dualpose_synth::{SynthConfig, generate};
 
-struct TempDir(PathBuf);
+mod common;
 
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let dir =
-            std::env::temp_dir().join(format!("dualpose-prepare-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        Self(dir)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
+use common::{TempDir, job};
 
 fn dataset(dir: &TempDir) -> PathBuf {
     let root = dir.0.join("data");
@@ -35,25 +20,6 @@ fn dataset(dir: &TempDir) -> PathBuf {
     config.threads = 2;
     generate(&config, &root, &|_, _| {}).unwrap();
     root
-}
-
-fn job(root: &Path, source: PoseSource, threads: usize) -> PrepareJob {
-    PrepareJob {
-        root: root.to_path_buf(),
-        images: read_image_list(&root.join("CAMERA/train_list.txt")).unwrap(),
-        dataset: DatasetKind::Nocs,
-        style: Style::Camera,
-        pose_source: source,
-        composed_depth: false,
-        pipeline: PipelineSettings {
-            grid: 16,
-            n_points: 128,
-            min_points: 64,
-        },
-        seed: 5,
-        shard_records: 4,
-        threads,
-    }
 }
 
 #[test]
@@ -342,4 +308,57 @@ fn camera_extents_are_used_as_in_bbox_txt_and_a_non_unit_diagonal_is_noted() {
             );
         }
     }
+}
+
+#[test]
+fn the_compact_form_keeps_colours_exact_and_the_rest_to_half_precision() {
+    use dualpose_data::cache::RecordForm;
+    let dir = TempDir::new("compact");
+    let root = dataset(&dir);
+    let exact_job = job(&root, PoseSource::Coord, 2);
+    let compact_job = PrepareJob {
+        form: RecordForm::Compact,
+        ..exact_job.clone()
+    };
+    // The exact form stays out of the fingerprint (caches made before the compact form are up
+    // to date); the compact form is in it.
+    assert!(!serde_json::to_string(&exact_job).unwrap().contains("form"));
+    assert_ne!(exact_job.fingerprint(), compact_job.fingerprint());
+    let (a, b) = (dir.0.join("exact"), dir.0.join("compact"));
+    prepare(&exact_job, &a, &|_, _| {}).unwrap();
+    prepare(&compact_job, &b, &|_, _| {}).unwrap();
+    let (exact, compact) = (Cache::open(&a).unwrap(), Cache::open(&b).unwrap());
+    assert_eq!(compact.manifest().record_form, RecordForm::Compact);
+    assert_eq!(exact.len(), compact.len());
+    // 16 x 16 maps and 128 points: 80 + 4 (256 + 3 * 256 + 3 * 128) bytes against
+    // 80 + 2 * 256 + 3 * 256 + 2 * 3 * 128.
+    assert_eq!(exact.manifest().record_bytes, 80 + 4 * (4 * 256 + 384));
+    assert_eq!(compact.manifest().record_bytes, 80 + 512 + 768 + 768);
+    for i in 0..exact.len() {
+        let (x, c) = (exact.get(i).unwrap(), compact.get(i).unwrap());
+        assert_eq!(x.targets, c.targets);
+        assert_eq!(x.observed.centroid, c.observed.centroid);
+        assert_eq!(x.observed.rgb, c.observed.rgb, "colours are exact");
+        for (d, e) in x.observed.dis.iter().zip(&c.observed.dis) {
+            assert!((d - e).abs() <= d.abs() / 2048.0, "{d} vs {e}");
+            assert_eq!(*d == 0.0, *e == 0.0);
+        }
+        for (p, q) in x.observed.points.iter().zip(&c.observed.points) {
+            for k in 0..3 {
+                assert!(
+                    (p[k] - q[k]).abs() <= p[k].abs() / 2048.0 + 1e-7,
+                    "{p:?} vs {q:?}"
+                );
+            }
+        }
+    }
+    // A shard whose header names another form than the manifest is refused.
+    let manifest = b.join("manifest.json");
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    std::fs::write(
+        &manifest,
+        text.replace("\"record_form\": \"compact\"", "\"record_form\": \"exact\""),
+    )
+    .unwrap();
+    assert!(Cache::open(&b).is_err());
 }

@@ -116,7 +116,7 @@ pub(crate) fn write_module<M: Module>(
     model
         .clone()
         .save_file(model_path.clone())
-        .map_err(|e| TrainError::invalid(format!("writing {}: {e:?}", model_path.display())))?;
+        .map_err(|e| TrainError::invalid(format!("writing {}: {e}", model_path.display())))?;
     let optim_path = temporary.path().join(OPTIMIZER_FILE);
     std::fs::write(&optim_path, optimizer.to_bytes())
         .with_context(|| format!("writing {}", optim_path.display()))?;
@@ -247,7 +247,7 @@ pub fn load_model(dir: &Path, device: &Device) -> Result<(DualPoseNet, TrainerSt
         .init(device)
         .context("building the network of the checkpoint")?
         .try_load_file(path.clone())
-        .map_err(|e| TrainError::invalid(format!("loading {}: {e:?}", path.display())))?;
+        .map_err(|e| TrainError::invalid(format!("loading {}: {e}", path.display())))?;
     Ok((model, state))
 }
 

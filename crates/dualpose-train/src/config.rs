@@ -327,6 +327,19 @@ pub struct DataSection {
     /// Training augmentation (off by default).
     #[serde(default)]
     pub augment: Augment,
+    /// A frame that cannot be read: `"stop"` (default) names it and stops; `"skip"` leaves it
+    /// out, counts it by kind and goes on (preparation lists it in the cache manifest,
+    /// evaluation scores its ground truth as misses).
+    #[serde(default)]
+    pub on_error: dualpose_data::check::OnError,
+    /// With `on_error = "skip"`, the most frames a split may leave out: a count (`100`) or a
+    /// fraction of its frames (`0.01`, the default); past it the command stops with the list.
+    #[serde(default)]
+    pub max_skipped: dualpose_data::check::SkipLimit,
+    /// How caches store records: `"exact"` (default, every value f32) or `"compact"` (a third
+    /// of the size: distances and points in half precision, colours as their 8-bit values).
+    #[serde(default)]
+    pub cache_form: dualpose_data::cache::RecordForm,
 }
 
 fn default_cache_dir() -> PathBuf {
@@ -357,6 +370,19 @@ impl Default for DataSection {
             shard_records: default_shard_records(),
             seed: 0,
             augment: Augment::default(),
+            on_error: Default::default(),
+            max_skipped: Default::default(),
+            cache_form: Default::default(),
+        }
+    }
+}
+
+impl DataSection {
+    /// `data.on_error` with its `data.max_skipped`.
+    pub fn frame_policy(&self) -> dualpose_data::check::FramePolicy {
+        dualpose_data::check::FramePolicy {
+            on_error: self.on_error,
+            max_skipped: self.max_skipped,
         }
     }
 }
@@ -601,19 +627,22 @@ fn resolve_model(model: &toml::Table) -> Result<DualPoseNetConfig> {
     let Some(mut base) = preset.and_then(DualPoseNetConfig::preset) else {
         let given = model.get("preset").map(|v| v.to_string());
         fail!(Config;
-            "model.preset = {}: expected one of {:?}",
+            "model.preset = {}: expected one of {}",
             given.unwrap_or_default(),
-            DualPoseNetConfig::PRESETS
+            DualPoseNetConfig::PRESETS.join(", ")
         )
     };
-    match model.get("variant").map(|v| v.as_str()) {
-        None | Some(Some("full")) => {}
-        Some(Some("no_implicit")) => base.implicit = false,
-        Some(Some("early_fusion")) => base.encoder = dualpose_model::EncoderVariant::EarlyFusion,
-        Some(Some("late_fusion")) => base.encoder = dualpose_model::EncoderVariant::LateFusion,
-        Some(other) => fail!(Config;
-            "model.variant = {other:?}: expected full, no_implicit, early_fusion or late_fusion"
-        ),
+    match model.get("variant") {
+        None => {}
+        Some(value) => match value.as_str() {
+            Some("full") => {}
+            Some("no_implicit") => base.implicit = false,
+            Some("early_fusion") => base.encoder = dualpose_model::EncoderVariant::EarlyFusion,
+            Some("late_fusion") => base.encoder = dualpose_model::EncoderVariant::LateFusion,
+            _ => fail!(Config;
+                "model.variant = {value}: expected full, no_implicit, early_fusion or late_fusion"
+            ),
+        },
     }
     let mut fields = toml::Table::try_from(&base)
         .map_err(|e| TrainError::Config(format!("model preset as TOML: {e}")))?;
@@ -745,6 +774,9 @@ impl Config {
         }
         if d.shard_records == 0 {
             fail!(Config; "data.shard_records must be at least 1");
+        }
+        if let Err(message) = d.max_skipped.validate() {
+            fail!(Config; "{message}");
         }
         if d.synthesize.as_ref().is_some_and(|s| s.images == 0) {
             fail!(Config; "data.synthesize.images must be at least 1");

@@ -59,9 +59,9 @@ pub fn export(from: &Path, out: &Path, device: &Device) -> Result<()> {
     let temporary = dualpose_io::temporary_file_in(&folder)
         .with_context(|| format!("creating a temporary file in {}", folder.display()))?;
     let mut store = SafetensorsStore::from_file(temporary.path().to_path_buf()).overwrite(true);
-    model.save_into(&mut store).map_err(|e| {
-        TrainError::invalid(format!("writing {}: {e:?}", temporary.path().display()))
-    })?;
+    model
+        .save_into(&mut store)
+        .map_err(|e| TrainError::invalid(format!("writing {}: {e}", temporary.path().display())))?;
     temporary
         .persist(out)
         .map_err(|e| e.error)

@@ -81,6 +81,7 @@
 
 pub mod backend;
 pub mod batch;
+pub mod check;
 pub mod checkpoint;
 pub mod config;
 pub mod error;
@@ -100,6 +101,7 @@ pub mod schedule;
 pub mod stage;
 pub mod trainer;
 
+pub use check::{SplitSelection, check_data};
 pub use config::Config;
 pub use error::{Result, TrainError};
 pub use evaluate::{EvalRequest, EvalSummary, evaluate};

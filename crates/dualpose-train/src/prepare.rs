@@ -6,10 +6,11 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use dualpose_data::cache::Cache;
+use dualpose_data::check::{OnError, tally};
 use dualpose_data::nocs::{CLASS_NAMES, read_image_list};
 use dualpose_data::prepare::{DatasetKind, PipelineSettings, PrepareJob, Prepared, prepare};
 
-use crate::config::{Config, SourceSection};
+use crate::config::{Config, LinemodSplit, SourceSection};
 use crate::error::{Context, Result, fail};
 use crate::progress::Progress;
 
@@ -91,22 +92,10 @@ fn frames_and_kind(source: &SourceSection) -> Result<(DatasetKind, Vec<String>)>
             };
             Ok((dataset, images))
         }
-        SourceSection::Linemod(s) => {
-            let objects = if s.objects.is_empty() {
-                dualpose_data::linemod::OBJECTS.to_vec()
-            } else {
-                s.objects.clone()
-            };
-            let mut images = Vec::new();
-            for obj in objects {
-                let list =
-                    dualpose_data::linemod::object_dir(&s.root, obj).join(s.list.file_name());
-                let frames = dualpose_data::linemod::read_frame_list(&list)
-                    .with_context(|| format!("reading {}", list.display()))?;
-                images.extend(frames.into_iter().map(|f| format!("{obj:02}/{f:04}")));
-            }
-            Ok((DatasetKind::Linemod, images))
-        }
+        SourceSection::Linemod(s) => Ok((
+            DatasetKind::Linemod,
+            linemod_frames(&s.root, &s.objects, s.list)?,
+        )),
         SourceSection::Nocs(s) => {
             let style_dir = s.root.join(match s.style {
                 dualpose_data::nocs::Style::Camera => "CAMERA",
@@ -118,6 +107,28 @@ fn frames_and_kind(source: &SourceSection) -> Result<(DatasetKind, Vec<String>)>
             Ok((DatasetKind::Nocs, images))
         }
     }
+}
+
+/// The frames `<object>/<frame>` of a LineMOD split: each object's list (`objects` empty: the
+/// 13 evaluated objects).
+pub(crate) fn linemod_frames(
+    root: &Path,
+    objects: &[u32],
+    list: LinemodSplit,
+) -> Result<Vec<String>> {
+    let objects = if objects.is_empty() {
+        dualpose_data::linemod::OBJECTS.to_vec()
+    } else {
+        objects.to_vec()
+    };
+    let mut images = Vec::new();
+    for obj in objects {
+        let path = dualpose_data::linemod::object_dir(root, obj).join(list.file_name());
+        let frames = dualpose_data::linemod::read_frame_list(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        images.extend(frames.into_iter().map(|f| format!("{obj:02}/{f:04}")));
+    }
+    Ok(images)
 }
 
 /// The preparation job of one source.
@@ -149,6 +160,8 @@ pub(crate) fn job(config: &Config, source: &SourceSection) -> Result<PrepareJob>
         seed: config.data.seed,
         shard_records: config.data.shard_records,
         threads: config.workers(),
+        policy: config.data.frame_policy(),
+        form: config.data.cache_form,
     })
 }
 
@@ -180,9 +193,14 @@ pub fn prepare_all(config: &Config, out: &Path, progress: &dyn Progress) -> Resu
         let task = progress.task(&format!("prepare {}", dir.display()), "images");
         let result = prepare(&job, dir, &|d, t| task.update(d, t, "")).with_context(|| {
             format!(
-                "preparing {} into {}",
+                "preparing {} into {}{}",
                 source.root().join(source.list_name()).display(),
-                dir.display()
+                dir.display(),
+                if job.policy.on_error == OnError::Stop {
+                    " (`dualpose check-data` lists every problem of a dataset; data.on_error = \"skip\" leaves unreadable frames out)"
+                } else {
+                    ""
+                }
             )
         })?;
         drop(task);
@@ -232,6 +250,32 @@ fn summary(dir: &Path, result: &Prepared, seconds: f64, nocs: bool) -> String {
         s.excluded,
         s.degenerate_symmetry
     );
+    let manifest = dualpose_data::cache::manifest_path(dir);
+    for (problems, what) in [
+        (
+            &m.incomplete,
+            "incomplete frames left out, as the official preparation does",
+        ),
+        (
+            &m.unreadable,
+            "frames left out that could not be read (data.on_error = \"skip\")",
+        ),
+    ] {
+        if problems.is_empty() {
+            continue;
+        }
+        summary.push_str(&format!(
+            "\n  {} {what}; all listed in {}:",
+            problems.len(),
+            manifest.display()
+        ));
+        for kind in tally(problems.iter().cloned()) {
+            summary.push_str(&format!("\n    {}: {}", kind.kind, kind.count));
+            for problem in &kind.first {
+                summary.push_str(&format!("\n      {problem}"));
+            }
+        }
+    }
     for warning in &m.warnings {
         summary.push_str(&format!("\n  warning: {warning}"));
     }

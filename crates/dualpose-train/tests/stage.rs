@@ -64,11 +64,14 @@ fn write_cache(dir: &Path) -> Arc<TrainingSet> {
         grid: 0,
         n_points: 0,
         record_bytes: 0,
+        record_form: Default::default(),
         shards: Vec::new(),
         images: (0..RECORDS).map(|r| format!("toy/{r}")).collect(),
         classes: Vec::new(),
         skipped: Skipped::default(),
         warnings: Vec::new(),
+        incomplete: Vec::new(),
+        unreadable: Vec::new(),
         source: serde_json::Value::Null,
     };
     writer.finish(manifest).expect("manifest");

@@ -435,10 +435,11 @@ fn nocs_evaluation(dir: &Path, base: &Config, run_a: &Path) {
     assert_eq!(summary.out, run_a.join("eval/test"));
     // A ground-truth mask of another size than its frame is an error naming the mask.
     let mask = first_test_frame(dir).join("0000_mask.png");
+    let original = std::fs::read(&mask).unwrap();
     write_png_u8(&mask, 4, 4, 1, &[1; 16]).unwrap();
     let overwrite = EvalRequest {
         overwrite: true,
-        ..gt
+        ..gt.clone()
     };
     let err = evaluate(base, run_a, &device, &overwrite, &Quiet)
         .unwrap_err()
@@ -447,6 +448,30 @@ fn nocs_evaluation(dir: &Path, base: &Config, run_a: &Path) {
         err.contains("0000_mask.png") && err.contains("4x4"),
         "{err}"
     );
+    // Under `data.on_error = "skip"` the frame is listed and its ground truth scored as misses;
+    // once it reads again, a rerun evaluates it (without --overwrite) and drops the list.
+    let skipping = crate::config(dir, &["data.on_error=skip", "data.max_skipped=1"]);
+    let summary = evaluate(&skipping, run_a, &device, &overwrite, &Quiet).unwrap();
+    assert!(
+        summary.summary.contains("1 frames could not be read")
+            && summary
+                .summary
+                .contains("1 scored with their ground-truth objects as misses"),
+        "{}",
+        summary.summary
+    );
+    let listed = std::fs::read_to_string(dir.join("eval-gt/unreadable.json")).unwrap();
+    assert!(
+        listed.contains("0000_mask.png") && listed.contains("\"scored_as_misses\": true"),
+        "{listed}"
+    );
+    let results = dualpose_eval::results::read_results_file(&first_pickle(&y)).unwrap();
+    assert!(results[0].predictions.is_empty() && !results[0].gt.is_empty());
+    std::fs::write(&mask, &original).unwrap();
+    evaluate(&skipping, run_a, &device, &gt, &Quiet).unwrap();
+    assert!(!dir.join("eval-gt/unreadable.json").exists());
+    let results = dualpose_eval::results::read_results_file(&first_pickle(&y)).unwrap();
+    assert!(!results[0].predictions.is_empty());
 }
 
 fn first_pickle(dir: &Path) -> PathBuf {
@@ -609,6 +634,17 @@ fn linemod_split(dir: &Path) -> LinemodTest {
     }
 }
 
+/// The explicit pose of every frame, stopping at the first unreadable one.
+fn explicit_only(predictor: &Predictor) -> instance::InstanceEval<'_> {
+    instance::InstanceEval {
+        predictor,
+        variants: &[Variant::Explicit],
+        limit: None,
+        seed: 0,
+        policy: Default::default(),
+    }
+}
+
 #[test]
 fn ycb_and_linemod_splits_give_reports() {
     let _serial = one_at_a_time();
@@ -619,16 +655,9 @@ fn ycb_and_linemod_splits_give_reports() {
     let ycb = ycb_split(dir);
     let out = dir.join("ycb-out");
     std::fs::create_dir_all(&out).unwrap();
-    instance::evaluate(
-        &TestSection::Ycb(ycb.clone()),
-        &predictor,
-        &[Variant::Explicit],
-        None,
-        0,
-        &out,
-        &Quiet,
-    )
-    .unwrap();
+    explicit_only(&predictor)
+        .evaluate(&TestSection::Ycb(ycb.clone()), &out, &Quiet)
+        .unwrap();
     let report = read_report(&out);
     assert_eq!(report["can"]["instances"], 1);
     assert_eq!(report["can"]["failed"], 0);
@@ -655,48 +684,54 @@ fn ycb_and_linemod_splits_give_reports() {
     });
     let out2 = dir.join("ycb-posecnn");
     std::fs::create_dir_all(&out2).unwrap();
-    instance::evaluate(
-        &with_posecnn,
-        &predictor,
-        &[Variant::Explicit],
-        None,
-        0,
-        &out2,
-        &Quiet,
-    )
-    .unwrap();
+    explicit_only(&predictor)
+        .evaluate(&with_posecnn, &out2, &Quiet)
+        .unwrap();
     let again = read_report(&out2);
     assert!((auc(&again, "can") - auc(&report, "can")).abs() < 1e-6);
     assert_eq!(again["e"]["failed"], 1);
     // A keyframe without its results file is an error naming the file.
     std::fs::remove_file(posecnn.join("000000.mat")).unwrap();
-    let err = instance::evaluate(
-        &with_posecnn,
-        &predictor,
-        &[Variant::Explicit],
-        None,
-        0,
-        &out2,
-        &Quiet,
-    )
-    .err()
-    .map(|e| e.to_string())
-    .unwrap_or_default();
+    let err = explicit_only(&predictor)
+        .evaluate(&with_posecnn, &out2, &Quiet)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
     assert!(err.contains("000000.mat"), "{err}");
+    // Skipping it instead scores the keyframe's objects as misses and lists it.
+    let skipping = instance::InstanceEval {
+        policy: dualpose_data::check::FramePolicy {
+            on_error: dualpose_data::check::OnError::Skip,
+            max_skipped: dualpose_data::check::SkipLimit::Count(1),
+        },
+        ..explicit_only(&predictor)
+    };
+    let summary = skipping.evaluate(&with_posecnn, &out2, &Quiet).unwrap();
+    assert!(
+        summary.summary.contains("1 frames could not be read"),
+        "{}",
+        summary.summary
+    );
+    let missed = read_report(&out2);
+    assert_eq!(
+        (
+            missed["can"]["failed"].as_u64(),
+            missed["e"]["failed"].as_u64()
+        ),
+        (Some(1), Some(1))
+    );
+    let listed = std::fs::read_to_string(out2.join("unreadable.json")).unwrap();
+    assert!(
+        listed.contains("000000.mat") && listed.contains("\"scored_as_misses\": true"),
+        "{listed}"
+    );
 
     let lm = linemod_split(dir);
     let out3 = dir.join("lm-out");
     std::fs::create_dir_all(&out3).unwrap();
-    instance::evaluate(
-        &TestSection::Linemod(lm.clone()),
-        &predictor,
-        &[Variant::Explicit],
-        None,
-        0,
-        &out3,
-        &Quiet,
-    )
-    .unwrap();
+    explicit_only(&predictor)
+        .evaluate(&TestSection::Linemod(lm.clone()), &out3, &Quiet)
+        .unwrap();
     let report = read_report(&out3);
     assert_eq!(report["01"]["instances"], 1);
     // An untrained network does not pass the 10 % rule.
@@ -710,18 +745,11 @@ fn ycb_and_linemod_splits_give_reports() {
         .map(|rest| format!("2:{rest}"))
         .unwrap_or_default();
     std::fs::write(&info, without_1).unwrap();
-    let err = instance::evaluate(
-        &TestSection::Linemod(lm),
-        &predictor,
-        &[Variant::Explicit],
-        None,
-        0,
-        &out3,
-        &Quiet,
-    )
-    .err()
-    .map(|e| e.to_string())
-    .unwrap_or_default();
+    let err = explicit_only(&predictor)
+        .evaluate(&TestSection::Linemod(lm), &out3, &Quiet)
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
     assert!(
         err.contains("models_info.yml") && err.contains("object 1"),
         "{err}"

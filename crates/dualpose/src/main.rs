@@ -3,6 +3,7 @@
 
 mod backend;
 mod bench;
+mod check;
 mod config;
 mod eval;
 mod export;
@@ -43,28 +44,90 @@ enum Command {
     Infer(infer::InferArgs),
     /// Export a checkpoint's weights to safetensors.
     Export(export::ExportArgs),
+    /// Read every file of the configured splits once and report each problem by kind.
+    CheckData(check::CheckArgs),
     /// Turn the configured datasets into training caches.
     Prepare(prepare::PrepareArgs),
     /// Generate a synthetic dataset in the NOCS CAMERA / REAL file formats.
     Synth(synth::SynthArgs),
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     // Large tensors are reused from malloc's heap instead of being mapped and unmapped each
     // step; `DUALPOSE_DEFAULT_MALLOC=1` keeps glibc's defaults (for comparisons).
     if std::env::var_os("DUALPOSE_DEFAULT_MALLOC").is_none() {
         dualpose_train::memory::keep_freed_memory();
     }
     let cli = Cli::parse();
-    match cli.command {
+    match run(cli.command) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", describe(&e));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// An error as one message: each cause once (the libraries' messages already end with their
+/// causes, so a cause whose text is already there is not repeated), and a full disk said in
+/// words.
+fn describe(error: &anyhow::Error) -> String {
+    let mut message = error.to_string();
+    for cause in error.chain().skip(1) {
+        let text = cause.to_string();
+        if !message.contains(&text) {
+            message.push_str(": ");
+            message.push_str(&text);
+        }
+    }
+    // Burn's store errors carry the I/O error as text only.
+    let disk_full = message.contains("No space left on device")
+        || error.chain().any(|cause| {
+            cause
+                .downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::StorageFull)
+        });
+    if disk_full {
+        message.push_str("\n(the disk is full: free space there, or write elsewhere)");
+    }
+    message
+}
+
+fn run(command: Command) -> Result<()> {
+    match command {
         Command::Bench { target } => bench::run(target),
         Command::Metrics(args) => metrics::run(args),
         Command::Synth(args) => synth::run(args),
+        Command::CheckData(args) => check::run(args),
         Command::Prepare(args) => prepare::run(args),
         Command::Train(args) => train::run(args),
         Command::Plot(args) => train::plot(args),
         Command::Export(args) => export::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Infer(args) => infer::run(args),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::describe;
+    use anyhow::Context;
+
+    #[test]
+    fn an_error_names_each_cause_once_and_a_full_disk_in_words() {
+        let io = std::io::Error::from(std::io::ErrorKind::StorageFull);
+        let library = dualpose_data::DataError::io(std::path::Path::new("/runs/a/x.bin"), io);
+        let error = Err::<(), _>(library)
+            .context("writing the checkpoint")
+            .unwrap_err();
+        let message = describe(&error);
+        assert_eq!(message.matches("/runs/a/x.bin").count(), 1, "{message}");
+        assert!(
+            message.starts_with("writing the checkpoint: /runs/a/x.bin: "),
+            "{message}"
+        );
+        assert!(message.ends_with("(the disk is full: free space there, or write elsewhere)"));
+        let plain = anyhow::anyhow!("no such checkpoint");
+        assert_eq!(describe(&plain), "no such checkpoint");
     }
 }

@@ -12,6 +12,7 @@ use dualpose_eval::instance_report::{
 };
 use dualpose_geometry::similarity::Similarity;
 
+use super::unreadable::Unreadable;
 use super::{EvalRequest, EvalSummary, Variant};
 use crate::config::{LinemodTest, TestSection, YcbTest};
 use crate::error::{Context, Result, fail};
@@ -83,48 +84,62 @@ fn find_prefix(root: &Path, entry: &str) -> Option<PathBuf> {
         .then_some(prefix)
 }
 
-/// Evaluates a YCB-Video or LineMOD test split with `predictor` (`seed`: the points' sampling),
-/// writing a report per variant into `out` and the variants side by side in `summary.{md,json}`.
-pub fn evaluate(
-    test: &TestSection,
-    predictor: &Predictor,
-    variants: &[Variant],
-    limit: Option<usize>,
-    seed: u64,
-    out: &Path,
-    progress: &dyn Progress,
-) -> Result<EvalSummary> {
-    let protocol = match test {
-        TestSection::Linemod(_) => Protocol::Linemod,
-        _ => Protocol::Ycb,
-    };
-    let mut collector = Collector::new(variants, protocol);
-    match test {
-        TestSection::Linemod(split) => {
-            linemod_distances(split, predictor, limit, seed, &mut collector, progress)?
+/// One evaluation of a YCB-Video or LineMOD test split.
+pub struct InstanceEval<'a> {
+    /// The network.
+    pub predictor: &'a Predictor,
+    /// The variants, in report order.
+    pub variants: &'a [Variant],
+    /// Only the first N frames.
+    pub limit: Option<usize>,
+    /// Seed of the points' sampling (mixed with the frame and object index).
+    pub seed: u64,
+    /// What to do with a frame that cannot be read (`data.on_error`).
+    pub policy: dualpose_data::check::FramePolicy,
+}
+
+impl InstanceEval<'_> {
+    /// Evaluates `test`, writing a report per variant into `out` and the variants side by side
+    /// in `summary.{md,json}` (ending with the frames that could not be read, if any).
+    pub fn evaluate(
+        &self,
+        test: &TestSection,
+        out: &Path,
+        progress: &dyn Progress,
+    ) -> Result<EvalSummary> {
+        let protocol = match test {
+            TestSection::Linemod(_) => Protocol::Linemod,
+            _ => Protocol::Ycb,
+        };
+        let mut collector = Collector::new(self.variants, protocol);
+        let unreadable = match test {
+            TestSection::Linemod(split) => self.linemod(split, &mut collector, progress)?,
+            TestSection::Ycb(split) => self.ycb(split, &mut collector, progress)?,
+            TestSection::Nocs(_) => fail!("a NOCS split is evaluated by evaluate::nocs"),
+        };
+        let note = unreadable.finish(out)?;
+        let mut tables = Vec::new();
+        let mut reports = Vec::new();
+        for (variant, evaluator) in &collector.variants {
+            let report = evaluator.finish();
+            let dir = out.join(variant.name());
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            report.write(&dir, variant.name())?;
+            tables.push((*variant, format!("== {variant} ==\n{}", report.table())));
+            reports.push((variant.name(), report));
         }
-        TestSection::Ycb(split) => {
-            ycb_distances(split, predictor, limit, seed, &mut collector, progress)?
+        let named: Vec<(&str, &InstanceReport)> = reports.iter().map(|(n, r)| (*n, r)).collect();
+        let mut summary = write_summary(out, &named)?;
+        if !note.is_empty() {
+            summary.push_str(&note);
+            dualpose_data::write_atomically(&out.join("summary.md"), summary.as_bytes())?;
         }
-        TestSection::Nocs(_) => fail!("a NOCS split is evaluated by evaluate::nocs"),
+        Ok(EvalSummary {
+            out: out.to_path_buf(),
+            tables,
+            summary,
+        })
     }
-    let mut tables = Vec::new();
-    let mut reports = Vec::new();
-    for (variant, evaluator) in &collector.variants {
-        let report = evaluator.finish();
-        let dir = out.join(variant.name());
-        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
-        report.write(&dir, variant.name())?;
-        tables.push((*variant, format!("== {variant} ==\n{}", report.table())));
-        reports.push((variant.name(), report));
-    }
-    let named: Vec<(&str, &InstanceReport)> = reports.iter().map(|(n, r)| (*n, r)).collect();
-    let summary = write_summary(out, &named)?;
-    Ok(EvalSummary {
-        out: out.to_path_buf(),
-        tables,
-        summary,
-    })
 }
 
 /// The LineMOD objects of a split with their model points, annotations and diameters.
@@ -152,7 +167,7 @@ impl LinemodObjects {
                 );
             };
             loaded.diameters.insert(obj, model_info.diameter / 1000.0);
-            let ply = split.root.join("models").join(format!("obj_{obj:02}.ply"));
+            let ply = dualpose_data::linemod::model_path(&split.root, obj);
             let points = dualpose_data::ply::read_ply_vertices(&ply)?
                 .into_iter()
                 .map(|p| p / 1000.0)
@@ -169,43 +184,70 @@ impl LinemodObjects {
     }
 }
 
-fn linemod_distances(
-    split: &LinemodTest,
-    predictor: &Predictor,
-    limit: Option<usize>,
-    seed: u64,
-    collector: &mut Collector,
-    progress: &dyn Progress,
-) -> Result<()> {
-    let objects = if split.objects.is_empty() {
-        dualpose_data::linemod::OBJECTS.to_vec()
-    } else {
-        split.objects.clone()
-    };
-    let mut frames = Vec::new();
-    for &obj in &objects {
-        let list =
-            dualpose_data::linemod::object_dir(&split.root, obj).join(split.list.file_name());
-        for f in dualpose_data::linemod::read_frame_list(&list)
-            .with_context(|| format!("reading {}", list.display()))?
-        {
-            frames.push((obj, f));
+impl InstanceEval<'_> {
+    fn linemod(
+        &self,
+        split: &LinemodTest,
+        collector: &mut Collector,
+        progress: &dyn Progress,
+    ) -> Result<Unreadable> {
+        let objects = if split.objects.is_empty() {
+            dualpose_data::linemod::OBJECTS.to_vec()
+        } else {
+            split.objects.clone()
+        };
+        let mut frames = Vec::new();
+        for &obj in &objects {
+            let list =
+                dualpose_data::linemod::object_dir(&split.root, obj).join(split.list.file_name());
+            for f in dualpose_data::linemod::read_frame_list(&list)
+                .with_context(|| format!("reading {}", list.display()))?
+            {
+                frames.push((obj, f));
+            }
         }
+        if let Some(n) = self.limit {
+            frames.truncate(n);
+        }
+        let used: Vec<u32> = objects
+            .iter()
+            .copied()
+            .filter(|o| frames.iter().any(|f| f.0 == *o))
+            .collect();
+        let known = LinemodObjects::load(split, &used)?;
+        let mut unreadable = Unreadable::new(self.policy, frames.len(), &split.root);
+        let task = progress.task("eval", "frames");
+        for (k, &(obj, frame_id)) in frames.iter().enumerate() {
+            if let Err(e) = self.linemod_frame(split, &known, k, obj, frame_id, collector) {
+                let [color, ..] =
+                    dualpose_data::linemod::frame_paths(&split.root, obj, frame_id, split.segnet);
+                let frame = format!("{obj:02}/{frame_id:04}");
+                unreadable.frame_failed(e, &frame, &color, || {
+                    let truth = known.truth(obj, frame_id);
+                    truth.is_some_and(|t| {
+                        collector.record(&t.truth(&known), |_| None);
+                        true
+                    })
+                })?;
+            }
+            task.update(k + 1, frames.len(), "");
+        }
+        Ok(unreadable)
     }
-    if let Some(n) = limit {
-        frames.truncate(n);
-    }
-    let used: Vec<u32> = objects
-        .iter()
-        .copied()
-        .filter(|o| frames.iter().any(|f| f.0 == *o))
-        .collect();
-    let known = LinemodObjects::load(split, &used)?;
-    let task = progress.task("eval", "frames");
-    for (k, &(obj, frame_id)) in frames.iter().enumerate() {
-        let pose = known.gts[&obj]
-            .get(&frame_id)
-            .and_then(|p| p.iter().find(|a| a.obj_id == obj))
+
+    /// Predicts LineMOD frame `frame_id` of object `obj` (position `k` in the split) and
+    /// records it.
+    fn linemod_frame(
+        &self,
+        split: &LinemodTest,
+        known: &LinemodObjects,
+        k: usize,
+        obj: u32,
+        frame_id: u32,
+        collector: &mut Collector,
+    ) -> Result<()> {
+        let truth = known
+            .truth(obj, frame_id)
             .with_context(|| format!("object {obj} frame {frame_id}: no annotation in gt.yml"))?;
         let frame = dualpose_data::linemod::read_frame(&split.root, obj, frame_id, split.segnet)?;
         let pixels = masked_pixels(
@@ -215,22 +257,52 @@ fn linemod_distances(
             None,
             &dualpose_data::linemod::INTRINSICS,
         );
-        let prediction = predictor.predict(&pixels, &mut object_rng(seed, k, 0))?;
-        let name = format!("{obj:02}");
-        let object = Truth {
-            name: &name,
-            model: &known.models[&obj],
+        let prediction = self
+            .predictor
+            .predict(&pixels, &mut object_rng(self.seed, k, 0))?;
+        collector.record(&truth.truth(known), |v| estimate(&prediction, v));
+        Ok(())
+    }
+}
+
+/// The annotation of one LineMOD test frame.
+struct LinemodTruth {
+    obj: u32,
+    name: String,
+    gt: RigidPose,
+}
+
+impl LinemodTruth {
+    /// The scored object, with the model and diameter of `known`.
+    fn truth<'k>(&'k self, known: &'k LinemodObjects) -> Truth<'k> {
+        Truth {
+            name: &self.name,
+            model: &known.models[&self.obj],
+            gt: self.gt,
+            symmetric: dualpose_data::linemod::is_symmetric(self.obj),
+            diameter: Some(known.diameters[&self.obj]),
+        }
+    }
+}
+
+impl LinemodObjects {
+    /// The annotation of object `obj` in frame `frame_id`, when `gt.yml` has one.
+    fn truth(&self, obj: u32, frame_id: u32) -> Option<LinemodTruth> {
+        let pose = self
+            .gts
+            .get(&obj)?
+            .get(&frame_id)?
+            .iter()
+            .find(|a| a.obj_id == obj)?;
+        Some(LinemodTruth {
+            obj,
+            name: format!("{obj:02}"),
             gt: RigidPose {
                 rotation: pose.rotation,
                 translation: pose.translation_mm / 1000.0,
             },
-            symmetric: dualpose_data::linemod::is_symmetric(obj),
-            diameter: Some(known.diameters[&obj]),
-        };
-        collector.record(&object, |v| estimate(&prediction, v));
-        task.update(k + 1, frames.len(), "");
+        })
     }
-    Ok(())
 }
 
 /// PoseCNN's segmentation of keyframe `k` (`NNNNNN.mat` by position in the list), when the
@@ -243,7 +315,7 @@ fn posecnn_segmentation(
     if split.posecnn.as_os_str().is_empty() {
         return Ok(None);
     }
-    let path = split.root.join(&split.posecnn).join(format!("{k:06}.mat"));
+    let path = dualpose_data::ycb::posecnn_path(&split.root, &split.posecnn, k);
     let (w, h) = (frame.color.width as usize, frame.color.height as usize);
     Ok(Some(dualpose_data::ycb::read_posecnn(&path, w, h)?))
 }
@@ -252,18 +324,18 @@ fn posecnn_segmentation(
 fn frame_models<'c>(
     split: &YcbTest,
     classes: &'c [String],
-    frame: &dualpose_data::ycb::YcbFrame,
+    meta: &dualpose_data::ycb::YcbMeta,
     prefix: &Path,
     models: &mut BTreeMap<u8, ObjectModel>,
 ) -> Result<Vec<&'c String>> {
-    let mut names = Vec::with_capacity(frame.meta.objects.len());
-    for object in &frame.meta.objects {
+    let mut names = Vec::with_capacity(meta.objects.len());
+    for object in &meta.objects {
         let c = object.class_index;
         let Some(name) = classes.get(usize::from(c).wrapping_sub(1)) else {
             fail!("{}: class index {c} beyond classes.txt", prefix.display());
         };
         if let std::collections::btree_map::Entry::Vacant(slot) = models.entry(c) {
-            let path = split.root.join(&split.models).join(name).join("points.xyz");
+            let path = dualpose_data::ycb::model_points_path(&split.root, &split.models, name);
             let points = dualpose_data::ycb::read_points_xyz(&path)?;
             slot.insert(
                 ObjectModel::new(points)
@@ -275,30 +347,65 @@ fn frame_models<'c>(
     Ok(names)
 }
 
-fn ycb_distances(
-    split: &YcbTest,
-    predictor: &Predictor,
-    limit: Option<usize>,
-    seed: u64,
-    collector: &mut Collector,
-    progress: &dyn Progress,
-) -> Result<()> {
-    let list = split.root.join(&split.list);
-    let mut frames =
-        read_image_list(&list).with_context(|| format!("reading {}", list.display()))?;
-    if let Some(n) = limit {
-        frames.truncate(n);
+/// The models and class names of a YCB-Video split, loaded as frames name them.
+struct YcbModels {
+    classes: Vec<String>,
+    models: BTreeMap<u8, ObjectModel>,
+}
+
+impl InstanceEval<'_> {
+    fn ycb(
+        &self,
+        split: &YcbTest,
+        collector: &mut Collector,
+        progress: &dyn Progress,
+    ) -> Result<Unreadable> {
+        let list = split.root.join(&split.list);
+        let mut frames =
+            read_image_list(&list).with_context(|| format!("reading {}", list.display()))?;
+        if let Some(n) = self.limit {
+            frames.truncate(n);
+        }
+        let mut known = YcbModels {
+            classes: dualpose_data::ycb::read_classes(&split.root.join(&split.classes))?,
+            models: BTreeMap::new(),
+        };
+        let mut unreadable = Unreadable::new(self.policy, frames.len(), &split.root);
+        let task = progress.task("eval", "frames");
+        for (k, entry) in frames.iter().enumerate() {
+            if let Err(e) = self.ycb_frame(split, k, entry, &mut known, collector) {
+                let prefix = dualpose_data::ycb::find_frame(&split.root, entry);
+                let [color, .., meta] = dualpose_data::ycb::frame_paths(&prefix);
+                unreadable.frame_failed(e, entry, &color, || {
+                    ycb_misses(split, &meta, &prefix, &mut known, collector).is_ok()
+                })?;
+            }
+            task.update(k + 1, frames.len(), "");
+        }
+        Ok(unreadable)
     }
-    let classes = dualpose_data::ycb::read_classes(&split.root.join(&split.classes))?;
-    let mut models: BTreeMap<u8, ObjectModel> = BTreeMap::new();
-    let task = progress.task("eval", "frames");
-    for (k, entry) in frames.iter().enumerate() {
+
+    /// Predicts YCB-Video keyframe `entry` (position `k` in the list) and records its objects.
+    fn ycb_frame(
+        &self,
+        split: &YcbTest,
+        k: usize,
+        entry: &str,
+        known: &mut YcbModels,
+        collector: &mut Collector,
+    ) -> Result<()> {
         let prefix = find_prefix(&split.root, entry)
             .with_context(|| format!("frame `{entry}` not found under {}", split.root.display()))?;
         let frame = dualpose_data::ycb::read_frame(&prefix)?;
         let segmentation = posecnn_segmentation(split, k, &frame)?;
         let intrinsics = dualpose_data::ycb::frame_intrinsics(&frame.meta, entry, &prefix)?;
-        let names = frame_models(split, &classes, &frame, &prefix, &mut models)?;
+        let names = frame_models(
+            split,
+            &known.classes,
+            &frame.meta,
+            &prefix,
+            &mut known.models,
+        )?;
         // The mask from PoseCNN's label image when given, else the ground truth's; a class
         // PoseCNN did not detect is a miss. The detected objects of the frame are predicted
         // together.
@@ -324,28 +431,56 @@ fn ycb_distances(
                 )
             })
             .collect();
-        let mut rngs: Vec<_> = detected.iter().map(|&j| object_rng(seed, k, j)).collect();
-        let mut predictions = predictor.predict_many(&pixels, &mut rngs)?.into_iter();
+        let mut rngs: Vec<_> = detected
+            .iter()
+            .map(|&j| object_rng(self.seed, k, j))
+            .collect();
+        let mut predictions = self.predictor.predict_many(&pixels, &mut rngs)?.into_iter();
         for (j, (object, name)) in frame.meta.objects.iter().zip(names).enumerate() {
-            let c = object.class_index;
             let found = if detected.contains(&j) {
                 predictions.next()
             } else {
                 None
             };
-            let scored = Truth {
-                name,
-                model: &models[&c],
-                gt: RigidPose {
-                    rotation: object.rotation,
-                    translation: object.translation,
-                },
-                symmetric: dualpose_data::ycb::is_symmetric(c),
-                diameter: None,
-            };
+            let scored = ycb_truth(object, name, &known.models);
             collector.record(&scored, |v| found.as_ref().and_then(|p| estimate(p, v)));
         }
-        task.update(k + 1, frames.len(), "");
+        Ok(())
+    }
+}
+
+/// The scored object of a YCB-Video meta entry.
+fn ycb_truth<'m>(
+    object: &dualpose_data::ycb::YcbObject,
+    name: &'m str,
+    models: &'m BTreeMap<u8, ObjectModel>,
+) -> Truth<'m> {
+    let c = object.class_index;
+    Truth {
+        name,
+        model: &models[&c],
+        gt: RigidPose {
+            rotation: object.rotation,
+            translation: object.translation,
+        },
+        symmetric: dualpose_data::ycb::is_symmetric(c),
+        diameter: None,
+    }
+}
+
+/// Records every object of a keyframe whose images cannot be read as a miss, from its
+/// `-meta.mat`; an error when the meta cannot be read either.
+fn ycb_misses(
+    split: &YcbTest,
+    meta_path: &Path,
+    prefix: &Path,
+    known: &mut YcbModels,
+    collector: &mut Collector,
+) -> Result<()> {
+    let meta = dualpose_data::ycb::read_meta(meta_path)?;
+    let names = frame_models(split, &known.classes, &meta, prefix, &mut known.models)?;
+    for (object, name) in meta.objects.iter().zip(names) {
+        collector.record(&ycb_truth(object, name, &known.models), |_| None);
     }
     Ok(())
 }

@@ -4,9 +4,13 @@
 //! - [`nocs`]: NOCS-format splits (CAMERA25, REAL275, generated): one results pickle per image
 //!   and variant, NOCS mAP and the combined metric.
 //! - [`instance`]: YCB-Video and LineMOD: ADD-S AUC, ADD(-S) AUC, < 2 cm, ADD(-S) < 10 % d.
+//!
+//! A frame that cannot be read stops the evaluation (`data.on_error = "stop"`) or, with
+//! `"skip"`, is listed in `unreadable.json` with its ground-truth objects scored as misses.
 
 pub mod instance;
 pub(crate) mod nocs;
+mod unreadable;
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -201,21 +205,21 @@ pub fn evaluate(
                 iou_mode: config.eval.iou_mode,
                 step: state.step,
                 out: &out,
+                policy: config.data.frame_policy(),
             };
             run.run(progress)
         }
         TestSection::Ycb(_) | TestSection::Linemod(_) => {
             instance::refuse_nocs_options(request)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
-            instance::evaluate(
-                test,
-                &predictor,
-                &variants,
-                request.limit,
+            let run = instance::InstanceEval {
+                predictor: &predictor,
+                variants: &variants,
+                limit: request.limit,
                 seed,
-                &out,
-                progress,
-            )
+                policy: config.data.frame_policy(),
+            };
+            run.evaluate(test, &out, progress)
         }
     }
 }

@@ -18,6 +18,7 @@ use dualpose_geometry::nalgebra::{Matrix4, Vector3};
 use dualpose_geometry::pca::pca_pose;
 use serde::Serialize;
 
+use super::unreadable::Unreadable;
 use super::{EvalRequest, EvalSummary, Variant};
 use crate::config::NocsTest;
 use crate::error::{Context, Result, TrainError, fail};
@@ -42,6 +43,8 @@ pub(crate) struct NocsEval<'a> {
     pub step: usize,
     /// Output folder.
     pub out: &'a Path,
+    /// What to do with a frame that cannot be read.
+    pub policy: dualpose_data::check::FramePolicy,
 }
 
 /// The summary figures of one variant (`summary.json`).
@@ -97,6 +100,8 @@ impl NocsEval<'_> {
         let task = progress.task("eval", "images");
         let start = Instant::now();
         let mut totals = RefineTotals::default();
+        let mut unreadable = Unreadable::new(self.policy, files.len(), &detections_dir);
+        let redo = Unreadable::previous(self.out);
         for (index, file) in files.iter().enumerate() {
             let name = file
                 .file_name()
@@ -107,16 +112,24 @@ impl NocsEval<'_> {
                 .iter()
                 .map(|v| self.out.join(v.name()).join("results").join(&name))
                 .collect();
-            if !self.request.overwrite && targets.iter().all(|t| t.is_file()) {
+            let frame = file.display().to_string();
+            if !self.request.overwrite
+                && targets.iter().all(|t| t.is_file())
+                && !redo.contains(&frame)
+            {
                 task.update(index + 1, files.len(), "already done");
                 continue;
             }
-            self.evaluate_image(file, index, &targets, &mut totals)?;
+            if let Err(e) = self.evaluate_image(file, index, &targets, &mut totals) {
+                unreadable
+                    .frame_failed(e, &frame, file, || write_misses(file, &targets).is_ok())?;
+            }
             let rate = (index + 1) as f64 / start.elapsed().as_secs_f64().max(1e-9);
             task.update(index + 1, files.len(), &format!("{rate:.2} images/s"));
         }
         drop(task);
-        self.reports(&detections_dir, &totals)
+        let note = unreadable.finish(self.out)?;
+        self.reports(&detections_dir, &totals, &note)
     }
 
     /// Reads an image's detections and frame (checking their sizes agree).
@@ -233,7 +246,12 @@ impl NocsEval<'_> {
     }
 
     /// The report of every variant and the side-by-side summary.
-    fn reports(&self, detections_dir: &Path, totals: &RefineTotals) -> Result<EvalSummary> {
+    fn reports(
+        &self,
+        detections_dir: &Path,
+        totals: &RefineTotals,
+        note: &str,
+    ) -> Result<EvalSummary> {
         let mut summaries = Vec::new();
         let mut tables = Vec::new();
         for v in self.variants {
@@ -270,7 +288,7 @@ impl NocsEval<'_> {
                 combined_iou50_10deg_20pct: report.combined.iou50_10deg_20pct,
             });
         }
-        let summary = summary_table(&summaries, totals);
+        let summary = summary_table(&summaries, totals) + note;
         dualpose_data::write_atomically(&self.out.join("summary.md"), summary.as_bytes())?;
         dualpose_data::write_atomically(
             &self.out.join("summary.json"),
@@ -282,6 +300,23 @@ impl NocsEval<'_> {
             summary,
         })
     }
+}
+
+/// Writes the ground truth of an image whose frame cannot be read, with no prediction, as the
+/// results of every variant: each of its objects is then a miss.
+fn write_misses(file: &Path, targets: &[PathBuf]) -> Result<()> {
+    let detections = read_detections(file)?;
+    let (image_path, gt) = FrameResult::ground_truth(&detections.dict)
+        .map_err(|m| TrainError::invalid(format!("{}: {m}", file.display())))?;
+    let result = FrameResult {
+        image_path: detections.image_path.unwrap_or(image_path),
+        gt,
+        predictions: Vec::new(),
+    };
+    for target in targets {
+        write_results_file(target, &result)?;
+    }
+    Ok(())
 }
 
 /// The Markdown table of the variants' headline figures (and the refinement cost).

@@ -96,7 +96,7 @@ pub fn load_refiner(dir: &Path, device: &Device) -> Result<(ResidualRefiner, Ite
         .init(device)
         .map_err(|e| TrainError::invalid(format!("{}: {e}", dir.display())))?
         .try_load_file(path.clone())
-        .map_err(|e| TrainError::invalid(format!("loading {}: {e:?}", path.display())))?;
+        .map_err(|e| TrainError::invalid(format!("loading {}: {e}", path.display())))?;
     Ok((refiner, state))
 }
 
