@@ -8,10 +8,9 @@ use dualpose_data::cache::read_manifest;
 use dualpose_data::check::{
     FramePolicy, OnError, ProblemKind, SkipLimit, SplitCheck, SplitReport, check_split,
 };
-use dualpose_data::nocs::{Style, read_image_list};
+use dualpose_data::nocs::read_image_list;
 use dualpose_data::png_io::write_png_u8;
 use dualpose_data::prepare::{PoseSource, PrepareJob, Prepared, prepare};
-use dualpose_synth::{SynthConfig, generate};
 
 mod common;
 
@@ -94,13 +93,7 @@ fn plant(root: &Path) -> Vec<Planted> {
 #[test]
 fn planted_defects_are_found_counted_and_skipped() {
     let dir = TempDir::new("check");
-    let root = dir.0.join("data");
-    let mut config = SynthConfig::new(Style::Camera, 24, 11);
-    config.views_per_scene = 2;
-    config.train_models = 2;
-    config.test_models = 1;
-    config.threads = 2;
-    generate(&config, &root, &|_, _| {}).unwrap();
+    let root = common::dataset(&dir, 24, 11, 2);
 
     // The generated set is clean: every file of every frame opened.
     let stop = FramePolicy::default();

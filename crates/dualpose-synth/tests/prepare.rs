@@ -3,23 +3,14 @@
 use std::path::PathBuf;
 
 use dualpose_data::cache::{Cache, read_manifest};
-use dualpose_data::nocs::Style;
 use dualpose_data::prepare::{PoseSource, PrepareJob, Prepared, prepare};
-use dualpose_synth::{SynthConfig, generate};
 
 mod common;
 
 use common::{TempDir, job};
 
 fn dataset(dir: &TempDir) -> PathBuf {
-    let root = dir.0.join("data");
-    let mut config = SynthConfig::new(Style::Camera, 6, 3);
-    config.views_per_scene = 3;
-    config.train_models = 2;
-    config.test_models = 1;
-    config.threads = 2;
-    generate(&config, &root, &|_, _| {}).unwrap();
-    root
+    common::dataset(dir, 6, 3, 3)
 }
 
 #[test]

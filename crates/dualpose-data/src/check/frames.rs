@@ -446,8 +446,9 @@ impl Frame<'_> {
         Some(color)
     }
 
-    /// The header of an existing PNG whose chunks are whole and whose samples are `expect`ed.
-    fn png(&mut self, path: &Path, expect: Expect) -> Option<PngHeader> {
+    /// The header of an existing PNG whose chunks are whole (counted as opened); `None` when the
+    /// file is absent or a problem was noted.
+    fn inspected(&mut self, path: &Path) -> Option<PngHeader> {
         if !path.is_file() {
             return None;
         }
@@ -459,17 +460,22 @@ impl Frame<'_> {
                 return None;
             }
         };
-        let header = match inspect_png(&bytes) {
-            Ok(h) => h,
+        match inspect_png(&bytes) {
+            Ok(h) => Some(h),
             Err(PngDefect::Truncated(m)) => {
                 self.problem(ProblemKind::Truncated, path, m);
-                return None;
+                None
             }
             Err(PngDefect::Corrupt(m)) => {
                 self.problem(ProblemKind::Unreadable, path, m);
-                return None;
+                None
             }
-        };
+        }
+    }
+
+    /// The header of an existing PNG whose chunks are whole and whose samples are `expect`ed.
+    fn png(&mut self, path: &Path, expect: Expect) -> Option<PngHeader> {
+        let header = self.inspected(path)?;
         if let Err(m) = expect.accepts(&header) {
             self.problem(ProblemKind::Unreadable, path, m);
             return None;
@@ -483,26 +489,14 @@ impl Frame<'_> {
         path: &Path,
         read: impl FnOnce(&Path) -> Result<T, DataError>,
     ) -> Option<T> {
-        if !path.is_file() {
-            return None;
-        }
-        self.check.files += 1;
-        let bytes = match crate::read_file(path) {
-            Ok(b) => b,
+        self.inspected(path)?;
+        match read(path) {
+            Ok(value) => Some(value),
             Err(e) => {
                 self.read_error(&e, ProblemKind::Unreadable);
-                return None;
+                None
             }
-        };
-        match inspect_png(&bytes) {
-            Err(PngDefect::Truncated(m)) => self.problem(ProblemKind::Truncated, path, m),
-            Err(PngDefect::Corrupt(m)) => self.problem(ProblemKind::Unreadable, path, m),
-            Ok(_) => match read(path) {
-                Ok(value) => return Some(value),
-                Err(e) => self.read_error(&e, ProblemKind::Unreadable),
-            },
         }
-        None
     }
 
     /// Each of `others` (when it read) against the reference image's size.
