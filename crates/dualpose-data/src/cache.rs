@@ -1,5 +1,9 @@
-//! The training cache: fixed-size instance records in sharded binary files, read by memory
-//! mapping, with a manifest that marks a complete cache.
+//! The training cache: fixed-size instance records in sharded binary files, read record by record
+//! with positioned reads, with a manifest that marks a complete cache.
+//!
+//! Records are read with `pread`, not through a memory map: a process's resident memory then
+//! stays the size of the records in flight however large the cache (the kernel's page cache holds
+//! the rest, outside it), and a shard truncated under a running job is an error, not a `SIGBUS`.
 //!
 //! Shard file: a 64-byte header (`DPCACHE1`, format version, grid, points, record size, record
 //! count, record form, all little-endian) followed by the records. A record is 16 bytes of
@@ -20,7 +24,6 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use memmap2::Mmap;
 use serde::{Deserialize, Serialize};
 
 use crate::instance::{Observed, Targets};
@@ -584,13 +587,13 @@ impl CacheWriter {
     }
 }
 
-/// A complete cache, memory-mapped. Each shard's checksum is verified the first time one of its
-/// records is read (so that opening a large cache stays fast), or all at once by
-/// [`Cache::verify`].
+/// A complete cache, open for reading. Each shard's checksum is verified, by streaming the file,
+/// the first time one of its records is read (so that opening a large cache stays fast), or all
+/// at once by [`Cache::verify`].
 pub struct Cache {
     dir: PathBuf,
     manifest: Manifest,
-    maps: Vec<Mmap>,
+    files: Vec<File>,
     /// Per shard: the outcome of its checksum verification, once done.
     verified: Vec<OnceLock<Result<(), String>>>,
     /// Cumulative record counts: shard `k` holds records `starts[k]..starts[k + 1]`.
@@ -601,7 +604,7 @@ impl std::fmt::Debug for Cache {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Cache")
             .field("records", &self.len())
-            .field("shards", &self.maps.len())
+            .field("shards", &self.files.len())
             .finish()
     }
 }
@@ -630,7 +633,7 @@ impl Cache {
                 ),
             ));
         }
-        let mut maps = Vec::with_capacity(manifest.shards.len());
+        let mut files = Vec::with_capacity(manifest.shards.len());
         let mut starts = vec![0];
         for shard in &manifest.shards {
             let path = dir.join(&shard.file);
@@ -644,39 +647,15 @@ impl Cache {
                 ));
             }
             let file = File::open(&path).map_err(|e| DataError::io(&path, e))?;
-            // SAFETY: the shard is a finished, renamed file that nothing writes to; a concurrent
-            // `prepare` into the same folder removes the manifest first and writes new names.
-            let map = unsafe { Mmap::map(&file) }.map_err(|e| DataError::io(&path, e))?;
-            let size = HEADER_BYTES + shard.records * expected_record;
-            if map.len() != size || &map[..8] != MAGIC {
-                return Err(DataError::format(
-                    &path,
-                    format!(
-                        "{} bytes, expected a {size}-byte shard with {} records",
-                        map.len(),
-                        shard.records
-                    ),
-                ));
-            }
-            let header_count = u64::from_le_bytes(map[24..32].try_into().unwrap_or([0; 8]));
-            if header_count != shard.records as u64
-                || u32_at(&map, 12) as usize != manifest.grid
-                || u32_at(&map, 16) as usize != manifest.n_points
-                || u32_at(&map, 32) != manifest.record_form.code()
-            {
-                return Err(DataError::format(
-                    &path,
-                    "shard header disagrees with the manifest",
-                ));
-            }
+            check_shard_header(&file, &path, shard, &manifest)?;
             starts.push(starts[starts.len() - 1] + shard.records);
-            maps.push(map);
+            files.push(file);
         }
-        let verified = (0..maps.len()).map(|_| OnceLock::new()).collect();
+        let verified = (0..files.len()).map(|_| OnceLock::new()).collect();
         Ok(Self {
             dir: dir.to_path_buf(),
             manifest,
-            maps,
+            files,
             verified,
             starts,
         })
@@ -686,7 +665,10 @@ impl Cache {
     fn verify_shard(&self, k: usize) -> Result<(), DataError> {
         let shard = &self.manifest.shards[k];
         let outcome = self.verified[k].get_or_init(|| {
-            let actual = dualpose_io::checksum(&self.maps[k]);
+            let actual = match dualpose_io::file_checksum(&self.dir.join(&shard.file)) {
+                Ok(actual) => actual,
+                Err(e) => return Err(format!("cannot be read to verify it: {e}")),
+            };
             if actual == shard.checksum {
                 Ok(())
             } else {
@@ -703,7 +685,7 @@ impl Cache {
 
     /// Checks every shard against its checksum; the error names the first corrupted shard.
     pub fn verify(&self) -> Result<(), DataError> {
-        (0..self.maps.len()).try_for_each(|k| self.verify_shard(k))
+        (0..self.files.len()).try_for_each(|k| self.verify_shard(k))
     }
 
     /// The manifest.
@@ -721,25 +703,28 @@ impl Cache {
         self.len() == 0
     }
 
-    /// The raw bytes of record `index` (its shard verified first); past the end, an error
-    /// naming the index.
-    pub fn bytes(&self, index: usize) -> Result<&[u8], DataError> {
-        let past_end = || {
-            DataError::format(
+    /// Reads the first `buffer.len()` bytes of record `index` into `buffer` (its shard verified
+    /// first); past the end, an error naming the index.
+    fn read_record(&self, index: usize, buffer: &mut [u8]) -> Result<(), DataError> {
+        if index >= self.len() {
+            return Err(DataError::format(
                 &self.dir,
                 format!("record {index} is past the end ({} records)", self.len()),
-            )
-        };
-        if index >= self.len() {
-            return Err(past_end());
+            ));
         }
         let shard = self.starts.partition_point(|&s| s <= index) - 1;
         self.verify_shard(shard)?;
-        let size = self.manifest.record_bytes;
-        let offset = HEADER_BYTES + (index - self.starts[shard]) * size;
-        self.maps[shard]
-            .get(offset..offset + size)
-            .ok_or_else(past_end)
+        let offset = HEADER_BYTES + (index - self.starts[shard]) * self.manifest.record_bytes;
+        read_exact_at(&self.files[shard], buffer, offset as u64)
+            .map_err(|e| DataError::io(&self.dir.join(&self.manifest.shards[shard].file), e))
+    }
+
+    /// The raw bytes of record `index` (its shard verified first); past the end, an error
+    /// naming the index.
+    pub fn bytes(&self, index: usize) -> Result<Vec<u8>, DataError> {
+        let mut buffer = vec![0; self.manifest.record_bytes];
+        self.read_record(index, &mut buffer)?;
+        Ok(buffer)
     }
 
     /// The size and form of the records.
@@ -754,13 +739,72 @@ impl Cache {
     /// Record `index`.
     pub fn get(&self, index: usize) -> Result<Record, DataError> {
         let layout = self.layout();
-        self.bytes(index).map(|b| layout.decode(b))
+        self.bytes(index).map(|b| layout.decode(&b))
     }
 
     /// The class id of record `index` (without decoding the rest).
     pub fn class_of(&self, index: usize) -> Result<u8, DataError> {
-        self.bytes(index).map(|b| b[0])
+        let mut class = [0u8];
+        self.read_record(index, &mut class)?;
+        Ok(class[0])
     }
+}
+
+/// Checks a shard's size and header against its manifest entry.
+fn check_shard_header(
+    file: &File,
+    path: &Path,
+    shard: &ShardInfo,
+    manifest: &Manifest,
+) -> Result<(), DataError> {
+    let size = HEADER_BYTES + shard.records * manifest.record_bytes;
+    let actual = file.metadata().map_err(|e| DataError::io(path, e))?.len();
+    let mut header = [0u8; HEADER_BYTES];
+    let read = actual >= HEADER_BYTES as u64 && read_exact_at(file, &mut header, 0).is_ok();
+    if actual != size as u64 || !read || &header[..8] != MAGIC {
+        return Err(DataError::format(
+            path,
+            format!(
+                "{actual} bytes, expected a {size}-byte shard with {} records",
+                shard.records
+            ),
+        ));
+    }
+    let header_count = u64::from_le_bytes(header[24..32].try_into().unwrap_or([0; 8]));
+    if header_count != shard.records as u64
+        || u32_at(&header, 12) as usize != manifest.grid
+        || u32_at(&header, 16) as usize != manifest.n_points
+        || u32_at(&header, 32) != manifest.record_form.code()
+    {
+        return Err(DataError::format(
+            path,
+            "shard header disagrees with the manifest",
+        ));
+    }
+    Ok(())
+}
+
+/// Fills `buffer` from `file` at `offset` without moving a shared cursor, so that loader
+/// threads read one file at once.
+#[cfg(unix)]
+fn read_exact_at(file: &File, buffer: &mut [u8], offset: u64) -> std::io::Result<()> {
+    std::os::unix::fs::FileExt::read_exact_at(file, buffer, offset)
+}
+
+/// Fills `buffer` from `file` at `offset` without moving a shared cursor, so that loader
+/// threads read one file at once.
+#[cfg(windows)]
+fn read_exact_at(file: &File, mut buffer: &mut [u8], mut offset: u64) -> std::io::Result<()> {
+    while !buffer.is_empty() {
+        match std::os::windows::fs::FileExt::seek_read(file, buffer, offset)? {
+            0 => return Err(std::io::ErrorKind::UnexpectedEof.into()),
+            n => {
+                buffer = &mut buffer[n..];
+                offset += n as u64;
+            }
+        }
+    }
+    Ok(())
 }
 
 /// A 64-bit FNV-1a hash, as hex, of a byte string (the cache's settings fingerprint).

@@ -289,6 +289,34 @@ fn damaged_cache_manifests_and_shards_are_refused_naming_the_file() {
 }
 
 #[test]
+fn a_shard_cut_short_under_an_open_cache_is_an_error_naming_it() {
+    use dualpose_data::cache::Cache;
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let cache_dir = dir.path().join("cache");
+    small_cache(&cache_dir);
+    let cache = Cache::open(&cache_dir).expect("open");
+    assert_eq!(
+        cache.get(2).expect("the shard verified and read").class_id,
+        3
+    );
+    // Another process truncates the second shard while this one trains on it (under a memory
+    // map, a record past the new end reads as zeros or, a page further, is a SIGBUS).
+    let shard = cache_dir.join("shard-00001.bin");
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .open(&shard)
+        .expect("shard");
+    file.set_len(64).expect("truncate");
+    let err = cache
+        .get(2)
+        .expect_err("a record past the new end")
+        .to_string();
+    assert!(err.contains("shard-00001.bin"), "{err}");
+    // Records of the intact shard still read.
+    assert_eq!(cache.get(1).expect("intact shard").class_id, 2);
+}
+
+#[test]
 fn the_pickle_writers_write_what_the_readers_read() {
     let dir = tempfile::tempdir().expect("temporary folder");
     let (label, results) = nocs_pickles(dir.path());
