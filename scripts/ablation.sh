@@ -7,7 +7,9 @@
 #   scripts/ablation.sh                 every row, then the tables (what docs/ablation.md ran)
 #   scripts/ablation.sh full l2_loss    only these rows (the tables cover what exists)
 #
-# Rows: full, no_implicit, early_fusion, late_fusion, reduce_avg, reduce_cat, l2_loss.
+# Rows: full, no_implicit, early_fusion, late_fusion, reduce_avg, reduce_cat, l2_loss, and
+# (run only when named) huber_delta_0.1, huber_delta_0.01 (the loss sweep of docs/ablation.md)
+# and compact_cache (the compact cache form, docs/datasets.md).
 #
 # Environment:
 #   STEPS     training steps of every row (default 4000; the base config trains 15000)
@@ -49,11 +51,16 @@ rows=(
     "reduce_avg|0 1|model.reduce=avg"
     "reduce_cat|0 1|model.reduce=cat"
     "l2_loss|0 1|optim.loss=l2"
+    "huber_delta_0.1|0 1|optim.huber_delta=0.1"
+    "huber_delta_0.01|0 1|optim.huber_delta=0.01"
+    "compact_cache|0 1|data.cache_form=compact data.cache_dir=data/synthetic-cache-compact"
 )
+# Rows run only when named on the command line.
+extra_rows=" huber_delta_0.1 huber_delta_0.01 compact_cache "
 
 selected=("$@")
 wanted() {
-    [[ ${#selected[@]} -eq 0 ]] && return 0
+    [[ ${#selected[@]} -eq 0 && $extra_rows != *" $1 "* ]] && return 0
     local s
     for s in "${selected[@]}"; do [[ $s == "$1" ]] && return 0; done
     return 1

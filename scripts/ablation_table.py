@@ -27,6 +27,9 @@ ROWS = [
     ("reduce_avg", "fusion reduction avg"),
     ("reduce_cat", "fusion reduction cat"),
     ("l2_loss", "the paper's L2 loss"),
+    ("huber_delta_0.1", "Huber, delta 0.1"),
+    ("huber_delta_0.01", "Huber, delta 0.01"),
+    ("compact_cache", "the compact cache form"),
 ]
 CELLS = [
     ("iou50", "IoU50"),

@@ -7,7 +7,7 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
+use dualpose_model::loss::{Loss, PoseTargets, training_loss};
 use dualpose_model::optim::{Adam, AdamSettings, Placement};
 use dualpose_model::refine::{RefineConfig, refine_instance};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig, PoseInput};
@@ -203,7 +203,7 @@ fn timed_training_steps(
     let seconds = median_seconds(iters, || {
         let model = slot.take().context("the model")?;
         let out = model.forward(input.clone());
-        let loss = training_loss(&out, targets, input.points.clone(), LossKind::Huber, 10.0);
+        let loss = training_loss(&out, targets, input.points.clone(), Loss::OFFICIAL, 10.0);
         let grads = GradientsParams::from_grads(loss.total.backward(), &model);
         // The graph is gone before the step.
         let _ = loss.total.into_data();
@@ -256,14 +256,14 @@ pub fn measure(backend: &str, base: &Device, settings: &ModelSettings) -> Result
     };
     let train_forward_s = median_seconds(args.iters, || {
         let out = model.forward(input.clone());
-        let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
+        let loss = training_loss(&out, &targets, input.points.clone(), Loss::OFFICIAL, 10.0);
         let _ = loss.total.into_data();
         Ok(())
     })?;
     let train_forward_parts_ms = forward_parts(&model, &input, args.iters)?;
     let train_forward_backward_s = median_seconds(args.iters, || {
         let out = model.forward(input.clone());
-        let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
+        let loss = training_loss(&out, &targets, input.points.clone(), Loss::OFFICIAL, 10.0);
         let grads = GradientsParams::from_grads(loss.total.backward(), &model);
         std::hint::black_box(grads);
         Ok(())

@@ -6,15 +6,61 @@ use serde::{Deserialize, Serialize};
 use crate::model::PoseOutput;
 use crate::rotation::quaternion_to_matrix;
 
-/// Which loss.
+/// Which loss (`optim.loss`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LossKind {
-    /// Huber (delta 1), mean over elements per term: the official code.
+    /// Huber, mean over elements per term: the official code (`tf.losses.huber_loss`).
     #[default]
     Huber,
     /// The paper's Eq. 6-8: unsquared Euclidean norms averaged over the batch (and points).
     L2,
+}
+
+/// A loss: its kind and, for Huber, the threshold between its quadratic and linear parts
+/// (`optim.loss`, `optim.huber_delta`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Loss {
+    /// Huber or L2.
+    pub kind: LossKind,
+    /// Huber's delta (the official 1 by default); unused by L2.
+    pub huber_delta: f64,
+}
+
+impl Loss {
+    /// The official code's loss: Huber with delta 1.
+    pub const OFFICIAL: Self = Self::huber(1.0);
+
+    /// Huber with threshold `delta`.
+    pub const fn huber(delta: f64) -> Self {
+        Self {
+            kind: LossKind::Huber,
+            huber_delta: delta,
+        }
+    }
+
+    /// The paper's L2 norms.
+    pub const fn l2() -> Self {
+        Self {
+            kind: LossKind::L2,
+            huber_delta: 1.0,
+        }
+    }
+}
+
+impl Default for Loss {
+    fn default() -> Self {
+        Self::OFFICIAL
+    }
+}
+
+impl std::fmt::Display for Loss {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.kind {
+            LossKind::Huber => write!(f, "huber (delta {})", self.huber_delta),
+            LossKind::L2 => f.write_str("l2"),
+        }
+    }
 }
 
 /// Ground-truth targets of a batch.
@@ -39,12 +85,13 @@ pub struct LossTerms {
     pub implicit: Tensor<1>,
 }
 
-/// Mean Huber (delta 1) of `prediction - target` over all elements.
-pub fn huber<const D: usize>(prediction: Tensor<D>, target: Tensor<D>) -> Tensor<1> {
+/// Mean Huber of `prediction - target` over all elements, as `tf.losses.huber_loss`:
+/// `a^2 / 2` for `|a| <= delta`, `delta (|a| - delta / 2)` beyond.
+pub fn huber<const D: usize>(prediction: Tensor<D>, target: Tensor<D>, delta: f64) -> Tensor<1> {
     let a = (prediction - target).abs();
-    let quadratic = a.clone().clamp_max(1.0);
+    let quadratic = a.clone().clamp_max(delta);
     let linear = a - quadratic.clone();
-    (quadratic.powi_scalar(2) * 0.5 + linear).mean()
+    (quadratic.powi_scalar(2) * 0.5 + linear * delta).mean()
 }
 
 /// Mean over all rows of the last axis of `sqrt(sum e^2 + 1e-12)`.
@@ -54,9 +101,10 @@ pub fn mean_norm<const D: usize>(prediction: Tensor<D>, target: Tensor<D>) -> Te
         .mean()
 }
 
-fn distance<const D: usize>(kind: LossKind, prediction: Tensor<D>, target: Tensor<D>) -> Tensor<1> {
-    match kind {
-        LossKind::Huber => huber(prediction, target),
+/// One term of `loss` between `prediction` and `target`.
+pub fn distance<const D: usize>(loss: Loss, prediction: Tensor<D>, target: Tensor<D>) -> Tensor<1> {
+    match loss.kind {
+        LossKind::Huber => huber(prediction, target, loss.huber_delta),
         LossKind::L2 => mean_norm(prediction, target),
     }
 }
@@ -81,33 +129,12 @@ pub fn training_loss(
     output: &PoseOutput,
     targets: &PoseTargets,
     points: Tensor<3>,
-    kind: LossKind,
+    loss: Loss,
     lambda: f64,
 ) -> LossTerms {
-    let explicit = match kind {
-        LossKind::Huber => {
-            huber(output.quaternion.clone(), targets.quaternion.clone())
-                + huber(output.translation.clone(), targets.translation.clone())
-                + huber(output.size.clone(), targets.size.clone())
-        }
-        LossKind::L2 => {
-            mean_norm(output.quaternion.clone(), targets.quaternion.clone())
-                + mean_norm(output.translation.clone(), targets.translation.clone())
-                + mean_norm(output.size.clone(), targets.size.clone())
-        }
-    };
-    let implicit = match &output.canonical {
-        Some(canonical) => {
-            let target = canonical_from_pose(
-                points,
-                targets.quaternion.clone(),
-                targets.translation.clone(),
-                targets.size.clone(),
-            );
-            distance(kind, canonical.clone(), target)
-        }
-        None => explicit.zeros_like(),
-    };
+    let terms = term_losses(output, targets, points, loss);
+    let explicit = terms.quaternion + terms.translation + terms.size;
+    let implicit = terms.implicit.unwrap_or_else(|| explicit.zeros_like());
     LossTerms {
         total: explicit.clone() + implicit.clone() * lambda,
         explicit,
@@ -115,13 +142,51 @@ pub fn training_loss(
     }
 }
 
+/// The terms of [`training_loss`] apart, each `[1]`: the explicit loss is the sum of the first
+/// three.
+#[derive(Debug, Clone)]
+pub struct TermLosses {
+    /// The quaternion's.
+    pub quaternion: Tensor<1>,
+    /// The translation's.
+    pub translation: Tensor<1>,
+    /// The size's.
+    pub size: Tensor<1>,
+    /// The implicit decoder's canonical points' (`None` without an implicit decoder).
+    pub implicit: Option<Tensor<1>>,
+}
+
+/// The terms of [`training_loss`] of a batch, apart.
+pub fn term_losses(
+    output: &PoseOutput,
+    targets: &PoseTargets,
+    points: Tensor<3>,
+    loss: Loss,
+) -> TermLosses {
+    let implicit = output.canonical.as_ref().map(|canonical| {
+        let target = canonical_from_pose(
+            points,
+            targets.quaternion.clone(),
+            targets.translation.clone(),
+            targets.size.clone(),
+        );
+        distance(loss, canonical.clone(), target)
+    });
+    TermLosses {
+        quaternion: distance(loss, output.quaternion.clone(), targets.quaternion.clone()),
+        translation: distance(
+            loss,
+            output.translation.clone(),
+            targets.translation.clone(),
+        ),
+        size: distance(loss, output.size.clone(), targets.size.clone()),
+        implicit,
+    }
+}
+
 /// The refinement loss: the disagreement between the implicit decoder's canonical points and
 /// those implied by the explicit pose. `None` without an implicit decoder.
-pub fn consistency_loss(
-    output: &PoseOutput,
-    points: Tensor<3>,
-    kind: LossKind,
-) -> Option<Tensor<1>> {
+pub fn consistency_loss(output: &PoseOutput, points: Tensor<3>, loss: Loss) -> Option<Tensor<1>> {
     let canonical = output.canonical.clone()?;
     let implied = canonical_from_pose(
         points,
@@ -129,7 +194,7 @@ pub fn consistency_loss(
         output.translation.clone(),
         output.size.clone(),
     );
-    Some(distance(kind, implied, canonical))
+    Some(distance(loss, implied, canonical))
 }
 
 #[cfg(test)]
@@ -150,8 +215,14 @@ mod tests {
         let prediction = rows(&[0.5, -2.0, 0.0, 1.0], [2, 2], &device);
         let target = rows(&[0.0, 0.0, 0.0, 0.0], [2, 2], &device);
         // Huber (delta 1): 0.5 * 0.25, 2 - 0.5, 0, 0.5 * 1 -> mean 2.125 / 4.
-        let h = scalar(huber(prediction.clone(), target.clone()));
+        let h = scalar(huber(prediction.clone(), target.clone(), 1.0));
         assert!((h - 2.125 / 4.0).abs() < 1e-7, "{h}");
+        // Delta 0.1: every |a| is past it but the 0: 0.1 (|a| - 0.05) -> 0.045 + 0.195 + 0.095.
+        let small = scalar(huber(prediction.clone(), target.clone(), 0.1));
+        assert!((small - 0.335 / 4.0).abs() < 1e-7, "{small}");
+        // Delta 3: all quadratic, half the mean square.
+        let large = scalar(huber(prediction.clone(), target.clone(), 3.0));
+        assert!((large - 0.5 * 5.25 / 4.0).abs() < 1e-7, "{large}");
         // Row norms sqrt(0.25 + 4) and 1, plus the 1e-12 inside the root.
         let n = scalar(mean_norm(prediction, target));
         assert!((n - (4.25f64.sqrt() + 1.0) / 2.0).abs() < 1e-6, "{n}");
@@ -175,10 +246,9 @@ mod tests {
             feature: rows(&[0.0], [1, 1], &device),
         };
         // Only one coordinate disagrees, by 0.3: Huber 0.5 * 0.09 / 6, L2 (0.3 + 0) / 2.
-        let huber_loss =
-            scalar(consistency_loss(&output, points.clone(), LossKind::Huber).unwrap());
+        let huber_loss = scalar(consistency_loss(&output, points.clone(), Loss::OFFICIAL).unwrap());
         assert!((huber_loss - 0.045 / 6.0).abs() < 1e-7, "{huber_loss}");
-        let l2 = scalar(consistency_loss(&output, points.clone(), LossKind::L2).unwrap());
+        let l2 = scalar(consistency_loss(&output, points.clone(), Loss::l2()).unwrap());
         assert!((l2 - (0.3 + 1e-6) / 2.0).abs() < 1e-6, "{l2}");
         // Training loss against targets off by 0.5 in w and 2 in t_x: explicit Huber terms
         // 0.125 / 4 + 1.5 / 3 + 0, implicit as the consistency above (targets = the pose).
@@ -187,7 +257,11 @@ mod tests {
             translation: rows(&[2.1, 0.0, 0.0], [1, 3], &device),
             size,
         };
-        let terms = training_loss(&output, &targets, points, LossKind::Huber, 10.0);
+        let apart = term_losses(&output, &targets, points.clone(), Loss::OFFICIAL);
+        assert!((scalar(apart.quaternion) - 0.125 / 4.0).abs() < 1e-7);
+        assert!((scalar(apart.translation) - 1.5 / 3.0).abs() < 1e-7);
+        assert_eq!(scalar(apart.size), 0.0);
+        let terms = training_loss(&output, &targets, points, Loss::OFFICIAL, 10.0);
         let explicit = 0.125 / 4.0 + 1.5 / 3.0;
         assert!((scalar(terms.explicit) - explicit).abs() < 1e-6);
         // With the targets' pose, the implied points move by t: (p - (2.1, 0, 0)) / 2.

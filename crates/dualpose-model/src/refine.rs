@@ -5,7 +5,7 @@ use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::ModelError;
-use crate::loss::{LossKind, consistency_loss};
+use crate::loss::{Loss, consistency_loss};
 use crate::model::{DualPoseNet, PoseInput};
 use crate::optim::{Adam, AdamForm, AdamSettings, Placement};
 
@@ -20,9 +20,9 @@ pub struct RefineConfig {
     pub epsilon: f64,
     /// Maximum Adam steps.
     pub max_iters: usize,
-    /// Loss kind (the training loss's; not read from or written to a configuration).
+    /// The loss (the training loss's; not read from or written to a configuration).
     #[serde(skip)]
-    pub loss: LossKind,
+    pub loss: Loss,
     /// Where Adam's epsilon enters (TensorFlow's form, as the official code, by default).
     #[serde(default)]
     pub adam_form: AdamForm,
@@ -37,7 +37,7 @@ impl Default for RefineConfig {
             lr: 1e-6,
             epsilon: 5e-5,
             max_iters: 50,
-            loss: LossKind::Huber,
+            loss: Loss::OFFICIAL,
             adam_form: AdamForm::TensorFlow,
             optimizer: Placement::Auto,
         }

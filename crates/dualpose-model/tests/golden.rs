@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Param;
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
-use dualpose_model::loss::{LossKind, PoseTargets, consistency_loss, training_loss};
+use dualpose_model::loss::{Loss, PoseTargets, consistency_loss, training_loss};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig, PoseInput};
 use dualpose_sphere::layout;
 use safetensors::SafeTensors;
@@ -130,7 +130,7 @@ fn compare(device: &Device) -> BTreeMap<String, f64> {
         translation: tensor(g("target.translation"), &autodiff),
         size: tensor(g("target.size"), &autodiff),
     };
-    for (label, kind) in [("huber", LossKind::Huber), ("l2", LossKind::L2)] {
+    for (label, kind) in [("huber", Loss::OFFICIAL), ("l2", Loss::l2())] {
         let terms = training_loss(&out, &targets, input.points.clone(), kind, 10.0);
         let consistency =
             consistency_loss(&out, input.points.clone(), kind).expect("implicit decoder");
@@ -141,7 +141,7 @@ fn compare(device: &Device) -> BTreeMap<String, f64> {
     }
 
     // Weight gradients of the Huber training loss.
-    let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0).total;
+    let loss = training_loss(&out, &targets, input.points.clone(), Loss::OFFICIAL, 10.0).total;
     let grads = loss.backward();
     let grad = |p: &Param<Tensor<3>>| values(p.grad(&grads).expect("a gradient"));
     let grad2 = |p: &Param<Tensor<2>>| values(p.grad(&grads).expect("a gradient"));

@@ -4,7 +4,7 @@ use burn::module::Module;
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use dualpose_model::config::{DualPoseNetConfig, EncoderVariant, FusionReduce};
-use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
+use dualpose_model::loss::{Loss, PoseTargets, training_loss};
 use dualpose_model::rotation::quaternion_to_matrix;
 use dualpose_model::{ModelError, PoseInput};
 
@@ -90,13 +90,7 @@ fn paper_and_small_forward_backward_are_finite_with_the_right_shapes() {
         let norms = out.quaternion.clone().powi_scalar(2).sum_dim(1).sqrt();
         let max_dev = (norms - 1.0).abs().max().into_scalar::<f32>();
         assert!(max_dev < 1e-5, "unit quaternions: {max_dev}");
-        let loss = training_loss(
-            &out,
-            &targets(batch, &device),
-            points,
-            LossKind::Huber,
-            10.0,
-        );
+        let loss = training_loss(&out, &targets(batch, &device), points, Loss::OFFICIAL, 10.0);
         assert!(all_finite(loss.total.clone()));
         let grads = loss.total.backward();
         let w = model.encoder.stages[0]

@@ -7,7 +7,7 @@ use burn::prelude::*;
 use dualpose_geometry::rotation::{matrix_to_quat_wxyz, rot_x, rot_y};
 use dualpose_geometry::spherical::bin_points;
 use dualpose_model::config::DualPoseNetConfig;
-use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
+use dualpose_model::loss::{Loss, PoseTargets, training_loss};
 use dualpose_model::refine::{RefineConfig, refine_instance, refine_network};
 use dualpose_model::{DualPoseNet, PoseInput};
 use rand::{Rng, SeedableRng};
@@ -135,7 +135,7 @@ fn train(
     let mut last = f32::NAN;
     for step in 0..steps {
         let out = model.forward(input.clone());
-        let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0);
+        let loss = training_loss(&out, &targets, input.points.clone(), Loss::OFFICIAL, 10.0);
         let value = scalar(loss.total.clone());
         assert!(value.is_finite(), "step {step}: loss {value}");
         if step == 0 {
@@ -184,7 +184,7 @@ fn refinement_lowers_the_consistency_loss_and_only_moves_the_encoder() {
         lr: 1e-4,
         epsilon: 0.0,
         max_iters: 8,
-        loss: LossKind::Huber,
+        loss: Loss::OFFICIAL,
         ..RefineConfig::default()
     };
     let (refined, network) = refine_network(&model, &single(0), &settings).expect("refine");
@@ -488,7 +488,7 @@ fn fused_adam_matches_burns_adam() {
     for _ in 0..3 {
         let loss = |m: &DualPoseNet| {
             let out = m.forward(input.clone());
-            training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0).total
+            training_loss(&out, &targets, input.points.clone(), Loss::OFFICIAL, 10.0).total
         };
         // Both optimizers get the very same gradients: two backward passes of a multi-threaded
         // backend may differ in rounding, and Adam's first steps amplify that on parameters whose
@@ -508,7 +508,7 @@ fn fused_adam_matches_burns_adam() {
     assert!(worst < 1e-6, "max parameter difference {worst}");
     // The fused model still trains: its parameters are tracked leaves.
     let out = fused_model.forward(input.clone());
-    let loss = training_loss(&out, &targets, input.points.clone(), LossKind::Huber, 10.0).total;
+    let loss = training_loss(&out, &targets, input.points.clone(), Loss::OFFICIAL, 10.0).total;
     let grads = GradientsParams::from_grads(loss.backward(), &fused_model);
     assert!(!grads.is_empty());
 }

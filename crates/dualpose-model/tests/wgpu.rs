@@ -7,7 +7,7 @@
 fn small_network_on_wgpu_matches_flex() {
     use burn::prelude::*;
     use burn::tensor::Distribution;
-    use dualpose_model::loss::{LossKind, PoseTargets, training_loss};
+    use dualpose_model::loss::{Loss, PoseTargets, training_loss};
     use dualpose_model::{DualPoseNetConfig, PoseInput};
 
     let flex = Device::flex();
@@ -52,7 +52,7 @@ fn small_network_on_wgpu_matches_flex() {
         translation: out.translation.clone().detach() + 0.01,
         size: out.size.clone().detach(),
     };
-    let loss = training_loss(&out, &targets, input_ad.points, LossKind::Huber, 10.0);
+    let loss = training_loss(&out, &targets, input_ad.points, Loss::OFFICIAL, 10.0);
     let grads = loss.total.backward();
     let g = trainable.encoder.stages[0]
         .p

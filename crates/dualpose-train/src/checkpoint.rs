@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::tensor::Device;
 use dualpose_data::loader::SamplerState;
-use dualpose_model::loss::LossKind;
+use dualpose_model::loss::{Loss, LossKind};
 use dualpose_model::optim::{Adam, FusedAdam};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig};
 use serde::{Deserialize, Serialize};
@@ -210,14 +210,15 @@ pub fn run_folder(checkpoint: &Path) -> PathBuf {
     }
 }
 
-/// The loss the checkpoint `dir` was trained with: `optim.loss` of the resolved `config.toml`
-/// that training wrote into its run folder (Huber when that file leaves it out), or `fallback`
-/// when the run folder has no `config.toml` (a checkpoint copied out of its run).
+/// The loss the checkpoint `dir` was trained with: `optim.loss` and `optim.huber_delta` of the
+/// resolved `config.toml` that training wrote into its run folder (the official Huber with delta
+/// 1 where that file leaves them out), or `fallback` when the run folder has no `config.toml` (a
+/// checkpoint copied out of its run).
 ///
 /// The refinement of pose consistency uses the training loss, whatever configuration the
 /// evaluation was given: a checkpoint trained with `l2` and evaluated with a Huber config
 /// still refines with the L2 consistency loss its decoders were trained under.
-pub fn training_loss(dir: &Path, fallback: LossKind) -> Result<LossKind> {
+pub fn training_loss(dir: &Path, fallback: Loss) -> Result<Loss> {
     let path = run_folder(dir).join("config.toml");
     if !path.is_file() {
         return Ok(fallback);
@@ -226,15 +227,30 @@ pub fn training_loss(dir: &Path, fallback: LossKind) -> Result<LossKind> {
         std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let table: toml::Table = toml::from_str(&text)
         .map_err(|e| TrainError::invalid(format!("{}: {e}", path.display())))?;
-    let Some(loss) = table.get("optim").and_then(|o| o.get("loss")) else {
-        return Ok(LossKind::default());
+    let optim = table.get("optim");
+    let kind: LossKind = match optim.and_then(|o| o.get("loss")) {
+        None => LossKind::default(),
+        Some(loss) => loss.clone().try_into().map_err(|e| {
+            TrainError::invalid(format!(
+                "{}: optim.loss = {loss}: {e} (expected \"huber\" or \"l2\")",
+                path.display()
+            ))
+        })?,
     };
-    loss.clone().try_into().map_err(|e| {
-        TrainError::invalid(format!(
-            "{}: optim.loss = {loss}: {e} (expected \"huber\" or \"l2\")",
-            path.display()
-        ))
-    })
+    let huber_delta = match optim.and_then(|o| o.get("huber_delta")) {
+        None => Loss::OFFICIAL.huber_delta,
+        Some(delta) => delta
+            .as_float()
+            .or_else(|| delta.as_integer().map(|i| i as f64))
+            .filter(|d| *d > 0.0 && d.is_finite())
+            .ok_or_else(|| {
+                TrainError::invalid(format!(
+                    "{}: optim.huber_delta = {delta} must be a positive number",
+                    path.display()
+                ))
+            })?,
+    };
+    Ok(Loss { kind, huber_delta })
 }
 
 /// Loads the weights of a checkpoint onto `device`, after verifying them.
@@ -328,30 +344,38 @@ mod tests {
         let checkpoint = dir.path().join("checkpoints").join("step-00000007");
         std::fs::create_dir_all(&checkpoint).unwrap();
         // No config.toml: the fallback (the configuration the caller was given).
-        assert_eq!(
-            training_loss(&checkpoint, LossKind::L2).unwrap(),
-            LossKind::L2
-        );
+        assert_eq!(training_loss(&checkpoint, Loss::l2()).unwrap(), Loss::l2());
         let config = dir.path().join("config.toml");
         std::fs::write(&config, "[optim]\nlr = 0.001\nloss = \"l2\"\n").unwrap();
         assert_eq!(
-            training_loss(&checkpoint, LossKind::Huber).unwrap(),
-            LossKind::L2
+            training_loss(&checkpoint, Loss::OFFICIAL).unwrap(),
+            Loss::l2()
         );
         // A config.toml without optim.loss was trained with the default.
         std::fs::write(&config, "[optim]\nlr = 0.001\n").unwrap();
         assert_eq!(
-            training_loss(&checkpoint, LossKind::L2).unwrap(),
-            LossKind::Huber
+            training_loss(&checkpoint, Loss::l2()).unwrap(),
+            Loss::OFFICIAL
         );
-        std::fs::write(&config, "[optim]\nloss = \"l1\"\n").unwrap();
-        let err = training_loss(&checkpoint, LossKind::Huber)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            err.contains("config.toml") && err.contains("optim.loss"),
-            "{err}"
+        std::fs::write(&config, "[optim]\nhuber_delta = 0.01\n").unwrap();
+        assert_eq!(
+            training_loss(&checkpoint, Loss::l2()).unwrap(),
+            Loss::huber(0.01)
         );
+        for (text, key) in [
+            ("[optim]\nloss = \"l1\"\n", "optim.loss"),
+            ("[optim]\nhuber_delta = -1.0\n", "optim.huber_delta = -1"),
+            (
+                "[optim]\nhuber_delta = \"small\"\n",
+                "optim.huber_delta = \"small\"",
+            ),
+        ] {
+            std::fs::write(&config, text).unwrap();
+            let err = training_loss(&checkpoint, Loss::OFFICIAL)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("config.toml") && err.contains(key), "{err}");
+        }
     }
 
     #[test]

@@ -11,7 +11,7 @@ use dualpose_geometry::iou::IouMode;
 use dualpose_model::DualPoseNetConfig;
 use dualpose_model::infer::InferConfig;
 use dualpose_model::iterative::ResidualRefinerConfig;
-use dualpose_model::loss::LossKind;
+use dualpose_model::loss::{Loss, LossKind};
 use dualpose_model::optim::{AdamForm, AdamSettings, Placement};
 use dualpose_model::refine::RefineConfig;
 use serde::{Deserialize, Serialize};
@@ -450,6 +450,9 @@ pub struct OptimSection {
     pub max_steps: usize,
     /// `huber` (official) or `l2` (the paper's equations).
     pub loss: LossKind,
+    /// Huber's threshold between its quadratic and linear parts (the official 1; unused by
+    /// `l2`).
+    pub huber_delta: f64,
     /// Weight of the implicit loss.
     pub lambda_implicit: f64,
     /// Seed of initialisation and data order.
@@ -469,6 +472,7 @@ impl Default for OptimSection {
             lr_floor: 1e-6,
             max_steps: 300_000,
             loss: LossKind::Huber,
+            huber_delta: 1.0,
             lambda_implicit: 10.0,
             seed: 0,
         }
@@ -476,6 +480,14 @@ impl Default for OptimSection {
 }
 
 impl OptimSection {
+    /// The training loss: `optim.loss` with its `optim.huber_delta`.
+    pub fn training_loss(&self) -> Loss {
+        Loss {
+            kind: self.loss,
+            huber_delta: self.huber_delta,
+        }
+    }
+
     /// Adam's settings and placement (the one conversion, used by every stage).
     pub fn adam(&self) -> (AdamSettings, Placement) {
         let settings = AdamSettings {
@@ -799,6 +811,7 @@ impl Config {
             ("optim.lr", o.lr),
             ("optim.eps", o.eps),
             ("optim.lr_decay_rate", o.lr_decay_rate),
+            ("optim.huber_delta", o.huber_delta),
         ];
         for (key, v) in positive {
             if !(v > 0.0 && v.is_finite()) {
@@ -900,13 +913,12 @@ impl Config {
     /// trained with ([`crate::checkpoint::training_loss`]; this configuration's `optim.loss`
     /// when the checkpoint has no run folder `config.toml`).
     pub fn checkpoint_refine_config(&self, dir: &Path) -> Result<RefineConfig> {
-        let loss = crate::checkpoint::training_loss(dir, self.optim.loss)?;
+        let loss = crate::checkpoint::training_loss(dir, self.optim.training_loss())?;
         Ok(self.refine_config(loss))
     }
 
-    /// The refinement settings of `[refine]`, with the loss kind of `loss` (a checkpoint's
-    /// training loss).
-    pub fn refine_config(&self, loss: LossKind) -> RefineConfig {
+    /// The refinement settings of `[refine]`, with `loss` (a checkpoint's training loss).
+    pub fn refine_config(&self, loss: Loss) -> RefineConfig {
         RefineConfig {
             loss,
             ..self.refine

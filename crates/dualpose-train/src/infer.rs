@@ -323,7 +323,7 @@ pub fn frame_settings(
     dir: &Path,
     config: Option<&Config>,
 ) -> Result<(InferConfig, RefineConfig, SettingsSource)> {
-    let from = |c: &Config| (c.infer_config(), c.refine_config(c.optim.loss));
+    let from = |c: &Config| (c.infer_config(), c.refine_config(c.optim.training_loss()));
     if let Some(config) = config {
         let refine = config.checkpoint_refine_config(dir)?;
         return Ok((config.infer_config(), refine, SettingsSource::Given));
@@ -344,7 +344,7 @@ pub fn frame_settings(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dualpose_model::loss::LossKind;
+    use dualpose_model::loss::Loss;
 
     #[test]
     fn settings_come_from_the_given_config_then_the_run_folder() {
@@ -367,14 +367,14 @@ mod tests {
             SettingsSource::RunFolder(run.path().join("config.toml"))
         );
         assert_eq!((infer.passes, refine.max_iters, refine.lr), (2, 7, 2e-6));
-        assert_eq!(refine.loss, LossKind::L2, "the checkpoint's training loss");
+        assert_eq!(refine.loss, Loss::l2(), "the checkpoint's training loss");
 
         let given = Config::parse("[refine]\nmax_iters = 3\n", &[]).expect("config");
         let (_, refine, source) = frame_settings(&dir, Some(&given)).expect("given");
         assert_eq!((source, refine.max_iters), (SettingsSource::Given, 3));
         assert_eq!(
             refine.loss,
-            LossKind::L2,
+            Loss::l2(),
             "the given [refine] settings, with the loss the checkpoint was trained with"
         );
 

@@ -87,6 +87,7 @@ pub mod config;
 pub mod error;
 pub mod evaluate;
 pub mod export;
+pub mod gradients;
 pub mod infer;
 pub mod iterative;
 pub mod log;

@@ -131,7 +131,7 @@ impl Stage for PoseStage<'_> {
             &out,
             targets,
             input.points.clone(),
-            o.loss,
+            o.training_loss(),
             o.lambda_implicit,
         );
         Ok(StepLoss {
@@ -179,7 +179,7 @@ pub(crate) fn validation_loss(
             &out,
             &targets,
             input.points,
-            config.optim.loss,
+            config.optim.training_loss(),
             config.optim.lambda_implicit,
         );
         sum += scalar(terms.total) * chunk.len() as f64;

@@ -218,6 +218,70 @@ fn a_frame_is_inferred_with_an_overlay() {
     frame_inference(&t.dir, &t.run_a);
 }
 
+#[test]
+fn the_loss_terms_gradients_are_measured_at_a_checkpoint() {
+    let _serial = one_at_a_time();
+    let t = trained();
+    term_gradients_of(&t.base, &t.run_a);
+}
+
+/// `dualpose gradients`: every term's loss and gradient norms, consistent with each other, under
+/// Huber and under L2.
+fn term_gradients_of(base: &Config, run_a: &Path) {
+    use dualpose_train::gradients::term_gradients;
+    let device = Device::flex();
+    let report = term_gradients(base, run_a, 2, &device, &Quiet).expect("gradients");
+    assert_eq!((report.step, report.batches), (12, 2));
+    assert_eq!(report.loss, "huber (delta 1)");
+    let names: Vec<&str> = report.terms.iter().map(|t| t.term.as_str()).collect();
+    assert_eq!(
+        names,
+        ["quaternion", "translation", "size", "implicit", "total"]
+    );
+    let (parts, total) = report.terms.split_at(4);
+    let total = &total[0];
+    let sum: f64 = parts.iter().map(|t| t.loss).sum();
+    assert!((total.loss - sum).abs() <= 1e-5 * sum, "{report}");
+    for t in &report.terms {
+        assert!(
+            t.encoder_norm > 0.0 && t.encoder_norm.is_finite(),
+            "{report}"
+        );
+        assert!(t.network_norm >= t.encoder_norm, "{report}");
+    }
+    // The total's gradient is the sum of the terms' (the triangle inequality, per batch).
+    let bound: f64 = parts.iter().map(|t| t.encoder_norm).sum();
+    assert!(total.encoder_norm <= bound * (1.0 + 1e-4), "{report}");
+    assert!(
+        report
+            .residuals
+            .iter()
+            .all(|r| r.rms > 0.0 && (0.0..=1.0).contains(&r.within_delta)),
+        "{report}"
+    );
+    // A smaller delta puts fewer residuals inside it; under L2 the share is not defined.
+    let mut small = base.clone();
+    small.optim.huber_delta = 1e-3;
+    let small = term_gradients(&small, run_a, 2, &device, &Quiet).expect("delta 1e-3");
+    for (a, b) in report.residuals.iter().zip(&small.residuals) {
+        assert!(b.within_delta <= a.within_delta, "{report}\n{small}");
+        assert_eq!(a.rms, b.rms, "the same checkpoint and batches");
+    }
+    let mut l2 = base.clone();
+    l2.optim.loss = dualpose_model::loss::LossKind::L2;
+    let l2 = term_gradients(&l2, run_a, 2, &device, &Quiet).expect("l2");
+    assert_eq!(l2.loss, "l2");
+    assert!(l2.residuals.iter().all(|r| r.within_delta.is_nan()));
+    assert!(
+        l2.terms[0].loss > report.terms[0].loss,
+        "|e| above e^2 / 2 for |e| < 2"
+    );
+    let err = term_gradients(base, run_a, 0, &device, &Quiet)
+        .expect_err("no batch")
+        .to_string();
+    assert!(err.contains("--batches"), "{err}");
+}
+
 /// A NaN stops training, keeps the last good checkpoint and says which (or that none exists).
 fn nan_stops(dir: &Path, base: &Config) {
     let run_c = dir.join("c");

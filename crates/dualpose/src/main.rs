@@ -7,6 +7,7 @@ mod check;
 mod config;
 mod eval;
 mod export;
+mod gradients;
 mod infer;
 mod metrics;
 mod prepare;
@@ -44,6 +45,8 @@ enum Command {
     Infer(infer::InferArgs),
     /// Export a checkpoint's weights to safetensors.
     Export(export::ExportArgs),
+    /// The gradient norm of each loss term at a checkpoint, and its residuals against Huber's delta.
+    Gradients(gradients::GradientsArgs),
     /// Read every file of the configured splits once and report each problem by kind.
     CheckData(check::CheckArgs),
     /// Turn the configured datasets into training caches.
@@ -103,6 +106,7 @@ fn run(command: Command) -> Result<()> {
         Command::Train(args) => train::run(args),
         Command::Plot(args) => train::plot(args),
         Command::Export(args) => export::run(args),
+        Command::Gradients(args) => gradients::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Infer(args) => infer::run(args),
     }

@@ -52,12 +52,17 @@ fn parses_defaults_presets_and_overrides() {
     assert_eq!(c.eval.iou_mode, IouMode::Fixed);
     let c = Config::parse(BASE, &["optim.loss=l2".into()]).unwrap();
     assert_eq!(c.optim.loss, LossKind::L2);
+    assert_eq!(c.optim.training_loss(), Loss::l2());
+    // Huber's delta: the official 1 unless set.
+    assert_eq!(
+        Config::parse(BASE, &[]).unwrap().optim.training_loss(),
+        Loss::OFFICIAL
+    );
+    let small = Config::parse(BASE, &["optim.huber_delta=0.01".into()]).unwrap();
+    assert_eq!(small.optim.training_loss(), Loss::huber(0.01));
     // Adam's form: TensorFlow's (the official code) unless set, for training and refinement.
     assert_eq!(c.optim.adam_form, AdamForm::TensorFlow);
-    assert_eq!(
-        c.refine_config(LossKind::L2).adam_form,
-        AdamForm::TensorFlow
-    );
+    assert_eq!(c.refine_config(Loss::l2()).adam_form, AdamForm::TensorFlow);
     let torch = Config::parse(
         BASE,
         &[
@@ -68,7 +73,7 @@ fn parses_defaults_presets_and_overrides() {
     .unwrap();
     assert_eq!(torch.optim.adam_form, AdamForm::PyTorch);
     assert_eq!(
-        torch.refine_config(LossKind::Huber).adam_form,
+        torch.refine_config(Loss::OFFICIAL).adam_form,
         AdamForm::PyTorch
     );
     assert!(err(BASE, &["optim.adam_form=torch"]).contains("adam_form"));
@@ -172,6 +177,10 @@ fn every_rejection_names_the_key() {
         (&["data.batchsize=3"], "unknown field `batchsize`"),
         (&["data.batch_size=0"], "data.batch_size"),
         (&["optim.lr=-1"], "optim.lr"),
+        (
+            &["optim.huber_delta=0"],
+            "optim.huber_delta = 0 must be a positive number",
+        ),
         (&["optim.loss=cosine"], "unknown variant `cosine`"),
         (&["model.widths=3"], "unknown key model.widths"),
         (&["model.preset=big"], "model.preset"),
