@@ -19,6 +19,8 @@
 #   OUT       folder of the runs and tables (default runs/ablation)
 #   DUALPOSE  the dualpose binary (default: built here with `cargo build --release -p dualpose`)
 #   REFINE_IMAGES  test images evaluated with --refine (default 100)
+#   EXTRA     0: only the test evaluation of each run, without the refinement and robustness
+#             evaluations of the full, l2_loss and no_implicit rows (default 1)
 #
 # Needs python3 (3.11 or newer) for the tables (scripts/ablation_table.py, standard library).
 # On 2 CPU cores the default takes about an hour (docs/ablation.md).
@@ -33,6 +35,7 @@ steps=${STEPS:-4000}
 decay=${DECAY:-800}
 out=${OUT:-runs/ablation}
 refine_images=${REFINE_IMAGES:-100}
+extra_evals=${EXTRA:-1}
 base=configs/synthetic.toml
 noisy_root=data/ablation-noisy
 real_root=data/ablation-real
@@ -119,7 +122,7 @@ eval_run() {
         eval --config "$base" --checkpoint "$run" --out "$dir" "$@"
 }
 
-generate_test_splits
+[[ $extra_evals == 0 ]] || generate_test_splits
 for row in "${rows[@]}"; do
     IFS='|' read -r name seeds assignments <<<"$row"
     wanted "$name" || continue
@@ -128,6 +131,7 @@ for row in "${rows[@]}"; do
         run=$out/$name-seed$seed
         train_row "$run" "$seed" "${extra[@]}"
         eval_run test "$run" --variants
+        [[ $extra_evals == 0 ]] && continue
         case $name in
         full)
             eval_run "test-refine-$refine_images" "$run" --variants --refine --images "$refine_images"

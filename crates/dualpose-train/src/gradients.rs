@@ -45,8 +45,15 @@ pub struct Residuals {
     pub output: String,
     /// The root mean square of prediction minus target.
     pub rms: f64,
-    /// The share of elements with `|residual| <= optim.huber_delta` (Huber's quadratic part).
+    /// The share of elements with `|residual| <= optim.huber_delta` (Huber's quadratic part;
+    /// NaN under L2).
     pub within_delta: f64,
+    /// The share of the term's pull on the outputs that comes from the tenth of the instances
+    /// that pull hardest. An instance's pull is the norm of the term's gradient with respect to
+    /// its output row, up to the batch mean's constant: `clamp(e, -delta, delta)` under Huber
+    /// (the residual itself inside delta), a unit vector under L2, where every instance pulls
+    /// alike and the share is a tenth.
+    pub top_tenth_share: f64,
 }
 
 /// The gradients of a checkpoint's loss terms.
@@ -89,16 +96,17 @@ impl std::fmt::Display for GradientReport {
         }
         writeln!(
             f,
-            "{:<12} {:>12} {:>14}",
-            "output", "rms residual", "within delta"
+            "{:<12} {:>12} {:>14} {:>16}",
+            "output", "rms residual", "within delta", "top tenth's pull"
         )?;
         for r in &self.residuals {
             writeln!(
                 f,
-                "{:<12} {:>12.6} {:>13.1}%",
+                "{:<12} {:>12.6} {:>13.1}% {:>15.1}%",
                 r.output,
                 r.rms,
-                100.0 * r.within_delta
+                100.0 * r.within_delta,
+                100.0 * r.top_tenth_share
             )?;
         }
         Ok(())
@@ -159,6 +167,8 @@ struct Sums {
     terms: [[f64; 3]; 5],
     /// Per explicit output: sum of squared residuals, elements within delta, elements.
     residuals: [[f64; 3]; 3],
+    /// Per explicit output: each instance's pull (see [`Residuals::top_tenth_share`]).
+    pulls: [Vec<f64>; 3],
 }
 
 impl Sums {
@@ -198,6 +208,8 @@ impl Sums {
                 .filter(|r| f64::from(r.abs()) <= delta)
                 .count() as f64;
             self.residuals[k][2] += residual.len() as f64;
+            let width = (residual.len() / batch.len().max(1)).max(1);
+            self.pulls[k].extend(residual.chunks(width).map(|row| pull(row, loss)));
         }
     }
 
@@ -224,7 +236,8 @@ impl Sums {
         let residuals = ["quaternion", "translation", "size"]
             .iter()
             .zip(&self.residuals)
-            .map(|(output, sums)| Residuals {
+            .zip(&self.pulls)
+            .map(|((output, sums), pulls)| Residuals {
                 output: output.to_string(),
                 rms: (sums[0] / sums[2].max(1.0)).sqrt(),
                 within_delta: if loss.kind == LossKind::Huber {
@@ -232,6 +245,7 @@ impl Sums {
                 } else {
                     f64::NAN
                 },
+                top_tenth_share: top_tenth_share(pulls),
             })
             .collect();
         GradientReport {
@@ -273,6 +287,36 @@ fn term_value(
     }
 }
 
+/// How hard one instance's output row with residuals `row` pulls under `loss`: the norm of the
+/// term's gradient with respect to the row, without the batch mean's constant.
+fn pull(row: &[f32], loss: Loss) -> f64 {
+    match loss.kind {
+        LossKind::L2 => 1.0,
+        LossKind::Huber => row
+            .iter()
+            .map(|&e| {
+                f64::from(e)
+                    .clamp(-loss.huber_delta, loss.huber_delta)
+                    .powi(2)
+            })
+            .sum::<f64>()
+            .sqrt(),
+    }
+}
+
+/// The share of the sum of `pulls` held by its largest tenth (at least one value).
+fn top_tenth_share(pulls: &[f64]) -> f64 {
+    let mut sorted = pulls.to_vec();
+    sorted.sort_by(|a, b| b.total_cmp(a));
+    let total: f64 = sorted.iter().sum();
+    let top = sorted.len().div_ceil(10);
+    if total > 0.0 {
+        sorted[..top].iter().sum::<f64>() / total
+    } else {
+        f64::NAN
+    }
+}
+
 /// The sum of squares of the gradients in `grads` of `module`'s parameters.
 fn squared_norm<M: Module>(module: &M, grads: &GradientsParams) -> f64 {
     struct Norm<'a> {
@@ -290,4 +334,23 @@ fn squared_norm<M: Module>(module: &M, grads: &GradientsParams) -> f64 {
     let mut norm = Norm { grads, sum: 0.0 };
     module.visit(&mut norm);
     norm.sum
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pulls_follow_the_loss() {
+        // Inside delta Huber pulls with the residual, beyond it with delta per element.
+        assert!((pull(&[0.3, 0.4], Loss::OFFICIAL) - 0.5).abs() < 1e-7);
+        assert!((pull(&[0.3, -0.4], Loss::huber(0.1)) - 0.02f64.sqrt()).abs() < 1e-7);
+        assert_eq!(pull(&[0.3, 0.4], Loss::l2()), 1.0);
+        // One instance of ten pulling as hard as the nine others together.
+        let mut pulls = vec![1.0; 9];
+        pulls.push(9.0);
+        assert!((top_tenth_share(&pulls) - 0.5).abs() < 1e-12);
+        assert!((top_tenth_share(&[1.0; 20]) - 0.1).abs() < 1e-12);
+        assert!(top_tenth_share(&[0.0, 0.0]).is_nan());
+    }
 }

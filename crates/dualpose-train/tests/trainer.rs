@@ -272,6 +272,21 @@ fn term_gradients_of(base: &Config, run_a: &Path) {
     let l2 = term_gradients(&l2, run_a, 2, &device, &Quiet).expect("l2");
     assert_eq!(l2.loss, "l2");
     assert!(l2.residuals.iter().all(|r| r.within_delta.is_nan()));
+    // Under L2 every instance pulls alike: the top tenth (of 2 batches of 4, the largest one)
+    // holds an eighth; under Huber the hardest instance holds more.
+    assert!(
+        l2.residuals
+            .iter()
+            .all(|r| (r.top_tenth_share - 1.0 / 8.0).abs() < 1e-9),
+        "{l2}"
+    );
+    assert!(
+        report
+            .residuals
+            .iter()
+            .all(|r| r.top_tenth_share > 1.0 / 8.0),
+        "{report}"
+    );
     assert!(
         l2.terms[0].loss > report.terms[0].loss,
         "|e| above e^2 / 2 for |e| < 2"
