@@ -43,8 +43,11 @@ pub struct TermGradient {
 pub struct Residuals {
     /// `quaternion`, `translation` or `size`.
     pub output: String,
-    /// The root mean square of prediction minus target.
+    /// The root mean square of prediction minus target, over elements.
     pub rms: f64,
+    /// The median over instances of the norm of an instance's residual row (the typical
+    /// instance, where the root mean square weighs the worst).
+    pub median_norm: f64,
     /// The share of elements with `|residual| <= optim.huber_delta` (Huber's quadratic part;
     /// NaN under L2).
     pub within_delta: f64,
@@ -96,15 +99,16 @@ impl std::fmt::Display for GradientReport {
         }
         writeln!(
             f,
-            "{:<12} {:>12} {:>14} {:>16}",
-            "output", "rms residual", "within delta", "top tenth's pull"
+            "{:<12} {:>12} {:>14} {:>14} {:>16}",
+            "output", "rms residual", "median |row|", "within delta", "top tenth's pull"
         )?;
         for r in &self.residuals {
             writeln!(
                 f,
-                "{:<12} {:>12.6} {:>13.1}% {:>15.1}%",
+                "{:<12} {:>12.6} {:>14.6} {:>13.1}% {:>15.1}%",
                 r.output,
                 r.rms,
+                r.median_norm,
                 100.0 * r.within_delta,
                 100.0 * r.top_tenth_share
             )?;
@@ -169,6 +173,8 @@ struct Sums {
     residuals: [[f64; 3]; 3],
     /// Per explicit output: each instance's pull (see [`Residuals::top_tenth_share`]).
     pulls: [Vec<f64>; 3],
+    /// Per explicit output: each instance's residual norm.
+    norms: [Vec<f64>; 3],
 }
 
 impl Sums {
@@ -210,6 +216,11 @@ impl Sums {
             self.residuals[k][2] += residual.len() as f64;
             let width = (residual.len() / batch.len().max(1)).max(1);
             self.pulls[k].extend(residual.chunks(width).map(|row| pull(row, loss)));
+            self.norms[k].extend(
+                residual
+                    .chunks(width)
+                    .map(|row| pull(row, Loss::huber(f64::INFINITY))),
+            );
         }
     }
 
@@ -236,10 +247,11 @@ impl Sums {
         let residuals = ["quaternion", "translation", "size"]
             .iter()
             .zip(&self.residuals)
-            .zip(&self.pulls)
-            .map(|((output, sums), pulls)| Residuals {
+            .zip(self.pulls.iter().zip(&self.norms))
+            .map(|((output, sums), (pulls, norms))| Residuals {
                 output: output.to_string(),
                 rms: (sums[0] / sums[2].max(1.0)).sqrt(),
+                median_norm: median(norms),
                 within_delta: if loss.kind == LossKind::Huber {
                     sums[1] / sums[2].max(1.0)
                 } else {
@@ -304,6 +316,17 @@ fn pull(row: &[f32], loss: Loss) -> f64 {
     }
 }
 
+/// The median of `values` (the mean of the middle two for an even count; NaN when empty).
+fn median(values: &[f64]) -> f64 {
+    let mut sorted = values.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    match sorted.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => sorted[n / 2],
+        n => (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0,
+    }
+}
+
 /// The share of the sum of `pulls` held by its largest tenth (at least one value).
 fn top_tenth_share(pulls: &[f64]) -> f64 {
     let mut sorted = pulls.to_vec();
@@ -352,5 +375,8 @@ mod tests {
         assert!((top_tenth_share(&pulls) - 0.5).abs() < 1e-12);
         assert!((top_tenth_share(&[1.0; 20]) - 0.1).abs() < 1e-12);
         assert!(top_tenth_share(&[0.0, 0.0]).is_nan());
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(&[]).is_nan());
     }
 }

@@ -256,7 +256,7 @@ fn term_gradients_of(base: &Config, run_a: &Path) {
         report
             .residuals
             .iter()
-            .all(|r| r.rms > 0.0 && (0.0..=1.0).contains(&r.within_delta)),
+            .all(|r| r.rms > 0.0 && r.median_norm > 0.0 && (0.0..=1.0).contains(&r.within_delta)),
         "{report}"
     );
     // A smaller delta puts fewer residuals inside it; under L2 the share is not defined.
