@@ -587,7 +587,7 @@ impl CacheWriter {
     }
 }
 
-/// A complete cache, open for reading. Each shard's checksum is verified, by streaming the file,
+/// A complete cache, open for reading. Each shard's checksum is verified, by streaming the open file,
 /// the first time one of its records is read (so that opening a large cache stays fast), or all
 /// at once by [`Cache::verify`].
 pub struct Cache {
@@ -665,7 +665,8 @@ impl Cache {
     fn verify_shard(&self, k: usize) -> Result<(), DataError> {
         let shard = &self.manifest.shards[k];
         let outcome = self.verified[k].get_or_init(|| {
-            let actual = match dualpose_io::file_checksum(&self.dir.join(&shard.file)) {
+            // Through the handle the records are read from; only this moves its cursor, once.
+            let actual = match dualpose_io::reader_checksum(&self.files[k]) {
                 Ok(actual) => actual,
                 Err(e) => return Err(format!("cannot be read to verify it: {e}")),
             };

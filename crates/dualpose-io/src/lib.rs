@@ -57,11 +57,16 @@ pub fn checksum(bytes: &[u8]) -> String {
 
 /// The XXH3-64 hash of a file's content, read in 1 MiB blocks.
 pub fn file_checksum(path: &Path) -> std::io::Result<String> {
-    let mut file = File::open(path)?;
+    reader_checksum(File::open(path)?)
+}
+
+/// The XXH3-64 hash of everything `reader` yields, read in 1 MiB blocks (an open file: the
+/// bytes of that very file, even if its path now names another).
+pub fn reader_checksum(mut reader: impl Read) -> std::io::Result<String> {
     let mut hasher = twox_hash::XxHash3_64::new();
     let mut block = vec![0u8; 1 << 20];
     loop {
-        let n = file.read(&mut block)?;
+        let n = reader.read(&mut block)?;
         if n == 0 {
             break;
         }
