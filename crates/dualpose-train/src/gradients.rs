@@ -15,7 +15,8 @@ use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use dualpose_data::loader::{EpochSampler, SamplerState, TrainingSet};
 use dualpose_model::DualPoseNet;
-use dualpose_model::loss::{Loss, LossKind, PoseTargets, term_losses};
+use dualpose_model::PoseOutput;
+use dualpose_model::loss::{Loss, LossKind, term_losses, training_loss};
 use serde::Serialize;
 
 use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
@@ -167,8 +168,10 @@ pub fn term_gradients(
 /// Running sums over the batches.
 #[derive(Default)]
 struct Sums {
-    /// Per term: loss, squared encoder norm, squared network norm (each summed over batches).
+    /// Per term: loss, encoder norm, network norm (each summed over batches).
     terms: [[f64; 3]; 5],
+    /// Per term: whether the network has it (the implicit one needs Ψ_im).
+    present: [bool; 5],
     /// Per explicit output: sum of squared residuals, elements within delta, elements.
     residuals: [[f64; 3]; 3],
     /// Per explicit output: each instance's pull (see [`Residuals::top_tenth_share`]).
@@ -181,9 +184,14 @@ impl Sums {
     fn add_batch(&mut self, model: &DualPoseNet, batch: &TrainingBatch, loss: Loss, lambda: f64) {
         for (k, term) in TERMS.iter().enumerate() {
             // Burn's backward consumes the graph: one forward per term.
-            let Some(value) = term_value(model, batch, loss, lambda, term) else {
+            let output = model.forward(batch.input.clone());
+            if k == 0 {
+                self.add_residuals(&output, batch, loss);
+            }
+            let Some(value) = term_value(&output, batch, loss, lambda, term) else {
                 continue;
             };
+            self.present[k] = true;
             let scalar = f64::from(value.clone().into_scalar::<f32>());
             let mut grads = value.backward();
             let encoder = GradientsParams::from_module(&mut grads, &model.encoder);
@@ -194,13 +202,15 @@ impl Sums {
             self.terms[k][1] += encoder_norm.sqrt();
             self.terms[k][2] += network_norm.sqrt();
         }
-        // A forward without a backward: its graph is dropped.
-        let output = model.forward(batch.input.clone());
+    }
+
+    /// Adds the residuals of the explicit outputs of `batch`.
+    fn add_residuals(&mut self, output: &PoseOutput, batch: &TrainingBatch, loss: Loss) {
         let targets = &batch.targets;
         let pairs = [
-            (output.quaternion, targets.quaternion.clone()),
-            (output.translation, targets.translation.clone()),
-            (output.size, targets.size.clone()),
+            (output.quaternion.clone(), targets.quaternion.clone()),
+            (output.translation.clone(), targets.translation.clone()),
+            (output.size.clone(), targets.size.clone()),
         ];
         for (k, (prediction, target)) in pairs.into_iter().enumerate() {
             let residual: Vec<f32> = (prediction - target)
@@ -219,7 +229,7 @@ impl Sums {
             self.norms[k].extend(
                 residual
                     .chunks(width)
-                    .map(|row| pull(row, Loss::huber(f64::INFINITY))),
+                    .map(|row| norm(row.iter().map(|&e| f64::from(e)))),
             );
         }
     }
@@ -236,8 +246,9 @@ impl Sums {
         let terms = TERMS
             .iter()
             .zip(&self.terms)
-            .filter(|(term, sums)| **term != "implicit" || sums[0] != 0.0 || sums[1] != 0.0)
-            .map(|(term, sums)| TermGradient {
+            .zip(self.present)
+            .filter(|(_, present)| *present)
+            .map(|((term, sums), _)| TermGradient {
                 term: term.to_string(),
                 loss: sums[0] / n,
                 encoder_norm: sums[1] / n,
@@ -272,30 +283,25 @@ impl Sums {
     }
 }
 
-/// One term of the loss of `batch` (`None`: the implicit term of a network without Ψ_im).
+/// One term of the loss of `batch` from the network's `output` (`None`: the implicit term of a
+/// network without Ψ_im).
 fn term_value(
-    model: &DualPoseNet,
+    output: &PoseOutput,
     batch: &TrainingBatch,
     loss: Loss,
     lambda: f64,
     term: &str,
 ) -> Option<Tensor<1>> {
-    let output = model.forward(batch.input.clone());
-    let targets: &PoseTargets = &batch.targets;
-    let terms = term_losses(&output, targets, batch.input.points.clone(), loss);
-    let implicit = terms.implicit.map(|t| t * lambda);
+    let points = batch.input.points.clone();
+    if term == "total" {
+        return Some(training_loss(output, &batch.targets, points, loss, lambda).total);
+    }
+    let terms = term_losses(output, &batch.targets, points, loss);
     match term {
         "quaternion" => Some(terms.quaternion),
         "translation" => Some(terms.translation),
         "size" => Some(terms.size),
-        "implicit" => implicit,
-        _ => {
-            let explicit = terms.quaternion + terms.translation + terms.size;
-            Some(match implicit {
-                Some(implicit) => explicit + implicit,
-                None => explicit,
-            })
-        }
+        _ => terms.implicit.map(|t| t * lambda),
     }
 }
 
@@ -304,16 +310,16 @@ fn term_value(
 fn pull(row: &[f32], loss: Loss) -> f64 {
     match loss.kind {
         LossKind::L2 => 1.0,
-        LossKind::Huber => row
-            .iter()
-            .map(|&e| {
-                f64::from(e)
-                    .clamp(-loss.huber_delta, loss.huber_delta)
-                    .powi(2)
-            })
-            .sum::<f64>()
-            .sqrt(),
+        LossKind::Huber => norm(
+            row.iter()
+                .map(|&e| f64::from(e).clamp(-loss.huber_delta, loss.huber_delta)),
+        ),
     }
+}
+
+/// The Euclidean norm of `values`.
+fn norm(values: impl Iterator<Item = f64>) -> f64 {
+    values.map(|v| v * v).sum::<f64>().sqrt()
 }
 
 /// The median of `values` (the mean of the middle two for an even count; NaN when empty).
