@@ -10,6 +10,7 @@
 
 pub mod cache;
 pub mod check;
+pub mod densefusion;
 pub mod instance;
 pub mod linemod;
 pub mod loader;

@@ -187,7 +187,8 @@ pub struct LinemodFrame {
     pub color: RgbImage,
     /// Depth, millimetres.
     pub depth: DepthMap,
-    /// Foreground mask (ground truth: all three channels 255; SegNet: the value 255).
+    /// Foreground mask (ground truth: all three channels 255; SegNet: the value 255, inside the
+    /// crop box of its largest blob).
     pub mask: Vec<bool>,
 }
 
@@ -236,7 +237,8 @@ fn read_mask_png(path: &Path) -> Result<(u32, u32, Vec<bool>), DataError> {
 }
 
 /// Reads frame `frame` of object `obj_id`; `segnet` takes the mask from
-/// `segnet_results/<XX>_label/<NNNN>_label.png` (DenseFusion's `eval` mode).
+/// `segnet_results/<XX>_label/<NNNN>_label.png` (DenseFusion's `eval` mode), restricted as
+/// DenseFusion does to the crop box of its largest blob ([`crate::densefusion::keep_largest_blob_box`]).
 pub fn read_frame(
     root: &Path,
     obj_id: u32,
@@ -255,7 +257,10 @@ pub fn read_frame(
             ));
         }
     };
-    let (mw, mh, mask) = read_mask_png(&mask_path)?;
+    let (mw, mh, mut mask) = read_mask_png(&mask_path)?;
+    if segnet {
+        crate::densefusion::keep_largest_blob_box(&mut mask, mw as usize);
+    }
     for (path, size) in [
         (&depth_path, (depth_png.width, depth_png.height)),
         (&mask_path, (mw, mh)),

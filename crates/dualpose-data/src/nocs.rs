@@ -86,6 +86,40 @@ pub struct DepthMap {
     pub millimetres: Vec<u16>,
 }
 
+impl DepthMap {
+    /// A depth map from raw sensor values in units of `mm_per_unit` millimetres (BOP's
+    /// `depth_scale`: 1 for NOCS and LineMOD, 0.1 for YCB-Video's PNGs, whose `factor_depth` is
+    /// 10,000 per metre), rounded to the millimetre. A value beyond 65,535 mm becomes 0 (no
+    /// depth). `mm_per_unit` must be finite and positive (the caller checks user input).
+    pub fn from_units(width: u32, height: u32, raw: &[u16], mm_per_unit: f64) -> Self {
+        let millimetres = raw
+            .iter()
+            .map(|&d| {
+                let mm = (f64::from(d) * mm_per_unit).round();
+                if mm <= f64::from(u16::MAX) {
+                    mm as u16
+                } else {
+                    0
+                }
+            })
+            .collect();
+        Self {
+            width,
+            height,
+            millimetres,
+        }
+    }
+
+    /// This map read as values in units of `mm_per_unit` millimetres, converted to millimetres
+    /// ([`DepthMap::from_units`]); the identity for 1.
+    pub fn rescaled(self, mm_per_unit: f64) -> Self {
+        if mm_per_unit == 1.0 {
+            return self;
+        }
+        Self::from_units(self.width, self.height, &self.millimetres, mm_per_unit)
+    }
+}
+
 /// A per-pixel instance id map (255 = background).
 #[derive(Debug, Clone, PartialEq)]
 pub struct InstanceMask {

@@ -151,7 +151,7 @@ pub fn frame_paths(prefix: &Path) -> [PathBuf; 4] {
 pub struct YcbFrame {
     /// Colour.
     pub color: RgbImage,
-    /// Depth converted to millimetres (`value * 1000 / factor_depth`, rounded).
+    /// Depth converted to millimetres (`value * 1000 / factor_depth`, rounded; [`DepthMap::from_units`]).
     pub depth: DepthMap,
     /// Per-pixel class index (0 background).
     pub label: Vec<u8>,
@@ -174,15 +174,12 @@ pub fn read_frame(prefix: &Path) -> Result<YcbFrame, DataError> {
             ));
         }
     };
-    let scale = 1000.0 / meta.factor_depth;
-    let depth = DepthMap {
-        width: depth_png.width,
-        height: depth_png.height,
-        millimetres: raw
-            .iter()
-            .map(|&d| (f64::from(d) * scale).round().min(65535.0) as u16)
-            .collect(),
-    };
+    let depth = DepthMap::from_units(
+        depth_png.width,
+        depth_png.height,
+        &raw,
+        1000.0 / meta.factor_depth,
+    );
     let label_png = read_png(&label_path)?;
     let label = match (&label_png.samples, label_png.channels) {
         (Samples::U8(d), 1) => d.clone(),
@@ -221,6 +218,16 @@ pub struct PosecnnSegmentation {
     pub label: Vec<u8>,
     /// Classes PoseCNN detected, in `rois` order (column 2 of each row).
     pub classes: Vec<u32>,
+    /// Their boxes `[x1, y1, x2, y2]` (pixels, columns 3 to 6 of each row).
+    pub boxes: Vec<[f64; 4]>,
+}
+
+impl PosecnnSegmentation {
+    /// The box of the first detection of `class` (the one the YCB-Video toolbox scores).
+    pub fn roi_of(&self, class: u32) -> Option<[f64; 4]> {
+        let k = self.classes.iter().position(|&c| c == class)?;
+        self.boxes.get(k).copied()
+    }
 }
 
 /// PoseCNN's results file of keyframe `k` (by position in the keyframe list):
@@ -268,33 +275,42 @@ pub fn read_posecnn(
     }
     let rois = get("rois")?;
     let rows = rois.dims.first().copied().unwrap_or(0);
-    let classes = if rows == 0 || rois.data.is_empty() {
-        Vec::new()
-    } else {
-        if rois.dims.len() != 2 || rois.dims[1] < 2 {
+    let mut classes = Vec::new();
+    let mut boxes = Vec::new();
+    if rows > 0 && !rois.data.is_empty() {
+        if rois.dims.len() != 2 || rois.dims[1] < 6 {
             return Err(DataError::format(
                 path,
                 format!(
-                    "`rois` has dimensions {:?}, expected N x 6 (batch, class, box)",
+                    "`rois` has dimensions {:?}, expected N x 6 (batch, class, x1, y1, x2, y2)",
                     rois.dims
                 ),
             ));
         }
-        (0..rows)
-            .map(|r| {
-                let c = rois.at(&[r, 1]).unwrap_or(f64::NAN);
-                if (1.0..=255.0).contains(&c) && c.fract() == 0.0 {
-                    Ok(c as u32)
-                } else {
-                    Err(DataError::format(
-                        path,
-                        format!("`rois` row {r}: class {c} is not a class index"),
-                    ))
-                }
-            })
-            .collect::<Result<_, _>>()?
-    };
-    Ok(PosecnnSegmentation { label, classes })
+        for r in 0..rows {
+            let c = rois.at(&[r, 1]).unwrap_or(f64::NAN);
+            if !((1.0..=255.0).contains(&c) && c.fract() == 0.0) {
+                return Err(DataError::format(
+                    path,
+                    format!("`rois` row {r}: class {c} is not a class index"),
+                ));
+            }
+            let b = [2, 3, 4, 5].map(|k| rois.at(&[r, k]).unwrap_or(f64::NAN));
+            if b.iter().any(|v| !v.is_finite()) {
+                return Err(DataError::format(
+                    path,
+                    format!("`rois` row {r}: box {b:?} is not finite"),
+                ));
+            }
+            classes.push(c as u32);
+            boxes.push(b);
+        }
+    }
+    Ok(PosecnnSegmentation {
+        label,
+        classes,
+        boxes,
+    })
 }
 
 /// `classes.txt`: one class name per line (index + 1 is the label value).

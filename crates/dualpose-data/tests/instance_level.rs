@@ -150,6 +150,9 @@ fn posecnn_segmentations_read_row_major_and_refuse_other_sizes() {
     let path = fixtures("ycb").join("posecnn_000000.mat");
     let seg = read_posecnn(&path, 48, 48).unwrap();
     assert_eq!(seg.classes, [1, 3]);
+    assert_eq!(seg.boxes, [[8.0, 8.0, 40.0, 40.0], [40.0, 0.0, 48.0, 4.0]]);
+    assert_eq!(seg.roi_of(3), Some([40.0, 0.0, 48.0, 4.0]));
+    assert_eq!(seg.roi_of(2), None);
     assert_eq!(seg.label.len(), 48 * 48);
     // Class 3 fills rows 0..4 of columns 40..48: the MATLAB column-major order is undone.
     assert_eq!(seg.label[2 * 48 + 45], 3);

@@ -3,9 +3,9 @@
 use std::path::{Path, PathBuf};
 
 use dualpose_data::nocs::{
-    CAMERA_DEPTH_SENTINEL, Frame, FramePaths, ModelRef, decode_coord, encode_camera_depth,
-    encode_coord, read_bbox_extents, read_color, read_depth, read_detections, read_label,
-    read_mask, read_meta, read_obj, read_real_extents,
+    CAMERA_DEPTH_SENTINEL, DepthMap, Frame, FramePaths, ModelRef, decode_coord,
+    encode_camera_depth, encode_coord, read_bbox_extents, read_color, read_depth, read_detections,
+    read_label, read_mask, read_meta, read_obj, read_real_extents,
 };
 use dualpose_data::png_io::{write_png_u8, write_png_u16};
 use dualpose_data::{DataError, write_atomically};
@@ -105,6 +105,16 @@ fn depth_encodings_masks_colours_and_coordinates() {
     let odd = dir.0.join("odd.png");
     write_png_u8(&odd, 1, 1, 2, &[1, 2]).unwrap();
     assert!(message(read_depth(&odd, true).unwrap_err()).contains("2 channels"));
+    // Another unit: YCB-Video's 0.1 mm (BOP depth_scale 0.1) rounds to the millimetre, and a
+    // value past 65,535 mm in a coarser unit becomes no depth.
+    let tenths = DepthMap::from_units(3, 1, &[15, 12345, 65535], 0.1);
+    assert_eq!(tenths.millimetres, vec![2, 1235, 6554]);
+    let centimetres = read_depth(&real, false).unwrap().rescaled(10.0);
+    assert_eq!(centimetres.millimetres, vec![0, 10, 2550, 2560, 12340, 0]);
+    assert_eq!(
+        read_depth(&real, false).unwrap().rescaled(1.0).millimetres,
+        values
+    );
 
     // RGBA colour loses alpha; a grey colour image is refused.
     let rgba = dir.0.join("rgba.png");
