@@ -61,6 +61,13 @@ impl Collector {
             evaluator.add(object, estimates(*variant).as_ref());
         }
     }
+
+    /// Records an object whose mask has no pixel with depth (a miss of every variant).
+    fn record_lost(&mut self, object: &Truth) {
+        for (_, evaluator) in &mut self.variants {
+            evaluator.add_lost(object);
+        }
+    }
 }
 
 /// The pose of `variant` in a prediction.
@@ -257,6 +264,10 @@ impl InstanceEval<'_> {
             None,
             &dualpose_data::linemod::INTRINSICS,
         );
+        if pixels.points.is_empty() {
+            collector.record_lost(&truth.truth(known));
+            return Ok(());
+        }
         let prediction = self
             .predictor
             .predict(&pixels, &mut object_rng(self.seed, k, 0))?;
@@ -406,9 +417,9 @@ impl InstanceEval<'_> {
             &prefix,
             &mut known.models,
         )?;
-        // The mask from PoseCNN's label image when given, else the ground truth's; a class
-        // PoseCNN did not detect is a miss. The detected objects of the frame are predicted
-        // together.
+        // The mask from PoseCNN's label image when given (inside DenseFusion's crop box of the
+        // class's first roi), else the ground truth's; a class PoseCNN did not detect is a miss.
+        // The detected objects of the frame are predicted together.
         let labels = segmentation.as_ref().map_or(&frame.label, |seg| &seg.label);
         let detected: Vec<usize> = (0..frame.meta.objects.len())
             .filter(|&j| {
@@ -418,14 +429,19 @@ impl InstanceEval<'_> {
                     .is_none_or(|seg| seg.classes.contains(&c))
             })
             .collect();
+        let (width, height) = (frame.color.width as usize, frame.color.height as usize);
         let pixels: Vec<_> = detected
             .iter()
             .map(|&j| {
                 let c = frame.meta.objects[j].class_index;
+                let area = segmentation
+                    .as_ref()
+                    .and_then(|seg| seg.roi_of(u32::from(c)))
+                    .and_then(|roi| dualpose_data::densefusion::roi_box(roi, width, height));
                 masked_pixels(
                     &frame.color,
                     &frame.depth,
-                    |i| labels[i] == c,
+                    |i| labels[i] == c && area.is_none_or(|a| a.contains(i % width, i / width)),
                     None,
                     &intrinsics,
                 )
