@@ -582,8 +582,14 @@ impl Default for EvalSection {
 pub struct IterativeSection {
     /// Train the second stage.
     pub enabled: bool,
-    /// Refinement iterations, in training and at test time (DenseFusion: 2).
+    /// Refinement iterations in training, and at test time unless `test_iterations` is set
+    /// (DenseFusion trains with 2).
     pub iterations: usize,
+    /// Refinement iterations at test time (`dualpose eval --iterative`), when not
+    /// `iterations`: DenseFusion's LineMOD evaluation applies its refiner 4 times, its YCB-Video
+    /// evaluation 2 times.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub test_iterations: Option<usize>,
     /// The first-stage step at which the second stage takes over.
     pub start: usize,
     /// Widths of the per-point layers.
@@ -599,11 +605,23 @@ pub struct IterativeSection {
     pub loss_points: usize,
 }
 
+impl IterativeSection {
+    /// What `dualpose eval --iterative` applies: `test_iterations` (else `iterations`) times,
+    /// on `loss_points` points per instance where the checkpoint does not record its count.
+    pub fn test_overrides(&self) -> crate::iterative::StageOverrides {
+        crate::iterative::StageOverrides {
+            iterations: Some(self.test_iterations.unwrap_or(self.iterations)),
+            points: Some(self.loss_points),
+        }
+    }
+}
+
 impl Default for IterativeSection {
     fn default() -> Self {
         Self {
             enabled: false,
             iterations: 2,
+            test_iterations: None,
             start: 0,
             point_widths: vec![64, 128, 256],
             head_widths: vec![256, 128],
@@ -849,8 +867,8 @@ impl Config {
                 self.optim.max_steps.saturating_sub(1)
             );
         }
-        if it.iterations == 0 || it.loss_points == 0 {
-            fail!(Config; "iterative.iterations and iterative.loss_points must be at least 1");
+        if it.iterations == 0 || it.loss_points == 0 || it.test_iterations == Some(0) {
+            fail!(Config; "iterative.iterations, iterative.test_iterations and iterative.loss_points must be at least 1");
         }
         if !(it.lr > 0.0 && it.lr.is_finite()) {
             fail!(Config; "iterative.lr = {} must be a positive number", it.lr);

@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::{self, TrainerState};
 use crate::error::{Result, TrainError};
-use crate::iterative::SecondStage;
+use crate::iterative::{SecondStage, StageOverrides};
 
 /// A pose with its unit-diagonal box extents.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -133,8 +133,8 @@ impl Predictor {
     }
 
     /// Adds the second stage trained on the checkpoint `dir` (see [`SecondStage::load`]).
-    pub fn with_second_stage(mut self, dir: &Path, iterations: Option<usize>) -> Result<Self> {
-        self.second = Some(SecondStage::load(dir, iterations, &self.device)?);
+    pub fn with_second_stage(mut self, dir: &Path, overrides: StageOverrides) -> Result<Self> {
+        self.second = Some(SecondStage::load(dir, overrides, &self.device)?);
         Ok(self)
     }
 
@@ -209,9 +209,13 @@ impl Predictor {
         if self.implicit {
             prediction.implicit = implicit_pose(&first);
         }
-        // The second stage reads the last pass's points and feature, once for each pose.
+        // The second stage reads the last pass's points (the first as many as it read in
+        // training) and feature, once for each pose.
         let second = self.second.as_ref().and_then(|stage| {
-            let points = last_pass_points(&first)?;
+            let mut points = last_pass_points(&first)?;
+            if let Some(n) = stage.points {
+                points.truncate(n);
+            }
             Some((stage, points, first.feature.clone()?))
         });
         let scales = first.scales;

@@ -245,3 +245,68 @@ fn the_second_stage_trains_resumes_exactly_and_is_evaluated() {
     let read = |name: &str| std::fs::read_to_string(out.join(name).join("report.json")).unwrap();
     assert_ne!(read("explicit"), read("iterative"));
 }
+
+/// The real-data configurations train the paper's system, DualPoseNet (Iterative): each one,
+/// pointed at generated data of its layout with the small network and a short schedule, trains
+/// its `[iterative]` second stage after the first.
+#[test]
+fn the_real_data_configs_train_a_second_stage_in_a_short_run() {
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build_global();
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    let device = burn::tensor::Device::flex();
+    let cases = [
+        (
+            "ycb_video.toml",
+            r#"{ style = "ycb", images = 12, views_per_scene = 4, seed = 3 }"#,
+            r#"[{ kind = "ycb", list = "image_sets/train.txt", classes = "image_sets/classes.txt", models = "models" }]"#,
+        ),
+        (
+            "linemod.toml",
+            r#"{ style = "linemod", images = 20, seed = 3 }"#,
+            r#"[{ kind = "linemod", list = "train", objects = [1, 2, 5, 10, 11] }]"#,
+        ),
+    ];
+    for (file, synthesize, train_sources) in cases {
+        let base = dir.path().join(file);
+        let sets: Vec<String> = [
+            format!("data.root={}", base.join("data").display()),
+            format!("data.cache_dir={}", base.join("cache").display()),
+            format!("data.synthesize={synthesize}"),
+            format!("data.train={train_sources}"),
+            "data.batch_size=4".into(),
+            "model.preset=small".into(),
+            "optim.max_steps=6".into(),
+            "iterative.start=3".into(),
+            "iterative.loss_points=64".into(),
+            "checkpoint.every=3".into(),
+        ]
+        .into();
+        let config = Config::load(&configs.join(file), &sets).expect(file);
+        let run = base.join("run");
+        let trained = train(
+            &config,
+            &run,
+            std::slice::from_ref(&device),
+            TrainOptions::default(),
+            &Quiet,
+        )
+        .unwrap_or_else(|e| panic!("{file}: {e}"));
+        assert_eq!(
+            trained.steps, 3,
+            "{file}: the first stage stops at iterative.start"
+        );
+        let second = trained.iterative.expect("a second stage");
+        assert_eq!(second.steps, 6, "{file}");
+        let checkpoint = run.join("iterative/checkpoints/step-00000006");
+        assert!(checkpoint.join("model.bpk").is_file(), "{file}");
+        // The refiner records how many points it read, which prediction gives it too.
+        let state: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(checkpoint.join("state.json")).expect("state"),
+        )
+        .expect("json");
+        assert_eq!(state["input_points"], 64, "{file}");
+    }
+}

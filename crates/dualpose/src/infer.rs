@@ -23,9 +23,14 @@ pub struct InferArgs {
     /// Colour image (8-bit RGB or RGBA PNG).
     #[arg(long)]
     color: PathBuf,
-    /// Depth image: 16-bit millimetres, or the CAMERA 3-channel encoding.
+    /// Depth image: 16-bit values in units of `--depth-scale` millimetres, or the CAMERA
+    /// 3-channel encoding.
     #[arg(long)]
     depth: PathBuf,
+    /// Millimetres per depth unit (BOP's `depth_scale`): 1 for NOCS, LineMOD and the generated
+    /// data, 0.1 for a YCB-Video depth PNG (0.1 mm units, `factor_depth` 10,000).
+    #[arg(long, default_value_t = 1.0, value_parser = parse_depth_scale)]
+    depth_scale: f64,
     /// Instance mask: ids per pixel (0 and 255 background), or a binary 0 / 255 mask (one object).
     #[arg(long)]
     mask: PathBuf,
@@ -40,8 +45,8 @@ pub struct InferArgs {
     /// checkpoint.
     #[arg(long)]
     refine: bool,
-    /// Apply the run's second stage (DualPoseNet (Iterative), as many iterations as it was
-    /// trained with) to the pose, after refinement with `--refine`.
+    /// Apply the run's second stage (DualPoseNet (Iterative), `iterative.test_iterations` times,
+    /// else as many as it was trained with) to the pose, after refinement with `--refine`.
     #[arg(long)]
     iterative: bool,
     #[command(flatten)]
@@ -74,10 +79,19 @@ fn parse_intrinsics(text: &str) -> Result<Intrinsics, String> {
     Ok(k)
 }
 
+fn parse_depth_scale(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!(
+            "`{text}` is not a positive number of millimetres per depth unit (0.1 for YCB-Video)"
+        )),
+    }
+}
+
 /// Runs `dualpose infer`.
 pub fn run(args: InferArgs) -> Result<()> {
     let color = read_color(&args.color)?;
-    let depth = read_depth(&args.depth, true)?;
+    let depth = read_depth(&args.depth, true)?.rescaled(args.depth_scale);
     let mask = read_mask(&args.mask)?;
     let dir = checkpoint::resolve(&args.checkpoint.checkpoint)?;
     let config = args.config.load()?;
@@ -88,7 +102,16 @@ pub fn run(args: InferArgs) -> Result<()> {
     let refine = args.refine.then_some(refine);
     let (mut predictor, _) = Predictor::load(&dir, &args.backend.device()?, infer, refine)?;
     if args.iterative {
-        predictor = predictor.with_second_stage(&dir, None)?;
+        // As `dualpose eval --iterative`: the `[iterative]` test settings of the configuration
+        // the other settings came from.
+        let overrides = match (&config, &source) {
+            (Some(c), _) => c.iterative.test_overrides(),
+            (None, SettingsSource::RunFolder(path)) => dualpose_train::Config::load(path, &[])?
+                .iterative
+                .test_overrides(),
+            (None, _) => Default::default(),
+        };
+        predictor = predictor.with_second_stage(&dir, overrides)?;
     }
     let frame = FrameInput {
         color: &color,

@@ -113,6 +113,47 @@ fn train_plot_export_eval_and_infer_through_the_binary() {
     assert_eq!(objects[0]["box_corners"].as_array().unwrap().len(), 8);
     assert!(overlay.is_file());
 
+    // The same depth in YCB-Video's 0.1 mm units, read with --depth-scale 0.1: the same poses.
+    let depth = dualpose_data::nocs::read_depth(Path::new(&file("_depth.png")), true).unwrap();
+    assert!(
+        depth.millimetres.iter().all(|&d| d <= 6553),
+        "fits 0.1 mm units"
+    );
+    let tenths: Vec<u16> = depth.millimetres.iter().map(|&d| d * 10).collect();
+    let tenths_png = dir.join("depth-tenths.png");
+    dualpose_data::png_io::write_png_u16(&tenths_png, depth.width, depth.height, &tenths).unwrap();
+    let infer_with = |depth: &Path, scale: &str| {
+        dualpose(&[
+            "infer",
+            "--checkpoint",
+            run_s,
+            "--color",
+            &file("_color.png"),
+            "--depth",
+            depth.to_str().unwrap(),
+            "--depth-scale",
+            scale,
+            "--mask",
+            &file("_mask.png"),
+            "--meta",
+            &file("_meta.txt"),
+            "--intrinsics",
+            "591.0125,590.16775,322.525,244.11084",
+            "--overlay",
+            overlay.to_str().unwrap(),
+        ])
+    };
+    let (ok, scaled) = infer_with(&tenths_png, "0.1");
+    assert!(ok, "{scaled}");
+    let scaled = &scaled[scaled.find('[').unwrap()..=scaled.rfind(']').unwrap()];
+    let scaled: serde_json::Value = serde_json::from_str(scaled).unwrap();
+    assert_eq!(scaled, objects, "0.1 mm units read with --depth-scale 0.1");
+    let (ok, text) = infer_with(&tenths_png, "0");
+    assert!(
+        !ok && text.contains("--depth-scale") && text.contains("millimetres per depth unit"),
+        "{text}"
+    );
+
     // Two replicas on the one CPU device; an index the backend lacks, and a batch that does not
     // split, are errors naming them.
     let pair = dir.join("pair");

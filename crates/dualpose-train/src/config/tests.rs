@@ -106,6 +106,21 @@ fn the_shipped_configs_parse() {
     assert!(matches!(ycb.data.test, Some(TestSection::Ycb(_))));
     let linemod = Config::load(&dir.join("linemod.toml"), &[]).unwrap();
     assert!(matches!(linemod.data.test, Some(TestSection::Linemod(_))));
+    for (name, c) in [("ycb_video.toml", &ycb), ("linemod.toml", &linemod)] {
+        assert!(
+            c.iterative.enabled,
+            "{name}: the paper's DualPoseNet (Iterative)"
+        );
+        assert_eq!(
+            c.first_stage_steps(),
+            300_000,
+            "{name}: the full first stage"
+        );
+        assert!(
+            c.optim.max_steps > 300_000,
+            "{name}: a second stage after it"
+        );
+    }
     for name in ["synthetic-ycb.toml", "synthetic-linemod.toml"] {
         let c = Config::load(&dir.join(name), &[]).unwrap();
         assert!(c.iterative.enabled, "{name}");
@@ -128,6 +143,7 @@ fn the_iterative_section_is_checked() {
         ("iterative.start=0", "iterative.start"),
         ("iterative.start=100", "iterative.start"),
         ("iterative.point_widths=[]", "point_widths"),
+        ("iterative.test_iterations=0", "iterative.test_iterations"),
     ] {
         let sets = vec!["iterative.start=60".to_string(), set.to_string()];
         let err = Config::parse(base, &sets).unwrap_err().to_string();
@@ -135,6 +151,19 @@ fn the_iterative_section_is_checked() {
     }
     let off = Config::parse(base, &["iterative.enabled=false".into()]).unwrap();
     assert_eq!(off.first_stage_steps(), 100);
+    // At test time: the trained count unless test_iterations says otherwise, and the points
+    // the refiner reads in training.
+    let test = ok.iterative.test_overrides();
+    assert_eq!((test.iterations, test.points), (Some(2), Some(256)));
+    let four = Config::parse(
+        base,
+        &[
+            "iterative.start=60".into(),
+            "iterative.test_iterations=4".into(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(four.iterative.test_overrides().iterations, Some(4));
 }
 
 #[test]

@@ -188,7 +188,7 @@ pub fn evaluate(
                 "--iterative applies to YCB-Video and LineMOD splits (the instance-level path of DualPoseNet (Iterative))"
             );
         }
-        predictor = predictor.with_second_stage(&dir, Some(config.iterative.iterations))?;
+        predictor = predictor.with_second_stage(&dir, config.iterative.test_overrides())?;
     }
     // One sampling seed for both kinds of split: the configuration's.
     let seed = config.optim.seed;

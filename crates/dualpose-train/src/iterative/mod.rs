@@ -48,6 +48,11 @@ pub struct IterativeState {
     pub refiner: ResidualRefinerConfig,
     /// Iterations it was trained with.
     pub iterations: usize,
+    /// Points per instance it read in training (`iterative.loss_points`: the first of each
+    /// instance's points), which prediction gives it too; `None` in checkpoints written before
+    /// it was recorded, which read every point of the last pass.
+    #[serde(default)]
+    pub input_points: Option<usize>,
     /// The first-stage checkpoint it refines: its step and the checksum of its `model.bpk`.
     pub first_stage: FirstStageRef,
     /// Checksums of `model.bpk` and `optim.bin`.
@@ -113,13 +118,25 @@ pub struct SecondStage {
     pub refiner: ResidualRefiner,
     /// Iterations to apply.
     pub iterations: usize,
+    /// How many of the last pass's points it reads (the first ones, as in training; `None`:
+    /// all).
+    pub points: Option<usize>,
+}
+
+/// What a loaded second stage applies, when not what it was trained with.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StageOverrides {
+    /// Iterations (`iterative.test_iterations`).
+    pub iterations: Option<usize>,
+    /// Points read per instance (`iterative.loss_points`, for checkpoints that do not record it).
+    pub points: Option<usize>,
 }
 
 impl SecondStage {
     /// Loads the newest second stage of the run that the first-stage checkpoint `first` belongs
-    /// to; it must have been trained on that checkpoint. `iterations` overrides the trained
-    /// count.
-    pub fn load(first: &Path, iterations: Option<usize>, device: &Device) -> Result<Self> {
+    /// to; it must have been trained on that checkpoint. `overrides` replace the trained
+    /// iteration count, and the point count where the checkpoint records none.
+    pub fn load(first: &Path, overrides: StageOverrides, device: &Device) -> Result<Self> {
         let run = checkpoint::run_folder(first);
         let Some(dir) = newest(&run)? else {
             fail!(
@@ -143,7 +160,8 @@ impl SecondStage {
         }
         Ok(Self {
             refiner,
-            iterations: iterations.unwrap_or(state.iterations),
+            iterations: overrides.iterations.unwrap_or(state.iterations),
+            points: state.input_points.or(overrides.points),
         })
     }
 }

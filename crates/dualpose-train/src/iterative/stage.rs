@@ -156,6 +156,7 @@ impl Stage for IterativeStage<'_> {
             sampler: header.sampler,
             refiner: self.refiner_config.clone(),
             iterations: self.config.iterative.iterations,
+            input_points: Some(self.config.iterative.loss_points),
             first_stage: self.first_ref.clone(),
             checksums: header.checksums,
         };
