@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The ablation study of docs/ablation.md: the paper's Table 1 in miniature on the embedded
-# default (configs/synthetic.toml), every row trained on the same data with the same shortened
-# schedule, two seeds per row and three for the full model, then evaluated on the generated test
+# default (configs/synthetic.toml, with the official Huber loss as the study's base), every row
+# trained on the same data with the same shortened schedule, two seeds per row and three for the full model, then evaluated on the generated test
 # split (unseen instances), on a noisy copy of it and on a REAL-style test split.
 #
 #   scripts/ablation.sh                 every row, then the tables (what docs/ablation.md ran)
@@ -103,8 +103,10 @@ generate_test_splits() {
 train_row() {
     local run=$1 seed=$2
     shift 2
+    # The study's base is the official Huber loss (the rows of docs/ablation.md), whatever loss
+    # the embedded default trains; a row's own assignments come after and win.
     local sets=(--set "optim.max_steps=$steps" --set "optim.lr_decay_steps=$decay"
-        --set "optim.seed=$seed")
+        --set "optim.seed=$seed" --set "optim.loss=huber")
     local a
     for a in "$@"; do sets+=(--set "$a"); done
     mkdir -p "$run"
