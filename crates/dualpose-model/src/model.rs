@@ -111,11 +111,20 @@ impl DualPoseNetConfig {
 /// is) seeded with `seed`, draws every parameter there in the module's order, then moves it to
 /// `device`: one seed gives one set of weights on every backend. Without a CPU backend in the
 /// build, `build` runs on `device` itself.
+///
+/// The backend's generator is process-wide, so the seeding and the draws hold one lock: two
+/// modules initialised at once on different threads (two trainings in one process) each get
+/// the weights of their own seed.
 pub fn init_on_host<M: Module>(
     seed: u64,
     device: &Device,
     build: impl FnOnce(&Device) -> Result<M, ModelError>,
 ) -> Result<M, ModelError> {
+    static SEEDED_DRAWS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    // A panic elsewhere while holding the lock leaves no state behind it to protect.
+    let _draws = SEEDED_DRAWS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let Some(host) = host_device() else {
         device.seed(seed);
         return build(device);
