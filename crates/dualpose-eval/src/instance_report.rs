@@ -353,11 +353,14 @@ pub struct VariantRow {
     pub pooled: ClassResult,
 }
 
+/// Picks one aggregate (the mean or the pooled figures) of a report.
+type Aggregate = fn(&InstanceReport) -> &ClassResult;
+
 /// `summary.md` (the variants side by side: the headline aggregate's table first, then the
 /// other's) and `summary.json` in `out`; returns the Markdown.
 pub fn write_summary(out: &Path, reports: &[(&str, &InstanceReport)]) -> Result<String, EvalError> {
     let protocol = reports.first().map_or(Protocol::Ycb, |(_, r)| r.protocol);
-    let aggregates: [(&str, fn(&InstanceReport) -> &ClassResult); 2] = match protocol {
+    let aggregates: [(&str, Aggregate); 2] = match protocol {
         Protocol::Ycb => [
             ("all instances pooled", |r| &r.pooled),
             ("mean over objects", |r| &r.mean),

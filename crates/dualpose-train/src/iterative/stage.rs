@@ -156,7 +156,14 @@ impl Stage for IterativeStage<'_> {
             sampler: header.sampler,
             refiner: self.refiner_config.clone(),
             iterations: self.config.iterative.iterations,
-            input_points: Some(self.config.iterative.loss_points),
+            // The first stage's batches hold the network's points; the refiner reads the first
+            // `loss_points` of them.
+            input_points: Some(
+                self.config
+                    .iterative
+                    .loss_points
+                    .min(self.config.model_config()?.n_points),
+            ),
             first_stage: self.first_ref.clone(),
             checksums: header.checksums,
         };
