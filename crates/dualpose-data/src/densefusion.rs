@@ -170,6 +170,10 @@ mod tests {
     const W: usize = 640;
     const H: usize = 480;
 
+    fn xywh(x: usize, y: usize, w: usize, h: usize) -> Rect {
+        Rect { x, y, w, h }
+    }
+
     fn boxed(top: usize, bottom: usize, left: usize, right: usize) -> PixelBox {
         PixelBox {
             top,
@@ -197,15 +201,7 @@ mod tests {
             mask[(50 + k) * W + 50 + k] = true;
         }
         let rect = largest_blob_rect(&mask, W).expect("blobs");
-        assert_eq!(
-            rect,
-            Rect {
-                x: 50,
-                y: 50,
-                w: 60,
-                h: 60
-            }
-        );
+        assert_eq!(rect, xywh(50, 50, 60, 60));
         assert_eq!(largest_blob_rect(&vec![false; W * H], W), None);
     }
 
@@ -218,15 +214,7 @@ mod tests {
         fill(&mut mask, 100..110, 100..150);
         mask[285 * W + 410] = true;
         let rect = largest_blob_rect(&mask, W).expect("blobs");
-        assert_eq!(
-            rect,
-            Rect {
-                x: 400,
-                y: 300,
-                w: 41,
-                h: 41
-            }
-        );
+        assert_eq!(rect, xywh(400, 300, 41, 41));
         // Spans 41 (rows 300..341, columns 400..441) round up to 80 about the centres 320 and
         // 420 (DenseFusion's `int((rmin + rmax) / 2)`).
         assert_eq!(crop_box(rect, W, H), boxed(280, 360, 380, 460));
@@ -239,28 +227,13 @@ mod tests {
     #[test]
     fn the_box_is_shifted_inside_the_image() {
         // A 50-pixel blob at the top-left corner: its 80-pixel box starts at 0.
-        let rect = Rect {
-            x: 0,
-            y: 0,
-            w: 50,
-            h: 50,
-        };
+        let rect = xywh(0, 0, 50, 50);
         assert_eq!(crop_box(rect, W, H), boxed(0, 80, 0, 80));
         // At the bottom-right corner the box ends at the image's edge.
-        let rect = Rect {
-            x: W - 50,
-            y: H - 50,
-            w: 50,
-            h: 50,
-        };
+        let rect = xywh(W - 50, H - 50, 50, 50);
         assert_eq!(crop_box(rect, W, H), boxed(H - 80, H, W - 80, W));
         // A span of exactly 40 stays 40.
-        let rect = Rect {
-            x: 100,
-            y: 100,
-            w: 40,
-            h: 40,
-        };
+        let rect = xywh(100, 100, 40, 40);
         assert_eq!(crop_box(rect, W, H), boxed(100, 140, 100, 140));
     }
 

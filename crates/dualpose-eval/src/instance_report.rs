@@ -420,17 +420,22 @@ mod tests {
         }
     }
 
+    /// The cube, not symmetric, 1 m in front of the camera.
+    fn cube_at_one_metre(model: &ObjectModel, diameter: Option<f64>) -> Truth<'_> {
+        Truth {
+            name: "cube",
+            model,
+            gt: model.rigid(&at(Vector3::new(0.0, 0.0, 1.0))),
+            symmetric: false,
+            diameter,
+        }
+    }
+
     #[test]
     fn distances_accumulate_per_object_into_figures_and_a_mean() {
         let model = cube();
         assert_eq!(model.centre, Vector3::new(0.05, 0.05, 0.1));
-        let truth = Truth {
-            name: "cube",
-            model: &model,
-            gt: model.rigid(&at(Vector3::new(0.0, 0.0, 1.0))),
-            symmetric: false,
-            diameter: Some(0.1),
-        };
+        let truth = cube_at_one_metre(&model, Some(0.1));
         let mut evaluator = InstanceEvaluator::new(Protocol::Linemod);
         evaluator.add(&truth, Some(&at(Vector3::new(0.0, 0.0, 1.0))));
         evaluator.add(&truth, Some(&at(Vector3::new(0.005, 0.0, 1.0))));
@@ -496,13 +501,7 @@ mod tests {
     #[test]
     fn the_pooled_auc_weighs_every_instance_alike_and_is_ycbs_headline() {
         let model = cube();
-        let truth = Truth {
-            name: "cube",
-            model: &model,
-            gt: model.rigid(&at(Vector3::new(0.0, 0.0, 1.0))),
-            symmetric: false,
-            diameter: None,
-        };
+        let truth = cube_at_one_metre(&model, None);
         let mut evaluator = InstanceEvaluator::new(Protocol::Ycb);
         for dx in [0.0, 0.005, 0.05] {
             evaluator.add(&truth, Some(&at(Vector3::new(dx, 0.0, 1.0))));
@@ -564,13 +563,7 @@ mod tests {
     #[test]
     fn lost_frames_fail_and_are_left_out_of_densefusions_count() {
         let model = cube();
-        let truth = Truth {
-            name: "cube",
-            model: &model,
-            gt: model.rigid(&at(Vector3::new(0.0, 0.0, 1.0))),
-            symmetric: false,
-            diameter: Some(0.1),
-        };
+        let truth = cube_at_one_metre(&model, Some(0.1));
         let mut evaluator = InstanceEvaluator::new(Protocol::Linemod);
         evaluator.add(&truth, Some(&at(Vector3::new(0.0, 0.0, 1.0))));
         evaluator.add(&truth, Some(&at(Vector3::new(0.001, 0.0, 1.0))));

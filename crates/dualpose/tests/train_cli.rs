@@ -90,31 +90,31 @@ fn train_plot_export_eval_and_infer_through_the_binary() {
     let prefix = dir.join("data/Real/test/scene_1/0000");
     let file = |s: &str| format!("{}{s}", prefix.display());
     let overlay = dir.join("overlay.png");
-    let (ok, text) = dualpose(&[
-        "infer",
-        "--checkpoint",
-        run_s,
-        "--color",
-        &file("_color.png"),
-        "--depth",
-        &file("_depth.png"),
-        "--mask",
-        &file("_mask.png"),
-        "--meta",
-        &file("_meta.txt"),
-        "--intrinsics",
-        "591.0125,590.16775,322.525,244.11084",
-        "--overlay",
-        overlay.to_str().unwrap(),
-    ]);
+    // `dualpose infer` on the frame with `depth`, with `--depth-scale` when given.
+    let infer_with = |depth: &Path, scale: Option<&str>| {
+        let (color, mask, meta) = (file("_color.png"), file("_mask.png"), file("_meta.txt"));
+        let mut args = vec!["infer", "--checkpoint", run_s, "--color", &color];
+        args.extend(["--depth", depth.to_str().unwrap()]);
+        if let Some(scale) = scale {
+            args.extend(["--depth-scale", scale]);
+        }
+        args.extend(["--mask", &mask, "--meta", &meta]);
+        args.extend(["--intrinsics", "591.0125,590.16775,322.525,244.11084"]);
+        args.extend(["--overlay", overlay.to_str().unwrap()]);
+        dualpose(&args)
+    };
+    let objects_of = |text: &str| -> serde_json::Value {
+        serde_json::from_str(&text[text.find('[').unwrap()..=text.rfind(']').unwrap()]).unwrap()
+    };
+    let depth_png = PathBuf::from(file("_depth.png"));
+    let (ok, text) = infer_with(&depth_png, None);
     assert!(ok, "{text}");
-    let json = &text[text.find('[').unwrap()..=text.rfind(']').unwrap()];
-    let objects: serde_json::Value = serde_json::from_str(json).unwrap();
+    let objects = objects_of(&text);
     assert_eq!(objects[0]["box_corners"].as_array().unwrap().len(), 8);
     assert!(overlay.is_file());
 
     // The same depth in YCB-Video's 0.1 mm units, read with --depth-scale 0.1: the same poses.
-    let depth = dualpose_data::nocs::read_depth(Path::new(&file("_depth.png")), true).unwrap();
+    let depth = dualpose_data::nocs::read_depth(&depth_png, true).unwrap();
     assert!(
         depth.millimetres.iter().all(|&d| d <= 6553),
         "fits 0.1 mm units"
@@ -122,33 +122,14 @@ fn train_plot_export_eval_and_infer_through_the_binary() {
     let tenths: Vec<u16> = depth.millimetres.iter().map(|&d| d * 10).collect();
     let tenths_png = dir.join("depth-tenths.png");
     dualpose_data::png_io::write_png_u16(&tenths_png, depth.width, depth.height, &tenths).unwrap();
-    let infer_with = |depth: &Path, scale: &str| {
-        dualpose(&[
-            "infer",
-            "--checkpoint",
-            run_s,
-            "--color",
-            &file("_color.png"),
-            "--depth",
-            depth.to_str().unwrap(),
-            "--depth-scale",
-            scale,
-            "--mask",
-            &file("_mask.png"),
-            "--meta",
-            &file("_meta.txt"),
-            "--intrinsics",
-            "591.0125,590.16775,322.525,244.11084",
-            "--overlay",
-            overlay.to_str().unwrap(),
-        ])
-    };
-    let (ok, scaled) = infer_with(&tenths_png, "0.1");
+    let (ok, scaled) = infer_with(&tenths_png, Some("0.1"));
     assert!(ok, "{scaled}");
-    let scaled = &scaled[scaled.find('[').unwrap()..=scaled.rfind(']').unwrap()];
-    let scaled: serde_json::Value = serde_json::from_str(scaled).unwrap();
-    assert_eq!(scaled, objects, "0.1 mm units read with --depth-scale 0.1");
-    let (ok, text) = infer_with(&tenths_png, "0");
+    assert_eq!(
+        objects_of(&scaled),
+        objects,
+        "0.1 mm units read with --depth-scale 0.1"
+    );
+    let (ok, text) = infer_with(&tenths_png, Some("0"));
     assert!(
         !ok && text.contains("--depth-scale") && text.contains("millimetres per depth unit"),
         "{text}"

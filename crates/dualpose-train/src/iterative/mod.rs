@@ -48,9 +48,10 @@ pub struct IterativeState {
     pub refiner: ResidualRefinerConfig,
     /// Iterations it was trained with.
     pub iterations: usize,
-    /// Points per instance it read in training (`iterative.loss_points`: the first of each
+    /// Points per instance it read in training (the first `iterative.loss_points` of each
     /// instance's points), which prediction gives it too; `None` in checkpoints written before
-    /// it was recorded, which read every point of the last pass.
+    /// it was recorded, for which prediction takes the configuration's `loss_points`
+    /// ([`StageOverrides::points`]).
     #[serde(default)]
     pub input_points: Option<usize>,
     /// The first-stage checkpoint it refines: its step and the checksum of its `model.bpk`.
