@@ -2,6 +2,7 @@
 
 use dualpose_geometry::camera::{Intrinsics, flip};
 use dualpose_geometry::nalgebra::Vector3;
+use dualpose_geometry::symmetry::Symmetry;
 use dualpose_geometry::umeyama::{AlignmentFailure, RansacAlignment, RansacConfig, ransac_umeyama};
 use rand::Rng;
 
@@ -227,21 +228,19 @@ pub fn is_symmetric_class(class_id: u8) -> bool {
 
 /// The targets for an instance from its pose (NOCS coordinates minus 0.5 to the OpenCV camera
 /// frame in metres; from the labels or [`pose_from_coord`]), the model's unit-diagonal extents,
-/// whether the rotation is canonicalised about the symmetry axis y (NOCS bottle, bowl, can:
-/// [`is_symmetric_class`]), and the centroid of [`Observed`]. `None` for a symmetric instance
+/// the model's symmetry, by which the rotation is canonicalised (NOCS bottle, bowl, can:
+/// [`Symmetry::ABOUT_Y`], see [`is_symmetric_class`]; instance-level objects: the symmetry
+/// found in their model), and the centroid of [`Observed`]. `None` for a symmetric instance
 /// whose canonicalisation is undefined
 /// ([`dualpose_geometry::rotation::symmetric_canonicaliser`]).
 pub fn targets(
     pose: &dualpose_geometry::similarity::Similarity,
     unit_extents: &Vector3<f64>,
-    symmetric: bool,
+    symmetry: &Symmetry,
     centroid: &Vector3<f64>,
 ) -> Option<Targets> {
     let flipped = pose.flipped();
-    let mut r = flipped.rotation.transpose();
-    if symmetric {
-        r = dualpose_geometry::rotation::canonicalise_symmetric(&r)?;
-    }
+    let r = symmetry.canonicalise(&flipped.rotation.transpose())?;
     let q = dualpose_geometry::rotation::matrix_to_quat_wxyz(&r);
     let t = flipped.translation - centroid;
     let s = unit_extents * pose.scale;
@@ -337,7 +336,7 @@ mod tests {
         };
         let extents = Vector3::new(0.6, 0.64, 0.48);
         let centroid = Vector3::new(-0.09, 0.06, 0.82);
-        let t = targets(&pose, &extents, false, &centroid).expect("targets");
+        let t = targets(&pose, &extents, &Symmetry::None, &centroid).expect("targets");
         // Decoding (network-spec 4.5): R = quat2mat(q)^T in the flipped frame, t = t* + c.
         let q = t.quaternion.map(f64::from);
         let r_flipped = quat_wxyz_to_matrix(q).transpose();
@@ -355,10 +354,10 @@ mod tests {
             rotation: rotation * rot_y(1.1),
             ..pose
         };
-        let a = targets(&pose, &extents, true, &centroid)
+        let a = targets(&pose, &extents, &Symmetry::ABOUT_Y, &centroid)
             .expect("a")
             .quaternion;
-        let b = targets(&spun, &extents, true, &centroid)
+        let b = targets(&spun, &extents, &Symmetry::ABOUT_Y, &centroid)
             .expect("b")
             .quaternion;
         for k in 0..4 {
@@ -371,7 +370,7 @@ mod tests {
             rotation: f * dualpose_geometry::rotation::rot_x(std::f64::consts::PI),
             ..pose
         };
-        assert!(targets(&degenerate, &extents, true, &centroid).is_none());
-        assert!(targets(&degenerate, &extents, false, &centroid).is_some());
+        assert!(targets(&degenerate, &extents, &Symmetry::ABOUT_Y, &centroid).is_none());
+        assert!(targets(&degenerate, &extents, &Symmetry::None, &centroid).is_some());
     }
 }

@@ -15,6 +15,7 @@ pub mod instance;
 pub mod linemod;
 pub mod loader;
 pub mod mat;
+pub mod models;
 pub mod nocs;
 pub mod ply;
 pub mod png_io;

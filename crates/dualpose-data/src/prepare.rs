@@ -8,6 +8,7 @@ use std::sync::Mutex;
 
 use dualpose_geometry::nalgebra::Vector3;
 use dualpose_geometry::similarity::Similarity;
+use dualpose_geometry::symmetry::Symmetry;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -21,6 +22,7 @@ use crate::check::{FrameChecker, FramePolicy, OnError, Problem, ProblemKind, Ski
 use crate::instance::{
     PipelineConfig, instance_pixels, is_symmetric_class, observe, pose_from_coord, targets,
 };
+use crate::models::{CacheModel, CacheModels, write_models};
 use crate::nocs::{
     BACKGROUND_ID, Frame, FramePaths, ModelRef, Style, read_label, read_model_extents,
 };
@@ -108,8 +110,9 @@ pub struct PrepareJob {
 
 /// The revision of the preparation's semantics, raised whenever the same inputs would give
 /// different records (2: float32 binning, CAMERA extents as in `bbox.txt`, the official
-/// oversized-box rule, degenerate symmetric instances skipped).
-pub const PIPELINE_REVISION: u32 = 2;
+/// oversized-box rule, degenerate symmetric instances skipped; 3: instance-level symmetric
+/// objects' rotation targets canonicalised by their model's symmetry, `models.json`).
+pub const PIPELINE_REVISION: u32 = 3;
 
 /// Serializable copy of [`PipelineConfig`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -218,53 +221,110 @@ fn prepare_image(
 /// A model's tight box: centre and extents in the model frame, metres.
 type ModelBox = (Vector3<f64>, Vector3<f64>);
 
-/// Tight boxes of instance-level models (centre and extents in the model frame, metres), read
-/// once per model.
+/// What the records of an instance-level object need from its model: its tight box and its
+/// symmetry.
+#[derive(Debug, Clone)]
+struct ModelFacts {
+    model_box: ModelBox,
+    symmetry: Symmetry,
+}
+
+/// Instance-level models, read once per model: the facts the records need, and the cache's
+/// [`CacheModels`] (written as `models.json`).
 struct ModelBoxes {
-    known: Mutex<HashMap<String, Option<ModelBox>>>,
+    known: Mutex<HashMap<String, Option<ModelFacts>>>,
+    models: Mutex<CacheModels>,
+    warnings: Mutex<Vec<String>>,
     classes: Vec<String>,
+    seed: u64,
+}
+
+/// The object a record belongs to, as [`ModelBoxes::lookup`] needs it.
+struct ObjectKey<'a> {
+    /// The class id of the records (YCB class index, LineMOD object id).
+    class_id: u8,
+    /// The dataset's name of the object.
+    name: &'a str,
+    /// Whether the dataset calls it symmetric.
+    symmetric: bool,
 }
 
 impl ModelBoxes {
+    fn new(classes: Vec<String>, seed: u64) -> Self {
+        Self {
+            known: Mutex::new(HashMap::new()),
+            models: Mutex::new(CacheModels::default()),
+            warnings: Mutex::new(Vec::new()),
+            classes,
+            seed,
+        }
+    }
+
     fn lookup(
         &self,
-        key: &str,
+        object: &ObjectKey,
         read: impl FnOnce() -> Result<Vec<Vector3<f64>>, DataError>,
-    ) -> Result<Option<ModelBox>, DataError> {
+    ) -> Result<Option<ModelFacts>, DataError> {
         if let Ok(known) = self.known.lock()
-            && let Some(found) = known.get(key)
+            && let Some(found) = known.get(object.name)
         {
-            return Ok(*found);
+            return Ok(found.clone());
         }
         let points = match read() {
             Ok(p) => p,
             Err(DataError::Missing { .. }) => Vec::new(),
             Err(e) => return Err(e),
         };
-        let found = dualpose_geometry::iou::tight_box(&points);
+        let found = dualpose_geometry::iou::tight_box(&points).map(|model_box| {
+            let seed = self.seed ^ (u64::from(object.class_id) << 32);
+            let model = CacheModel::new(object.name, &points, &model_box.0, object.symmetric, seed);
+            self.note_symmetry(object, &model.symmetry);
+            let symmetry = model.symmetry.clone();
+            if let Ok(mut models) = self.models.lock() {
+                models.models.insert(object.class_id, model);
+            }
+            ModelFacts {
+                model_box,
+                symmetry,
+            }
+        });
         if let Ok(mut known) = self.known.lock() {
-            known.insert(key.to_string(), found);
+            known.insert(object.name.to_string(), found.clone());
         }
         Ok(found)
+    }
+
+    /// Notes a symmetric object whose model shows no symmetry (its rotation targets stay plain).
+    fn note_symmetry(&self, object: &ObjectKey, symmetry: &Symmetry) {
+        if object.symmetric
+            && !symmetry.is_symmetric()
+            && let Ok(mut warnings) = self.warnings.lock()
+        {
+            warnings.push(format!(
+                "{} (class {}) is symmetric in the dataset but its model has no rotational symmetry about its axes: its rotation targets are left as they are",
+                object.name, object.class_id
+            ));
+        }
     }
 }
 
 /// A record from an instance-level ground truth (object to OpenCV camera, metres) and the model
-/// box: the pose is moved to the box centre and scaled by the box diagonal, as NOCS poses are.
+/// facts: the pose is moved to the box centre and scaled by the box diagonal, as NOCS poses are,
+/// and the rotation target is canonicalised by the model's symmetry.
 #[allow(clippy::too_many_arguments)]
 fn instance_record<R: rand::Rng + ?Sized>(
     pixels: &crate::instance::InstancePixels,
     config: &PipelineConfig,
     rotation: dualpose_geometry::nalgebra::Matrix3<f64>,
     translation: Vector3<f64>,
-    model_box: ModelBox,
+    model: &ModelFacts,
     class_id: u8,
     instance_id: u8,
     index: usize,
     skipped: &mut Skipped,
     rng: &mut R,
 ) -> Option<Record> {
-    let (centre, extents) = model_box;
+    let (centre, extents) = model.model_box;
     let diagonal = extents.norm();
     if diagonal <= 0.0 {
         skipped.missing_model += 1;
@@ -282,8 +342,15 @@ fn instance_record<R: rand::Rng + ?Sized>(
         rotation,
         translation: translation + rotation * centre,
     };
-    // Not symmetric: the targets always exist.
-    let t = targets(&pose, &(extents / diagonal), false, &observed.centroid)?;
+    let Some(t) = targets(
+        &pose,
+        &(extents / diagonal),
+        &model.symmetry,
+        &observed.centroid,
+    ) else {
+        skipped.degenerate_symmetry += 1;
+        return None;
+    };
     Some(Record {
         class_id,
         instance_id,
@@ -341,8 +408,12 @@ fn prepare_ycb_image(
             continue;
         }
         let points_path = crate::ycb::model_points_path(&job.root, models, name);
-        let Some(model_box) = boxes.lookup(name, || crate::ycb::read_points_xyz(&points_path))?
-        else {
+        let key = ObjectKey {
+            class_id: class,
+            name,
+            symmetric: crate::ycb::is_symmetric(class),
+        };
+        let Some(model) = boxes.lookup(&key, || crate::ycb::read_points_xyz(&points_path))? else {
             skipped.missing_model += 1;
             continue;
         };
@@ -358,7 +429,7 @@ fn prepare_ycb_image(
             &config,
             object.rotation,
             object.translation,
-            model_box,
+            &model,
             class,
             u8::try_from(k + 1).unwrap_or(u8::MAX),
             index,
@@ -400,9 +471,14 @@ fn prepare_linemod_image(
     };
     let frame = crate::linemod::read_frame(&job.root, obj, frame_id, false)?;
     let ply = crate::linemod::model_path(&job.root, obj);
-    let key = format!("{obj}");
+    let name = format!("{obj:02}");
+    let key = ObjectKey {
+        class_id: obj_id,
+        name: &name,
+        symmetric: crate::linemod::is_symmetric(obj),
+    };
     // Model points are in millimetres.
-    let Some(model_box) = boxes.lookup(&key, || {
+    let Some(model) = boxes.lookup(&key, || {
         crate::ply::read_ply_vertices(&ply).map(|p| p.into_iter().map(|v| v / 1000.0).collect())
     })?
     else {
@@ -424,7 +500,7 @@ fn prepare_linemod_image(
         &config,
         pose.rotation,
         pose.translation_mm / 1000.0,
-        model_box,
+        &model,
         obj_id,
         1,
         index,
@@ -521,7 +597,7 @@ fn prepare_nocs_image(
         let Some(t) = targets(
             &pose,
             &unit,
-            is_symmetric_class(entry.class_id),
+            &Symmetry::nocs(is_symmetric_class(entry.class_id)),
             &observed.centroid,
         ) else {
             skipped.degenerate_symmetry += 1;
@@ -631,10 +707,7 @@ pub fn prepare(
         DatasetKind::Ycb { classes, .. } => crate::ycb::read_classes(&job.root.join(classes))?,
         _ => Vec::new(),
     };
-    let boxes = ModelBoxes {
-        known: Mutex::new(HashMap::new()),
-        classes,
-    };
+    let boxes = ModelBoxes::new(classes, job.seed);
     let config = PipelineConfig::from(job.pipeline);
     let mut writer = CacheWriter::create(out, config.grid, config.n_points, job.shard_records)?
         .with_form(job.form);
@@ -704,15 +777,12 @@ pub fn prepare(
         incomplete,
         unreadable: skips.into_left_out(),
         // Threads looking up the same new model at once may each note it: keep one of each.
-        warnings: extents
-            .warnings
-            .into_inner()
-            .map(|mut w| {
-                w.sort();
-                w.dedup();
-                w
-            })
-            .unwrap_or_default(),
+        warnings: [extents.warnings, boxes.warnings]
+            .into_iter()
+            .flat_map(|w| w.into_inner().unwrap_or_default())
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .collect(),
         source: serde_json::json!({
             "root": job.root.display().to_string(),
             "style": job.style.to_string(),
@@ -720,6 +790,8 @@ pub fn prepare(
             "seed": job.seed,
         }),
     };
+    // The models go before the manifest, which marks the cache complete.
+    write_models(out, &boxes.models.into_inner().unwrap_or_default())?;
     writer.finish(manifest).map(Prepared::Built)
 }
 

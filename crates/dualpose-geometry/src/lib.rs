@@ -8,6 +8,8 @@
 //! - [`umeyama`]: Umeyama similarity alignment and its RANSAC variant.
 //! - [`iou`]: box corners and NOCS 3D IoU (`legacy` and `fixed`), with the symmetric maximum.
 //! - [`pca`]: the principal-axes box of a point cloud (the non-learned pose baseline).
+//! - [`symmetry`]: the rotational symmetry of a model, found from its points, and the canonical
+//!   training rotation it gives.
 //! - [`spherical`]: distance and colour maps of a centred point cloud on the Driscoll-Healy grid.
 //!
 //! All arithmetic is `f64`; `nalgebra` is re-exported so that callers use the same version.
@@ -19,6 +21,7 @@ pub mod pca;
 pub mod rotation;
 pub mod similarity;
 pub mod spherical;
+pub mod symmetry;
 pub mod umeyama;
 
 pub use nalgebra;

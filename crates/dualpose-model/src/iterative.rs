@@ -9,9 +9,9 @@
 //! `t' = t + d R_c2o^T dt`; the refiner runs K times. A residual of the identity leaves the pose
 //! as it is, and the output layers start at zero, so an untrained refiner is the identity.
 //!
-//! It is trained like DenseFusion's refiner, after the first stage, with the ADD distance on the
-//! points (ADD-S for symmetric objects), here on the observed points whose true object
-//! coordinates follow from the ground-truth pose ([`residual_loss`]).
+//! It is trained like DenseFusion's refiner, after the first stage, with the ADD distance
+//! (ADD-S for symmetric objects) over the object's model points posed by the ground truth, or
+//! over the observed points, whose true object coordinates follow from it ([`residual_loss`]).
 
 use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::prelude::*;
@@ -160,9 +160,10 @@ pub fn compose(
 }
 
 /// The ADD (ADD-S where `symmetric` is 1) distance between the object coordinates `canonical`
-/// `[B, M, 3]` moved by the residual and the observed points in the estimated frame `observed`
-/// `[B, M, 3]` (point i observes coordinate i), averaged over points and the batch.
-/// `symmetric` is `[B]` of 0 and 1; ADD-S takes for each moved point the nearest observed one.
+/// `[B, M, 3]` moved by the residual and the same points where the truth puts them in the
+/// estimated frame, `observed` `[B, M, 3]` (point i is coordinate i), averaged over points and
+/// the batch. `symmetric` is `[B]` of 0 and 1; ADD-S takes for each moved point the nearest
+/// observed one. The points are the model's (DenseFusion) or the observed ones.
 pub fn residual_loss(
     delta_rotation: Tensor<3>,
     delta_translation: Tensor<2>,
@@ -410,6 +411,51 @@ mod tests {
         );
         assert!(exact.into_scalar::<f32>() < 1e-4);
         assert!(identity.into_scalar::<f32>() > 0.05);
+    }
+
+    /// The rows of `points` as a `[1, M, 3]` tensor.
+    fn cloud(points: &[Vector3<f64>], device: &Device) -> Tensor<3> {
+        let values: Vec<f32> = points
+            .iter()
+            .flat_map(|p| [p.x, p.y, p.z].map(|v| v as f32))
+            .collect();
+        Tensor::from_data(TensorData::new(values, [1, points.len(), 3]), device)
+    }
+
+    #[test]
+    fn a_symmetry_equivalent_residual_costs_nothing_on_model_points_only() {
+        let device = Device::flex();
+        // A model symmetric under the half turn S about z (each point with its turned twin),
+        // with an exact estimate: the refiner's residual S is another correct answer.
+        let half: Vec<Vector3<f64>> = (0..60)
+            .map(|k| {
+                let a = k as f64 * 0.41;
+                Vector3::new(
+                    0.2 + 0.1 * a.cos(),
+                    0.15 * a.sin(),
+                    0.01 * (k % 9) as f64 - 0.04,
+                )
+            })
+            .collect();
+        let s = rot_z(std::f64::consts::PI);
+        let model: Vec<Vector3<f64>> = half.iter().flat_map(|p| [*p, s * p]).collect();
+        let residual = matrix_tensor(&[s], &device);
+        let zero = Tensor::<2>::zeros([1, 3], &device);
+        let symmetric = Tensor::<1>::ones([1], &device);
+        let loss = |points: &[Vector3<f64>]| {
+            let p = cloud(points, &device);
+            residual_loss(
+                residual.clone(),
+                zero.clone(),
+                p.clone(),
+                p,
+                symmetric.clone(),
+            )
+            .into_scalar::<f32>()
+        };
+        assert!(loss(&model) < 1e-5, "model points: {}", loss(&model));
+        // The observed patch (one side, x > 0) turned by S lands where nothing was observed.
+        assert!(loss(&half) > 0.15, "observed points: {}", loss(&half));
     }
 
     #[test]

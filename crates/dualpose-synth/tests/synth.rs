@@ -119,10 +119,12 @@ fn check_poses(root: &Path, style: Style) -> usize {
                 rotation: label.rotation,
                 translation: label.translation,
             };
-            let symmetric = dualpose_data::instance::is_symmetric_class(class);
-            let from_label = targets(&label_pose, &extents, symmetric, &observed.centroid)
+            let symmetric = dualpose_geometry::symmetry::Symmetry::nocs(
+                dualpose_data::instance::is_symmetric_class(class),
+            );
+            let from_label = targets(&label_pose, &extents, &symmetric, &observed.centroid)
                 .expect("label targets");
-            let from_fit = targets(&fit.similarity, &extents, symmetric, &observed.centroid)
+            let from_fit = targets(&fit.similarity, &extents, &symmetric, &observed.centroid)
                 .expect("fit targets");
             let q_gap = (0..4)
                 .map(|k| (from_label.quaternion[k] - from_fit.quaternion[k]).abs())

@@ -601,8 +601,20 @@ pub struct IterativeSection {
     pub lr: f64,
     /// Halve the learning rate every this many second-stage steps (0: constant).
     pub lr_decay_steps: usize,
-    /// Points per instance in the loss (the first of the cached points).
+    /// Points per instance the refiner reads in training (the first of the cached points),
+    /// and in the loss when `loss_on = "observed"`.
     pub loss_points: usize,
+    /// What the ADD of the loss is measured on: `"model"`, the object's model points
+    /// (DenseFusion's loss: a residual that differs by a symmetry costs nothing under ADD-S; the
+    /// instance-level caches hold them), or `"observed"`, the observed points, whose true object
+    /// coordinates follow from the ground truth (also for NOCS sources, which have no models).
+    pub loss_on: crate::iterative::LossPoints,
+    /// In training, the first stage's rotation estimate is turned by a random angle up to this
+    /// many degrees (about a random axis) before the first iteration (0: as estimated).
+    pub perturb_degrees: f64,
+    /// In training, the first stage's translation estimate is shifted by up to this fraction of
+    /// the estimated box diagonal along each axis (0: as estimated).
+    pub perturb_translation: f64,
 }
 
 impl IterativeSection {
@@ -628,6 +640,9 @@ impl Default for IterativeSection {
             lr: 1e-4,
             lr_decay_steps: 0,
             loss_points: 256,
+            loss_on: crate::iterative::LossPoints::Model,
+            perturb_degrees: 0.0,
+            perturb_translation: 0.0,
         }
     }
 }
@@ -866,6 +881,14 @@ impl Config {
                 it.start,
                 self.optim.max_steps.saturating_sub(1)
             );
+        }
+        for (key, value, most) in [
+            ("perturb_degrees", it.perturb_degrees, 180.0),
+            ("perturb_translation", it.perturb_translation, 1.0),
+        ] {
+            if !(0.0..=most).contains(&value) {
+                fail!(Config; "iterative.{key} = {value} must be between 0 and {most}");
+            }
         }
         if it.iterations == 0 || it.loss_points == 0 || it.test_iterations == Some(0) {
             fail!(Config; "iterative.iterations, iterative.test_iterations and iterative.loss_points must be at least 1");

@@ -118,6 +118,20 @@ fn the_second_stage_trains_resumes_exactly_and_is_evaluated() {
     let names: Vec<&str> = second.log[0].terms.names().collect();
     assert_eq!(names, ["add_1", "add_2"], "the second stage's own terms");
     assert!(second_stage_losses(&run_a)[0].starts_with("7 "));
+    // The cache holds the models the second stage's loss read: the symmetric bowl (class 13)
+    // found symmetric about its y axis, the foam brick (21) under the three half turns.
+    let models = dualpose_data::models::read_models(&dir.path().join("cache/train-0"))
+        .expect("models.json")
+        .models;
+    assert!(models.len() >= 5, "{:?}", models.keys());
+    use dualpose_geometry::symmetry::Symmetry;
+    assert_eq!(models[&13].symmetry, Symmetry::Axis { axis: 1 });
+    assert_eq!(models[&21].symmetry.rotations().len(), 4);
+    assert!(
+        models
+            .iter()
+            .all(|(c, m)| [13, 21].contains(c) == m.symmetry.is_symmetric())
+    );
 
     // A run trained without a second stage gets one with `second_stage_only`: the same
     // second stage as the chained run's.

@@ -5,8 +5,9 @@
 //!
 //! The loss of one batch ([`stage_loss`]): the frozen first stage predicts each instance's pose
 //! and feature; the observed points are mapped into the estimate's object frame; the refiner
-//! predicts the residual; its ADD (ADD-S for symmetric objects) against the ground truth is the
-//! loss of that iteration; the estimate is composed with the residual (no gradient through the
+//! predicts the residual; its ADD (ADD-S for symmetric objects) against the ground truth, over
+//! the object's model points (or the observed points, [`LossPoints`]), is the loss of that
+//! iteration; the estimate is composed with the residual (no gradient through the
 //! estimate, as DenseFusion) and the next iteration starts from it. The loss is the mean over
 //! the iterations.
 
@@ -167,6 +168,58 @@ impl SecondStage {
     }
 }
 
+/// What the second stage's ADD is measured on (`iterative.loss_on`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LossPoints {
+    /// The object's model points, posed by the ground truth (DenseFusion).
+    #[default]
+    Model,
+    /// The observed points, whose object coordinates follow from the ground truth.
+    Observed,
+}
+
+/// The model points of the training caches' objects (`models.json`), by class id.
+pub(crate) struct ModelPoints {
+    points: BTreeMap<u8, Vec<f32>>,
+}
+
+impl ModelPoints {
+    /// The models of the caches `dirs`; a class in several keeps the first.
+    pub(crate) fn read(dirs: &[PathBuf]) -> Result<Self> {
+        let mut points = BTreeMap::new();
+        for dir in dirs {
+            for (class, model) in dualpose_data::models::read_models(dir)?.models {
+                points
+                    .entry(class)
+                    .or_insert_with(|| model.points.into_iter().flatten().collect());
+            }
+        }
+        Ok(Self { points })
+    }
+
+    /// The model points `[B, M, 3]` (object frame, relative to the box centre, metres) of the
+    /// instances of `classes`.
+    pub(crate) fn of(&self, classes: &[u8], device: &Device) -> Result<Tensor<3>> {
+        let mut values =
+            Vec::with_capacity(classes.len() * 3 * dualpose_data::models::MODEL_POINTS);
+        for class in classes {
+            let Some(points) = self.points.get(class) else {
+                fail!(
+                    "iterative.loss_on = \"model\" needs the model points of class {class}, and no training cache's {} holds them (NOCS sources have none: set iterative.loss_on = \"observed\")",
+                    dualpose_data::models::MODELS_FILE
+                );
+            };
+            values.extend_from_slice(points);
+        }
+        let m = dualpose_data::models::MODEL_POINTS;
+        Ok(Tensor::from_data(
+            TensorData::new(values, [classes.len(), m, 3]),
+            device,
+        ))
+    }
+}
+
 /// A plain tensor copied onto `device` (the autodiff device of the refiner).
 fn onto<const D: usize>(tensor: Tensor<D>, device: &Device) -> Tensor<D> {
     Tensor::from_data(tensor.into_data(), device)
@@ -174,9 +227,13 @@ fn onto<const D: usize>(tensor: Tensor<D>, device: &Device) -> Tensor<D> {
 
 /// What the frozen first stage gives a batch, on its (plain) device.
 pub(crate) struct FirstStageOutput {
-    /// The points of the loss `[B, M, 3]` (centred, flipped frame).
+    /// The points the refiner reads `[B, N, 3]` (centred, flipped frame).
     pub points: Tensor<3>,
-    /// Their true object coordinates divided by the estimated diagonal `[B, M, 3]`.
+    /// The points of the loss `[B, M, 3]` (centred, flipped frame): the model points posed by
+    /// the ground truth, or `None`: the refiner's points.
+    pub loss_points: Option<Tensor<3>>,
+    /// The true object coordinates of the loss points divided by the estimated diagonal
+    /// `[B, M, 3]`.
     pub canonical: Tensor<3>,
     /// Estimated camera-to-object rotation `[B, 3, 3]`.
     pub rotation: Tensor<3>,
@@ -189,26 +246,35 @@ pub(crate) struct FirstStageOutput {
 }
 
 /// Runs the first stage (a plain, non-autodiff network) on `batch`, keeping the first
-/// `loss_points` points for the loss.
+/// `input_points` points for the refiner; `models` `[B, M, 3]` (object frame, metres) are the
+/// points of the loss when given, else the refiner's points are.
 pub(crate) fn first_stage(
     first: &DualPoseNet,
     batch: &TrainingBatch,
-    loss_points: usize,
+    input_points: usize,
+    models: Option<Tensor<3>>,
 ) -> FirstStageOutput {
     let input = batch.input.clone();
     let [_, n, _] = input.points.dims();
-    let points = input.points.clone().narrow(1, 0, loss_points.min(n));
+    let points = input.points.clone().narrow(1, 0, input_points.min(n));
     let out = first.forward_explicit(input);
     let diagonal = (out.size.powi_scalar(2).sum_dim(1) + 1e-12).sqrt();
     let truth = quaternion_to_matrix(batch.targets.quaternion.clone());
+    let translation = batch.targets.translation.clone();
+    // Row form of the object-to-camera map: p = q R_c2o + t.
+    let loss_points = models.map(|m| {
+        let [b, _, _] = m.dims();
+        m.matmul(truth.clone()) + translation.clone().reshape([b, 1, 3])
+    });
     let canonical = to_object_frame(
-        points.clone(),
+        loss_points.clone().unwrap_or_else(|| points.clone()),
         truth,
-        batch.targets.translation.clone(),
+        translation,
         diagonal.clone(),
     );
     FirstStageOutput {
         points,
+        loss_points,
         canonical,
         rotation: quaternion_to_matrix(out.quaternion),
         translation: out.translation,
@@ -217,21 +283,92 @@ pub(crate) fn first_stage(
     }
 }
 
+/// A random change of the first stage's estimates in training (`iterative.perturb_*`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Perturbation {
+    /// Largest turn, radians.
+    pub angle: f64,
+    /// Largest shift along each axis, in units of the estimated diagonal.
+    pub shift: f64,
+    /// Seed of the batch's draws.
+    pub seed: u64,
+}
+
+impl Perturbation {
+    /// The perturbation of `[iterative]` for the batch of record `indices`, seeded by them and
+    /// `seed` so that a resumed run draws the same; `None` when both sizes are 0.
+    pub(crate) fn of(
+        section: &crate::config::IterativeSection,
+        seed: u64,
+        indices: &[usize],
+    ) -> Option<Self> {
+        if section.perturb_degrees == 0.0 && section.perturb_translation == 0.0 {
+            return None;
+        }
+        let seed = indices.iter().fold(seed ^ 0x9e37_79b9_7f4a_7c15, |h, &i| {
+            (h ^ i as u64)
+                .wrapping_mul(0x1000_0000_01b3)
+                .rotate_left(17)
+        });
+        Some(Self {
+            angle: section.perturb_degrees.to_radians(),
+            shift: section.perturb_translation,
+            seed,
+        })
+    }
+
+    /// The estimate `rotation` `[B, 3, 3]` (camera to object), `translation` `[B, 3]` turned
+    /// and shifted: `R' = D R`, `t' = t + d u`, with D a turn about a uniform random axis by an
+    /// angle uniform in `[0, angle]` and u uniform in `[-shift, shift]^3`.
+    pub(crate) fn apply(
+        &self,
+        rotation: Tensor<3>,
+        translation: Tensor<2>,
+        diagonal: Tensor<2>,
+    ) -> (Tensor<3>, Tensor<2>) {
+        use dualpose_geometry::nalgebra::{Rotation3, Unit, Vector3};
+        use rand::{Rng, SeedableRng};
+        let [batch, _, _] = rotation.dims();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed);
+        let (mut turns, mut shifts) =
+            (Vec::with_capacity(9 * batch), Vec::with_capacity(3 * batch));
+        for _ in 0..batch {
+            let axis = loop {
+                let v = Vector3::from_fn(|_, _| rng.random_range(-1.0..=1.0));
+                if (1e-3..=1.0).contains(&v.norm()) {
+                    break Unit::new_normalize(v);
+                }
+            };
+            let turn = Rotation3::from_axis_angle(&axis, rng.random_range(0.0..=self.angle));
+            turns.extend((0..9).map(|k| turn[(k / 3, k % 3)] as f32));
+            shifts.extend((0..3).map(|_| rng.random_range(-self.shift..=self.shift) as f32));
+        }
+        let device = rotation.device();
+        let turns = Tensor::<3>::from_data(TensorData::new(turns, [batch, 3, 3]), &device);
+        let shifts = Tensor::<2>::from_data(TensorData::new(shifts, [batch, 3]), &device);
+        (turns.matmul(rotation), translation + shifts * diagonal)
+    }
+}
+
 /// The second stage's loss on one batch: the mean over `iterations` of [`residual_loss`], on
 /// the refiner's (autodiff) device, and each iteration's value. `symmetric[i]` says whether
-/// instance i is scored with ADD-S.
+/// instance i is scored with ADD-S; `perturbation` changes the first stage's estimates first.
 pub(crate) fn stage_loss(
     refiner: &ResidualRefiner,
     first: FirstStageOutput,
     symmetric: &[bool],
     iterations: usize,
+    perturbation: Option<Perturbation>,
     device: &Device,
 ) -> (Tensor<1>, Vec<f64>) {
     let weights: Vec<f32> = symmetric.iter().map(|&s| f32::from(u8::from(s))).collect();
     let symmetric = Tensor::<1>::from_data(TensorData::new(weights, [symmetric.len()]), device);
     let canonical = onto(first.canonical, device);
     let feature = onto(first.feature, device);
-    let (mut rotation, mut translation) = (first.rotation, first.translation);
+    let (mut rotation, mut translation) = match perturbation {
+        Some(p) => p.apply(first.rotation, first.translation, first.diagonal.clone()),
+        None => (first.rotation, first.translation),
+    };
     let mut total: Option<Tensor<1>> = None;
     let mut values = Vec::with_capacity(iterations);
     for _ in 0..iterations.max(1) {
@@ -242,12 +379,24 @@ pub(crate) fn stage_loss(
             first.diagonal.clone(),
         );
         let observed = onto(observed, device);
-        let (dr, dt) = refiner.forward(observed.clone(), feature.clone());
+        let target = match &first.loss_points {
+            Some(points) => onto(
+                to_object_frame(
+                    points.clone(),
+                    rotation.clone(),
+                    translation.clone(),
+                    first.diagonal.clone(),
+                ),
+                device,
+            ),
+            None => observed.clone(),
+        };
+        let (dr, dt) = refiner.forward(observed, feature.clone());
         let loss = residual_loss(
             dr.clone(),
             dt.clone(),
             canonical.clone(),
-            observed,
+            target,
             symmetric.clone(),
         );
         values.push(f64::from(loss.clone().into_scalar::<f32>()));
@@ -332,4 +481,56 @@ pub(crate) fn refine(
         device,
     )
     .map_err(|e| TrainError::invalid(format!("second stage: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::IterativeSection;
+
+    #[test]
+    fn a_perturbation_stays_within_its_sizes_and_repeats_for_the_same_batch() {
+        let device = Device::flex();
+        let section = IterativeSection {
+            perturb_degrees: 15.0,
+            perturb_translation: 0.05,
+            ..IterativeSection::default()
+        };
+        assert!(Perturbation::of(&IterativeSection::default(), 0, &[1, 2]).is_none());
+        let p = Perturbation::of(&section, 7, &[3, 9, 4]).expect("perturbation");
+        let q = Perturbation::of(&section, 7, &[3, 9, 5]).expect("perturbation");
+        assert_ne!(p.seed, q.seed, "another batch draws anew");
+        let rotation = Tensor::<3>::from_data(
+            TensorData::new(
+                [[1f32, 0., 0.], [0., 0., -1.], [0., 1., 0.]]
+                    .repeat(2)
+                    .concat(),
+                [2, 3, 3],
+            ),
+            &device,
+        );
+        let translation = Tensor::<2>::zeros([2, 3], &device);
+        let diagonal = Tensor::<2>::from_floats([[0.2], [0.4]], &device);
+        let run = |p: &Perturbation| {
+            let (r, t) = p.apply(rotation.clone(), translation.clone(), diagonal.clone());
+            let r = r.into_data().try_to_vec::<f32>().expect("r");
+            let t = t.into_data().try_to_vec::<f32>().expect("t");
+            (r, t)
+        };
+        let (r, t) = run(&p);
+        assert_eq!(
+            (r.clone(), t.clone()),
+            run(&p),
+            "the same draws for the same batch"
+        );
+        let base = [1f32, 0., 0., 0., 0., -1., 0., 1., 0.];
+        for b in 0..2 {
+            // The angle between the estimate and the perturbed one: trace(R'^T R) = 1 + 2 cos.
+            let trace: f32 = (0..9).map(|k| r[9 * b + k] * base[k]).sum();
+            let angle = ((trace - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+            assert!(angle <= 15.0 + 1e-3 && angle > 0.0, "{angle}");
+            let most = 0.05 * [0.2, 0.4][b] + 1e-6;
+            assert!(t[3 * b..3 * b + 3].iter().all(|v| v.abs() <= most), "{t:?}");
+        }
+    }
 }

@@ -10,8 +10,8 @@ use dualpose_model::iterative::{ResidualRefiner, ResidualRefinerConfig};
 use dualpose_model::optim::{AdamSettings, Placement};
 
 use super::{
-    DatasetFamily, FOLDER, FirstStageRef, IterativeState, family_of, first_stage, load_refiner,
-    stage_loss, symmetric_of,
+    DatasetFamily, FOLDER, FirstStageRef, IterativeState, LossPoints, ModelPoints, Perturbation,
+    family_of, first_stage, load_refiner, stage_loss, symmetric_of,
 };
 use crate::batch::TrainingBatch;
 use crate::checkpoint;
@@ -30,6 +30,8 @@ pub struct IterativeStage<'a> {
     first_ref: FirstStageRef,
     refiner_config: ResidualRefinerConfig,
     family: DatasetFamily,
+    /// The training caches' model points, for `loss_on = "model"`.
+    models: Option<ModelPoints>,
 }
 
 impl<'a> IterativeStage<'a> {
@@ -61,6 +63,12 @@ impl<'a> IterativeStage<'a> {
             first_ref,
             refiner_config: config.iterative_config()?,
             family: family_of(config)?,
+            models: match config.iterative.loss_on {
+                LossPoints::Model => Some(ModelPoints::read(
+                    &crate::prepare::cache_dirs(config, &config.data.cache_dir).0,
+                )?),
+                LossPoints::Observed => None,
+            },
         })
     }
 }
@@ -139,9 +147,21 @@ impl Stage for IterativeStage<'_> {
 
     fn loss(&self, refiner: &ResidualRefiner, batch: &TrainingBatch) -> Result<StepLoss> {
         let it = &self.config.iterative;
-        let first = first_stage(&self.first, batch, it.loss_points);
+        let models = match &self.models {
+            Some(m) => Some(m.of(&batch.classes, &self.device)?),
+            None => None,
+        };
+        let first = first_stage(&self.first, batch, it.loss_points, models);
         let symmetric = symmetric_of(&batch.classes, self.family);
-        let (total, terms) = stage_loss(refiner, first, &symmetric, it.iterations, &self.autodiff);
+        let perturbation = Perturbation::of(it, self.config.optim.seed, &batch.indices);
+        let (total, terms) = stage_loss(
+            refiner,
+            first,
+            &symmetric,
+            it.iterations,
+            perturbation,
+            &self.autodiff,
+        );
         let value = terms.iter().sum::<f64>() / terms.len().max(1) as f64;
         Ok(StepLoss {
             total,
@@ -172,8 +192,13 @@ impl Stage for IterativeStage<'_> {
 
     fn describe(&self) -> String {
         format!(
-            "{} iterations, first stage frozen at step {}",
-            self.config.iterative.iterations, self.first_ref.step
+            "{} iterations, ADD over the {} points, first stage frozen at step {}",
+            self.config.iterative.iterations,
+            match self.config.iterative.loss_on {
+                LossPoints::Model => "model",
+                LossPoints::Observed => "observed",
+            },
+            self.first_ref.step
         )
     }
 }
