@@ -162,9 +162,28 @@ pub fn compose(
 /// The ADD (ADD-S where `symmetric` is 1) distance between the object coordinates `canonical`
 /// `[B, M, 3]` moved by the residual and the same points where the truth puts them in the
 /// estimated frame, `observed` `[B, M, 3]` (point i is coordinate i), averaged over points and
-/// the batch. `symmetric` is `[B]` of 0 and 1; ADD-S takes for each moved point the nearest
-/// observed one. The points are the model's (DenseFusion) or the observed ones.
+/// the batch ([`residual_distances`] averaged over the batch).
 pub fn residual_loss(
+    delta_rotation: Tensor<3>,
+    delta_translation: Tensor<2>,
+    canonical: Tensor<3>,
+    observed: Tensor<3>,
+    symmetric: Tensor<1>,
+) -> Tensor<1> {
+    residual_distances(
+        delta_rotation,
+        delta_translation,
+        canonical,
+        observed,
+        symmetric,
+    )
+    .mean()
+}
+
+/// Per instance `[B]`, the ADD (ADD-S where `symmetric` is 1) distance of [`residual_loss`],
+/// averaged over points. `symmetric` is `[B]` of 0 and 1; ADD-S takes for each moved point the
+/// nearest observed one. The points are the model's (DenseFusion) or the observed ones.
+pub fn residual_distances(
     delta_rotation: Tensor<3>,
     delta_translation: Tensor<2>,
     canonical: Tensor<3>,
@@ -174,28 +193,29 @@ pub fn residual_loss(
     let [batch, m, _] = canonical.dims();
     let moved =
         canonical.matmul(delta_rotation.swap_dims(1, 2)) + delta_translation.reshape([batch, 1, 3]);
-    // [B, M]
-    let add = ((moved.clone() - observed.clone()).powi_scalar(2).sum_dim(2) + 1e-12)
-        .sqrt()
-        .reshape([batch, m])
-        .mean_dim(1)
-        .reshape([batch]);
-    // Squared distances [B, M, M] between moved point i and observed point j.
-    let a2 = moved.clone().powi_scalar(2).sum_dim(2);
-    let b2 = observed
+    // ADD-S's partner of each moved point, the nearest observed one, found without gradient:
+    // the minimum's gradient flows through that pair alone, so only the pairs are differentiated.
+    let nearest = nearest_indices(moved.clone().detach(), observed.clone().detach());
+    let matched = observed
         .clone()
-        .powi_scalar(2)
-        .sum_dim(2)
-        .reshape([batch, 1, m]);
-    let cross = moved.matmul(observed.swap_dims(1, 2));
-    let nearest = (a2 + b2 - cross * 2.0).clamp_min(0.0).min_dim(2);
-    let add_s = (nearest + 1e-12)
+        .gather(1, nearest.reshape([batch, m, 1]).repeat_dim(2, 3));
+    let weight = symmetric.reshape([batch, 1, 1]);
+    let target = matched * weight.clone() + observed * (weight.neg() + 1.0);
+    ((moved - target).powi_scalar(2).sum_dim(2) + 1e-12)
         .sqrt()
         .reshape([batch, m])
         .mean_dim(1)
-        .reshape([batch]);
-    let weight = symmetric.clone();
-    (add_s * weight.clone() + add * (weight.neg() + 1.0)).mean()
+        .reshape([batch])
+}
+
+/// For each of `a` `[B, M, 3]`, the index of the nearest of `b` `[B, K, 3]` (`[B, M]`).
+fn nearest_indices(a: Tensor<3>, b: Tensor<3>) -> Tensor<2, Int> {
+    let [batch, m, _] = a.dims();
+    let k = b.dims()[1];
+    let a2 = a.clone().powi_scalar(2).sum_dim(2);
+    let b2 = b.clone().powi_scalar(2).sum_dim(2).reshape([batch, 1, k]);
+    let cross = a.matmul(b.swap_dims(1, 2));
+    (a2 + b2 - cross * 2.0).argmin(2).reshape([batch, m])
 }
 
 /// The host form of [`compose`] for a pose in the OpenCV camera frame (object to camera,

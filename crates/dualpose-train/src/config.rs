@@ -615,15 +615,27 @@ pub struct IterativeSection {
     /// In training, the first stage's translation estimate is shifted by up to this fraction of
     /// the estimated box diagonal along each axis (0: as estimated).
     pub perturb_translation: f64,
+    /// DenseFusion's `refine_margin`, in metres (0: off): the second stage takes over at the
+    /// first validation (every `eval.every` steps) whose mean ADD(-S) of the first stage's pose
+    /// over `[data.val]` is below it, if that comes before `start`. Needs `[data.val]` and
+    /// instance-level sources.
+    pub start_margin: f64,
+    /// Which second-stage checkpoint `dualpose eval --iterative` and `dualpose infer
+    /// --iterative` apply: `"best"`, the one of the lowest validation ADD(-S) (kept in
+    /// `iterative/checkpoints/best/` when `[data.val]` is set; the newest where there is none),
+    /// or `"last"`, the newest.
+    pub test_checkpoint: crate::iterative::StageCheckpoint,
 }
 
 impl IterativeSection {
     /// What `dualpose eval --iterative` applies: `test_iterations` (else `iterations`) times,
-    /// on `loss_points` points per instance where the checkpoint does not record its count.
+    /// on `loss_points` points per instance where the checkpoint does not record its count,
+    /// from the `test_checkpoint` checkpoint.
     pub fn test_overrides(&self) -> crate::iterative::StageOverrides {
         crate::iterative::StageOverrides {
             iterations: Some(self.test_iterations.unwrap_or(self.iterations)),
             points: Some(self.loss_points),
+            checkpoint: self.test_checkpoint,
         }
     }
 }
@@ -643,6 +655,8 @@ impl Default for IterativeSection {
             loss_on: crate::iterative::LossPoints::Model,
             perturb_degrees: 0.0,
             perturb_translation: 0.0,
+            start_margin: 0.0,
+            test_checkpoint: crate::iterative::StageCheckpoint::Best,
         }
     }
 }
@@ -889,6 +903,12 @@ impl Config {
             if !(0.0..=most).contains(&value) {
                 fail!(Config; "iterative.{key} = {value} must be between 0 and {most}");
             }
+        }
+        if !(it.start_margin >= 0.0 && it.start_margin.is_finite()) {
+            fail!(Config; "iterative.start_margin = {} must be a distance in metres, 0 or more", it.start_margin);
+        }
+        if it.start_margin > 0.0 && self.data.val.is_none() {
+            fail!(Config; "iterative.start_margin = {} starts the second stage by the validation ADD, and the configuration has no [data.val]", it.start_margin);
         }
         if it.iterations == 0 || it.loss_points == 0 || it.test_iterations == Some(0) {
             fail!(Config; "iterative.iterations, iterative.test_iterations and iterative.loss_points must be at least 1");

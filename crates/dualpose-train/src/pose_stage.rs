@@ -15,6 +15,7 @@ use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
 use crate::checkpoint::{self, TrainerState};
 use crate::config::Config;
 use crate::error::{Context, Result, fail};
+use crate::iterative::validate::ValidationSet;
 use crate::schedule::Schedule;
 use crate::stage::{CheckpointHeader, Fresh, Stage, StepLoss};
 
@@ -27,17 +28,32 @@ pub struct PoseStage<'a> {
     model_config: DualPoseNetConfig,
     device: Device,
     val_set: Option<CacheDataset>,
+    /// `iterative.start_margin` and what it is measured on.
+    margin: Option<(f64, ValidationSet)>,
 }
 
 impl<'a> PoseStage<'a> {
     /// The stage of `config` on `device` (plain; its autodiff version holds the network), with
     /// the validation records `val_set`.
     pub fn new(config: &'a Config, device: &Device, val_set: Option<CacheDataset>) -> Result<Self> {
+        let it = &config.iterative;
+        let margin = match &val_set {
+            Some(records) if it.enabled && it.start_margin > 0.0 => {
+                let Some(set) = ValidationSet::of(config, records.clone())? else {
+                    fail!(
+                        "iterative.start_margin measures the ADD over model points, and the caches hold none (NOCS sources): set it to 0"
+                    );
+                };
+                Some((it.start_margin, set))
+            }
+            _ => None,
+        };
         Ok(Self {
             config,
             model_config: config.model_config()?,
             device: device.clone(),
             val_set,
+            margin,
         })
     }
 }
@@ -146,6 +162,22 @@ impl Stage for PoseStage<'_> {
             .as_ref()
             .map(|val| validation_loss(&model.valid(), val, self.config, &self.device))
             .transpose()
+    }
+
+    /// With `iterative.start_margin`: ends when the validation ADD(-S) of the explicit pose is
+    /// below it (DenseFusion's `refine_margin`).
+    fn stop_early(&self, model: &DualPoseNet) -> Result<Option<String>> {
+        let Some((margin, set)) = &self.margin else {
+            return Ok(None);
+        };
+        let add = set.first_stage_add(&model.valid(), &self.device)?;
+        Ok((add < *margin).then(|| {
+            format!(
+                "first stage: validation ADD(-S) {:.2} cm is below iterative.start_margin {:.2} cm: the second stage takes over",
+                100.0 * add,
+                100.0 * margin
+            )
+        }))
     }
 
     fn state_json(&self, header: CheckpointHeader) -> Result<String> {

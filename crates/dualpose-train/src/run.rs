@@ -303,8 +303,10 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         while self.step < total {
             let (values, lr) = self.train_step()?;
             let val_loss = self.validate_if_due()?;
+            let mut stop = None;
             if let Some(loss) = val_loss {
                 self.keep_if_best(loss)?;
+                stop = self.stage.stop_early(self.module()?)?;
             }
             if self.step.is_multiple_of(settings.log_every)
                 || self.step == total
@@ -312,8 +314,15 @@ impl<'r, S: Stage> StageLoop<'r, S> {
             {
                 self.log_step(values, lr, val_loss, task.as_ref(), first)?;
             }
-            if self.step.is_multiple_of(settings.checkpoint_every) || self.step == total {
+            if self.step.is_multiple_of(settings.checkpoint_every)
+                || self.step == total
+                || stop.is_some()
+            {
                 self.save_checkpoint()?;
+            }
+            if let Some(why) = stop {
+                progress.note(&format!("{why} (step {})", self.step));
+                break;
             }
         }
         drop(task);

@@ -97,6 +97,11 @@ pub trait Stage: Sync {
     fn validate(&self, _module: &Self::Module) -> Result<Option<f64>> {
         Ok(None)
     }
+    /// At a validation step, whether the stage ends here, before its last step, and the note
+    /// that says why.
+    fn stop_early(&self, _module: &Self::Module) -> Result<Option<String>> {
+        Ok(None)
+    }
     /// The text of the checkpoint's `state.json`: `header` and the stage's configuration.
     fn state_json(&self, header: CheckpointHeader) -> Result<String>;
     /// What the start-of-stage note says about the stage besides the common facts.

@@ -2,13 +2,13 @@
 //! `[iterative]` is enabled) chained in one run folder, locked for the whole run, through the
 //! one loop of [`crate::run`].
 
-use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use burn::tensor::Device;
 use dualpose_data::loader::TrainingSet;
 use dualpose_model::DualPoseNetConfig;
+use serde::{Deserialize, Serialize};
 
 use crate::batch::CacheDataset;
 use crate::checkpoint;
@@ -56,9 +56,9 @@ pub fn train(
         .context("training needs at least one device")?;
     let settings = RunSettings::of(config);
     settings.check_devices(devices.len())?;
-    let config = match options.second_stage_only {
-        true => Cow::Owned(second_stage_config(config, run_dir)?),
-        false => Cow::Borrowed(config),
+    let mut config = match options.second_stage_only {
+        true => second_stage_config(config, run_dir)?,
+        false => with_early_start(config.clone(), run_dir)?,
     };
     let folder = RunFolder::lock(run_dir)?;
     let mut stages = Vec::new();
@@ -78,10 +78,17 @@ pub fn train(
     let run = Run::new(folder, set, devices, settings, options)?;
     let first = match options.second_stage_only {
         true => finished_first_stage(run_dir, config.iterative.start)?,
-        false => run.train(&PoseStage::new(&config, device, val_set)?, progress)?,
+        false => run.train(&PoseStage::new(&config, device, val_set.clone())?, progress)?,
     };
+    if config.iterative.enabled && first.steps < config.iterative.start {
+        record_early_start(run_dir, first.steps)?;
+        config.iterative.start = first.steps;
+    }
     let iterative = match config.iterative.enabled {
-        true => Some(run.train(&IterativeStage::new(&config, run_dir, device)?, progress)?),
+        true => {
+            let stage = IterativeStage::new(&config, run_dir, device, val_set)?;
+            Some(run.train(&stage, progress)?)
+        }
         false => None,
     };
     Ok(TrainSummary {
@@ -113,6 +120,41 @@ pub fn second_stage_config(config: &Config, run_dir: &Path) -> Result<Config> {
     config.iterative.start = step;
     config.optim.max_steps = step + planned;
     Ok(config)
+}
+
+/// The file in the second stage's folder that records where the first stage ended early
+/// (`iterative.start_margin`).
+const EARLY_START_FILE: &str = "start.json";
+
+/// Where the second stage took over, when the first stage ended early.
+#[derive(Debug, Serialize, Deserialize)]
+struct EarlyStart {
+    /// The first stage's last step.
+    step: usize,
+}
+
+/// `config` with `iterative.start` at the step where the run's first stage ended early, if it
+/// did (a resumed run continues with the second stage).
+fn with_early_start(mut config: Config, run_dir: &Path) -> Result<Config> {
+    let path = crate::iterative::stage_dir(run_dir).join(EARLY_START_FILE);
+    if config.iterative.enabled && path.is_file() {
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        let early: EarlyStart = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not an early-start record", path.display()))?;
+        config.iterative.start = early.step.min(config.iterative.start);
+    }
+    Ok(config)
+}
+
+/// Records that the first stage ended at `step` (atomically).
+fn record_early_start(run_dir: &Path, step: usize) -> Result<()> {
+    let dir = crate::iterative::stage_dir(run_dir);
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join(EARLY_START_FILE);
+    let text = serde_json::to_string_pretty(&EarlyStart { step })?;
+    dualpose_io::write_atomically(&path, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
 }
 
 /// The summary of a first stage that is not trained in this call: its checkpoint of `step` and

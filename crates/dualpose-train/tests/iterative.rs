@@ -9,7 +9,18 @@ use dualpose_train::evaluate::{EvalRequest, evaluate};
 use dualpose_train::{Config, Quiet, TrainOptions, train};
 
 fn config(dir: &Path, max_steps: usize) -> Config {
-    let text = format!(
+    config_with(dir, max_steps, "", &[])
+}
+
+/// [`config`] with the TOML `extra` appended and the `--set` overrides `sets`.
+fn config_with(dir: &Path, max_steps: usize, extra: &str, sets: &[&str]) -> Config {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    Config::parse(&config_text(dir, max_steps, extra), &sets).expect("the test configuration")
+}
+
+/// The text of [`config_with`].
+fn config_text(dir: &Path, max_steps: usize, extra: &str) -> String {
+    format!(
         r#"
 [data]
 root = "{0}/data"
@@ -46,10 +57,10 @@ every = 3
 keep = 6
 [log]
 every = 1
+{extra}
 "#,
         dir.display()
-    );
-    Config::parse(&text, &[]).expect("the test configuration")
+    )
 }
 
 fn second_stage_losses(run: &Path) -> Vec<String> {
@@ -323,4 +334,90 @@ fn the_real_data_configs_train_a_second_stage_in_a_short_run() {
         .expect("json");
         assert_eq!(state["input_points"], 64, "{file}");
     }
+}
+
+#[test]
+fn the_margin_starts_the_second_stage_early_and_its_best_checkpoint_is_evaluated() {
+    use dualpose_train::iterative::{SecondStage, StageCheckpoint, StageOverrides};
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build_global();
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let device = burn::tensor::Device::flex();
+    let val = "[data.val]\nkind = \"ycb\"\nlist = \"image_sets/val.txt\"\n[eval]\nevery = 2\n";
+    // A margin of 10 m: the first validation (step 2) is below it.
+    let config = config_with(
+        dir.path(),
+        12,
+        val,
+        &[
+            "iterative.start_margin=10",
+            "data.synthesize.holdout_fraction=0.34",
+        ],
+    );
+    let run = dir.path().join("run");
+    let summary = train(
+        &config,
+        &run,
+        std::slice::from_ref(&device),
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .unwrap();
+    assert_eq!(
+        summary.steps, 2,
+        "the first stage ends at the first validation"
+    );
+    let second = summary.iterative.expect("second stage");
+    assert_eq!(
+        second.steps, 12,
+        "the second stage trains the rest of the run"
+    );
+    assert!(run.join("iterative/start.json").is_file());
+    // The second stage validates (the ADD(-S) after its last iteration) and keeps its best.
+    let validated: Vec<f64> = second.log.iter().filter_map(|l| l.val_loss).collect();
+    assert_eq!(validated.len(), 5, "steps 4, 6, 8, 10 and 12");
+    assert!(
+        validated.iter().all(|v| v.is_finite() && *v > 0.0),
+        "{validated:?}"
+    );
+    let best = run.join("iterative/checkpoints/best");
+    assert!(best.join("state.json").is_file());
+    // A resumed run keeps the early start: nothing is left to train.
+    let resume = TrainOptions {
+        resume: true,
+        ..TrainOptions::default()
+    };
+    let again = train(&config, &run, std::slice::from_ref(&device), resume, &Quiet).unwrap();
+    assert_eq!(again.steps, 2);
+    assert_eq!(
+        again.iterative.expect("second stage").log.len(),
+        second.log.len()
+    );
+    // Prediction takes the best checkpoint by default, the newest when asked.
+    let first = run.join("checkpoints/step-00000002");
+    let lowest = validated.iter().copied().fold(f64::INFINITY, f64::min);
+    let best_step = second
+        .log
+        .iter()
+        .find(|l| l.val_loss == Some(lowest))
+        .map(|l| l.step)
+        .expect("the best line");
+    let load = |checkpoint| {
+        let overrides = StageOverrides {
+            checkpoint,
+            ..StageOverrides::default()
+        };
+        SecondStage::load(&first, overrides, &device).expect("second stage")
+    };
+    assert_eq!(load(StageCheckpoint::Best).step, best_step);
+    assert_eq!(load(StageCheckpoint::Best).dir, best);
+    assert_eq!(load(StageCheckpoint::Last).step, 12);
+    // A margin needs a validation split.
+    let err = Config::parse(
+        &config_text(dir.path(), 12, ""),
+        &["iterative.start_margin=0.01".into()],
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("[data.val]"), "{err}");
 }

@@ -12,6 +12,7 @@
 //! the iterations.
 
 pub mod stage;
+pub(crate) mod validate;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -123,6 +124,10 @@ pub struct SecondStage {
     /// How many of the last pass's points it reads (the first ones, as in training; `None`:
     /// all).
     pub points: Option<usize>,
+    /// The step of its checkpoint.
+    pub step: usize,
+    /// Its checkpoint folder.
+    pub dir: PathBuf,
 }
 
 /// What a loaded second stage applies, when not what it was trained with.
@@ -132,15 +137,34 @@ pub struct StageOverrides {
     pub iterations: Option<usize>,
     /// Points read per instance (`iterative.loss_points`, for checkpoints that do not record it).
     pub points: Option<usize>,
+    /// Which checkpoint (`iterative.test_checkpoint`).
+    pub checkpoint: StageCheckpoint,
+}
+
+/// Which second-stage checkpoint prediction applies (`iterative.test_checkpoint`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StageCheckpoint {
+    /// The one of the lowest validation ADD(-S) (`checkpoints/best/`), else the newest.
+    #[default]
+    Best,
+    /// The newest.
+    Last,
 }
 
 impl SecondStage {
-    /// Loads the newest second stage of the run that the first-stage checkpoint `first` belongs
-    /// to; it must have been trained on that checkpoint. `overrides` replace the trained
-    /// iteration count, and the point count where the checkpoint records none.
+    /// Loads the second stage of the run that the first-stage checkpoint `first` belongs to
+    /// (its best or newest checkpoint, as `overrides.checkpoint` says); it must have been
+    /// trained on that checkpoint. `overrides` replace the trained iteration count, and the
+    /// point count where the checkpoint records none.
     pub fn load(first: &Path, overrides: StageOverrides, device: &Device) -> Result<Self> {
         let run = checkpoint::run_folder(first);
-        let Some(dir) = newest(&run)? else {
+        let best = checkpoint::best_dir(&stage_dir(&run).join("checkpoints"));
+        let chosen = match overrides.checkpoint {
+            StageCheckpoint::Best if best.join(checkpoint::STATE_FILE).is_file() => Some(best),
+            _ => newest(&run)?,
+        };
+        let Some(dir) = chosen else {
             fail!(
                 "{} has no second stage ({} holds no checkpoint): train it with [iterative] enabled = true",
                 run.display(),
@@ -164,6 +188,8 @@ impl SecondStage {
             refiner,
             iterations: overrides.iterations.unwrap_or(state.iterations),
             points: state.input_points.or(overrides.points),
+            step: state.step,
+            dir,
         })
     }
 }
@@ -196,6 +222,11 @@ impl ModelPoints {
             }
         }
         Ok(Self { points })
+    }
+
+    /// Whether no cache held models.
+    pub(crate) fn is_empty(&self) -> bool {
+        self.points.is_empty()
     }
 
     /// The model points `[B, M, 3]` (object frame, relative to the box centre, metres) of the
@@ -361,8 +392,7 @@ pub(crate) fn stage_loss(
     perturbation: Option<Perturbation>,
     device: &Device,
 ) -> (Tensor<1>, Vec<f64>) {
-    let weights: Vec<f32> = symmetric.iter().map(|&s| f32::from(u8::from(s))).collect();
-    let symmetric = Tensor::<1>::from_data(TensorData::new(weights, [symmetric.len()]), device);
+    let symmetric = validate::weights(symmetric, device);
     let canonical = onto(first.canonical, device);
     let feature = onto(first.feature, device);
     let (mut rotation, mut translation) = match perturbation {

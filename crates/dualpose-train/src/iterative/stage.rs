@@ -4,16 +4,18 @@
 
 use std::path::{Path, PathBuf};
 
+use burn::module::Module;
 use burn::tensor::Device;
 use dualpose_model::DualPoseNet;
 use dualpose_model::iterative::{ResidualRefiner, ResidualRefinerConfig};
 use dualpose_model::optim::{AdamSettings, Placement};
 
+use super::validate::ValidationSet;
 use super::{
     DatasetFamily, FOLDER, FirstStageRef, IterativeState, LossPoints, ModelPoints, Perturbation,
     family_of, first_stage, load_refiner, stage_loss, symmetric_of,
 };
-use crate::batch::TrainingBatch;
+use crate::batch::{CacheDataset, TrainingBatch};
 use crate::checkpoint;
 use crate::config::Config;
 use crate::error::{Result, TrainError, fail};
@@ -32,12 +34,21 @@ pub struct IterativeStage<'a> {
     family: DatasetFamily,
     /// The training caches' model points, for `loss_on = "model"`.
     models: Option<ModelPoints>,
+    /// The validation records and models, for the best checkpoint.
+    validation: Option<ValidationSet>,
 }
 
 impl<'a> IterativeStage<'a> {
     /// The second stage of the run folder `run_dir` on `device`: loads the first stage's
-    /// checkpoint of step `iterative.start` (which must exist).
-    pub fn new(config: &'a Config, run_dir: &Path, device: &Device) -> Result<Self> {
+    /// checkpoint of step `iterative.start` (which must exist). With the validation records
+    /// `val_set` (and instance-level models), each validation measures the ADD(-S) after the
+    /// last iteration, which picks the best checkpoint.
+    pub fn new(
+        config: &'a Config,
+        run_dir: &Path,
+        device: &Device,
+        val_set: Option<CacheDataset>,
+    ) -> Result<Self> {
         let start = config.iterative.start;
         let first_dir = checkpoint::step_dir(&run_dir.join("checkpoints"), start);
         if !first_dir.join(checkpoint::STATE_FILE).is_file() {
@@ -68,6 +79,10 @@ impl<'a> IterativeStage<'a> {
                     &crate::prepare::cache_dirs(config, &config.data.cache_dir).0,
                 )?),
                 LossPoints::Observed => None,
+            },
+            validation: match val_set {
+                Some(records) => ValidationSet::of(config, records)?,
+                None => None,
             },
         })
     }
@@ -168,6 +183,24 @@ impl Stage for IterativeStage<'_> {
             value,
             terms,
         })
+    }
+
+    /// The mean ADD(-S) over model points after the last iteration, in units of the estimated
+    /// diagonal, over `[data.val]`.
+    fn validate(&self, refiner: &ResidualRefiner) -> Result<Option<f64>> {
+        let Some(validation) = &self.validation else {
+            return Ok(None);
+        };
+        let it = &self.config.iterative;
+        validation
+            .second_stage_add(
+                &self.first,
+                &refiner.valid(),
+                it.loss_points,
+                it.iterations,
+                &self.device,
+            )
+            .map(Some)
     }
 
     fn state_json(&self, header: CheckpointHeader) -> Result<String> {
