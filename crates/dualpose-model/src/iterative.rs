@@ -193,14 +193,34 @@ pub fn residual_distances(
     let [batch, m, _] = canonical.dims();
     let moved =
         canonical.matmul(delta_rotation.swap_dims(1, 2)) + delta_translation.reshape([batch, 1, 3]);
-    // ADD-S's partner of each moved point, the nearest observed one, found without gradient:
-    // the minimum's gradient flows through that pair alone, so only the pairs are differentiated.
-    let nearest = nearest_indices(moved.clone().detach(), observed.clone().detach());
-    let matched = observed
-        .clone()
-        .gather(1, nearest.reshape([batch, m, 1]).repeat_dim(2, 3));
-    let weight = symmetric.reshape([batch, 1, 1]);
-    let target = matched * weight.clone() + observed * (weight.neg() + 1.0);
+    // ADD-S's partner of each moved point of a symmetric instance, the nearest observed one,
+    // found without gradient: the minimum's gradient flows through that pair alone. The other
+    // instances keep their own points (ADD). The target carries no gradient.
+    let mut target = observed.detach();
+    let flags = symmetric
+        .into_data()
+        .try_to_vec_as::<f32>()
+        .unwrap_or_default();
+    let chosen: Vec<i64> = (0..batch as i64)
+        .filter(|&b| flags.get(b as usize).is_some_and(|&f| f > 0.5))
+        .collect();
+    if !chosen.is_empty() {
+        let device = moved.device();
+        let count = chosen.len();
+        let rows = Tensor::<1, Int>::from_data(TensorData::new(chosen, [count]), &device);
+        let sub_moved = moved.clone().detach().select(0, rows.clone());
+        let sub_observed = target.clone().select(0, rows.clone());
+        let nearest = nearest_indices(sub_moved, sub_observed.clone());
+        let matched = sub_observed
+            .clone()
+            .gather(1, nearest.reshape([count, m, 1]).repeat_dim(2, 3));
+        target = target.select_assign(
+            0,
+            rows,
+            matched - sub_observed,
+            burn::tensor::IndexingUpdateOp::Add,
+        );
+    }
     ((moved - target).powi_scalar(2).sum_dim(2) + 1e-12)
         .sqrt()
         .reshape([batch, m])
