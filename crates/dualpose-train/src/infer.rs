@@ -315,30 +315,48 @@ pub enum SettingsSource {
     Defaults,
 }
 
-/// The outlier-filter and refinement settings for inference with the checkpoint `dir`, as
-/// `dualpose eval` takes them: `[infer]` and `[refine]` of `config` when given, else of the run
-/// folder's `config.toml`, with the refinement loss the checkpoint was trained with
+/// What inference with a checkpoint applies ([`frame_settings`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameSettings {
+    /// The outlier-filtered inference (`[infer]`).
+    pub infer: InferConfig,
+    /// The refinement of pose consistency (`[refine]`, with the checkpoint's loss).
+    pub refine: RefineConfig,
+    /// What the second stage applies (`[iterative]`'s test settings).
+    pub second_stage: crate::iterative::StageOverrides,
+    /// Where they came from.
+    pub source: SettingsSource,
+}
+
+/// The settings for inference with the checkpoint `dir`, as `dualpose eval` takes them:
+/// `[infer]`, `[refine]` and `[iterative]` of `config` when given, else of the run folder's
+/// `config.toml`, with the refinement loss the checkpoint was trained with
 /// ([`Config::checkpoint_refine_config`]); the defaults when there is neither.
-pub fn frame_settings(
-    dir: &Path,
-    config: Option<&Config>,
-) -> Result<(InferConfig, RefineConfig, SettingsSource)> {
-    let from = |c: &Config| (c.infer_config(), c.refine_config(c.optim.training_loss()));
+pub fn frame_settings(dir: &Path, config: Option<&Config>) -> Result<FrameSettings> {
     if let Some(config) = config {
-        let refine = config.checkpoint_refine_config(dir)?;
-        return Ok((config.infer_config(), refine, SettingsSource::Given));
+        return Ok(FrameSettings {
+            infer: config.infer_config(),
+            refine: config.checkpoint_refine_config(dir)?,
+            second_stage: config.iterative.test_overrides(),
+            source: SettingsSource::Given,
+        });
     }
     let path = checkpoint::run_folder(dir).join("config.toml");
     if path.is_file() {
         let config = Config::load(&path, &[])?;
-        let (infer, refine) = from(&config);
-        return Ok((infer, refine, SettingsSource::RunFolder(path)));
+        return Ok(FrameSettings {
+            infer: config.infer_config(),
+            refine: config.refine_config(config.optim.training_loss()),
+            second_stage: config.iterative.test_overrides(),
+            source: SettingsSource::RunFolder(path),
+        });
     }
-    Ok((
-        InferConfig::default(),
-        RefineConfig::default(),
-        SettingsSource::Defaults,
-    ))
+    Ok(FrameSettings {
+        infer: InferConfig::default(),
+        refine: RefineConfig::default(),
+        second_stage: Default::default(),
+        source: SettingsSource::Defaults,
+    })
 }
 
 #[cfg(test)]
@@ -351,29 +369,42 @@ mod tests {
         let run = tempfile::tempdir().expect("temporary folder");
         let dir = run.path().join("checkpoints").join("step-00000010");
         std::fs::create_dir_all(&dir).expect("folders");
-        let (infer, refine, source) = frame_settings(&dir, None).expect("defaults");
-        assert_eq!(source, SettingsSource::Defaults);
+        let defaults = frame_settings(&dir, None).expect("defaults");
+        assert_eq!(defaults.source, SettingsSource::Defaults);
         assert_eq!(
-            (infer, refine),
+            (defaults.infer, defaults.refine),
             (InferConfig::default(), RefineConfig::default())
         );
 
         let text =
             "[optim]\nloss = \"l2\"\n[refine]\nmax_iters = 7\nlr = 2e-6\n[infer]\npasses = 2\n";
         std::fs::write(run.path().join("config.toml"), text).expect("config");
-        let (infer, refine, source) = frame_settings(&dir, None).expect("run folder");
+        let FrameSettings {
+            infer,
+            refine,
+            second_stage,
+            source,
+        } = frame_settings(&dir, None).expect("run folder");
         assert_eq!(
             source,
             SettingsSource::RunFolder(run.path().join("config.toml"))
         );
         assert_eq!((infer.passes, refine.max_iters, refine.lr), (2, 7, 2e-6));
         assert_eq!(refine.loss, Loss::l2(), "the checkpoint's training loss");
+        assert_eq!(
+            second_stage.iterations,
+            Some(2),
+            "the [iterative] test settings"
+        );
 
         let given = Config::parse("[refine]\nmax_iters = 3\n", &[]).expect("config");
-        let (_, refine, source) = frame_settings(&dir, Some(&given)).expect("given");
-        assert_eq!((source, refine.max_iters), (SettingsSource::Given, 3));
+        let settings = frame_settings(&dir, Some(&given)).expect("given");
         assert_eq!(
-            refine.loss,
+            (settings.source, settings.refine.max_iters),
+            (SettingsSource::Given, 3)
+        );
+        assert_eq!(
+            settings.refine.loss,
             Loss::l2(),
             "the given [refine] settings, with the loss the checkpoint was trained with"
         );

@@ -8,7 +8,9 @@ use clap::Args;
 use dualpose_data::nocs::{read_color, read_depth, read_mask};
 use dualpose_geometry::camera::Intrinsics;
 use dualpose_train::checkpoint;
-use dualpose_train::infer::{FrameInput, SettingsSource, frame_settings, infer_frame};
+use dualpose_train::infer::{
+    FrameInput, FrameSettings, SettingsSource, frame_settings, infer_frame,
+};
 use dualpose_train::predict::Predictor;
 
 use crate::backend::BackendArg;
@@ -95,7 +97,12 @@ pub fn run(args: InferArgs) -> Result<()> {
     let mask = read_mask(&args.mask)?;
     let dir = checkpoint::resolve(&args.checkpoint.checkpoint)?;
     let config = args.config.load()?;
-    let (infer, refine, source) = frame_settings(&dir, config.as_ref())?;
+    let FrameSettings {
+        infer,
+        refine,
+        second_stage,
+        source,
+    } = frame_settings(&dir, config.as_ref())?;
     if let SettingsSource::RunFolder(path) = &source {
         eprintln!("settings: {}", path.display());
     }
@@ -104,14 +111,7 @@ pub fn run(args: InferArgs) -> Result<()> {
     if args.iterative {
         // As `dualpose eval --iterative`: the `[iterative]` test settings of the configuration
         // the other settings came from.
-        let overrides = match (&config, &source) {
-            (Some(c), _) => c.iterative.test_overrides(),
-            (None, SettingsSource::RunFolder(path)) => dualpose_train::Config::load(path, &[])?
-                .iterative
-                .test_overrides(),
-            (None, _) => Default::default(),
-        };
-        predictor = predictor.with_second_stage(&dir, overrides)?;
+        predictor = predictor.with_second_stage(&dir, second_stage)?;
     }
     let frame = FrameInput {
         color: &color,
