@@ -159,7 +159,7 @@ pub fn compose(
     (new_rotation, translation + moved * diagonal)
 }
 
-/// The ADD (ADD-S where `symmetric` is 1) distance between the object coordinates `canonical`
+/// The ADD (ADD-S where `symmetric[i]`) distance between the object coordinates `canonical`
 /// `[B, M, 3]` moved by the residual and the same points where the truth puts them in the
 /// estimated frame, `observed` `[B, M, 3]` (point i is coordinate i), averaged over points and
 /// the batch ([`residual_distances`] averaged over the batch).
@@ -168,7 +168,7 @@ pub fn residual_loss(
     delta_translation: Tensor<2>,
     canonical: Tensor<3>,
     observed: Tensor<3>,
-    symmetric: Tensor<1>,
+    symmetric: &[bool],
 ) -> Tensor<1> {
     residual_distances(
         delta_rotation,
@@ -180,15 +180,15 @@ pub fn residual_loss(
     .mean()
 }
 
-/// Per instance `[B]`, the ADD (ADD-S where `symmetric` is 1) distance of [`residual_loss`],
-/// averaged over points. `symmetric` is `[B]` of 0 and 1; ADD-S takes for each moved point the
+/// Per instance `[B]`, the ADD (ADD-S where `symmetric[i]`) distance of [`residual_loss`],
+/// averaged over points. `symmetric` has one flag per instance; ADD-S takes for each moved point the
 /// nearest observed one. The points are the model's (DenseFusion) or the observed ones.
 pub fn residual_distances(
     delta_rotation: Tensor<3>,
     delta_translation: Tensor<2>,
     canonical: Tensor<3>,
     observed: Tensor<3>,
-    symmetric: Tensor<1>,
+    symmetric: &[bool],
 ) -> Tensor<1> {
     let [batch, m, _] = canonical.dims();
     let moved =
@@ -197,12 +197,8 @@ pub fn residual_distances(
     // found without gradient: the minimum's gradient flows through that pair alone. The other
     // instances keep their own points (ADD). The target carries no gradient.
     let mut target = observed.detach();
-    let flags = symmetric
-        .into_data()
-        .try_to_vec_as::<f32>()
-        .unwrap_or_default();
     let chosen: Vec<i64> = (0..batch as i64)
-        .filter(|&b| flags.get(b as usize).is_some_and(|&f| f > 0.5))
+        .filter(|&b| symmetric.get(b as usize).copied().unwrap_or(false))
         .collect();
     if !chosen.is_empty() {
         let device = moved.device();
@@ -434,20 +430,20 @@ mod tests {
             vector_tensor(&[t_est], &device),
             dd,
         );
-        let none = Tensor::<1>::zeros([1], &device);
+        let none = [false];
         let exact = residual_loss(
             matrix_tensor(&[dr], &device),
             vector_tensor(&[dt], &device),
             q.clone(),
             observed.clone(),
-            none.clone(),
+            &none,
         );
         let identity = residual_loss(
             matrix_tensor(&[Matrix3::identity()], &device),
             Tensor::zeros([1, 3], &device),
             q,
             observed,
-            none,
+            &none,
         );
         assert!(exact.into_scalar::<f32>() < 1e-4);
         assert!(identity.into_scalar::<f32>() > 0.05);
@@ -481,17 +477,11 @@ mod tests {
         let model: Vec<Vector3<f64>> = half.iter().flat_map(|p| [*p, s * p]).collect();
         let residual = matrix_tensor(&[s], &device);
         let zero = Tensor::<2>::zeros([1, 3], &device);
-        let symmetric = Tensor::<1>::ones([1], &device);
+        let symmetric = [true];
         let loss = |points: &[Vector3<f64>]| {
             let p = cloud(points, &device);
-            residual_loss(
-                residual.clone(),
-                zero.clone(),
-                p.clone(),
-                p,
-                symmetric.clone(),
-            )
-            .into_scalar::<f32>()
+            residual_loss(residual.clone(), zero.clone(), p.clone(), p, &symmetric)
+                .into_scalar::<f32>()
         };
         assert!(loss(&model) < 1e-5, "model points: {}", loss(&model));
         // The observed patch (one side, x > 0) turned by S lands where nothing was observed.
@@ -529,12 +519,12 @@ mod tests {
         let q = Tensor::<3>::from_data(TensorData::new(q, [8, 64, 3]), &device);
         let observed = Tensor::<3>::from_data(TensorData::new(observed, [8, 64, 3]), &device);
         let feature = Tensor::<2>::ones([8, 8], &device);
-        let symmetric = Tensor::<1>::from_floats([0., 0., 0., 0., 0., 0., 1., 1.], &device);
+        let symmetric = [false, false, false, false, false, false, true, true];
         let mut adam = Adam::new(AdamSettings::default(), Placement::Auto, &device);
         let mut losses = Vec::new();
         for _ in 0..80 {
             let (dr, dt) = refiner.forward(observed.clone(), feature.clone());
-            let loss = residual_loss(dr, dt, q.clone(), observed.clone(), symmetric.clone());
+            let loss = residual_loss(dr, dt, q.clone(), observed.clone(), &symmetric);
             losses.push(loss.clone().into_scalar::<f32>());
             let grads = GradientsParams::from_grads(loss.backward(), &refiner);
             refiner = adam.step(3e-3, refiner, grads).expect("step");

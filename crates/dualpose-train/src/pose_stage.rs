@@ -39,7 +39,8 @@ impl<'a> PoseStage<'a> {
         let it = &config.iterative;
         let margin = match &val_set {
             Some(records) if it.enabled && it.start_margin > 0.0 => {
-                let Some(set) = ValidationSet::of(config, records.clone())? else {
+                let models = crate::iterative::ModelPoints::of_config(config)?;
+                let Some(set) = ValidationSet::of(config, records.clone(), models)? else {
                     fail!(
                         "iterative.start_margin measures the ADD over model points, and the caches hold none (NOCS sources): set it to 0"
                     );

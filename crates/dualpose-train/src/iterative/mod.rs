@@ -211,6 +211,13 @@ pub(crate) struct ModelPoints {
 }
 
 impl ModelPoints {
+    /// The models of `config`'s training caches, then its validation cache.
+    pub(crate) fn of_config(config: &crate::config::Config) -> Result<std::sync::Arc<Self>> {
+        let (mut dirs, val) = crate::prepare::cache_dirs(config, &config.data.cache_dir);
+        dirs.extend(val);
+        Self::read(&dirs).map(std::sync::Arc::new)
+    }
+
     /// The models of the caches `dirs`; a class in several keeps the first.
     pub(crate) fn read(dirs: &[PathBuf]) -> Result<Self> {
         let mut points = BTreeMap::new();
@@ -392,7 +399,6 @@ pub(crate) fn stage_loss(
     perturbation: Option<Perturbation>,
     device: &Device,
 ) -> (Tensor<1>, Vec<f64>) {
-    let symmetric = validate::weights(symmetric, device);
     let canonical = onto(first.canonical, device);
     let feature = onto(first.feature, device);
     let (mut rotation, mut translation) = match perturbation {
@@ -422,13 +428,7 @@ pub(crate) fn stage_loss(
             None => observed.clone(),
         };
         let (dr, dt) = refiner.forward(observed, feature.clone());
-        let loss = residual_loss(
-            dr.clone(),
-            dt.clone(),
-            canonical.clone(),
-            target,
-            symmetric.clone(),
-        );
+        let loss = residual_loss(dr.clone(), dt.clone(), canonical.clone(), target, symmetric);
         values.push(f64::from(loss.clone().into_scalar::<f32>()));
         let plain = rotation.device();
         (rotation, translation) = compose(

@@ -33,7 +33,7 @@ pub struct IterativeStage<'a> {
     refiner_config: ResidualRefinerConfig,
     family: DatasetFamily,
     /// The training caches' model points, for `loss_on = "model"`.
-    models: Option<ModelPoints>,
+    models: Option<std::sync::Arc<ModelPoints>>,
     /// The validation records and models, for the best checkpoint.
     validation: Option<ValidationSet>,
 }
@@ -58,6 +58,8 @@ impl<'a> IterativeStage<'a> {
             );
         }
         let first_ref = FirstStageRef::of(&first_dir)?;
+        // Read once, for the loss and the validation.
+        let models = ModelPoints::of_config(config)?;
         let (first, state) = checkpoint::load_model(&first_dir, device)?;
         if state.model != config.model_config()? {
             fail!(
@@ -74,14 +76,9 @@ impl<'a> IterativeStage<'a> {
             first_ref,
             refiner_config: config.iterative_config()?,
             family: family_of(config)?,
-            models: match config.iterative.loss_on {
-                LossPoints::Model => Some(ModelPoints::read(
-                    &crate::prepare::cache_dirs(config, &config.data.cache_dir).0,
-                )?),
-                LossPoints::Observed => None,
-            },
+            models: (config.iterative.loss_on == LossPoints::Model).then(|| models.clone()),
             validation: match val_set {
-                Some(records) => ValidationSet::of(config, records)?,
+                Some(records) => ValidationSet::of(config, records, models)?,
                 None => None,
             },
         })

@@ -3,8 +3,10 @@
 //! the second stage once below `iterative.start_margin`) and of the second stage's last
 //! iteration (which picks the second stage's best checkpoint).
 
+use std::sync::Arc;
+
 use burn::data::dataset::Dataset;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use dualpose_model::DualPoseNet;
 use dualpose_model::iterative::{ResidualRefiner, residual_distances, to_object_frame};
 
@@ -19,7 +21,7 @@ pub(crate) struct ValidationSet {
     /// The validation records.
     pub records: CacheDataset,
     /// The models of the training and validation caches.
-    pub models: ModelPoints,
+    pub models: Arc<ModelPoints>,
     /// The dataset family of the sources.
     pub family: DatasetFamily,
     /// Records per batch.
@@ -27,12 +29,13 @@ pub(crate) struct ValidationSet {
 }
 
 impl ValidationSet {
-    /// The validation set of `config` on `records`, with the models of its training and
-    /// validation caches; `None` where they hold no models (NOCS sources).
-    pub(crate) fn of(config: &Config, records: CacheDataset) -> Result<Option<Self>> {
-        let (mut dirs, val) = crate::prepare::cache_dirs(config, &config.data.cache_dir);
-        dirs.extend(val);
-        let models = ModelPoints::read(&dirs)?;
+    /// The validation set of `config` on `records` with the caches' `models`
+    /// ([`ModelPoints::of_config`]); `None` where they hold no models (NOCS sources).
+    pub(crate) fn of(
+        config: &Config,
+        records: CacheDataset,
+        models: Arc<ModelPoints>,
+    ) -> Result<Option<Self>> {
         if models.is_empty() {
             return Ok(None);
         }
@@ -87,7 +90,7 @@ impl ValidationSet {
                 Tensor::zeros([b, 3], device),
                 out.canonical,
                 estimated,
-                weights(symmetric, device),
+                symmetric,
             );
             // In units of the estimated diagonal: back to metres.
             let metres = distances * out.diagonal.reshape([b]);
@@ -111,10 +114,4 @@ impl ValidationSet {
             Ok(values.last().copied().unwrap_or(f64::NAN))
         })
     }
-}
-
-/// 1 for the symmetric instances, 0 for the others `[B]`.
-pub(crate) fn weights(symmetric: &[bool], device: &Device) -> Tensor<1> {
-    let values: Vec<f32> = symmetric.iter().map(|&s| f32::from(u8::from(s))).collect();
-    Tensor::from_data(TensorData::new(values, [symmetric.len()]), device)
 }
