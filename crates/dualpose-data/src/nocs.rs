@@ -90,12 +90,18 @@ impl DepthMap {
     /// A depth map from raw sensor values in units of `mm_per_unit` millimetres (BOP's
     /// `depth_scale`: 1 for NOCS and LineMOD, 0.1 for YCB-Video's PNGs, whose `factor_depth` is
     /// 10,000 per metre), rounded to the millimetre. A value beyond 65,535 mm becomes 0 (no
-    /// depth). `mm_per_unit` must be finite and positive (the caller checks user input).
-    pub fn from_units(width: u32, height: u32, raw: &[u16], mm_per_unit: f64) -> Self {
+    /// depth), and so do negative and NaN values of a float map. `mm_per_unit` must be finite
+    /// and positive (the caller checks user input).
+    pub fn from_units<T: Copy + Into<f64>>(
+        width: u32,
+        height: u32,
+        raw: &[T],
+        mm_per_unit: f64,
+    ) -> Self {
         let millimetres = raw
             .iter()
             .map(|&d| {
-                let mm = (f64::from(d) * mm_per_unit).round();
+                let mm = (d.into() * mm_per_unit).round();
                 if mm <= f64::from(u16::MAX) {
                     mm as u16
                 } else {
@@ -766,7 +772,9 @@ pub fn read_detections(path: &Path) -> Result<Detections, DataError> {
     parse_detections(value).map_err(|m| DataError::format(path, m))
 }
 
-pub(crate) fn parse_detections(dict: Value) -> Result<Detections, String> {
+/// The detections of a detection-pickle dict ([`read_detections`] without the file), or what is
+/// wrong with it, naming the key.
+pub fn parse_detections(dict: Value) -> Result<Detections, String> {
     let (classes, scores, boxes, masks) = if dict.get("pred_class_ids").is_some() {
         ("pred_class_ids", "pred_scores", "pred_bboxes", "pred_masks")
     } else {

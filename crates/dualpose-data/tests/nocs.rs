@@ -109,6 +109,9 @@ fn depth_encodings_masks_colours_and_coordinates() {
     // value past 65,535 mm in a coarser unit becomes no depth.
     let tenths = DepthMap::from_units(3, 1, &[15, 12345, 65535], 0.1);
     assert_eq!(tenths.millimetres, vec![2, 1235, 6554]);
+    // A float map (metres, from the Python package): rounded; negative, NaN and far are no depth.
+    let metres = DepthMap::from_units(5, 1, &[0.7504, -0.2, f64::NAN, 70.0, 0.0], 1000.0);
+    assert_eq!(metres.millimetres, vec![750, 0, 0, 0, 0]);
     let centimetres = read_depth(&real, false).unwrap().rescaled(10.0);
     assert_eq!(centimetres.millimetres, vec![0, 10, 2550, 2560, 12340, 0]);
     assert_eq!(

@@ -1,6 +1,7 @@
 //! Evaluation for category- and instance-level pose estimation, with no Burn dependency.
 //!
 //! - [`classes`]: the NOCS categories and which of them are symmetric.
+//! - [`generated`]: REAL275-like result frames for benchmarks and tests.
 //! - [`pose_error`]: symmetry-aware rotation error and translation error.
 //! - [`ap`]: VOC all-point average precision over score-ranked matches.
 //! - [`matching`]: the per-image, per-class greedy matchers (IoU, pose, combined).
@@ -18,6 +19,7 @@
 
 pub mod ap;
 pub mod classes;
+pub mod generated;
 pub mod instance;
 pub mod instance_report;
 mod kdtree;

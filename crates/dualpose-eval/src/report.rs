@@ -11,7 +11,7 @@ use serde::Serialize;
 use crate::EvalError;
 use crate::classes::class_name;
 use crate::nocs::{ClassAps, EvalOptions, NocsEvaluator, NocsMetrics};
-use crate::results::load_results_dir;
+use crate::results::{FrameResult, load_results_dir};
 
 /// A folder of result pickles, scored.
 #[derive(Debug)]
@@ -41,12 +41,7 @@ pub fn score_results_dir(
             message: "no readable result files".into(),
         });
     }
-    let mut evaluator = NocsEvaluator::new(options);
-    for frame in &frames {
-        evaluator.add(frame);
-    }
-    let metrics = evaluator.finish();
-    let report = Report::new(&metrics);
+    let (metrics, report) = score_frames(&frames, options);
     Ok(ScoredFolder {
         frames: frames.len(),
         bad,
@@ -55,9 +50,21 @@ pub fn score_results_dir(
     })
 }
 
+/// Scores result frames (read from files or built in memory) with `options`: the metrics and
+/// their report.
+pub fn score_frames(frames: &[FrameResult], options: EvalOptions) -> (NocsMetrics, Report) {
+    let mut evaluator = NocsEvaluator::new(options);
+    for frame in frames {
+        evaluator.add(frame);
+    }
+    let metrics = evaluator.finish();
+    let report = Report::new(&metrics);
+    (metrics, report)
+}
+
 impl ScoredFolder {
-    /// Writes the JSON report to `json` (when given) and the mAP curves to `curves`.
-    pub fn write(&self, json: Option<&Path>, curves: &Path) -> Result<(), EvalError> {
+    /// Writes the JSON report to `json` and the mAP curves to `curves` (each when given).
+    pub fn write(&self, json: Option<&Path>, curves: Option<&Path>) -> Result<(), EvalError> {
         if let Some(json) = json {
             dualpose_io::write_atomically(json, self.report.to_json().as_bytes()).map_err(
                 |source| EvalError::Io {
@@ -66,7 +73,10 @@ impl ScoredFolder {
                 },
             )?;
         }
-        write_curves_png(&self.metrics, curves)
+        match curves {
+            Some(curves) => write_curves_png(&self.metrics, curves),
+            None => Ok(()),
+        }
     }
 }
 

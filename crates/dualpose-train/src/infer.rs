@@ -32,8 +32,9 @@ pub struct FrameInput<'a> {
     pub depth_path: &'a Path,
     /// The mask's file, for messages.
     pub mask_path: &'a Path,
-    /// Optional NOCS `*_meta.txt` giving each instance id its class.
-    pub meta: Option<PathBuf>,
+    /// `(instance id, NOCS class id)` pairs naming the class of instances (from a NOCS
+    /// `*_meta.txt`, [`classes_of_meta`], or given directly); instances not listed have none.
+    pub classes: Vec<(u8, u8)>,
     /// Camera intrinsics.
     pub intrinsics: Intrinsics,
 }
@@ -135,10 +136,6 @@ pub fn infer_frame(
 ) -> Result<FrameInference> {
     let size = check_sizes(frame)?;
     let ids = instance_ids(frame.mask, frame.mask_path)?;
-    let classes = match &frame.meta {
-        Some(path) => read_meta(path)?,
-        None => Vec::new(),
-    };
     let mut objects = Vec::new();
     let mut overlay = Image::from_rgb(size.0, size.1, frame.color.data.clone())
         .context("the colour image has an unexpected size")?;
@@ -158,10 +155,11 @@ pub fn infer_frame(
         let Some((source, estimate)) = found else {
             continue;
         };
-        let class_id = classes
+        let class_id = frame
+            .classes
             .iter()
-            .find(|e| e.instance_id == id)
-            .map(|e| e.class_id);
+            .find(|(instance, _)| *instance == id)
+            .map(|&(_, class)| class);
         let class = class_id
             .and_then(|c| CLASS_NAMES.get(usize::from(c)))
             .map(|s| s.to_string());
@@ -181,6 +179,14 @@ pub fn infer_frame(
         });
     }
     Ok(FrameInference { objects, overlay })
+}
+
+/// The `(instance id, class id)` pairs of a NOCS `*_meta.txt`.
+pub fn classes_of_meta(path: &Path) -> Result<Vec<(u8, u8)>> {
+    Ok(read_meta(path)?
+        .iter()
+        .map(|e| (e.instance_id, e.class_id))
+        .collect())
 }
 
 /// The frame's size, after checking that the depth and the mask have the colour image's.

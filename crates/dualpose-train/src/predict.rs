@@ -107,35 +107,45 @@ impl Predictor {
         refine: Option<RefineConfig>,
     ) -> Result<(Self, TrainerState)> {
         let (model, state) = checkpoint::load_model(dir, device)?;
-        let refiner = match refine {
-            Some(settings) => {
-                let autodiff = device.clone().autodiff();
-                let (model, _) = checkpoint::load_model(dir, &autodiff)?;
-                Some(Refiner {
-                    model,
-                    device: autodiff,
-                    settings,
-                })
-            }
-            None => None,
-        };
-        let predictor = Self {
+        let mut predictor = Self {
             model,
             config: state.model.clone(),
             device: device.clone(),
             infer,
-            refiner,
+            refiner: None,
             implicit: false,
             max_batch: DEFAULT_MAX_BATCH,
             second: None,
         };
+        if let Some(settings) = refine {
+            predictor.load_refiner(dir, settings)?;
+        }
         Ok((predictor, state))
+    }
+
+    /// Enables refinement with `settings`: loads a second copy of the checkpoint `dir` (the one
+    /// this predictor was loaded from) on the autodiff device.
+    pub fn load_refiner(&mut self, dir: &Path, settings: RefineConfig) -> Result<()> {
+        let autodiff = self.device.clone().autodiff();
+        let (model, _) = checkpoint::load_model(dir, &autodiff)?;
+        self.refiner = Some(Refiner {
+            model,
+            device: autodiff,
+            settings,
+        });
+        Ok(())
     }
 
     /// Adds the second stage trained on the checkpoint `dir` (see [`SecondStage::load`]).
     pub fn with_second_stage(mut self, dir: &Path, overrides: StageOverrides) -> Result<Self> {
-        self.second = Some(SecondStage::load(dir, overrides, &self.device)?);
+        self.load_second_stage(dir, overrides)?;
         Ok(self)
+    }
+
+    /// Loads the second stage trained on the checkpoint `dir` into this predictor.
+    pub fn load_second_stage(&mut self, dir: &Path, overrides: StageOverrides) -> Result<()> {
+        self.second = Some(SecondStage::load(dir, overrides, &self.device)?);
+        Ok(())
     }
 
     /// Predicts one object from its masked pixels (OpenCV frame, metres).

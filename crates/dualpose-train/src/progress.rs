@@ -30,3 +30,6 @@ impl Progress for Quiet {
 
     fn note(&self, _: &str) {}
 }
+
+#[cfg(feature = "bars")]
+pub mod bars;

@@ -587,7 +587,7 @@ fn frame_inference(dir: &Path, run_a: &Path) {
         mask: &mask,
         depth_path: &file("_depth.png"),
         mask_path: &mask_path,
-        meta: Some(file("_meta.txt")),
+        classes: dualpose_train::infer::classes_of_meta(&file("_meta.txt")).unwrap(),
         intrinsics: dualpose_data::nocs::Style::Real.intrinsics(),
     };
     let inference = infer_frame(&frame, &predictor, &Quiet).unwrap();
@@ -607,6 +607,7 @@ fn frame_inference(dir: &Path, run_a: &Path) {
     let err = infer_frame(
         &FrameInput {
             mask: &small,
+            classes: Vec::new(),
             ..frame
         },
         &predictor,

@@ -8,7 +8,7 @@ use dualpose_train::gradients::term_gradients;
 
 use crate::backend::BackendArg;
 use crate::config::{CheckpointArg, ConfigArgs};
-use crate::progress::Bars;
+use dualpose_train::progress::bars::Bars;
 
 /// Options of `dualpose gradients`.
 #[derive(Debug, Args)]

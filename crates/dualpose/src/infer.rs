@@ -9,13 +9,13 @@ use dualpose_data::nocs::{read_color, read_depth, read_mask};
 use dualpose_geometry::camera::Intrinsics;
 use dualpose_train::checkpoint;
 use dualpose_train::infer::{
-    FrameInput, FrameSettings, SettingsSource, frame_settings, infer_frame,
+    FrameInput, FrameSettings, SettingsSource, classes_of_meta, frame_settings, infer_frame,
 };
 use dualpose_train::predict::Predictor;
 
 use crate::backend::BackendArg;
 use crate::config::{CheckpointArg, OptionalConfigArgs};
-use crate::progress::Bars;
+use dualpose_train::progress::bars::Bars;
 
 /// Options of `dualpose infer`.
 #[derive(Debug, Args)]
@@ -119,7 +119,10 @@ pub fn run(args: InferArgs) -> Result<()> {
         mask: &mask,
         depth_path: &args.depth,
         mask_path: &args.mask,
-        meta: args.meta.clone(),
+        classes: match &args.meta {
+            Some(path) => classes_of_meta(path)?,
+            None => Vec::new(),
+        },
         intrinsics: args.intrinsics,
     };
     let bars = Bars::notes_on_stderr();

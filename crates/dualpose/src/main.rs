@@ -11,7 +11,6 @@ mod gradients;
 mod infer;
 mod metrics;
 mod prepare;
-mod progress;
 mod synth;
 mod train;
 

@@ -53,7 +53,7 @@ pub fn run(args: MetricsArgs) -> Result<()> {
         Some(json) => json.with_extension("curves.png"),
         None => args.results.join("mAP_curves.png"),
     });
-    scored.write(args.json.as_deref(), &curves)?;
+    scored.write(args.json.as_deref(), Some(&curves))?;
     if let Some(json) = &args.json {
         println!("\nreport: {}", json.display());
     }

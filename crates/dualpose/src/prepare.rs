@@ -7,7 +7,7 @@ use clap::Args;
 use dualpose_train::prepare::{prepare_all, verify_caches};
 
 use crate::config::ConfigArgs;
-use crate::progress::Bars;
+use dualpose_train::progress::bars::Bars;
 
 /// Options of `dualpose prepare`.
 #[derive(Debug, Args)]

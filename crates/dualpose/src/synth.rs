@@ -9,7 +9,7 @@ use dualpose_synth::{Generated, SynthSettings, SynthStyle, generate_style};
 
 use dualpose_train::progress::Progress;
 
-use crate::progress::Bars;
+use dualpose_train::progress::bars::Bars;
 
 /// Options of `dualpose synth`.
 #[derive(Debug, Args)]

@@ -9,7 +9,7 @@ use dualpose_train::{TrainOptions, train};
 
 use crate::backend::BackendArg;
 use crate::config::ConfigArgs;
-use crate::progress::Bars;
+use dualpose_train::progress::bars::Bars;
 
 /// Options of `dualpose train`.
 #[derive(Debug, Args)]

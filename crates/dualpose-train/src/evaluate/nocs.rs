@@ -261,7 +261,10 @@ impl NocsEval<'_> {
                 ..EvalOptions::default()
             };
             let scored = score_results_dir(&dir.join("results"), options, false)?;
-            scored.write(Some(&dir.join("report.json")), &dir.join("curves.png"))?;
+            scored.write(
+                Some(&dir.join("report.json")),
+                Some(&dir.join("curves.png")),
+            )?;
             let report = &scored.report;
             let md = format!(
                 "# Evaluation: {v}\n\nCheckpoint step {}, {} images of `{}`, IoU mode `{}`.\n\n```\n{}```\n",

@@ -1,11 +1,12 @@
-//! The command line's view of the libraries' progress: `indicatif` bars on a terminal, and a
-//! plain line every 5 % (and at the end) when stderr is not a terminal (CI, log files). Notes
-//! go to stdout, above any bar (or to stderr for a command whose stdout is data).
+//! Progress for people (feature `bars`): `indicatif` bars on a terminal, and a plain line every
+//! 5 % (and at the end) when stderr is not a terminal (CI, log files, notebooks). Notes go to
+//! stdout, above any bar (or to stderr for a command whose stdout is data). The command line and
+//! the Python package show the libraries' progress with it.
 
 use std::io::IsTerminal;
 use std::sync::Mutex;
 
-use dualpose_train::progress::{Progress, Task};
+use super::{Progress, Task};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressState, ProgressStyle};
 
 /// Draws the tasks of one command.
@@ -31,6 +32,12 @@ impl Bars {
             notes_to_stderr: true,
             ..Self::new()
         }
+    }
+}
+
+impl Default for Bars {
+    fn default() -> Self {
+        Self::new()
     }
 }
 
