@@ -1,0 +1,262 @@
+//! A trained model from Python: `dualpose infer` on arrays. Loading resolves the checkpoint and
+//! its settings as the command does; refinement and the second stage load on their first use,
+//! so one loaded model serves every kind of estimate.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use dualpose_geometry::camera::Intrinsics;
+use dualpose_train::backend::Backend;
+use dualpose_train::checkpoint;
+use dualpose_train::infer::{
+    FrameInput, FrameSettings, SettingsSource, frame_settings, infer_frame,
+};
+use dualpose_train::{Config, predict};
+use numpy::{PyReadonlyArray2, PyReadonlyArray3};
+use pyo3::prelude::*;
+
+use crate::progress::Shown;
+use crate::{errors, frames};
+
+/// A loaded checkpoint and the settings inference applies with it.
+struct Loaded {
+    dir: PathBuf,
+    backend: Backend,
+    settings: FrameSettings,
+    predictor: predict::Predictor,
+}
+
+/// A trained DualPoseNet, ready to predict the masked objects of RGB-D frames.
+#[pyclass(frozen, module = "dualpose._native")]
+pub struct Predictor {
+    // Boxed: the loaded model holds over-aligned values (64 bytes), which a Python object's
+    // memory does not guarantee.
+    loaded: Mutex<Box<Loaded>>,
+}
+
+fn lock(predictor: &Predictor) -> PyResult<std::sync::MutexGuard<'_, Box<Loaded>>> {
+    predictor
+        .loaded
+        .lock()
+        .map_err(|_| errors::value("the predictor failed in an earlier call; load it again"))
+}
+
+impl Loaded {
+    fn open(
+        checkpoint: &Path,
+        backend: &str,
+        config: Option<&Path>,
+        sets: &[String],
+    ) -> PyResult<Self> {
+        let backend: Backend = backend
+            .parse()
+            .map_err(|e| errors::value(format!("backend: {e}")))?;
+        let device = backend
+            .device()
+            .map_err(|e| errors::value(format!("backend {}: {e}", backend.name())))?;
+        if !checkpoint.exists() {
+            return Err(errors::io(
+                checkpoint,
+                &std::io::Error::new(
+                    std::io::ErrorKind::NotFound,
+                    "no such checkpoint or run folder",
+                ),
+            ));
+        }
+        let dir = checkpoint::resolve(checkpoint).map_err(errors::train)?;
+        let config = config
+            .map(|path| Config::load(path, sets))
+            .transpose()
+            .map_err(errors::train)?;
+        let settings = frame_settings(&dir, config.as_ref()).map_err(errors::train)?;
+        let (predictor, _) =
+            predict::Predictor::load(&dir, &device, settings.infer, None).map_err(errors::train)?;
+        Ok(Self {
+            dir,
+            backend,
+            settings,
+            predictor,
+        })
+    }
+
+    /// Loads what `refine` and `iterative` need and have not been loaded yet.
+    fn prepare(&mut self, refine: bool, iterative: bool) -> PyResult<()> {
+        if refine && self.predictor.refiner.is_none() {
+            self.predictor
+                .load_refiner(&self.dir, self.settings.refine)
+                .map_err(errors::train)?;
+        }
+        if iterative && self.predictor.second.is_none() {
+            self.predictor
+                .load_second_stage(&self.dir, self.settings.second_stage)
+                .map_err(errors::train)?;
+        }
+        Ok(())
+    }
+}
+
+/// The frame of one `predict` call, read from its arrays.
+struct Arrays {
+    color: dualpose_data::nocs::RgbImage,
+    depth: dualpose_data::nocs::DepthMap,
+    mask: dualpose_data::nocs::InstanceMask,
+    intrinsics: Intrinsics,
+}
+
+impl Arrays {
+    fn read(
+        color: &PyReadonlyArray3<'_, u8>,
+        depth: &PyReadonlyArray2<'_, f64>,
+        mask: &PyReadonlyArray2<'_, u8>,
+        (fx, fy, cx, cy): (f64, f64, f64, f64),
+        depth_scale: f64,
+    ) -> PyResult<Self> {
+        let intrinsics = Intrinsics { fx, fy, cx, cy };
+        if !intrinsics.is_valid() {
+            return Err(errors::value(format!(
+                "intrinsics: ({fx}, {fy}, {cx}, {cy}) is not a camera (finite, positive focal lengths)"
+            )));
+        }
+        Ok(Self {
+            color: frames::color_image(color)?,
+            depth: frames::depth_map(depth, depth_scale)?,
+            mask: frames::instance_mask(mask)?,
+            intrinsics,
+        })
+    }
+}
+
+impl Loaded {
+    /// `dualpose infer` on the frame: the objects as its JSON, with the estimates asked for;
+    /// writes the overlay PNG when `overlay` is given.
+    fn infer(
+        &mut self,
+        frame: &Arrays,
+        classes: Vec<(u8, u8)>,
+        (refine, iterative): (bool, bool),
+        overlay: Option<&Path>,
+        shown: &Shown,
+    ) -> PyResult<String> {
+        self.prepare(refine, iterative)?;
+        // What this call does not ask for stays loaded but out of the predictor's way.
+        let refiner = if refine {
+            None
+        } else {
+            self.predictor.refiner.take()
+        };
+        let second = if iterative {
+            None
+        } else {
+            self.predictor.second.take()
+        };
+        let input = FrameInput {
+            color: &frame.color,
+            depth: &frame.depth,
+            mask: &frame.mask,
+            depth_path: Path::new("`depth`"),
+            mask_path: Path::new("`mask`"),
+            classes,
+            intrinsics: frame.intrinsics,
+        };
+        let inference = infer_frame(&input, &self.predictor, shown.progress());
+        if refiner.is_some() {
+            self.predictor.refiner = refiner;
+        }
+        if second.is_some() {
+            self.predictor.second = second;
+        }
+        let inference = inference.map_err(errors::train)?;
+        if let Some(path) = overlay {
+            inference
+                .overlay
+                .save_png(path)
+                .map_err(|e| errors::value(format!("overlay {}: {e}", path.display())))?;
+        }
+        serde_json::to_string(&inference.objects).map_err(|e| errors::value(e.to_string()))
+    }
+}
+
+#[pymethods]
+impl Predictor {
+    /// Loads a checkpoint folder, its `model.bpk` or a run folder (its newest checkpoint) on
+    /// `backend`, with the settings of `config` (and its `overrides`), else of the run folder's
+    /// `config.toml`, else the defaults.
+    #[staticmethod]
+    #[pyo3(signature = (checkpoint, backend, config=None, overrides=Vec::new()))]
+    fn load(
+        py: Python<'_>,
+        checkpoint: PathBuf,
+        backend: &str,
+        config: Option<PathBuf>,
+        overrides: Vec<String>,
+    ) -> PyResult<Self> {
+        let backend = backend.to_string();
+        let loaded =
+            py.detach(|| Loaded::open(&checkpoint, &backend, config.as_deref(), &overrides))?;
+        Ok(Self {
+            loaded: Mutex::new(Box::new(loaded)),
+        })
+    }
+
+    /// Predicts the masked objects of one frame: the JSON of `dualpose infer`.
+    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (color, depth, mask, intrinsics, classes, refine, iterative, depth_scale, overlay=None, progress=None))]
+    fn predict(
+        &self,
+        py: Python<'_>,
+        color: PyReadonlyArray3<'_, u8>,
+        depth: PyReadonlyArray2<'_, f64>,
+        mask: PyReadonlyArray2<'_, u8>,
+        intrinsics: (f64, f64, f64, f64),
+        classes: Vec<(u8, u8)>,
+        refine: bool,
+        iterative: bool,
+        depth_scale: f64,
+        overlay: Option<PathBuf>,
+        progress: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<String> {
+        let frame = Arrays::read(&color, &depth, &mask, intrinsics, depth_scale)?;
+        let shown = Shown::of(progress)?;
+        py.detach(|| {
+            lock(self)?.infer(
+                &frame,
+                classes,
+                (refine, iterative),
+                overlay.as_deref(),
+                &shown,
+            )
+        })
+    }
+
+    /// The checkpoint folder loaded.
+    #[getter]
+    fn checkpoint(&self) -> PyResult<PathBuf> {
+        Ok(lock(self)?.dir.clone())
+    }
+
+    /// The backend it runs on.
+    #[getter]
+    fn backend(&self) -> PyResult<&'static str> {
+        Ok(lock(self)?.backend.name())
+    }
+
+    /// Where the inference settings came from: the configuration given, the run folder's
+    /// `config.toml` (its path) or the defaults.
+    #[getter]
+    fn settings_source(&self) -> PyResult<String> {
+        Ok(match &lock(self)?.settings.source {
+            SettingsSource::Given => "given".to_string(),
+            SettingsSource::RunFolder(path) => path.display().to_string(),
+            SettingsSource::Defaults => "defaults".to_string(),
+        })
+    }
+
+    fn __repr__(&self) -> PyResult<String> {
+        let loaded = lock(self)?;
+        Ok(format!(
+            "Predictor({:?}, backend={:?})",
+            loaded.dir.display().to_string(),
+            loaded.backend.name()
+        ))
+    }
+}

@@ -1,0 +1,92 @@
+"""The generator from Python: the command line's settings and files, errors by name, the GIL."""
+
+from __future__ import annotations
+
+import filecmp
+import json
+
+import pytest
+
+import dualpose
+from conftest import assert_releases_gil
+
+SMALL = dict(images=8, views_per_scene=4, train_models=1, test_models=1, threads=1)
+
+
+def _timeless(value):
+    """A JSON value without its "seconds" keys."""
+    if isinstance(value, dict):
+        return {k: _timeless(v) for k, v in value.items() if k != "seconds"}
+    if isinstance(value, list):
+        return [_timeless(v) for v in value]
+    return value
+
+
+def _files(root):
+    return sorted(p.relative_to(root) for p in root.rglob("*") if p.is_file())
+
+
+def test_synth_writes_what_the_command_line_writes(tmp_path, cli):
+    summary = dualpose.synth(tmp_path / "py", style="real", seed=4, **SMALL)
+    assert sum(summary["images"]) == 8 and summary["seconds"] > 0
+    cli(
+        "synth",
+        "--out",
+        tmp_path / "cli",
+        "--style",
+        "real",
+        "--seed",
+        "4",
+        "--images",
+        "8",
+        "--views-per-scene",
+        "4",
+        "--train-models",
+        "1",
+        "--test-models",
+        "1",
+        "--threads",
+        "1",
+    )
+    files = _files(tmp_path / "py")
+    assert files == _files(tmp_path / "cli") and len(files) > 8
+    for f in files:
+        if f.name == "synth.json":  # the manifest records the generation's wall time
+            py, cli_manifest = (json.loads((tmp_path / d / f).read_text()) for d in ("py", "cli"))
+            assert _timeless(py) == _timeless(cli_manifest)
+        else:
+            assert filecmp.cmp(tmp_path / "py" / f, tmp_path / "cli" / f, shallow=False), f
+    color = dualpose.read_color(next((tmp_path / "py").rglob("*_color.png")))
+    assert color.dtype.name == "uint8" and color.shape[2] == 3
+
+
+def test_instance_styles_and_progress(tmp_path):
+    calls = []
+    summary = dualpose.synth(
+        tmp_path / "ycb",
+        style="ycb",
+        images=6,
+        views_per_scene=3,
+        threads=1,
+        progress=lambda label, done, total, message: calls.append((label, done, total)),
+    )
+    assert sum(summary["frames"]) == 6 and len(summary["objects"]) >= 2
+    assert calls and calls[-1][1] == calls[-1][2] == 6 and calls[0][0] == "synth"
+
+
+def test_bad_settings_are_refused_by_name(tmp_path):
+    with pytest.raises(ValueError, match="style"):
+        dualpose.synth(tmp_path / "a", style="nocs", images=4)
+    with pytest.raises(ValueError, match="test_fraction"):
+        dualpose.synth(tmp_path / "b", images=4, test_fraction=1.5)
+    with pytest.raises(ValueError, match="progress"):
+        dualpose.synth(tmp_path / "c", images=4, progress="yes")
+    with pytest.raises(TypeError):
+        dualpose.synth(tmp_path / "d", images=4, imagez=3)
+    dualpose.synth(tmp_path / "e", style="real", seed=1, **SMALL)
+    with pytest.raises(FileExistsError, match="not empty"):
+        dualpose.synth(tmp_path / "e", style="real", **SMALL)
+
+
+def test_a_long_call_releases_the_gil(tmp_path):
+    assert_releases_gil(dualpose.synth, tmp_path / "gil", style="real", **SMALL)
