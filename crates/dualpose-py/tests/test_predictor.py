@@ -178,3 +178,73 @@ def test_predict_releases_the_gil(frame):
         INTRINSICS,
     )
     assert_releases_gil(predictor.predict, *args, refine=True)
+
+
+TINY_YCB = """
+[data]
+root = "@DIR@/data"
+cache_dir = "@DIR@/cache"
+batch_size = 4
+workers = 2
+[data.synthesize]
+style = "ycb"
+images = 12
+views_per_scene = 4
+seed = 3
+[[data.train]]
+kind = "ycb"
+list = "image_sets/train.txt"
+[model]
+preset = "small"
+[optim]
+lr = 1e-3
+max_steps = 9
+seed = 1
+[iterative]
+enabled = true
+start = 6
+iterations = 2
+point_widths = [16, 32]
+head_widths = [32]
+lr = 1e-3
+loss_points = 64
+[checkpoint]
+every = 3
+"""
+YCB_INTRINSICS = (1066.778, 1067.487, 312.9869, 241.3109)
+
+
+def test_the_second_stage_equals_dualpose_infer_iterative(tmp_path_factory, cli):
+    folder = tmp_path_factory.mktemp("tiny-ycb")
+    config = folder / "train.toml"
+    config.write_text(TINY_YCB.replace("@DIR@", str(folder)))
+    run = folder / "run"
+    cli("train", "--config", config, "--out", run)
+    prefix = str(sorted((folder / "data" / "data").rglob("*-color.png"))[0])[: -len("-color.png")]
+    color, depth, mask = (f"{prefix}-{k}.png" for k in ("color", "depth", "label"))
+    text = cli(
+        "infer",
+        "--checkpoint",
+        run,
+        "--color",
+        color,
+        "--depth",
+        depth,
+        "--depth-scale",
+        "0.1",
+        "--mask",
+        mask,
+        "--iterative",
+        "--intrinsics",
+        ",".join(map(str, YCB_INTRINSICS)),
+        "--overlay",
+        tmp_path_factory.mktemp("overlay") / "o.png",
+    )
+    expected = json.loads(text[text.index("[") : text.rindex("]") + 1])
+    predictor = dualpose.Predictor.load(run)
+    arrays = (dualpose.read_color(color), dualpose.read_depth(depth), dualpose.read_mask(mask))
+    objects = predictor.predict(*arrays, YCB_INTRINSICS, iterative=True, depth_scale=0.1)
+    _assert_objects_equal(objects, expected)
+    assert {o["estimate"] for o in objects} == {"iterative"}
+    plain = predictor.predict(*arrays, YCB_INTRINSICS, depth_scale=0.1)
+    assert {o["estimate"] for o in plain} == {"explicit"}
