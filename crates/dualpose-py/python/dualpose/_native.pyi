@@ -2,7 +2,7 @@
 crates/dualpose-py/src). Users call the functions of :mod:`dualpose`, which check and convert the
 arguments; these take exactly the types below."""
 
-from typing import Any, Callable, Dict, List, Optional, Tuple, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -19,7 +19,7 @@ def score_folder(
 ) -> Tuple[str, Dict[str, Any], List[str]]:
     """Scores every ``*.pkl`` under ``folder``: (report JSON, AP arrays, skipped files)."""
 
-def score_frame_list(frames: List[Dict[str, Any]], iou: str) -> Tuple[str, Dict[str, Any]]:
+def score_frame_list(frames: Sequence[Mapping[str, Any]], iou: str) -> Tuple[str, Dict[str, Any]]:
     """Scores in-memory frames: (report JSON, AP arrays)."""
 
 def pose_distances(
@@ -36,9 +36,9 @@ def linemod_accuracy(distances: List[float], diameters: List[float]) -> float: .
 def read_pickle(path: str) -> Any: ...
 def write_pickle(path: str, object: Any, protocol: int) -> None: ...
 def read_results(path: str) -> List[Dict[str, Any]]: ...
-def write_results(path: str, frames: List[Dict[str, Any]]) -> None: ...
+def write_results(path: str, frames: Sequence[Mapping[str, Any]]) -> None: ...
 def read_detections(path: str) -> Dict[str, Any]: ...
-def write_detections(path: str, detections: Dict[str, Any], protocol: int) -> None: ...
+def write_detections(path: str, detections: Mapping[str, Any], protocol: int) -> None: ...
 def generated_results(images: int, seed: int) -> List[Dict[str, Any]]: ...
 def synth(settings: str, progress: Progress = None) -> str:
     """Generates a dataset from the JSON of ``[data.synthesize]``'s keys: the summary JSON."""
