@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import dualpose
-from conftest import assert_releases_gil
+from conftest import REPO, assert_releases_gil
 
 INTRINSICS = (591.0125, 590.16775, 322.525, 244.11084)
 
@@ -180,44 +180,15 @@ def test_predict_releases_the_gil(frame):
     assert_releases_gil(predictor.predict, *args, refine=True)
 
 
-TINY_YCB = """
-[data]
-root = "@DIR@/data"
-cache_dir = "@DIR@/cache"
-batch_size = 4
-workers = 2
-[data.synthesize]
-style = "ycb"
-images = 12
-views_per_scene = 4
-seed = 3
-[[data.train]]
-kind = "ycb"
-list = "image_sets/train.txt"
-[model]
-preset = "small"
-[optim]
-lr = 1e-3
-max_steps = 9
-seed = 1
-[iterative]
-enabled = true
-start = 6
-iterations = 2
-point_widths = [16, 32]
-head_widths = [32]
-lr = 1e-3
-loss_points = 64
-[checkpoint]
-every = 3
-"""
 YCB_INTRINSICS = (1066.778, 1067.487, 312.9869, 241.3109)
 
 
 def test_the_second_stage_equals_dualpose_infer_iterative(tmp_path_factory, cli):
     folder = tmp_path_factory.mktemp("tiny-ycb")
     config = folder / "train.toml"
-    config.write_text(TINY_YCB.replace("@DIR@", str(folder)))
+    shared = REPO / "tests" / "fixtures" / "configs" / "tiny-ycb-iterative.toml"
+    text = shared.read_text().replace("@DIR@", str(folder)).replace("@MAX_STEPS@", "9")
+    config.write_text(text)
     run = folder / "run"
     cli("train", "--config", config, "--out", run)
     prefix = str(sorted((folder / "data" / "data").rglob("*-color.png"))[0])[: -len("-color.png")]

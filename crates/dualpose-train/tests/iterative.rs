@@ -18,49 +18,13 @@ fn config_with(dir: &Path, max_steps: usize, extra: &str, sets: &[&str]) -> Conf
     Config::parse(&config_text(dir, max_steps, extra), &sets).expect("the test configuration")
 }
 
-/// The text of [`config_with`].
+/// The text of [`config_with`]: the shared tiny configuration
+/// (`tests/fixtures/configs/tiny-ycb-iterative.toml`) with `extra` appended.
 fn config_text(dir: &Path, max_steps: usize, extra: &str) -> String {
-    format!(
-        r#"
-[data]
-root = "{0}/data"
-cache_dir = "{0}/cache"
-batch_size = 4
-workers = 2
-[data.synthesize]
-style = "ycb"
-images = 12
-views_per_scene = 4
-seed = 3
-[[data.train]]
-kind = "ycb"
-list = "image_sets/train.txt"
-[data.test]
-kind = "ycb"
-list = "image_sets/keyframe.txt"
-[model]
-preset = "small"
-[optim]
-lr = 1e-3
-max_steps = {max_steps}
-seed = 1
-[iterative]
-enabled = true
-start = 6
-iterations = 2
-point_widths = [16, 32]
-head_widths = [32]
-lr = 1e-3
-loss_points = 64
-[checkpoint]
-every = 3
-keep = 6
-[log]
-every = 1
-{extra}
-"#,
-        dir.display()
-    )
+    let shared = include_str!("../../../tests/fixtures/configs/tiny-ycb-iterative.toml")
+        .replace("@DIR@", &dir.display().to_string())
+        .replace("@MAX_STEPS@", &max_steps.to_string());
+    format!("{shared}\n{extra}\n")
 }
 
 fn second_stage_losses(run: &Path) -> Vec<String> {
