@@ -46,12 +46,11 @@ fn eval_kind(error: &EvalError) -> Kind {
 }
 
 fn train_kind(error: &TrainError) -> Kind {
-    match error {
+    match error.root() {
         TrainError::Data(e) => data_kind(e),
         TrainError::Eval(e) => eval_kind(e),
         TrainError::Io(e) => io_kind(e),
         TrainError::Synth(e) => synth_kind(e),
-        TrainError::Context { source, .. } => train_kind(source),
         _ => Kind::Value,
     }
 }

@@ -48,17 +48,6 @@ fn score_folder<'py>(
     curves: Option<PathBuf>,
 ) -> PyResult<(String, Bound<'py, PyDict>, Vec<String>)> {
     let options = options(iou)?;
-    if !folder.is_dir() {
-        let kind = if folder.exists() {
-            std::io::ErrorKind::NotADirectory
-        } else {
-            std::io::ErrorKind::NotFound
-        };
-        return Err(errors::io(
-            &folder,
-            &std::io::Error::new(kind, "not a folder of result pickles"),
-        ));
-    }
     let scored = py
         .detach(|| {
             let scored = score_results_dir(&folder, options, skip_bad)?;
@@ -103,21 +92,16 @@ fn ap_arrays<'py>(py: Python<'py>, metrics: &NocsMetrics) -> PyResult<Bound<'py,
         .collect();
     let percent = |values: Vec<f64>| values.into_iter().map(|v| 100.0 * v).collect::<Vec<_>>();
     let n = rows.len();
-    let iou: Vec<f64> = rows.iter().flat_map(|(_, a)| a.iou.clone()).collect();
+    let iou: Vec<f64> = rows.iter().flat_map(|(_, a)| &a.iou).copied().collect();
     let pose: Vec<f64> = rows
         .iter()
-        .flat_map(|(_, a)| a.pose.iter().flatten().copied().collect::<Vec<_>>())
+        .flat_map(|(_, a)| a.pose.iter().flatten())
+        .copied()
         .collect();
     let combined: Vec<f64> = rows
         .iter()
-        .flat_map(|(_, a)| {
-            a.combined
-                .iter()
-                .flatten()
-                .flatten()
-                .copied()
-                .collect::<Vec<_>>()
-        })
+        .flat_map(|(_, a)| a.combined.iter().flatten().flatten())
+        .copied()
         .collect();
     let dict = PyDict::new(py);
     dict.set_item(
@@ -161,7 +145,7 @@ fn ap_arrays<'py>(py: Python<'py>, metrics: &NocsMetrics) -> PyResult<Bound<'py,
 
 fn rigid_poses(poses: &PyReadonlyArray3<'_, f64>, name: &str) -> PyResult<Vec<RigidPose>> {
     let shape = poses.shape();
-    if shape[1] < 3 || shape[2] != 4 {
+    if !(3..=4).contains(&shape[1]) || shape[2] != 4 {
         return Err(errors::value(format!(
             "{name}: shape {shape:?}, expected (n, 4, 4) or (n, 3, 4) rigid poses"
         )));

@@ -25,11 +25,11 @@ pub fn register(module: &Bound<'_, PyModule>) -> PyResult<()> {
 }
 
 fn read_value(py: Python<'_>, path: &Path) -> PyResult<Value> {
-    let bytes = py
-        .detach(|| std::fs::read(path))
-        .map_err(|e| errors::io(path, &e))?;
-    py.detach(|| dualpose_pickle::from_bytes(&bytes))
-        .map_err(|e| errors::value(format!("{}: {e}", path.display())))
+    py.detach(|| {
+        let bytes = std::fs::read(path).map_err(|e| errors::io(path, &e))?;
+        dualpose_pickle::from_bytes(&bytes)
+            .map_err(|e| errors::value(format!("{}: {e}", path.display())))
+    })
 }
 
 fn write_value(py: Python<'_>, path: &Path, value: &Value, protocol: u8) -> PyResult<()> {
@@ -104,9 +104,9 @@ fn read_detections(py: Python<'_>, path: PathBuf) -> PyResult<Bound<'_, PyAny>> 
 #[pyo3(signature = (path, detections, protocol))]
 fn write_detections(path: PathBuf, detections: &Bound<'_, PyAny>, protocol: u8) -> PyResult<()> {
     let value = convert::from_python(detections, "detections")?;
-    dualpose_data::nocs::parse_detections(value.clone())
+    let checked = dualpose_data::nocs::parse_detections(value)
         .map_err(|m| errors::value(format!("detections: {m}")))?;
-    write_value(detections.py(), &path, &value, protocol)
+    write_value(detections.py(), &path, &checked.dict, protocol)
 }
 
 /// `images` generated REAL275-like result frames (2 to 6 objects, noisy predictions, misses,

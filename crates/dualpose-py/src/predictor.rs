@@ -54,15 +54,6 @@ impl Loaded {
         let device = backend
             .device()
             .map_err(|e| errors::value(format!("backend {}: {e}", backend.name())))?;
-        if !checkpoint.exists() {
-            return Err(errors::io(
-                checkpoint,
-                &std::io::Error::new(
-                    std::io::ErrorKind::NotFound,
-                    "no such checkpoint or run folder",
-                ),
-            ));
-        }
         let dir = checkpoint::resolve(checkpoint).map_err(errors::train)?;
         let config = config
             .map(|path| Config::load(path, sets))
@@ -139,16 +130,8 @@ impl Loaded {
     ) -> PyResult<String> {
         self.prepare(refine, iterative)?;
         // What this call does not ask for stays loaded but out of the predictor's way.
-        let refiner = if refine {
-            None
-        } else {
-            self.predictor.refiner.take()
-        };
-        let second = if iterative {
-            None
-        } else {
-            self.predictor.second.take()
-        };
+        let refiner = self.predictor.refiner.take_if(|_| !refine);
+        let second = self.predictor.second.take_if(|_| !iterative);
         let input = FrameInput {
             color: &frame.color,
             depth: &frame.depth,

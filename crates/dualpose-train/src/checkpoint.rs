@@ -187,12 +187,22 @@ pub fn resolve(path: &Path) -> Result<PathBuf> {
     {
         return Ok(parent.to_path_buf());
     }
-    match list(&path.join("checkpoints"))?.pop() {
-        Some((_, dir)) => Ok(dir),
-        None => fail!(
+    let not_one = || {
+        format!(
             "{}: not a checkpoint (no state.json) nor a run folder with checkpoints",
             path.display()
-        ),
+        )
+    };
+    match list(&path.join("checkpoints"))?.pop() {
+        Some((_, dir)) => Ok(dir),
+        // A path that does not exist is an I/O error (not found) under the same message, so
+        // callers can tell a missing path from a folder that holds no checkpoint.
+        None if !path.exists() => Err(std::io::Error::new(
+            std::io::ErrorKind::NotFound,
+            "no such file or folder",
+        ))
+        .with_context(not_one),
+        None => Err(TrainError::invalid(not_one())),
     }
 }
 
