@@ -25,11 +25,11 @@ Writes, under --out:
 import argparse
 import json
 import os
-import struct
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from safetensors_io import read_safetensors, write_safetensors
 from scipy.special import sph_harm_y
 
 jax.config.update("jax_enable_x64", True)
@@ -49,51 +49,6 @@ GRADIENT_NAMES = [
     "implicit.first_feature.weight",
     "implicit.first_feature.bias",
 ]
-
-
-# ---------------------------------------------------------------------------------------------
-# safetensors, read and written by hand (8-byte header length, JSON header, raw little-endian)
-
-
-def read_safetensors(path):
-    with open(path, "rb") as f:
-        data = f.read()
-    (length,) = struct.unpack("<Q", data[:8])
-    header = json.loads(data[8 : 8 + length])
-    body = data[8 + length :]
-    dtypes = {"F32": np.float32, "F64": np.float64}
-    tensors = {}
-    for name, info in header.items():
-        if name == "__metadata__":
-            continue
-        start, end = info["data_offsets"]
-        array = np.frombuffer(body[start:end], dtype=dtypes[info["dtype"]])
-        tensors[name] = array.reshape(info["shape"]).copy()
-    return tensors
-
-
-def write_safetensors(path, tensors):
-    header = {}
-    chunks = []
-    offset = 0
-    for name in sorted(tensors):
-        array = np.ascontiguousarray(tensors[name])
-        dtype = {np.dtype(np.float32): "F32", np.dtype(np.float64): "F64"}[array.dtype]
-        raw = array.astype(array.dtype.newbyteorder("<")).tobytes()
-        header[name] = {
-            "dtype": dtype,
-            "shape": list(array.shape),
-            "data_offsets": [offset, offset + len(raw)],
-        }
-        chunks.append(raw)
-        offset += len(raw)
-    text = json.dumps(header, separators=(",", ":")).encode()
-    text += b" " * (-len(text) % 8)
-    with open(path, "wb") as f:
-        f.write(struct.pack("<Q", len(text)))
-        f.write(text)
-        for raw in chunks:
-            f.write(raw)
 
 
 # ---------------------------------------------------------------------------------------------

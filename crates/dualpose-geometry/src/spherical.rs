@@ -64,6 +64,38 @@ pub fn bin_points(points: &[[f32; 3]], colours: &[[f32; 3]], n: usize) -> Spheri
     }
 }
 
+/// VI-Net's binning (the official `Feat2Smap` and its `sphericalmap` kernel): each cell keeps
+/// the point of the largest distance `r` with `0 < r <= max_radius` (0.6 officially); points
+/// farther out are dropped. The cells are [`cell_of`]'s, so the two documented differences from
+/// the official indices hold here too (the official kernel wraps the south cap's rows to row 0).
+/// On equal distances the earlier point wins: the official kernel keeps a strictly larger one,
+/// in whatever order its threads run; this fixes that order to the points'.
+pub fn bin_points_within(
+    points: &[[f32; 3]],
+    colours: &[[f32; 3]],
+    n: usize,
+    max_radius: f32,
+) -> SphericalMaps {
+    let n = n.max(2);
+    let mut distance = vec![0.0f32; n * n];
+    let mut colour = vec![0.0f32; n * n * 3];
+    for (p, c) in points.iter().zip(colours) {
+        let (a, b, r) = cell_of(*p, n);
+        let cell = a * n + b;
+        if r <= max_radius && r > distance[cell] {
+            distance[cell] = r;
+            colour[cell * 3..cell * 3 + 3].copy_from_slice(c);
+        }
+    }
+    let occupied = distance.iter().filter(|&&d| d > 0.0).count();
+    SphericalMaps {
+        n,
+        distance,
+        colour,
+        occupied,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -107,5 +139,39 @@ mod tests {
         assert!((maps.distance[0] - 1.0).abs() < 1e-6);
         assert_eq!(&maps.colour[0..3], &[0.5, 0.5, 0.5]);
         assert_eq!(maps.distance.iter().filter(|&&d| d > 0.0).count(), 1);
+    }
+
+    #[test]
+    fn vinet_binning_keeps_the_farthest_point_within_the_radius_and_the_first_of_equals() {
+        let points = [
+            [0.0, 0.0, 0.5],
+            [0.0, 0.0, 0.55],
+            [0.0, 0.0, 0.7],
+            [0.0, 0.0, 0.55],
+            [0.3, 0.0, 0.0],
+        ];
+        let colours = [
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [0.5, 0.5, 0.5],
+            [0.2, 0.2, 0.2],
+        ];
+        let maps = bin_points_within(&points, &colours, 8, 0.6);
+        assert_eq!(maps.occupied, 2);
+        assert!(
+            (maps.distance[0] - 0.55).abs() < 1e-6,
+            "0.7 is beyond the radius"
+        );
+        assert_eq!(
+            &maps.colour[0..3],
+            &[0.0, 1.0, 0.0],
+            "the first of two equals"
+        );
+        let equator = 4; // azimuth 0, colatitude pi/2
+        assert!((maps.distance[equator] - 0.3).abs() < 1e-6);
+        let all_far = bin_points_within(&points[2..3], &colours[2..3], 8, 0.6);
+        assert_eq!(all_far.occupied, 0);
+        assert!(all_far.distance.iter().all(|&d| d == 0.0));
     }
 }

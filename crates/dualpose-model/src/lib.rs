@@ -14,6 +14,8 @@
 //! - [`refine`]: test-time refinement of pose consistency (encoder only, decoders frozen).
 //! - [`infer`]: the official 3-pass outlier-filtered inference on one observed instance.
 //! - [`iterative`]: DualPoseNet (Iterative), the second-stage residual pose refiner.
+//! - [`vinet`]: VI-Net (ICCV 2023), the rotation network on the same spherical maps: its
+//!   spherical FPN, V-branch and I-branch, targets and loss.
 //!
 //! Spherical maps are grid-major, `[n_lon, n_colat, B, C]` (see `dualpose_sphere`).
 
@@ -27,9 +29,11 @@ pub mod model;
 pub mod optim;
 pub mod refine;
 pub mod rotation;
+pub mod vinet;
 
 pub use config::{DualPoseNetConfig, EncoderVariant, FusionReduce};
 pub use model::{DualPoseNet, PoseInput, PoseOutput};
+pub use vinet::{VINet, VINetConfig};
 
 /// Errors of the model crate.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -5,42 +5,28 @@
 //! perturbed weights and fixed inputs of `tests/fixtures/golden/`. Flex and ndarray run in the
 //! plain suite, wgpu (lavapipe in CI) with `--ignored`.
 
+mod common;
+
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 
 use burn::module::Param;
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
+use common::{Golden, fixture as fixture_in, read_golden, relative_error, tensor, values};
 use dualpose_model::loss::{Loss, PoseTargets, consistency_loss, training_loss};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig, PoseInput};
 use dualpose_sphere::layout;
-use safetensors::SafeTensors;
 
 /// Largest accepted `max |rust - golden| / max |golden|` per tensor.
 const TOLERANCE: f64 = 1e-4;
 
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/fixtures/golden")
-        .join(name)
+fn fixture(name: &str) -> std::path::PathBuf {
+    fixture_in("golden", name)
 }
 
 /// The golden tensors: name -> (shape, values).
-fn golden() -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {
-    let bytes = std::fs::read(fixture("small_golden.safetensors")).expect("golden fixture");
-    let tensors = SafeTensors::deserialize(&bytes).expect("safetensors");
-    tensors
-        .tensors()
-        .into_iter()
-        .map(|(name, view)| {
-            let values = view
-                .data()
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect();
-            (name, (view.shape().to_vec(), values))
-        })
-        .collect()
+fn golden() -> Golden {
+    read_golden(&fixture("small_golden.safetensors"))
 }
 
 fn network(device: &Device) -> DualPoseNet {
@@ -53,33 +39,6 @@ fn network(device: &Device) -> DualPoseNet {
         )))
         .expect("the fixture weights");
     model
-}
-
-fn tensor<const D: usize>(golden: &(Vec<usize>, Vec<f32>), device: &Device) -> Tensor<D> {
-    let (shape, values) = golden;
-    Tensor::from_data(TensorData::new(values.clone(), shape.clone()), device)
-}
-
-fn values<const D: usize>(t: Tensor<D>) -> (Vec<usize>, Vec<f32>) {
-    let dims = t.dims().to_vec();
-    let values = t.into_data().convert::<f32>().try_to_vec::<f32>();
-    (dims, values.expect("f32 values"))
-}
-
-/// `max |got - want| / max |want|`, after checking the shapes.
-fn relative_error(name: &str, got: &(Vec<usize>, Vec<f32>), want: &(Vec<usize>, Vec<f32>)) -> f64 {
-    assert_eq!(got.0, want.0, "{name}: shape");
-    let scale = want.1.iter().fold(0.0f64, |m, v| m.max(f64::from(v.abs())));
-    let worst = got
-        .1
-        .iter()
-        .zip(&want.1)
-        .fold(0.0f64, |m, (a, b)| m.max(f64::from((a - b).abs())));
-    assert!(
-        scale > 0.0,
-        "{name}: an all-zero golden tensor tests nothing"
-    );
-    worst / scale
 }
 
 /// Every comparison of the golden test on `device`; returns the errors by name.
@@ -180,22 +139,7 @@ fn compare(device: &Device) -> BTreeMap<String, f64> {
 }
 
 fn assert_within_tolerance(backend: &str, errors: &BTreeMap<String, f64>) {
-    let failed: Vec<String> = errors
-        .iter()
-        .filter(|(_, e)| e.is_nan() || **e > TOLERANCE)
-        .map(|(name, e)| format!("{name}: {e:.2e}"))
-        .collect();
-    let worst = errors.values().fold(0.0f64, |m, e| m.max(*e));
-    assert!(
-        failed.is_empty(),
-        "{backend}: {} of {} tensors beyond {TOLERANCE:e}: {failed:?}",
-        failed.len(),
-        errors.len()
-    );
-    eprintln!(
-        "{backend}: {} tensors, worst relative error {worst:.2e}",
-        errors.len()
-    );
+    common::assert_within_tolerance(backend, errors, TOLERANCE);
 }
 
 #[test]

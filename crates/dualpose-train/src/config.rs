@@ -17,6 +17,7 @@ use dualpose_model::refine::RefineConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Context, Result, TrainError, fail};
+use crate::schedule::ScheduleKind;
 
 /// The whole configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -440,12 +441,22 @@ pub struct OptimSection {
     /// Adam on the others), `host` or `device`. Both compute the same update and save the same
     /// state.
     pub optimizer: Placement,
+    /// The schedule: `step` (default: the rate times `lr_decay_rate` every `lr_decay_steps`)
+    /// or `warmup_cosine` (`warmup_steps` of linear warm-up from `lr * warmup_factor`, then
+    /// cosine decay to 0 at `cosine_steps`).
+    pub schedule: ScheduleKind,
     /// Steps between learning-rate decays (0: a constant rate, as in `[iterative]`).
     pub lr_decay_steps: usize,
     /// Factor of each decay.
     pub lr_decay_rate: f64,
     /// Learning-rate floor.
     pub lr_floor: f64,
+    /// Warm-up steps of `warmup_cosine` (VI-Net: 2,000).
+    pub warmup_steps: usize,
+    /// The first step's fraction of `lr` under `warmup_cosine` (VI-Net: 0.001).
+    pub warmup_factor: f64,
+    /// The step `warmup_cosine` reaches 0 at (0: `max_steps`; VI-Net: 200,000).
+    pub cosine_steps: usize,
     /// Training steps.
     pub max_steps: usize,
     /// `huber` (official) or `l2` (the paper's equations).
@@ -467,9 +478,13 @@ impl Default for OptimSection {
             eps: dualpose_model::optim::DEFAULT_EPSILON,
             adam_form: AdamForm::TensorFlow,
             optimizer: Placement::Auto,
+            schedule: ScheduleKind::Step,
             lr_decay_steps: 50_000,
             lr_decay_rate: 0.5,
             lr_floor: 1e-6,
+            warmup_steps: 2000,
+            warmup_factor: 0.001,
+            cosine_steps: 0,
             max_steps: 300_000,
             loss: LossKind::Huber,
             huber_delta: 1.0,
@@ -869,6 +884,9 @@ impl Config {
             || o.betas.iter().any(|b| !(0.0..1.0).contains(b))
         {
             fail!(Config; "optim.lr_floor must be >= 0 and optim.betas in [0, 1)");
+        }
+        if !(o.warmup_factor.is_finite() && (0.0..=1.0).contains(&o.warmup_factor)) {
+            fail!(Config; "optim.warmup_factor = {} must be in [0, 1]", o.warmup_factor);
         }
         if !(o.lambda_implicit.is_finite() && o.lambda_implicit >= 0.0) {
             fail!(Config; "optim.lambda_implicit must be >= 0");

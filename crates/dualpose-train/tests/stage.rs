@@ -126,12 +126,7 @@ impl Stage for ToyStage {
     }
 
     fn schedule(&self) -> Schedule {
-        Schedule {
-            lr: 0.05,
-            rate: 0.5,
-            every: 40,
-            floor: 0.0,
-        }
+        Schedule::step(0.05, 0.5, 40, 0.0)
     }
 
     fn adam(&self) -> (AdamSettings, Placement) {

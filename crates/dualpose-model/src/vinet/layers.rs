@@ -1,0 +1,209 @@
+//! VI-Net's building blocks on equirectangular maps `[B, C, H, W]` (rows: colatitude, columns:
+//! azimuth): the spherical padding, SPA-SConv and its max pooling, plain convolutions with the
+//! official initialisation, and batch normalisation with PyTorch's running statistics.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv1d, Conv1dConfig, Conv2d, Conv2dConfig};
+use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, Initializer, PaddingConfig2d};
+use burn::prelude::*;
+use burn::tensor::activation::relu;
+
+/// Pads a square map `[B, C, n, n]` by `m` cells on every side as the official
+/// `get_padding_sph_map`: above the first row go its first `m` rows shifted half-way in azimuth
+/// (reversed in row order when `m > 1`), below the last row its last `m` rows the same way, then
+/// the columns wrap around. Gives `[B, C, n + 2m, n + 2m]`.
+pub fn pad_sphere(x: Tensor<4>, m: usize) -> Tensor<4> {
+    if m == 0 {
+        return x;
+    }
+    let [_, _, rows, cols] = x.dims();
+    let half = cols / 2;
+    let cap = |start: usize| {
+        let band = x.clone().narrow(2, start, m);
+        let band = if m > 1 { band.flip([2]) } else { band };
+        // The far half of the azimuth comes first: each cell's neighbour across the pole.
+        Tensor::cat(
+            vec![
+                band.clone().narrow(3, half, cols - half),
+                band.narrow(3, 0, half),
+            ],
+            3,
+        )
+    };
+    let north = cap(0);
+    let south = cap(rows - m);
+    let x = Tensor::cat(vec![north, x, south], 2);
+    let west = x.clone().narrow(3, cols - m, m);
+    let east = x.clone().narrow(3, 0, m);
+    Tensor::cat(vec![west, x, east], 3)
+}
+
+/// The official initialisation of every `nn.Conv2d`: normal with standard deviation
+/// `sqrt(2 / (k_h * k_w * c_out))`.
+pub fn conv2d(c_in: usize, c_out: usize, kernel: usize, stride: usize, device: &Device) -> Conv2d {
+    let std = (2.0 / (kernel * kernel * c_out) as f64).sqrt();
+    Conv2dConfig::new([c_in, c_out], [kernel, kernel])
+        .with_stride([stride, stride])
+        .with_bias(false)
+        .with_initializer(Initializer::Normal { mean: 0.0, std })
+        .init(device)
+}
+
+/// A zero-padded convolution (`padding` cells each side), the official initialisation.
+pub fn padded_conv2d(
+    c_in: usize,
+    c_out: usize,
+    kernel: usize,
+    stride: usize,
+    padding: usize,
+    device: &Device,
+) -> Conv2d {
+    let std = (2.0 / (kernel * kernel * c_out) as f64).sqrt();
+    Conv2dConfig::new([c_in, c_out], [kernel, kernel])
+        .with_stride([stride, stride])
+        .with_padding(PaddingConfig2d::Explicit(
+            padding, padding, padding, padding,
+        ))
+        .with_bias(false)
+        .with_initializer(Initializer::Normal { mean: 0.0, std })
+        .init(device)
+}
+
+/// A pointwise `nn.Conv1d` with PyTorch's default initialisation (Burn's default is the same
+/// Kaiming-uniform bound `1 / sqrt(fan_in)`).
+pub fn pointwise_conv1d(c_in: usize, c_out: usize, bias: bool, device: &Device) -> Conv1d {
+    Conv1dConfig::new(c_in, c_out, 1)
+        .with_bias(bias)
+        .init(device)
+}
+
+/// SPA-SConv: a 3x3 convolution on the spherically padded map, taken at each cell as the
+/// maximum of the plain pass and the pass on the map flipped upside down (flipped back), so that
+/// the response does not depend on which pole is up.
+#[derive(Module, Debug)]
+pub struct SpaConv {
+    /// The shared 3x3 kernel (no bias), applied without padding.
+    pub conv: Conv2d,
+}
+
+impl SpaConv {
+    /// A 3x3 SPA-SConv from `c_in` to `c_out` channels with `stride`.
+    pub fn new(c_in: usize, c_out: usize, stride: usize, device: &Device) -> Self {
+        Self {
+            conv: conv2d(c_in, c_out, 3, stride, device),
+        }
+    }
+
+    /// `[B, C_in, n, n]` -> `[B, C_out, n / stride, n / stride]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let x = pad_sphere(x, 1);
+        let plain = self.conv.forward(x.clone());
+        let flipped = self.conv.forward(x.flip([2])).flip([2]);
+        // Ties keep the plain pass, as `torch.stack(..).max(0)` does.
+        let mask = flipped.clone().greater(plain.clone());
+        plain.mask_where(mask, flipped)
+    }
+}
+
+/// SPA-SMaxPool: 3x3 max pooling with stride 2 on the spherically padded map.
+#[derive(Module, Debug)]
+pub struct SpaMaxPool {
+    /// The unpadded pool.
+    pub pool: MaxPool2d,
+}
+
+impl SpaMaxPool {
+    /// The official 3x3, stride-2 pool.
+    pub fn new() -> Self {
+        Self {
+            pool: MaxPool2dConfig::new([3, 3]).with_strides([2, 2]).init(),
+        }
+    }
+
+    /// `[B, C, n, n]` -> `[B, C, n / 2, n / 2]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        self.pool.forward(pad_sphere(x, 1))
+    }
+}
+
+impl Default for SpaMaxPool {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Batch normalisation as PyTorch's `BatchNorm1d` / `BatchNorm2d` (eps 1e-5, momentum 0.1):
+/// batch statistics on an autodiff device in training mode, running statistics otherwise; the
+/// running variance takes the unbiased batch variance, as PyTorch's does (Burn's own takes the
+/// biased one).
+#[derive(Module, Debug)]
+pub struct Norm {
+    /// The affine parameters and running statistics.
+    pub bn: BatchNorm,
+}
+
+impl Norm {
+    /// Normalisation of `channels` channels, weight 1 and bias 0 (the official initialisation).
+    pub fn new(channels: usize, device: &Device) -> Self {
+        Self {
+            bn: BatchNormConfig::new(channels).init(device),
+        }
+    }
+
+    /// `[B, C, ...]` -> `[B, C, ...]`.
+    pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        let bn = &self.bn;
+        if !(x.device().is_autodiff() && bn.training.is_enabled()) {
+            return bn.forward(x);
+        }
+        let dims = x.dims();
+        let count = dims.iter().product::<usize>() / dims[1];
+        let device = x.device();
+        let result =
+            burn::tensor::module::batch_norm_train(x, bn.gamma.val(), bn.beta.val(), bn.epsilon);
+        let unbiased = count as f64 / (count.max(2) - 1) as f64;
+        let momentum = bn.momentum;
+        let mean = bn.running_mean.value_sync().to_device(&device) * (1.0 - momentum)
+            + result.mean.detach() * momentum;
+        let var = bn.running_var.value_sync().to_device(&device) * (1.0 - momentum)
+            + result.variance.detach() * (momentum * unbiased);
+        bn.running_mean.update(mean.detach());
+        bn.running_var.update(var.detach());
+        result.output
+    }
+}
+
+/// A convolution-free block head: `relu(norm(x))`.
+pub fn norm_relu<const D: usize>(norm: &Norm, x: Tensor<D>) -> Tensor<D> {
+    relu(norm.forward(x))
+}
+
+/// SPA-SConv, batch normalisation and ReLU: the fusion and pyramid layers of the FPN.
+#[derive(Module, Debug)]
+pub struct SpaConvBn {
+    /// The convolution.
+    pub conv: SpaConv,
+    /// Its normalisation.
+    pub norm: Norm,
+}
+
+impl SpaConvBn {
+    /// A stride-1 block from `c_in` to `c_out` channels.
+    pub fn new(c_in: usize, c_out: usize, device: &Device) -> Self {
+        Self {
+            conv: SpaConv::new(c_in, c_out, 1, device),
+            norm: Norm::new(c_out, device),
+        }
+    }
+
+    /// `norm(conv(x))`, before any activation: `[B, C_in, n, n]` -> `[B, C_out, n, n]`.
+    pub fn linear(&self, x: Tensor<4>) -> Tensor<4> {
+        self.norm.forward(self.conv.forward(x))
+    }
+
+    /// `relu(norm(conv(x)))`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        relu(self.linear(x))
+    }
+}
