@@ -127,7 +127,9 @@ impl RecordLayout {
     /// Bytes of one record.
     pub fn bytes(&self) -> usize {
         let (cells, points) = (self.grid * self.grid, 3 * self.n_points);
+        // Both forms keep the points' colours as their 8-bit values (exact).
         FIXED_BYTES
+            + points
             + match self.form {
                 RecordForm::Exact => 4 * (4 * cells + points),
                 RecordForm::Compact => 2 * cells + 3 * cells + 2 * points,
@@ -194,6 +196,27 @@ fn encode_compact(record: &Record, out: &mut Vec<u8>) {
             .map(|(i, &c)| colour_byte(c, i % 3)),
     );
     out.extend(o.points.iter().flatten().flat_map(|&p| half(p)));
+    encode_point_colours(o, out);
+}
+
+/// The points' colours as their 8-bit values (the colours are normalised 8-bit values, so this
+/// is exact); a record without them (one made in memory) stores the zero colour.
+fn encode_point_colours(o: &Observed, out: &mut Vec<u8>) {
+    for k in 0..o.points.len() {
+        let c = o.colours.get(k).copied().unwrap_or([0.0; 3]);
+        out.extend((0..3).map(|j| colour_byte(c[j], j)));
+    }
+}
+
+/// The `n_points` colours stored at `offset`.
+fn decode_point_colours(bytes: &[u8], offset: usize, n_points: usize) -> Vec<[f32; 3]> {
+    (0..n_points)
+        .map(|k| {
+            [0, 1, 2].map(|j| {
+                (f32::from(bytes[offset + 3 * k + j]) - crate::instance::RGB_MEAN[j]) / 255.0
+            })
+        })
+        .collect()
 }
 
 fn decode_compact(bytes: &[u8], grid: usize, n_points: usize) -> Record {
@@ -219,6 +242,7 @@ fn decode_compact(bytes: &[u8], grid: usize, n_points: usize) -> Record {
     record.observed.dis = dis;
     record.observed.rgb = rgb;
     record.observed.points = points;
+    record.observed.colours = decode_point_colours(bytes, points_at + 6 * n_points, n_points);
     record
 }
 
@@ -238,6 +262,7 @@ pub fn encode_record(record: &Record, grid: usize, n_points: usize, out: &mut Ve
     put_f32s(out, o.dis.iter().copied());
     put_f32s(out, o.rgb.iter().copied());
     put_f32s(out, o.points.iter().flatten().copied());
+    encode_point_colours(o, out);
 }
 
 fn f32_at(bytes: &[u8], offset: usize) -> f32 {
@@ -268,6 +293,7 @@ fn decode_fixed(bytes: &[u8]) -> Record {
             dis: Vec::new(),
             rgb: Vec::new(),
             points: Vec::new(),
+            colours: Vec::new(),
             centroid: dualpose_geometry::nalgebra::Vector3::new(
                 f64::from(fixed[0]),
                 f64::from(fixed[1]),
@@ -288,8 +314,10 @@ pub fn decode_record(bytes: &[u8], grid: usize, n_points: usize) -> Record {
     let mut record = decode_fixed(bytes);
     record.observed.dis = floats(FIXED_BYTES, cells);
     record.observed.rgb = floats(FIXED_BYTES + 4 * cells, 3 * cells);
-    let flat = floats(FIXED_BYTES + 16 * cells, 3 * n_points);
+    let points_at = FIXED_BYTES + 16 * cells;
+    let flat = floats(points_at, 3 * n_points);
     record.observed.points = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+    record.observed.colours = decode_point_colours(bytes, points_at + 12 * n_points, n_points);
     record
 }
 

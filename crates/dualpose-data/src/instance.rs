@@ -142,6 +142,9 @@ pub struct Observed {
     pub rgb: Vec<f32>,
     /// `n_points` centred points.
     pub points: Vec<[f32; 3]>,
+    /// The normalised colour of each point (as the colour map's cells), `n_points` values:
+    /// what a model that builds its own maps from the points needs (VI-Net).
+    pub colours: Vec<[f32; 3]>,
     /// The centroid that was subtracted (flipped frame).
     pub centroid: Vector3<f64>,
     /// Pixels the instance had.
@@ -181,14 +184,12 @@ pub fn observe<R: Rng + ?Sized>(
         .collect();
     let colours: Vec<[f32; 3]> = pixels.colours.iter().map(normalise_colour).collect();
     let maps = dualpose_geometry::spherical::bin_points(&centred, &colours, config.grid);
-    let points = sample_indices(count, config.n_points, rng)
-        .into_iter()
-        .map(|i| centred[i])
-        .collect();
+    let sampled = sample_indices(count, config.n_points, rng);
     Ok(Observed {
         dis: maps.distance,
         rgb: maps.colour,
-        points,
+        points: sampled.iter().map(|&i| centred[i]).collect(),
+        colours: sampled.iter().map(|&i| colours[i]).collect(),
         centroid,
         pixel_count: count,
     })

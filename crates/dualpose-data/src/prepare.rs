@@ -111,8 +111,9 @@ pub struct PrepareJob {
 /// The revision of the preparation's semantics, raised whenever the same inputs would give
 /// different records (2: float32 binning, CAMERA extents as in `bbox.txt`, the official
 /// oversized-box rule, degenerate symmetric instances skipped; 3: instance-level symmetric
-/// objects' rotation targets canonicalised by their model's symmetry, `models.json`).
-pub const PIPELINE_REVISION: u32 = 3;
+/// objects' rotation targets canonicalised by their model's symmetry, `models.json`; 4: each
+/// record holds its points' colours).
+pub const PIPELINE_REVISION: u32 = 4;
 
 /// Serializable copy of [`PipelineConfig`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

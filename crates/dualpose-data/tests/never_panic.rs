@@ -206,6 +206,7 @@ fn small_cache(dir: &Path) {
                 dis: vec![0.1; 16],
                 rgb: vec![0.2; 48],
                 points: vec![[0.01, 0.02, 0.03]; 8],
+                colours: vec![[0.1, -0.2, 0.3]; 8],
                 centroid: Default::default(),
                 pixel_count: 100,
             },

@@ -323,13 +323,32 @@ fn the_compact_form_keeps_colours_exact_and_the_rest_to_half_precision() {
     assert_eq!(exact.len(), compact.len());
     // 16 x 16 maps and 128 points: 80 + 4 (256 + 3 * 256 + 3 * 128) bytes against
     // 80 + 2 * 256 + 3 * 256 + 2 * 3 * 128.
-    assert_eq!(exact.manifest().record_bytes, 80 + 4 * (4 * 256 + 384));
-    assert_eq!(compact.manifest().record_bytes, 80 + 512 + 768 + 768);
+    assert_eq!(
+        exact.manifest().record_bytes,
+        80 + 4 * (4 * 256 + 384) + 384
+    );
+    assert_eq!(compact.manifest().record_bytes, 80 + 512 + 768 + 768 + 384);
+    let mut farthest = 0;
     for i in 0..exact.len() {
         let (x, c) = (exact.get(i).unwrap(), compact.get(i).unwrap());
         assert_eq!(x.targets, c.targets);
         assert_eq!(x.observed.centroid, c.observed.centroid);
         assert_eq!(x.observed.rgb, c.observed.rgb, "colours are exact");
+        assert_eq!(
+            x.observed.colours, c.observed.colours,
+            "so are the points' colours"
+        );
+        assert_eq!(x.observed.colours.len(), x.observed.points.len());
+        // A point that is its cell's farthest has the cell's colour: each colour is its point's.
+        let n = exact.manifest().grid;
+        for (p, colour) in x.observed.points.iter().zip(&x.observed.colours) {
+            let (a, b, r) = dualpose_geometry::spherical::cell_of(*p, n);
+            let cell = a * n + b;
+            if x.observed.dis[cell] == r {
+                assert_eq!(&x.observed.rgb[3 * cell..3 * cell + 3], colour);
+                farthest += 1;
+            }
+        }
         for (d, e) in x.observed.dis.iter().zip(&c.observed.dis) {
             assert!((d - e).abs() <= d.abs() / 2048.0, "{d} vs {e}");
             assert_eq!(*d == 0.0, *e == 0.0);
@@ -343,6 +362,7 @@ fn the_compact_form_keeps_colours_exact_and_the_rest_to_half_precision() {
             }
         }
     }
+    assert!(farthest > 0, "no point was its cell's farthest");
     // A shard whose header names another form than the manifest is refused.
     let manifest = b.join("manifest.json");
     let text = std::fs::read_to_string(&manifest).unwrap();

@@ -173,6 +173,7 @@ mod tests {
                 dis: (0..cells).map(|k| k as f32).collect(),
                 rgb: vec![0.5; 3 * cells],
                 points: vec![[0.1, 0.2, 0.3]; n_points],
+                colours: vec![[0.0; 3]; n_points],
                 centroid: Default::default(),
                 pixel_count: 100,
             },

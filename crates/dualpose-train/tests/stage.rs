@@ -47,6 +47,7 @@ fn write_cache(dir: &Path) -> Arc<TrainingSet> {
                 dis: vec![0.1; GRID * GRID],
                 rgb: vec![0.0; 3 * GRID * GRID],
                 points: points.clone(),
+                colours: vec![[0.0; 3]; POINTS],
                 centroid: Default::default(),
                 pixel_count: 100,
             },
