@@ -238,7 +238,7 @@ fn measure_form(
         let set = set.clone();
         Loader::start(
             move |i| fetch(&set, i),
-            |records, indices| stack(&records, indices),
+            |records, indices, _| stack(&records, indices),
             sampler.clone(),
             Augment::default(),
             4,
@@ -258,7 +258,7 @@ fn measure_form(
         let (dataset, device) = (CacheDataset::new(set), device.clone());
         Loader::start(
             move |i| dataset.get(i),
-            move |records, indices| PoseBatcher.stack(records, indices, &device),
+            move |records, indices, _| PoseBatcher.stack(records, indices, &device),
             sampler,
             Augment::default(),
             4,

@@ -343,7 +343,12 @@ pub type LoadedBatch<B> = (Result<B, DataError>, SamplerState);
 
 /// The batch generator of the augmentation at a sampler state: a resumed run augments exactly as
 /// an uninterrupted one.
-fn augmentation_rng(state: SamplerState) -> ChaCha8Rng {
+/// The random draws of one batch: seeded by the data order before it, so a resumed run draws
+/// the same. The loader augments the records with it, then hands it on to the batching
+/// function for draws of its own.
+pub type BatchRng = ChaCha8Rng;
+
+fn augmentation_rng(state: SamplerState) -> BatchRng {
     let mut rng = ChaCha8Rng::seed_from_u64(state.seed ^ 0x5eed_a06e_0000_0000);
     rng.set_stream(
         state
@@ -356,8 +361,8 @@ fn augmentation_rng(state: SamplerState) -> ChaCha8Rng {
 
 /// Loads batches on a background thread, `depth` ahead of the consumer: the sampler's indices,
 /// each record from `fetch` (a dataset's `get`), augmented, then the whole batch through `batch`
-/// (a batcher). The same contract as a Burn data loader over a `Dataset` and a `Batcher`, with a
-/// data order that resumes exactly.
+/// (a batcher, with the batch's random draws). The same contract as a Burn data loader over a
+/// `Dataset` and a `Batcher`, with a data order that resumes exactly.
 pub struct Loader<B> {
     receiver: Receiver<LoadedBatch<B>>,
     worker: Option<std::thread::JoinHandle<()>>,
@@ -374,7 +379,7 @@ impl<B: Send + 'static> Loader<B> {
     ) -> Self
     where
         F: Fn(usize) -> Result<Record, DataError> + Send + 'static,
-        S: Fn(Vec<Record>, Vec<usize>) -> Result<B, DataError> + Send + 'static,
+        S: Fn(Vec<Record>, Vec<usize>, &mut BatchRng) -> Result<B, DataError> + Send + 'static,
     {
         let (sender, receiver): (SyncSender<LoadedBatch<B>>, _) = sync_channel(depth.max(1));
         let worker = std::thread::spawn(move || {
@@ -383,7 +388,7 @@ impl<B: Send + 'static> Loader<B> {
                 let indices = sampler.next_batch();
                 let mut rng = augmentation_rng(before);
                 let loaded = fetch_augmented(&indices, &fetch, &augment, &mut rng)
-                    .and_then(|records| batch(records, indices));
+                    .and_then(|records| batch(records, indices, &mut rng));
                 if sender.send((loaded, sampler.state())).is_err() {
                     break;
                 }

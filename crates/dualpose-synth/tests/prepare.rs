@@ -218,7 +218,7 @@ fn caches_concatenate_into_resumable_batches() {
         let set = set.clone();
         Loader::start(
             move |i| fetch(&set, i),
-            |records, indices| stack(&records, indices),
+            |records, indices, _| stack(&records, indices),
             EpochSampler::new(2 * single, 4, state).unwrap(),
             jitter,
             2,

@@ -14,6 +14,8 @@ use dualpose_data::loader::{BatchArrays, TrainingSet, fetch, stack};
 use dualpose_model::PoseInput;
 use dualpose_model::loss::PoseTargets;
 
+use crate::stage::{StageBatch, share_size};
+
 /// One or more caches, concatenated, as a Burn dataset.
 #[derive(Debug, Clone)]
 pub struct CacheDataset {
@@ -51,30 +53,41 @@ pub struct TrainingBatch {
     pub classes: Vec<u8>,
 }
 
-impl TrainingBatch {
-    /// Instances in the batch.
-    pub fn len(&self) -> usize {
+impl StageBatch for TrainingBatch {
+    fn len(&self) -> usize {
         self.input.batch()
     }
 
-    /// Whether the batch holds no instance.
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
+    fn indices(&self) -> &[usize] {
+        &self.indices
     }
 
     /// The batch in `parts` consecutive shares of equal size (for data-parallel replicas); a
     /// batch that does not split evenly is an error.
-    pub fn split(&self, parts: usize) -> Result<Vec<TrainingBatch>, String> {
-        let batch = self.len();
-        if parts == 0 || !batch.is_multiple_of(parts) {
-            return Err(format!(
-                "a batch of {batch} does not split evenly over {parts} devices"
-            ));
-        }
-        let size = batch / parts;
+    fn split(&self, parts: usize) -> Result<Vec<TrainingBatch>, String> {
+        let size = share_size(self.len(), parts)?;
         Ok((0..parts).map(|r| self.narrow(r * size, size)).collect())
     }
 
+    fn moved_to(self, device: &Device) -> TrainingBatch {
+        TrainingBatch {
+            input: PoseInput {
+                dis: self.input.dis.to_device(device),
+                rgb: self.input.rgb.to_device(device),
+                points: self.input.points.to_device(device),
+            },
+            targets: PoseTargets {
+                quaternion: self.targets.quaternion.to_device(device),
+                translation: self.targets.translation.to_device(device),
+                size: self.targets.size.to_device(device),
+            },
+            indices: self.indices,
+            classes: self.classes,
+        }
+    }
+}
+
+impl TrainingBatch {
     /// Instances `at..at + size`.
     fn narrow(&self, at: usize, size: usize) -> TrainingBatch {
         let (input, targets) = (&self.input, &self.targets);
@@ -91,24 +104,6 @@ impl TrainingBatch {
             },
             indices: self.indices[at..at + size].to_vec(),
             classes: self.classes[at..at + size].to_vec(),
-        }
-    }
-
-    /// The batch on `device`.
-    pub fn moved_to(self, device: &Device) -> TrainingBatch {
-        TrainingBatch {
-            input: PoseInput {
-                dis: self.input.dis.to_device(device),
-                rgb: self.input.rgb.to_device(device),
-                points: self.input.points.to_device(device),
-            },
-            targets: PoseTargets {
-                quaternion: self.targets.quaternion.to_device(device),
-                translation: self.targets.translation.to_device(device),
-                size: self.targets.size.to_device(device),
-            },
-            indices: self.indices,
-            classes: self.classes,
         }
     }
 }

@@ -152,11 +152,6 @@ pub fn read_state_as<T: serde::de::DeserializeOwned>(dir: &Path) -> Result<T> {
     serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
 }
 
-/// Checks the file `name` of the checkpoint `dir` against the checksum in its state.
-fn verify(dir: &Path, state: &TrainerState, name: &str) -> Result<()> {
-    verify_file(dir, &state.checksums, name)
-}
-
 /// Checks the file `name` of the checkpoint `dir` against `checksums` (a file without an entry
 /// is not checked).
 pub fn verify_file(dir: &Path, checksums: &BTreeMap<String, String>, name: &str) -> Result<()> {
@@ -266,15 +261,26 @@ pub fn training_loss(dir: &Path, fallback: Loss) -> Result<Loss> {
 /// Loads the weights of a checkpoint onto `device`, after verifying them.
 pub fn load_model(dir: &Path, device: &Device) -> Result<(DualPoseNet, TrainerState)> {
     let state = read_state(dir)?;
-    verify(dir, &state, MODEL_FILE)?;
-    let path = dir.join(MODEL_FILE);
     let model = state
         .model
         .init(device)
-        .context("building the network of the checkpoint")?
-        .try_load_file(path.clone())
-        .map_err(|e| TrainError::invalid(format!("loading {}: {e}", path.display())))?;
+        .context("building the network of the checkpoint")?;
+    let model = load_weights(dir, &state.checksums, model)?;
     Ok((model, state))
+}
+
+/// `module` with the weights of the checkpoint `dir`'s `model.bpk`, after checking the file
+/// against `checksums`.
+pub fn load_weights<M: Module>(
+    dir: &Path,
+    checksums: &BTreeMap<String, String>,
+    module: M,
+) -> Result<M> {
+    verify_file(dir, checksums, MODEL_FILE)?;
+    let path = dir.join(MODEL_FILE);
+    module
+        .try_load_file(path.clone())
+        .map_err(|e| TrainError::invalid(format!("loading {}: {e}", path.display())))
 }
 
 /// Reads `optim.bin` of the checkpoint `dir` after checking it against `checksums` (its

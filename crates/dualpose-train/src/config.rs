@@ -8,12 +8,12 @@ use dualpose_data::loader::Augment;
 use dualpose_data::nocs::Style;
 use dualpose_data::prepare::PoseSource;
 use dualpose_geometry::iou::IouMode;
-use dualpose_model::DualPoseNetConfig;
 use dualpose_model::infer::InferConfig;
 use dualpose_model::iterative::ResidualRefinerConfig;
 use dualpose_model::loss::{Loss, LossKind};
 use dualpose_model::optim::{AdamForm, AdamSettings, Placement};
 use dualpose_model::refine::RefineConfig;
+use dualpose_model::{DualPoseNetConfig, VINetConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Context, Result, TrainError, fail};
@@ -26,10 +26,11 @@ pub struct Config {
     /// Datasets, caches and batching.
     #[serde(default)]
     pub data: DataSection,
-    /// The network, resolved when the file is read from `[model]`: a preset (`paper`, the
-    /// default, or `small`), a Table 1 `variant`, and any [`DualPoseNetConfig`] field over them.
-    #[serde(default = "DualPoseNetConfig::paper")]
-    pub model: DualPoseNetConfig,
+    /// The network, resolved when the file is read from `[model]`: its `kind` (`dualposenet`,
+    /// the default, or `vinet`), a preset (`paper`, the default, or `small`), for DualPoseNet
+    /// a Table 1 `variant`, and any field of the kind's configuration over them.
+    #[serde(default)]
+    pub model: ModelConfig,
     /// Optimisation.
     #[serde(default)]
     pub optim: OptimSection,
@@ -54,6 +55,77 @@ pub struct Config {
     /// DualPoseNet (Iterative), the second stage.
     #[serde(default)]
     pub iterative: IterativeSection,
+    /// VI-Net's training settings (with `[model] kind = "vinet"`).
+    #[serde(default)]
+    pub vinet: VINetSection,
+}
+
+/// The network a configuration trains: the model registry's configuration types by `[model]
+/// kind`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind")]
+pub enum ModelConfig {
+    /// DualPoseNet (`kind = "dualposenet"`, the default).
+    #[serde(rename = "dualposenet")]
+    DualPoseNet(DualPoseNetConfig),
+    /// VI-Net's rotation network (`kind = "vinet"`).
+    #[serde(rename = "vinet")]
+    VINet(VINetConfig),
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self::DualPoseNet(DualPoseNetConfig::paper())
+    }
+}
+
+impl ModelConfig {
+    /// The `kind` names, for messages.
+    pub const KINDS: [&str; 2] = ["dualposenet", "vinet"];
+
+    /// The kind's name as `[model] kind` spells it.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::DualPoseNet(_) => "dualposenet",
+            Self::VINet(_) => "vinet",
+        }
+    }
+}
+
+/// `[vinet]`: how VI-Net trains (the official `config/base.yaml` and `provider/dataset.py`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VINetSection {
+    /// Points per instance the caches keep, which the maps are built from (official
+    /// `sample_num` 2048).
+    pub points: usize,
+    /// Weight of the two viewpoint classifiers' focal losses (official `vp_weight` 100).
+    pub viewpoint_weight: f64,
+    /// The training maps are centred by the ground-truth translation plus a uniform offset in
+    /// `[-t, t]` per axis (metres; official 0.02).
+    pub translation_noise: f64,
+    /// ... and divided by the ground-truth diagonal over a uniform factor in this range
+    /// (official 0.8 to 1.2).
+    pub scale_noise: [f64; 2],
+    /// Each training instance is turned about its own axes by three angles drawn uniformly in
+    /// `[-d, d]` degrees (official 20; 0: off).
+    pub rotation_degrees: f64,
+    /// The official colour handling: torchvision's `ColorJitter(0.2, 0.2, 0.2, 0.05)` on every
+    /// instance and, on CAMERA-style (synthetic) images, `rgb_add_noise`'s per-pixel parts.
+    pub colour_augment: bool,
+}
+
+impl Default for VINetSection {
+    fn default() -> Self {
+        Self {
+            points: 2048,
+            viewpoint_weight: dualpose_model::vinet::loss::VIEWPOINT_WEIGHT,
+            translation_noise: 0.02,
+            scale_noise: [0.8, 1.2],
+            rotation_degrees: 20.0,
+            colour_augment: true,
+        }
+    }
 }
 
 /// Serde for the types that read and write themselves as text (`Style`, `IouMode`).
@@ -692,8 +764,69 @@ fn resolve_model_section(table: &mut toml::Table) -> Result<()> {
     Ok(())
 }
 
-/// The network of a `[model]` table: its preset, then its variant, then its other keys.
-fn resolve_model(model: &toml::Table) -> Result<DualPoseNetConfig> {
+/// The network of a `[model]` table: its `kind`, its preset, for DualPoseNet its variant, then
+/// its other keys.
+fn resolve_model(model: &toml::Table) -> Result<ModelConfig> {
+    match model.get("kind").map(|v| v.as_str()) {
+        None | Some(Some("dualposenet")) => {
+            resolve_dualposenet(model).map(ModelConfig::DualPoseNet)
+        }
+        Some(Some("vinet")) => resolve_vinet(model).map(ModelConfig::VINet),
+        Some(_) => fail!(Config;
+            "model.kind = {}: expected one of {}",
+            model.get("kind").map(|v| v.to_string()).unwrap_or_default(),
+            ModelConfig::KINDS.join(", ")
+        ),
+    }
+}
+
+/// VI-Net's `[model]`: a preset (`paper`, `small`), then any [`VINetConfig`] field.
+fn resolve_vinet(model: &toml::Table) -> Result<VINetConfig> {
+    let preset = model.get("preset").map_or(Some("paper"), |v| v.as_str());
+    let Some(base) = preset.and_then(VINetConfig::preset) else {
+        fail!(Config;
+            "model.preset = {}: expected one of {} for kind = \"vinet\"",
+            model.get("preset").map(|v| v.to_string()).unwrap_or_default(),
+            VINetConfig::PRESETS.join(", ")
+        )
+    };
+    let config: VINetConfig = override_fields(&base, model, &["kind", "preset"])?;
+    config
+        .validate()
+        .map_err(|e| TrainError::Config(format!("[model]: {e}")))?;
+    Ok(config)
+}
+
+/// `base` with the keys of `model` (other than `skip`) over its fields; an unknown key is an
+/// error that lists the known ones.
+fn override_fields<T>(base: &T, model: &toml::Table, skip: &[&str]) -> Result<T>
+where
+    T: Serialize + serde::de::DeserializeOwned,
+{
+    let mut fields = toml::Table::try_from(base)
+        .map_err(|e| TrainError::Config(format!("model preset as TOML: {e}")))?;
+    for (key, value) in model {
+        if skip.contains(&key.as_str()) {
+            continue;
+        }
+        if !fields.contains_key(key) {
+            let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
+            known.sort();
+            fail!(Config;
+                "unknown key model.{key}; known: {}, {}",
+                skip.join(", "),
+                known.join(", ")
+            );
+        }
+        fields.insert(key.clone(), value.clone());
+    }
+    toml::Value::Table(fields)
+        .try_into()
+        .map_err(|e| TrainError::Config(format!("invalid value in [model]: {e}")))
+}
+
+/// DualPoseNet's `[model]`: its preset, then its variant, then its other keys.
+fn resolve_dualposenet(model: &toml::Table) -> Result<DualPoseNetConfig> {
     let preset = match model.get("preset") {
         None => Some("paper"),
         Some(value) => value.as_str(),
@@ -718,25 +851,7 @@ fn resolve_model(model: &toml::Table) -> Result<DualPoseNetConfig> {
             ),
         },
     }
-    let mut fields = toml::Table::try_from(&base)
-        .map_err(|e| TrainError::Config(format!("model preset as TOML: {e}")))?;
-    for (key, value) in model {
-        if key == "preset" || key == "variant" {
-            continue;
-        }
-        if !fields.contains_key(key) {
-            let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
-            known.sort();
-            fail!(Config;
-                "unknown key model.{key}; known: preset, variant, {}",
-                known.join(", ")
-            );
-        }
-        fields.insert(key.clone(), value.clone());
-    }
-    let config: DualPoseNetConfig = toml::Value::Table(fields)
-        .try_into()
-        .map_err(|e| TrainError::Config(format!("invalid value in [model]: {e}")))?;
+    let config: DualPoseNetConfig = override_fields(&base, model, &["kind", "preset", "variant"])?;
     config
         .plan()
         .map_err(|e| TrainError::Config(format!("[model]: {e}")))?;
@@ -897,8 +1012,44 @@ impl Config {
         if self.log.every == 0 {
             fail!(Config; "log.every must be at least 1");
         }
-        self.model_config()?;
+        self.validate_vinet()?;
         self.validate_iterative()
+    }
+
+    /// Checks `[vinet]`, and that VI-Net trains on NOCS sources without a second stage.
+    fn validate_vinet(&self) -> Result<()> {
+        let v = &self.vinet;
+        if v.points == 0 {
+            fail!(Config; "vinet.points must be at least 1");
+        }
+        let [low, high] = v.scale_noise;
+        let non_negative = |x: f64| x.is_finite() && x >= 0.0;
+        let valid = non_negative(v.viewpoint_weight)
+            && non_negative(v.translation_noise)
+            && (0.0..=180.0).contains(&v.rotation_degrees)
+            && low.is_finite()
+            && high.is_finite()
+            && 0.0 < low
+            && low <= high;
+        if !valid {
+            fail!(Config;
+                "[vinet]: viewpoint_weight and translation_noise must be >= 0, rotation_degrees in [0, 180], scale_noise = [low, high] with 0 < low <= high"
+            );
+        }
+        if let ModelConfig::VINet(_) = self.model {
+            if self.iterative.enabled {
+                fail!(Config; "[iterative] is DualPoseNet's second stage: disable it for [model] kind = \"vinet\"");
+            }
+            if self
+                .data
+                .train
+                .iter()
+                .any(|s| !matches!(s, SourceSection::Nocs(_)))
+            {
+                fail!(Config; "[model] kind = \"vinet\" trains on NOCS sources (category level) only");
+            }
+        }
+        Ok(())
     }
 
     /// Checks `[iterative]` (only when enabled).
@@ -964,8 +1115,25 @@ impl Config {
     /// The network configuration: `model.preset` (`paper` or `small`, default paper), then
     /// `model.variant` (`full`, `no_implicit`, `early_fusion`, `late_fusion`), then any
     /// `DualPoseNetConfig` field.
+    ///
+    /// For another `[model] kind` an error: the caller handles DualPoseNet only.
     pub fn model_config(&self) -> Result<DualPoseNetConfig> {
-        Ok(self.model.clone())
+        match &self.model {
+            ModelConfig::DualPoseNet(config) => Ok(config.clone()),
+            other => fail!(Config;
+                "[model] kind = \"{}\": this handles DualPoseNet (kind = \"dualposenet\") only",
+                other.kind()
+            ),
+        }
+    }
+
+    /// The grid and points per record of the caches the model trains on: DualPoseNet's
+    /// `model.grid` and `model.n_points`, VI-Net's grid and `vinet.points`.
+    pub fn cache_shape(&self) -> (usize, usize) {
+        match &self.model {
+            ModelConfig::DualPoseNet(m) => (m.grid, m.n_points),
+            ModelConfig::VINet(m) => (m.grid, self.vinet.points),
+        }
     }
 
     /// The resolved configuration as TOML (the model section expanded to every field).

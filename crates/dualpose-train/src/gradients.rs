@@ -224,7 +224,7 @@ impl Sums {
                 .filter(|r| f64::from(r.abs()) <= delta)
                 .count() as f64;
             self.residuals[k][2] += residual.len() as f64;
-            let width = (residual.len() / batch.len().max(1)).max(1);
+            let width = (residual.len() / batch.indices.len().max(1)).max(1);
             self.pulls[k].extend(residual.chunks(width).map(|row| pull(row, loss)));
             self.norms[k].extend(
                 residual

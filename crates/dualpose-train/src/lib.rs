@@ -101,6 +101,7 @@ pub mod run;
 pub mod schedule;
 pub mod stage;
 pub mod trainer;
+pub mod vinet;
 
 pub use check::{SplitSelection, check_data};
 pub use config::Config;

@@ -18,9 +18,8 @@ use burn::module::Module;
 use burn::optim::{GradientsAccumulator, GradientsParams};
 use burn::tensor::Device;
 
-use crate::batch::TrainingBatch;
 use crate::error::{Result, TrainError};
-use crate::stage::Stage;
+use crate::stage::{Logged, Stage, StageBatch, StageFacts, StepLoss};
 
 /// The logged values of a step: the total and the stage's terms.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -43,13 +42,14 @@ impl StepValues {
 /// (autodiff devices) on equal shares, summed on `main` (the module's plain device).
 pub fn gradients<S: Stage>(
     stage: &S,
+    facts: &StageFacts,
     module: &S::Module,
-    batch: &TrainingBatch,
+    batch: &S::Batch,
     replicas: &[Device],
     main: &Device,
 ) -> Result<(StepValues, GradientsParams)> {
     if replicas.is_empty() {
-        return differentiate(stage, module, batch, None);
+        return differentiate(stage, facts, module, batch, None);
     }
     let shares = batch.split(replicas.len()).map_err(TrainError::invalid)?;
     let weight = 1.0 / replicas.len() as f64;
@@ -61,7 +61,8 @@ pub fn gradients<S: Stage>(
                 let replica = module.clone().fork(device);
                 let share = share.moved_to(device);
                 scope.spawn(move || {
-                    let (values, grads) = differentiate(stage, &replica, &share, Some(weight))?;
+                    let (values, grads) =
+                        differentiate(stage, facts, &replica, &share, Some(weight))?;
                     Ok::<_, TrainError>((values, grads.to_device(main, &replica)))
                 })
             })
@@ -90,19 +91,40 @@ pub fn gradients<S: Stage>(
 /// Forward and backward of `module` on `batch`, the loss scaled by `weight` when given.
 fn differentiate<S: Stage>(
     stage: &S,
+    facts: &StageFacts,
     module: &S::Module,
-    batch: &TrainingBatch,
+    batch: &S::Batch,
     weight: Option<f64>,
 ) -> Result<(StepValues, GradientsParams)> {
     let loss = stage.loss(module, batch)?;
+    let values = logged_values(facts, &loss)?;
     let (total, scale) = match weight {
         Some(w) => (loss.total * w, w),
         None => (loss.total, 1.0),
     };
     let values = StepValues {
-        value: loss.value * scale,
-        terms: loss.terms.iter().map(|v| v * scale).collect(),
+        value: values.value * scale,
+        terms: values.terms.iter().map(|v| v * scale).collect(),
     };
     let grads = GradientsParams::from_grads(total.backward(), module);
     Ok((values, grads))
+}
+
+/// The values the log writes of a step's loss tensors; the terms must be the stage's, in its
+/// order.
+fn logged_values(facts: &StageFacts, loss: &StepLoss) -> Result<StepValues> {
+    let names: Vec<&str> = loss.terms.iter().map(|(name, _)| name.as_str()).collect();
+    if names != facts.terms.iter().map(String::as_str).collect::<Vec<_>>() {
+        return Err(TrainError::invalid(format!(
+            "the {} loss has the terms {names:?}, its facts name {:?}",
+            facts.label, facts.terms
+        )));
+    }
+    let scalar = |t: &burn::tensor::Tensor<1>| f64::from(t.clone().into_scalar::<f32>());
+    let terms: Vec<f64> = loss.terms.iter().map(|(_, t)| scalar(t)).collect();
+    let value = match facts.logged {
+        Logged::Total => scalar(&loss.total),
+        Logged::MeanOfTerms => terms.iter().sum::<f64>() / terms.len().max(1) as f64,
+    };
+    Ok(StepValues { value, terms })
 }

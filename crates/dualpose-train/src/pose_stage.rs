@@ -6,9 +6,7 @@ use std::path::Path;
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
-use dualpose_data::loader::SamplerState;
 use dualpose_model::loss::training_loss;
-use dualpose_model::optim::{AdamSettings, Placement};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig};
 
 use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
@@ -16,8 +14,7 @@ use crate::checkpoint::{self, TrainerState};
 use crate::config::Config;
 use crate::error::{Context, Result, fail};
 use crate::iterative::validate::ValidationSet;
-use crate::schedule::Schedule;
-use crate::stage::{CheckpointHeader, Fresh, Stage, StepLoss};
+use crate::stage::{CheckpointHeader, Fresh, MakeBatch, Stage, StageFacts, StepLoss};
 
 /// The first stage's folder inside the run folder: the run folder itself.
 pub const FOLDER: &str = "";
@@ -66,49 +63,22 @@ fn scalar(t: Tensor<1>) -> f64 {
 
 impl Stage for PoseStage<'_> {
     type Module = DualPoseNet;
+    type Batch = TrainingBatch;
 
-    fn label(&self) -> &str {
-        "first stage"
-    }
-
-    fn folder(&self) -> &str {
-        FOLDER
-    }
-
-    fn lr_key(&self) -> &str {
-        "optim.lr"
-    }
-
-    fn term_names(&self) -> Vec<String> {
-        vec!["loss_exp".into(), "loss_im".into()]
-    }
-
-    fn last_step(&self) -> usize {
-        self.config.first_stage_steps()
-    }
-
-    fn first_step(&self) -> usize {
-        0
-    }
-
-    fn schedule(&self) -> Schedule {
-        Schedule::of(&self.config.optim)
-    }
-
-    fn adam(&self) -> (AdamSettings, Placement) {
-        self.config.optim.adam()
+    fn facts(&self) -> StageFacts {
+        let terms = ["loss_exp", "loss_im"];
+        let last = self.config.first_stage_steps();
+        StageFacts::first_stage("first stage", &terms, last, &self.config.optim)
     }
 
     fn device(&self) -> &Device {
         &self.device
     }
 
-    fn batch_device(&self) -> Device {
-        self.device.clone().autodiff()
-    }
-
-    fn data_parallel(&self) -> bool {
-        true
+    /// Batches are made on the autodiff device.
+    fn batcher(&self) -> MakeBatch<TrainingBatch> {
+        let device = self.device.clone().autodiff();
+        Box::new(move |records, indices, _| PoseBatcher.stack(records, indices, &device))
     }
 
     /// A network drawn on the host from `optim.seed`, so every backend starts from the same one.
@@ -118,15 +88,7 @@ impl Stage for PoseStage<'_> {
             .model_config
             .init_seeded(seed, &self.device.clone().autodiff())
             .context("building the network")?;
-        Ok(Fresh {
-            module,
-            step: 0,
-            sampler: SamplerState {
-                seed,
-                epoch: 0,
-                position: 0,
-            },
-        })
+        Ok(Fresh::at_start(module, seed))
     }
 
     fn load(&self, dir: &Path) -> Result<DualPoseNet> {
@@ -152,9 +114,11 @@ impl Stage for PoseStage<'_> {
             o.lambda_implicit,
         );
         Ok(StepLoss {
-            value: scalar(terms.total.clone()),
-            terms: vec![scalar(terms.explicit), scalar(terms.implicit)],
             total: terms.total,
+            terms: vec![
+                ("loss_exp".into(), terms.explicit),
+                ("loss_im".into(), terms.implicit),
+            ],
         })
     }
 

@@ -133,7 +133,7 @@ pub(crate) fn linemod_frames(
 
 /// The preparation job of one source.
 pub(crate) fn job(config: &Config, source: &SourceSection) -> Result<PrepareJob> {
-    let model = config.model_config()?;
+    let (grid, n_points) = config.cache_shape();
     let (dataset, images) = frames_and_kind(source)?;
     // Only NOCS sources have conventions and a pose source; the others keep the defaults (which
     // are part of every cache's fingerprint).
@@ -153,8 +153,8 @@ pub(crate) fn job(config: &Config, source: &SourceSection) -> Result<PrepareJob>
         pose_source,
         composed_depth,
         pipeline: PipelineSettings {
-            grid: model.grid,
-            n_points: model.n_points,
+            grid,
+            n_points,
             min_points: config.data.min_points,
         },
         seed: config.data.seed,

@@ -14,15 +14,14 @@ use dualpose_data::loader::{Augment, EpochSampler, Loader, SamplerState, Trainin
 use dualpose_io::FolderLock;
 use dualpose_model::optim::Adam;
 
-use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
+use crate::batch::CacheDataset;
 use crate::checkpoint;
 use crate::config::Config;
 use crate::error::{Context, Result, TrainError, fail};
 use crate::log::{LogLine, Terms, TrainLog, plot_log};
 use crate::parallel::{StepValues, gradients};
 use crate::progress::{Progress, Task};
-use crate::schedule::Schedule;
-use crate::stage::{CheckpointHeader, Fresh, Stage};
+use crate::stage::{CheckpointHeader, Fresh, MakeBatch, Stage, StageBatch, StageFacts};
 
 /// How a run starts.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -196,18 +195,17 @@ impl Run {
 struct StageLoop<'r, S: Stage> {
     run: &'r Run,
     stage: &'r S,
+    facts: StageFacts,
     dir: PathBuf,
     /// Always `Some` between steps (the optimizer takes the module by value).
     module: Option<S::Module>,
     optimizer: Adam,
     step: usize,
     sampler: SamplerState,
-    schedule: Schedule,
-    loader: Loader<TrainingBatch>,
+    loader: Loader<S::Batch>,
     /// The autodiff devices of the data-parallel replicas (empty: one device, no replicas).
     replicas: Vec<Device>,
     log: TrainLog,
-    names: Vec<String>,
     last_good: Option<PathBuf>,
     /// The lowest validation loss so far (of the resumed log too).
     best: Option<f64>,
@@ -217,19 +215,18 @@ struct StageLoop<'r, S: Stage> {
 impl<'r, S: Stage> StageLoop<'r, S> {
     /// The stage's module, optimiser, step, data order, log and loader, resumed or fresh.
     fn start(run: &'r Run, stage: &'r S, progress: &dyn Progress) -> Result<Self> {
-        let dir = stage_dir(run.dir(), stage.folder());
-        let resume_from = run
-            .folder
-            .resume_point(stage.folder(), run.options.resume)?;
+        let facts = stage.facts();
+        let dir = stage_dir(run.dir(), &facts.folder);
+        let resume_from = run.folder.resume_point(&facts.folder, run.options.resume)?;
         if resume_from.is_none() && run.options.resume {
             progress.note(&format!(
                 "{}: no checkpoint in {}; starting from scratch",
-                stage.label(),
+                facts.label,
                 dir.join("checkpoints").display()
             ));
         }
         let autodiff = stage.device().clone().autodiff();
-        let (settings, placement) = stage.adam();
+        let (settings, placement) = (facts.adam, facts.placement);
         let (module, optimizer, step, sampler) = match &resume_from {
             Some(checkpoint_dir) => {
                 let module = stage.load(checkpoint_dir)?;
@@ -238,7 +235,7 @@ impl<'r, S: Stage> StageLoop<'r, S> {
                     .with_form(settings.form);
                 progress.note(&format!(
                     "{}: resuming from {} (step {})",
-                    stage.label(),
+                    facts.label,
                     checkpoint_dir.display(),
                     header.step
                 ));
@@ -263,24 +260,23 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         let log = TrainLog::open(&dir.join("log.jsonl"), step, resume_from.is_some())?;
         let best = lowest_validation_loss(log.lines());
         let replicas = match run.devices.len() {
-            n if n > 1 && stage.data_parallel() => {
+            n if n > 1 && facts.data_parallel => {
                 run.devices.iter().map(|d| d.clone().autodiff()).collect()
             }
             _ => Vec::new(),
         };
         Ok(Self {
-            loader: start_loader(run, sampler, stage.batch_device())?,
+            loader: start_loader(run, sampler, stage.batcher())?,
             run,
             stage,
+            facts,
             dir,
             module: Some(module),
             optimizer,
             step,
             sampler,
-            schedule: stage.schedule(),
             replicas,
             log,
-            names: stage.term_names(),
             best,
             last_good: resume_from,
             window: (Instant::now(), 0),
@@ -296,9 +292,9 @@ impl<'r, S: Stage> StageLoop<'r, S> {
 
     /// Trains to the stage's last step, then plots the losses.
     fn run(mut self, progress: &dyn Progress) -> Result<StageSummary> {
-        let (first, total) = (self.step, self.stage.last_step());
+        let (first, total) = (self.step, self.facts.last_step);
         self.note_start(progress)?;
-        let task = progress.task(self.stage.label(), "steps");
+        let task = progress.task(&self.facts.label, "steps");
         let settings = self.run.settings;
         while self.step < total {
             let (values, lr) = self.train_step()?;
@@ -344,11 +340,11 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         let extra = self.stage.describe();
         progress.note(&format!(
             "{}: training {} parameters on {} instances, steps {}..{}, batch {} on {} device(s), {} Adam{}{extra}; folder {}",
-            self.stage.label(),
+            self.facts.label,
             self.module()?.num_params(),
             self.run.set.len(),
             self.step,
-            self.stage.last_step(),
+            self.facts.last_step,
             self.run.settings.batch_size,
             self.replicas.len().max(1),
             self.optimizer.kind(),
@@ -366,15 +362,21 @@ impl<'r, S: Stage> StageLoop<'r, S> {
             .context("the data loader stopped")?;
         let batch = loaded?;
         let main = self.stage.device();
-        let (mut values, grads) =
-            gradients(self.stage, self.module()?, &batch, &self.replicas, main)?;
+        let (mut values, grads) = gradients(
+            self.stage,
+            &self.facts,
+            self.module()?,
+            &batch,
+            &self.replicas,
+            main,
+        )?;
         if self.run.options.inject_nan_at == Some(self.step + 1) {
             values.value = f64::NAN;
         }
         if !values.is_finite() {
-            self.fail_non_finite(&values, &batch.indices)?;
+            self.fail_non_finite(&values, batch.indices())?;
         }
-        let lr = self.schedule.at(self.step - self.stage.first_step());
+        let lr = self.facts.schedule.at(self.step - self.facts.first_step);
         drop(batch);
         let module = self.module.take().context("the module is missing")?;
         self.module = Some(self.optimizer.step(lr, module, grads)?);
@@ -388,10 +390,10 @@ impl<'r, S: Stage> StageLoop<'r, S> {
     fn fail_non_finite(&self, values: &StepValues, indices: &[usize]) -> Result<()> {
         let shown: Vec<String> = indices.iter().take(8).map(|i| i.to_string()).collect();
         let more = if indices.len() > 8 { ", ..." } else { "" };
-        let what = if self.stage.folder().is_empty() {
+        let what = if self.facts.folder.is_empty() {
             "the loss".to_string()
         } else {
-            format!("the {} loss", self.stage.label())
+            format!("the {} loss", self.facts.label)
         };
         let shown_value = if values.value.is_finite() {
             format!("{:?}", values.terms)
@@ -403,7 +405,7 @@ impl<'r, S: Stage> StageLoop<'r, S> {
             self.step + 1,
             shown.join(", "),
             self.last_good_sentence(),
-            self.stage.lr_key()
+            self.facts.lr_key
         )
     }
 
@@ -431,7 +433,7 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         let line = LogLine {
             step: self.step,
             loss: values.value,
-            terms: Terms::new(&self.names, &values.terms),
+            terms: Terms::new(&self.facts.terms, &values.terms),
             lr,
             samples_per_s: self.window.1 as f64 / seconds.max(1e-9),
             val_loss,
@@ -442,7 +444,7 @@ impl<'r, S: Stage> StageLoop<'r, S> {
             .iter()
             .map(|(name, v)| format!("{name} {v:.4}"))
             .collect();
-        let total = self.stage.last_step();
+        let total = self.facts.last_step;
         task.update(
             self.step - first,
             total - first,
@@ -466,7 +468,7 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         if let Some(bad) = first_non_finite_parameter(module) {
             fail!(NonFinite;
                 "a {} parameter of {bad} is not finite at step {}; training stopped without saving. {}",
-                self.stage.label(),
+                self.facts.label,
                 self.step,
                 self.last_good_sentence()
             );
@@ -531,8 +533,12 @@ fn lowest_validation_loss(lines: &[LogLine]) -> Option<f64> {
         .min_by(f64::total_cmp)
 }
 
-/// The prefetching loader over the run's records from `sampler`, batches on `device`.
-fn start_loader(run: &Run, sampler: SamplerState, device: Device) -> Result<Loader<TrainingBatch>> {
+/// The prefetching loader over the run's records from `sampler`, batches made by `batcher`.
+fn start_loader<B: StageBatch>(
+    run: &Run,
+    sampler: SamplerState,
+    batcher: MakeBatch<B>,
+) -> Result<Loader<B>> {
     let batch = run.settings.batch_size;
     let sampler = EpochSampler::new(run.set.len(), batch, sampler).map_err(|e| {
         TrainError::invalid(format!(
@@ -543,7 +549,7 @@ fn start_loader(run: &Run, sampler: SamplerState, device: Device) -> Result<Load
     let dataset = CacheDataset::new(run.set.clone());
     Ok(Loader::start(
         move |index| dataset.get(index),
-        move |records, indices| PoseBatcher.stack(records, indices, &device),
+        batcher,
         sampler,
         run.settings.augment,
         4,

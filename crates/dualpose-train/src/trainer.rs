@@ -7,12 +7,11 @@ use std::sync::Arc;
 
 use burn::tensor::Device;
 use dualpose_data::loader::TrainingSet;
-use dualpose_model::DualPoseNetConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::batch::CacheDataset;
 use crate::checkpoint;
-use crate::config::Config;
+use crate::config::{Config, ModelConfig};
 use crate::error::{Context, Result, fail};
 use crate::iterative::stage::IterativeStage;
 use crate::log::{LogLine, read_log};
@@ -20,6 +19,7 @@ use crate::pose_stage::PoseStage;
 use crate::prepare::prepare_all;
 use crate::progress::Progress;
 use crate::run::{Run, RunFolder, RunSettings, StageSummary, TrainOptions};
+use crate::vinet::VINetStage;
 
 /// What a finished run did.
 #[derive(Debug, Clone, PartialEq)]
@@ -74,8 +74,17 @@ pub fn train(
     let resolved = run_dir.join("config.toml");
     dualpose_io::write_atomically(&resolved, config.resolved_toml()?.as_bytes())
         .with_context(|| format!("writing {}", resolved.display()))?;
-    let (set, val_set) = open_caches(&config, &config.model_config()?, progress)?;
+    let (set, val_set) = open_caches(&config, progress)?;
     let run = Run::new(folder, set, devices, settings, options)?;
+    if let ModelConfig::VINet(_) = &config.model {
+        let first = run.train(&VINetStage::new(&config, device, val_set)?, progress)?;
+        return Ok(TrainSummary {
+            steps: first.steps,
+            checkpoint: first.checkpoint,
+            log: first.log,
+            iterative: None,
+        });
+    }
     let first = match options.second_stage_only {
         true => finished_first_stage(run_dir, config.iterative.start)?,
         false => run.train(&PoseStage::new(&config, device, val_set.clone())?, progress)?,
@@ -170,19 +179,17 @@ fn finished_first_stage(run_dir: &Path, step: usize) -> Result<StageSummary> {
 /// Opens the training caches (checking them against the network) and the validation cache.
 fn open_caches(
     config: &Config,
-    model_config: &DualPoseNetConfig,
     progress: &dyn Progress,
 ) -> Result<(Arc<TrainingSet>, Option<CacheDataset>)> {
     let caches = prepare_all(config, &config.data.cache_dir, progress)?;
     let set = Arc::new(TrainingSet::open(&caches.train)?);
-    if (set.grid(), set.n_points()) != (model_config.grid, model_config.n_points) {
+    let (grid, n_points) = config.cache_shape();
+    if (set.grid(), set.n_points()) != (grid, n_points) {
         fail!(
-            "the caches hold {} x {} maps with {} points but [model] wants grid {} and {} points; run `dualpose prepare` again",
+            "the caches hold {} x {} maps with {} points but the model wants grid {grid} and {n_points} points; run `dualpose prepare` again",
             set.grid(),
             set.grid(),
             set.n_points(),
-            model_config.grid,
-            model_config.n_points
         );
     }
     let val_set = caches

@@ -1,21 +1,23 @@
-//! A new stage is one `impl Stage`: a linear model that reads a generated cache (the box size
-//! from the mean distance of the points) trains through the same loop as DualPoseNet's two
-//! stages, with its own log terms, checkpoints, exact resume and data-parallel replicas.
+//! A new stage is one `impl Stage` over a batch type of its own: a linear model that reads a
+//! generated cache (the box size from the mean distance of the points, batched as just those
+//! two tensors) trains through the same loop as DualPoseNet's two stages, with its own log
+//! terms, checkpoints, exact resume and data-parallel replicas.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use burn::module::Module;
 use burn::nn::{Initializer, Linear, LinearConfig};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Tensor, TensorData};
 use dualpose_data::cache::{CacheWriter, Manifest, Record, Skipped};
 use dualpose_data::instance::{Observed, Targets};
 use dualpose_data::loader::{SamplerState, TrainingSet};
 use dualpose_model::optim::{AdamSettings, Placement};
-use dualpose_train::batch::TrainingBatch;
 use dualpose_train::checkpoint;
 use dualpose_train::schedule::Schedule;
-use dualpose_train::stage::{CheckpointHeader, Fresh, Stage, StepLoss};
+use dualpose_train::stage::{
+    CheckpointHeader, Fresh, Logged, MakeBatch, Stage, StageBatch, StageFacts, StepLoss,
+};
 use dualpose_train::{Quiet, Run, RunFolder, RunSettings, StageSummary, TrainOptions};
 use serde::{Deserialize, Serialize};
 
@@ -99,51 +101,94 @@ impl ToyStage {
     }
 }
 
+/// The toy stage's own batch: the mean absolute coordinates `[B, 3]` and the sizes `[B, 3]`.
+struct ToyBatch {
+    features: Tensor<2>,
+    sizes: Tensor<2>,
+    indices: Vec<usize>,
+}
+
+impl ToyBatch {
+    fn of(records: &[Record], indices: Vec<usize>, device: &Device) -> Self {
+        let b = records.len();
+        let mut features = Vec::with_capacity(3 * b);
+        let mut sizes = Vec::with_capacity(3 * b);
+        for record in records {
+            let points = &record.observed.points;
+            for axis in 0..3 {
+                let sum: f32 = points.iter().map(|p| p[axis].abs()).sum();
+                features.push(sum / points.len() as f32);
+            }
+            sizes.extend(record.targets.map_or([0.0; 3], |t| t.size));
+        }
+        let tensor = |v: Vec<f32>| Tensor::from_data(TensorData::new(v, [b, 3]), device);
+        Self {
+            features: tensor(features),
+            sizes: tensor(sizes),
+            indices,
+        }
+    }
+}
+
+impl StageBatch for ToyBatch {
+    fn len(&self) -> usize {
+        self.indices.len()
+    }
+
+    fn indices(&self) -> &[usize] {
+        &self.indices
+    }
+
+    fn split(&self, parts: usize) -> Result<Vec<Self>, String> {
+        let size = self.len() / parts.max(1);
+        if parts == 0 || size * parts != self.len() {
+            return Err(format!("{} does not split in {parts}", self.len()));
+        }
+        Ok((0..parts)
+            .map(|r| ToyBatch {
+                features: self.features.clone().narrow(0, r * size, size),
+                sizes: self.sizes.clone().narrow(0, r * size, size),
+                indices: self.indices[r * size..(r + 1) * size].to_vec(),
+            })
+            .collect())
+    }
+
+    fn moved_to(self, device: &Device) -> Self {
+        ToyBatch {
+            features: self.features.to_device(device),
+            sizes: self.sizes.to_device(device),
+            indices: self.indices,
+        }
+    }
+}
+
 impl Stage for ToyStage {
     type Module = Linear;
+    type Batch = ToyBatch;
 
-    fn label(&self) -> &str {
-        "toy stage"
-    }
-
-    fn folder(&self) -> &str {
-        "toy"
-    }
-
-    fn lr_key(&self) -> &str {
-        "toy.lr"
-    }
-
-    fn term_names(&self) -> Vec<String> {
-        vec!["mse".into(), "size".into()]
-    }
-
-    fn last_step(&self) -> usize {
-        self.last
-    }
-
-    fn first_step(&self) -> usize {
-        0
-    }
-
-    fn schedule(&self) -> Schedule {
-        Schedule::step(0.05, 0.5, 40, 0.0)
-    }
-
-    fn adam(&self) -> (AdamSettings, Placement) {
-        (AdamSettings::default(), Placement::Host)
+    fn facts(&self) -> StageFacts {
+        StageFacts {
+            label: "toy stage".into(),
+            folder: "toy".into(),
+            lr_key: "toy.lr".into(),
+            terms: vec!["mse".into(), "size".into()],
+            logged: Logged::Total,
+            first_step: 0,
+            last_step: self.last,
+            schedule: Schedule::step(0.05, 0.5, 40, 0.0),
+            adam: AdamSettings::default(),
+            placement: Placement::Host,
+            data_parallel: true,
+        }
     }
 
     fn device(&self) -> &Device {
         &self.device
     }
 
-    fn batch_device(&self) -> Device {
-        self.autodiff()
-    }
-
-    fn data_parallel(&self) -> bool {
-        true
+    fn batcher(&self) -> MakeBatch<ToyBatch> {
+        let device = self.autodiff();
+        Box::new(move |records, indices, _| Ok(ToyBatch::of(&records, indices, &device)))
     }
 
     fn fresh(&self) -> dualpose_train::Result<Fresh<Linear>> {
@@ -173,17 +218,15 @@ impl Stage for ToyStage {
         Ok(module)
     }
 
-    fn loss(&self, linear: &Linear, batch: &TrainingBatch) -> dualpose_train::Result<StepLoss> {
-        let [b, _, _] = batch.input.points.dims();
-        let features: Tensor<2> = batch.input.points.clone().abs().mean_dim(1).reshape([b, 3]);
-        let error = linear.forward(features) - batch.targets.size.clone();
+    fn loss(&self, linear: &Linear, batch: &ToyBatch) -> dualpose_train::Result<StepLoss> {
+        let error = linear.forward(batch.features.clone()) - batch.sizes.clone();
         let mse = error.powi_scalar(2).mean();
-        let size = batch.targets.size.clone().mean();
-        let value = |t: Tensor<1>| f64::from(t.into_scalar::<f32>());
         Ok(StepLoss {
-            value: value(mse.clone()),
-            terms: vec![value(mse.clone()), value(size)],
-            total: mse,
+            total: mse.clone(),
+            terms: vec![
+                ("mse".into(), mse),
+                ("size".into(), batch.sizes.clone().mean()),
+            ],
         })
     }
 

@@ -97,7 +97,40 @@ fn the_shipped_configs_parse() {
             seen += 1;
         }
     }
-    assert_eq!(seen, 7);
+    assert_eq!(seen, 10);
+    // VI-Net's paper configurations: the official network, points, schedule and Adam.
+    for (name, sources) in [("vinet_camera25.toml", 1), ("vinet_real275.toml", 2)] {
+        let c = Config::load(&dir.join(name), &[]).unwrap();
+        assert_eq!(
+            c.model,
+            ModelConfig::VINet(dualpose_model::VINetConfig::paper()),
+            "{name}"
+        );
+        assert_eq!(c.data.train.len(), sources, "{name}");
+        assert_eq!(c.cache_shape(), (64, 2048), "{name}");
+        let s = crate::schedule::Schedule::of(&c.optim);
+        let cosine = 0.5 * (1.0 + (std::f64::consts::PI * 2000.0 / 200_000.0).cos());
+        assert!(
+            (s.at(0) - 1e-6).abs() < 1e-15,
+            "{name}: the warm-up's start"
+        );
+        assert!(
+            (s.at(2000) - 1e-3 * cosine).abs() < 1e-15,
+            "{name}: its end"
+        );
+        assert_eq!((s.at(200_000), c.optim.max_steps), (0.0, 200_000), "{name}");
+        assert_eq!(
+            (c.optim.betas, c.optim.eps, c.data.batch_size),
+            ([0.5, 0.999], 1e-6, 128),
+            "{name}"
+        );
+    }
+    let embedded = Config::load(&dir.join("synthetic-vinet.toml"), &[]).unwrap();
+    assert_eq!(
+        embedded.model,
+        ModelConfig::VINet(dualpose_model::VINetConfig::small())
+    );
+    assert!(embedded.data.synthesize.is_some());
     let real = Config::load(&dir.join("real275.toml"), &[]).unwrap();
     assert_eq!(real.data.train.len(), 2, "CAMERA + REAL");
     assert_eq!(real.model_config().unwrap(), DualPoseNetConfig::paper());

@@ -389,7 +389,7 @@ impl Perturbation {
 }
 
 /// The second stage's loss on one batch: the mean over `iterations` of [`residual_loss`], on
-/// the refiner's (autodiff) device, and each iteration's value. `symmetric[i]` says whether
+/// the refiner's (autodiff) device, and each iteration's loss. `symmetric[i]` says whether
 /// instance i is scored with ADD-S; `perturbation` changes the first stage's estimates first.
 pub(crate) fn stage_loss(
     refiner: &ResidualRefiner,
@@ -398,7 +398,7 @@ pub(crate) fn stage_loss(
     iterations: usize,
     perturbation: Option<Perturbation>,
     device: &Device,
-) -> (Tensor<1>, Vec<f64>) {
+) -> (Tensor<1>, Vec<Tensor<1>>) {
     let canonical = onto(first.canonical, device);
     let feature = onto(first.feature, device);
     let (mut rotation, mut translation) = match perturbation {
@@ -429,7 +429,7 @@ pub(crate) fn stage_loss(
         };
         let (dr, dt) = refiner.forward(observed, feature.clone());
         let loss = residual_loss(dr.clone(), dt.clone(), canonical.clone(), target, symmetric);
-        values.push(f64::from(loss.clone().into_scalar::<f32>()));
+        values.push(loss.clone());
         let plain = rotation.device();
         (rotation, translation) = compose(
             rotation,

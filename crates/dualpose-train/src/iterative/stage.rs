@@ -8,19 +8,18 @@ use burn::module::Module;
 use burn::tensor::Device;
 use dualpose_model::DualPoseNet;
 use dualpose_model::iterative::{ResidualRefiner, ResidualRefinerConfig};
-use dualpose_model::optim::{AdamSettings, Placement};
 
 use super::validate::ValidationSet;
 use super::{
     DatasetFamily, FOLDER, FirstStageRef, IterativeState, LossPoints, ModelPoints, Perturbation,
     family_of, first_stage, load_refiner, stage_loss, symmetric_of,
 };
-use crate::batch::{CacheDataset, TrainingBatch};
+use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
 use crate::checkpoint;
 use crate::config::Config;
 use crate::error::{Result, TrainError, fail};
 use crate::schedule::Schedule;
-use crate::stage::{CheckpointHeader, Fresh, Stage, StepLoss};
+use crate::stage::{CheckpointHeader, Fresh, Logged, MakeBatch, Stage, StageFacts, StepLoss};
 
 /// The second stage: the residual refiner of `[iterative]` on the frozen first stage.
 pub struct IterativeStage<'a> {
@@ -87,49 +86,35 @@ impl<'a> IterativeStage<'a> {
 
 impl Stage for IterativeStage<'_> {
     type Module = ResidualRefiner;
+    type Batch = TrainingBatch;
 
-    fn label(&self) -> &str {
-        "second stage"
-    }
-
-    fn folder(&self) -> &str {
-        FOLDER
-    }
-
-    fn lr_key(&self) -> &str {
-        "iterative.lr"
-    }
-
-    /// `add_1` … `add_K`: the ADD (ADD-S for symmetric objects) of each iteration, in units of
-    /// the box diagonal.
-    fn term_names(&self) -> Vec<String> {
-        (1..=self.config.iterative.iterations.max(1))
-            .map(|k| format!("add_{k}"))
-            .collect()
-    }
-
-    fn last_step(&self) -> usize {
-        self.config.optim.max_steps
-    }
-
-    fn first_step(&self) -> usize {
-        self.first_ref.step
-    }
-
-    fn schedule(&self) -> Schedule {
-        Schedule::of_iterative(&self.config.iterative)
-    }
-
-    fn adam(&self) -> (AdamSettings, Placement) {
-        self.config.optim.adam()
+    /// Its terms are `add_1` … `add_K`: the ADD (ADD-S for symmetric objects) of each
+    /// iteration, in units of the box diagonal; the logged loss is their mean.
+    fn facts(&self) -> StageFacts {
+        let (adam, placement) = self.config.optim.adam();
+        StageFacts {
+            label: "second stage".into(),
+            folder: FOLDER.into(),
+            lr_key: "iterative.lr".into(),
+            terms: term_names(self.config.iterative.iterations),
+            logged: Logged::MeanOfTerms,
+            first_step: self.first_ref.step,
+            last_step: self.config.optim.max_steps,
+            schedule: Schedule::of_iterative(&self.config.iterative),
+            adam,
+            placement,
+            data_parallel: false,
+        }
     }
 
     fn device(&self) -> &Device {
         &self.device
     }
 
-    fn batch_device(&self) -> Device {
-        self.device.clone()
+    /// Batches on the plain device: the first stage runs on it without gradients.
+    fn batcher(&self) -> MakeBatch<TrainingBatch> {
+        let device = self.device.clone();
+        Box::new(move |records, indices, _| PoseBatcher.stack(records, indices, &device))
     }
 
     /// A new refiner (zero output layers: the identity) at step `iterative.start`, the data
@@ -174,11 +159,9 @@ impl Stage for IterativeStage<'_> {
             perturbation,
             &self.autodiff,
         );
-        let value = terms.iter().sum::<f64>() / terms.len().max(1) as f64;
         Ok(StepLoss {
             total,
-            value,
-            terms,
+            terms: term_names(it.iterations).into_iter().zip(terms).collect(),
         })
     }
 
@@ -231,4 +214,11 @@ impl Stage for IterativeStage<'_> {
             self.first_ref.step
         )
     }
+}
+
+/// The second stage's term names, `add_1` … `add_K`.
+fn term_names(iterations: usize) -> Vec<String> {
+    (1..=iterations.max(1))
+        .map(|k| format!("add_{k}"))
+        .collect()
 }

@@ -111,7 +111,9 @@ impl ValidationSet {
         self.mean(device, |batch, models, symmetric| {
             let out = first_stage(first, batch, input_points, Some(models));
             let (_, values) = stage_loss(refiner, out, symmetric, iterations, None, device);
-            Ok(values.last().copied().unwrap_or(f64::NAN))
+            Ok(values
+                .last()
+                .map_or(f64::NAN, |v| f64::from(v.clone().into_scalar::<f32>())))
         })
     }
 }

@@ -1,0 +1,211 @@
+//! VI-Net's training batches, made from cache records on the loader's thread: each instance's
+//! points turned (the official random rotation), centred by its noisy translation and divided
+//! by its noisy diagonal, binned into the two maps with its (augmented) colours; the rotation
+//! target in the network's axis order, its bins, and the jittered bins the I-branch trains in.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use dualpose_data::DataError;
+use dualpose_data::cache::Record;
+use dualpose_data::instance::RGB_MEAN;
+use dualpose_data::loader::BatchRng;
+use dualpose_geometry::datasets::nocs;
+use dualpose_geometry::nalgebra::{Matrix3, Vector3};
+use dualpose_geometry::rotation::{quat_wxyz_to_matrix, rot_x, rot_y, rot_z};
+use dualpose_model::vinet::loss::VINetTargets;
+use dualpose_model::vinet::target::{RotationTarget, input_maps, jitter_bins, rotation_target};
+use dualpose_model::vinet::{VINetInput, ViewpointBins};
+use rand::Rng;
+
+use super::colour::{colour_jitter, synthetic_noise};
+use crate::config::VINetSection;
+use crate::stage::{StageBatch, share_size};
+
+/// A batch on the device.
+#[derive(Debug, Clone)]
+pub struct VINetBatch {
+    /// The maps.
+    pub input: VINetInput,
+    /// The rotation targets.
+    pub targets: VINetTargets,
+    /// The (jittered) bins the I-branch trains in.
+    pub bins: Vec<ViewpointBins>,
+    /// Record indices over the concatenated caches.
+    pub indices: Vec<usize>,
+}
+
+/// One instance's maps and targets, on the host.
+struct Instance {
+    dis: Vec<f32>,
+    rgb: Vec<f32>,
+    target: RotationTarget,
+    bins: ViewpointBins,
+}
+
+/// What the batches are made with.
+#[derive(Debug, Clone)]
+pub struct VINetBatcher {
+    /// The maps' grid.
+    pub grid: usize,
+    /// The settings of `[vinet]`.
+    pub settings: VINetSection,
+}
+
+impl VINetBatcher {
+    /// The batch of `records` (record indices `indices`) on `device`, its random draws from
+    /// `rng`. A record without targets, or a symmetric one whose canonical rotation is
+    /// undefined, is an error naming its index.
+    pub fn batch(
+        &self,
+        records: &[Record],
+        indices: Vec<usize>,
+        rng: &mut BatchRng,
+        device: &Device,
+    ) -> Result<VINetBatch, DataError> {
+        let n = self.grid;
+        let m = n / 2;
+        let mut instances = Vec::with_capacity(records.len());
+        for (record, &index) in records.iter().zip(&indices) {
+            let instance = self.instance(record, rng).ok_or_else(|| {
+                DataError::format(
+                    std::path::Path::new("."),
+                    format!(
+                        "cache record {index} (image {} instance {}): no rotation target for VI-Net (no targets, or a symmetric instance whose canonical rotation is undefined)",
+                        record.image, record.instance_id
+                    ),
+                )
+            })?;
+            instances.push(instance);
+        }
+        let b = instances.len();
+        let mut dis = Vec::with_capacity(b * n * n);
+        let mut rgb = Vec::with_capacity(3 * b * n * n);
+        let mut targets = Vec::with_capacity(b);
+        let mut bins = Vec::with_capacity(b);
+        for instance in instances {
+            dis.extend(instance.dis);
+            rgb.extend(instance.rgb);
+            targets.push(instance.target);
+            bins.push(instance.bins);
+        }
+        Ok(VINetBatch {
+            input: VINetInput {
+                dis: Tensor::from_data(TensorData::new(dis, [b, 1, n, n]), device),
+                rgb: Tensor::from_data(TensorData::new(rgb, [b, 3, n, n]), device),
+            },
+            targets: VINetTargets::new(&targets, m, device),
+            bins,
+            indices,
+        })
+    }
+
+    /// One record's maps and targets (the official `TrainingDataset._read_data` in its rotation
+    /// mode, on the record's points).
+    fn instance(&self, record: &Record, rng: &mut BatchRng) -> Option<Instance> {
+        let s = &self.settings;
+        let t = record.targets?;
+        let o = &record.observed;
+        // The cache holds the camera-to-object rotation's quaternion; the object-to-camera one
+        // is its transpose.
+        let rotation = quat_wxyz_to_matrix(t.quaternion.map(f64::from)).transpose();
+        let translation = Vector3::from(t.translation.map(f64::from));
+        let size = Vector3::from(t.size.map(f64::from));
+        let turn = if s.rotation_degrees > 0.0 {
+            let d = s.rotation_degrees.to_radians();
+            let mut angle = || rng.random_range(-d..=d);
+            rot_x(angle()) * rot_y(angle()) * rot_z(angle())
+        } else {
+            Matrix3::identity()
+        };
+        let turned = rotation * turn;
+        // Points about the object's centre, turned in its own frame, then moved by the noisy
+        // translation and scaled by the noisy diagonal.
+        let carry = turned * rotation.transpose();
+        let noise_t =
+            Vector3::from_fn(|_, _| rng.random_range(-s.translation_noise..=s.translation_noise));
+        let [low, high] = s.scale_noise;
+        let noise_s = rng.random_range(low..=high);
+        let scale = noise_s / size.norm().max(1e-12);
+        let points: Vec<[f32; 3]> = o
+            .points
+            .iter()
+            .map(|p| {
+                let p = Vector3::from(p.map(f64::from));
+                let q = (carry * (p - translation) - noise_t) * scale;
+                [q.x as f32, q.y as f32, q.z as f32]
+            })
+            .collect();
+        let mut colours: Vec<[f32; 3]> = o
+            .colours
+            .iter()
+            .map(|c| std::array::from_fn(|k| (c[k] + RGB_MEAN[k] / 255.0).clamp(0.0, 1.0)))
+            .collect();
+        if s.colour_augment {
+            colour_jitter(&mut colours, rng);
+            synthetic_noise(&mut colours, rng);
+        }
+        let (dis, rgb) = input_maps(&points, &colours, self.grid);
+        let symmetric = nocs::is_symmetric_class(i64::from(record.class_id));
+        let m = self.grid / 2;
+        let target = rotation_target(&to_rows(&turned), symmetric, m)?;
+        let bins = jitter_bins(target.bins, m, rng);
+        Some(Instance {
+            dis,
+            rgb,
+            target,
+            bins,
+        })
+    }
+}
+
+fn to_rows(r: &Matrix3<f64>) -> [[f64; 3]; 3] {
+    std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)]))
+}
+
+impl StageBatch for VINetBatch {
+    fn len(&self) -> usize {
+        self.indices.len()
+    }
+
+    fn indices(&self) -> &[usize] {
+        &self.indices
+    }
+
+    fn split(&self, parts: usize) -> Result<Vec<Self>, String> {
+        let size = share_size(self.len(), parts)?;
+        Ok((0..parts)
+            .map(|r| {
+                let (at, t) = (r * size, &self.targets);
+                VINetBatch {
+                    input: VINetInput {
+                        dis: self.input.dis.clone().narrow(0, at, size),
+                        rgb: self.input.rgb.clone().narrow(0, at, size),
+                    },
+                    targets: VINetTargets {
+                        rotation: t.rotation.clone().narrow(0, at, size),
+                        azimuth: t.azimuth.clone().narrow(0, at, size),
+                        colatitude: t.colatitude.clone().narrow(0, at, size),
+                    },
+                    bins: self.bins[at..at + size].to_vec(),
+                    indices: self.indices[at..at + size].to_vec(),
+                }
+            })
+            .collect())
+    }
+
+    fn moved_to(self, device: &Device) -> Self {
+        let t = self.targets;
+        VINetBatch {
+            input: VINetInput {
+                dis: self.input.dis.to_device(device),
+                rgb: self.input.rgb.to_device(device),
+            },
+            targets: VINetTargets {
+                rotation: t.rotation.to_device(device),
+                azimuth: t.azimuth.to_device(device),
+                colatitude: t.colatitude.to_device(device),
+            },
+            bins: self.bins,
+            indices: self.indices,
+        }
+    }
+}

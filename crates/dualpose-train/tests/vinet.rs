@@ -1,0 +1,134 @@
+//! VI-Net through the training library on generated data: a tiny network (the small preset
+//! narrowed to a 16 x 16 grid) trains through the one loop, logs its named terms, writes
+//! checkpoints that record its kind, resumes exactly, and refuses what it cannot train.
+
+use std::path::Path;
+
+use burn::prelude::*;
+use dualpose_train::vinet::{VINetState, load_vinet};
+use dualpose_train::{Config, Quiet, TrainOptions, TrainSummary, train};
+
+/// One rayon thread, so that a run and its resumed copy reduce in the same order.
+fn single_threaded() {
+    let _ = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build_global();
+}
+
+/// The tiny VI-Net over the shared tiny configuration in `dir`.
+const TINY: [&str; 11] = [
+    "model.kind=\"vinet\"",
+    "model.grid=16",
+    "model.widths=[4, 8, 8, 8]",
+    "model.viewpoint_embed=[8, 16]",
+    "model.classifier_hidden=[8, 4]",
+    "model.inplane_convs=[8, 8, 8, 16, 16]",
+    "model.inplane_hidden=[8, 4]",
+    "vinet.points=96",
+    "optim.schedule=\"warmup_cosine\"",
+    "optim.warmup_steps=2",
+    // Fixed, so that a run stopped at step 3 follows the same cosine as one of 6 steps.
+    "optim.cosine_steps=6",
+];
+
+fn config(dir: &Path, sets: &[&str]) -> Config {
+    let text = include_str!("../../../tests/fixtures/configs/tiny-real.toml")
+        .replace("@DIR@", &dir.display().to_string());
+    let sets: Vec<String> = TINY.iter().chain(sets).map(|s| s.to_string()).collect();
+    Config::parse(&text, &sets).expect("the tiny VI-Net configuration")
+}
+
+fn run(config: &Config, dir: &Path, resume: bool) -> dualpose_train::Result<TrainSummary> {
+    let options = TrainOptions {
+        resume,
+        ..TrainOptions::default()
+    };
+    train(config, dir, &[Device::flex()], options, &Quiet)
+}
+
+#[test]
+fn vinet_trains_logs_its_terms_checkpoints_its_kind_and_resumes_exactly() {
+    single_threaded();
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("vinet-training");
+    let _ = std::fs::remove_dir_all(&dir);
+    let full = config(&dir, &["eval.every=3"]);
+    let a = run(&full, &dir.join("a"), false).expect("training");
+    assert_eq!(a.steps, 6);
+    assert_eq!(
+        a.log.iter().map(|l| l.step).collect::<Vec<_>>(),
+        [2, 3, 4, 6]
+    );
+    for line in &a.log {
+        let names: Vec<&str> = line.terms.0.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["loss_azimuth", "loss_colatitude", "loss_rotation"]);
+        let weighted = 100.0 * (line.terms.0[0].1 + line.terms.0[1].1) + line.terms.0[2].1;
+        assert!((line.loss - weighted).abs() <= 1e-4 * line.loss, "{line:?}");
+        assert!(line.loss.is_finite() && line.loss > 0.0);
+    }
+    // Warm-up: the rate rises over the first two steps, then decays along the cosine.
+    let rates: Vec<f64> = a.log.iter().map(|l| l.lr).collect();
+    assert!(
+        rates[0] < rates[1] && rates[1] > rates[2] && rates[2] > rates[3],
+        "{rates:?}"
+    );
+    assert!(a.log.iter().filter(|l| l.val_loss.is_some()).count() == 2);
+
+    let checkpoint = a.checkpoint.clone().expect("a checkpoint");
+    let state: VINetState = dualpose_train::checkpoint::read_state_as(&checkpoint).unwrap();
+    assert_eq!((state.kind.as_str(), state.header.step), ("vinet", 6));
+    assert!(state.header.checksums.contains_key("model.bpk"));
+    let (model, _) = load_vinet(&checkpoint, &Device::flex()).expect("the checkpoint loads");
+    assert!(burn::module::Module::num_params(&model) > 1000);
+
+    // Three steps, then three more resumed: the same log as six at once.
+    let half = config(&dir, &["eval.every=3", "optim.max_steps=3"]);
+    let b_dir = dir.join("b");
+    run(&half, &b_dir, false).expect("the first half");
+    let b = run(&full, &b_dir, true).expect("the resumed half");
+    assert_eq!(b.log.len(), a.log.len());
+    for (x, y) in a.log.iter().zip(&b.log) {
+        assert_eq!(x.step, y.step);
+        assert!(
+            (x.loss - y.loss).abs() <= 1e-6 * x.loss.abs(),
+            "{x:?} vs {y:?}"
+        );
+        assert_eq!(x.lr, y.lr);
+    }
+}
+
+#[test]
+fn vinet_configurations_are_checked() {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("vinet-config");
+    let text = include_str!("../../../tests/fixtures/configs/tiny-real.toml")
+        .replace("@DIR@", &dir.display().to_string());
+    let refuse = |sets: &[&str], needle: &str| {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        let error = Config::parse(&text, &sets).unwrap_err().to_string();
+        assert!(error.contains(needle), "{sets:?}: {error}");
+    };
+    refuse(&["model.kind=\"vinet\"", "model.grid=24"], "grid");
+    refuse(
+        &["model.kind=\"vinet\"", "model.n_points=64"],
+        "unknown key model.n_points",
+    );
+    refuse(
+        &["model.kind=\"vinet\"", "model.variant=\"early_fusion\""],
+        "model.variant",
+    );
+    refuse(&["model.kind=\"spherenet\""], "model.kind");
+    refuse(
+        &[
+            "model.kind=\"vinet\"",
+            "iterative.enabled=true",
+            "iterative.start=3",
+        ],
+        "[iterative]",
+    );
+    refuse(&["vinet.scale_noise=[1.2, 0.8]"], "scale_noise");
+    // The default kind is DualPoseNet, and a VI-Net configuration's DualPoseNet-only uses say so.
+    let dualposenet = Config::parse(&text, &[]).unwrap();
+    assert_eq!(dualposenet.model.kind(), "dualposenet");
+    let vinet = Config::parse(&text, &["model.kind=\"vinet\"".to_string()]).unwrap();
+    let error = vinet.model_config().unwrap_err().to_string();
+    assert!(error.contains("kind = \"vinet\""), "{error}");
+}
