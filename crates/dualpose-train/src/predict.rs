@@ -21,6 +21,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::checkpoint::{self, TrainerState};
 use crate::error::{Result, TrainError};
 use crate::iterative::{SecondStage, StageOverrides};
+use crate::vinet::predict::VINetRotation;
 
 /// A pose with its unit-diagonal box extents.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -44,6 +45,9 @@ pub struct Prediction {
     pub iterative: Option<PoseEstimate>,
     /// The refined pose after the second stage, when the predictor has both.
     pub refined_iterative: Option<PoseEstimate>,
+    /// VI-Net's rotation with the explicit pose's translation and size, when the predictor has
+    /// a VI-Net ([`Predictor::load_vinet`]).
+    pub vinet: Option<PoseEstimate>,
     /// Passes of the outlier-filtered inference that ran.
     pub passes: usize,
     /// Points of the last pass.
@@ -82,6 +86,9 @@ pub struct Predictor {
     pub max_batch: usize,
     /// DualPoseNet (Iterative)'s second stage, when loaded ([`Predictor::with_second_stage`]).
     pub second: Option<SecondStage>,
+    /// A VI-Net whose rotation replaces the explicit one, when loaded
+    /// ([`Predictor::load_vinet`]).
+    pub vinet: Option<VINetRotation>,
 }
 
 /// The default of [`Predictor::max_batch`]: more objects than a NOCS image usually holds, few
@@ -116,6 +123,7 @@ impl Predictor {
             implicit: false,
             max_batch: DEFAULT_MAX_BATCH,
             second: None,
+            vinet: None,
         };
         if let Some(settings) = refine {
             predictor.load_refiner(dir, settings)?;
@@ -145,6 +153,13 @@ impl Predictor {
     /// Loads the second stage trained on the checkpoint `dir` into this predictor.
     pub fn load_second_stage(&mut self, dir: &Path, overrides: StageOverrides) -> Result<()> {
         self.second = Some(SecondStage::load(dir, overrides, &self.device)?);
+        Ok(())
+    }
+
+    /// Loads the VI-Net checkpoint `path` (see [`VINetRotation::load`]): each prediction then
+    /// also has [`Prediction::vinet`], VI-Net's rotation on the explicit translation and size.
+    pub fn load_vinet(&mut self, path: &Path) -> Result<()> {
+        self.vinet = Some(VINetRotation::load(path, &self.device)?);
         Ok(())
     }
 
@@ -178,7 +193,11 @@ impl Predictor {
         }
         let chunk = self.max_batch.max(1);
         let mut predictions = Vec::with_capacity(observations.len());
-        for (objects, generators) in observations.chunks(chunk).zip(rngs.chunks_mut(chunk)) {
+        let chunks = observations
+            .chunks(chunk)
+            .zip(rngs.chunks_mut(chunk))
+            .zip(pixels.chunks(chunk));
+        for ((objects, generators), chunk_pixels) in chunks {
             let firsts = predict_instances(
                 &self.model,
                 &self.config,
@@ -188,11 +207,55 @@ impl Predictor {
                 self.implicit,
                 &self.device,
             )?;
+            let at = predictions.len();
             for first in firsts {
                 predictions.push(self.finish(first)?);
             }
+            self.add_vinet(chunk_pixels, &mut predictions[at..], generators)?;
         }
         Ok(predictions)
+    }
+
+    /// VI-Net's rotations of objects with an explicit pose, on its translation and size
+    /// (object `i` sampled with `rngs[i]`, after the passes' draws), when the predictor has a
+    /// VI-Net.
+    fn add_vinet<R: Rng>(
+        &self,
+        pixels: &[InstancePixels],
+        predictions: &mut [Prediction],
+        rngs: &mut [R],
+    ) -> Result<()> {
+        let Some(vinet) = &self.vinet else {
+            return Ok(());
+        };
+        let mut with_pose = Vec::new();
+        let mut generators = Vec::new();
+        for (i, ((p, prediction), rng)) in pixels
+            .iter()
+            .zip(predictions.iter())
+            .zip(rngs.iter_mut())
+            .enumerate()
+        {
+            if let Some(explicit) = prediction.explicit {
+                with_pose.push((i, (p, explicit.pose)));
+                generators.push(rng);
+            }
+        }
+        let objects: Vec<_> = with_pose.iter().map(|(_, o)| *o).collect();
+        let rotations = vinet.rotations(&objects, &mut generators)?;
+        for ((i, _), rotation) in with_pose.iter().zip(rotations) {
+            let prediction = &mut predictions[*i];
+            if let (Some(explicit), Some(rotation)) = (prediction.explicit, rotation) {
+                prediction.vinet = Some(PoseEstimate {
+                    pose: Similarity {
+                        rotation,
+                        ..explicit.pose
+                    },
+                    scales: explicit.scales,
+                });
+            }
+        }
+        Ok(())
     }
 
     /// The estimates of one object from its passes: the explicit pose, and on request the
@@ -204,6 +267,7 @@ impl Predictor {
             refined: None,
             iterative: None,
             refined_iterative: None,
+            vinet: None,
             passes: first.passes,
             points_used: first.points_used,
             refinement: None,

@@ -641,6 +641,7 @@ fn untrained_predictor() -> Predictor {
         implicit: false,
         max_batch: dualpose_train::predict::DEFAULT_MAX_BATCH,
         second: None,
+        vinet: None,
     }
 }
 

@@ -1,10 +1,13 @@
 //! VI-Net through the training library on generated data: a tiny network (the small preset
 //! narrowed to a 16 x 16 grid) trains through the one loop, logs its named terms, writes
-//! checkpoints that record its kind, resumes exactly, and refuses what it cannot train.
+//! checkpoints that record its kind, resumes exactly, and refuses what it cannot train; its
+//! rotation is evaluated on a DualPoseNet's translation and size (the `vinet` variant).
 
 use std::path::Path;
 
 use burn::prelude::*;
+use dualpose_eval::results::{read_results_file, result_files};
+use dualpose_train::evaluate::{EvalRequest, evaluate};
 use dualpose_train::vinet::{VINetState, load_vinet};
 use dualpose_train::{Config, Quiet, TrainOptions, TrainSummary, train};
 
@@ -131,4 +134,94 @@ fn vinet_configurations_are_checked() {
     let vinet = Config::parse(&text, &["model.kind=\"vinet\"".to_string()]).unwrap();
     let error = vinet.model_config().unwrap_err().to_string();
     assert!(error.contains("kind = \"vinet\""), "{error}");
+}
+
+#[test]
+fn vinet_rotation_is_evaluated_on_dualposenet_translation_and_size() {
+    single_threaded();
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("vinet-evaluation");
+    let _ = std::fs::remove_dir_all(&dir);
+    let text = include_str!("../../../tests/fixtures/configs/tiny-real.toml")
+        .replace("@DIR@", &dir.display().to_string());
+    let dualposenet = Config::parse(&text, &["optim.max_steps=3".to_string()]).unwrap();
+    run(&dualposenet, &dir.join("dualposenet"), false).expect("DualPoseNet");
+    let vinet = config(&dir, &["optim.max_steps=3"]);
+    run(&vinet, &dir.join("vinet"), false).expect("VI-Net");
+
+    let out = dir.join("eval");
+    let request = EvalRequest {
+        vinet: Some(dir.join("vinet")),
+        limit: Some(3),
+        out: Some(out.clone()),
+        ..EvalRequest::default()
+    };
+    let device = Device::flex();
+    let summary = evaluate(
+        &dualposenet,
+        &dir.join("dualposenet"),
+        &device,
+        &request,
+        &Quiet,
+    )
+    .expect("evaluation");
+    let names: Vec<&str> = summary.tables.iter().map(|(v, _)| v.name()).collect();
+    assert_eq!(names, ["explicit", "vinet"]);
+    assert!(summary.summary.contains("| vinet |"), "{}", summary.summary);
+    // Each object keeps the explicit translation and size, with VI-Net's rotation.
+    let frames = |variant: &str| -> Vec<_> {
+        let files = result_files(&out.join(variant).join("results")).unwrap();
+        assert_eq!(files.len(), 3, "{variant}");
+        files
+            .iter()
+            .flat_map(|f| read_results_file(f).unwrap())
+            .collect()
+    };
+    let (explicit, rotated) = (frames("explicit"), frames("vinet"));
+    let mut compared = 0;
+    for (e, v) in explicit.iter().zip(&rotated) {
+        for (a, b) in e.predictions.iter().zip(&v.predictions) {
+            let (Some(a_pose), Some(b_pose)) = (a.pose, b.pose) else {
+                continue;
+            };
+            assert_eq!(a.scales, b.scales);
+            for k in 0..3 {
+                assert!((a_pose[(k, 3)] - b_pose[(k, 3)]).abs() < 1e-12);
+            }
+            let (ra, rb) = (
+                a_pose.fixed_view::<3, 3>(0, 0).into_owned(),
+                b_pose.fixed_view::<3, 3>(0, 0).into_owned(),
+            );
+            let scale = |r: &dualpose_geometry::nalgebra::Matrix3<f64>| r.column(0).norm();
+            let (sa, sb) = (scale(&ra), scale(&rb));
+            assert!((sa - sb).abs() < 1e-5 * sa, "the same diagonal: {sa} {sb}");
+            let unit = rb / scale(&rb);
+            assert!(
+                (unit.transpose() * unit - dualpose_geometry::nalgebra::Matrix3::identity()).norm()
+                    < 1e-5
+            );
+            assert!((unit.determinant() - 1.0).abs() < 1e-5, "a proper rotation");
+            assert!((ra - rb).norm() > 1e-6, "VI-Net's own rotation");
+            compared += 1;
+        }
+    }
+    assert!(compared > 0);
+
+    // Its checkpoint is a VI-Net's: DualPoseNet's checkpoint there is refused, naming it.
+    let wrong = EvalRequest {
+        vinet: Some(dir.join("dualposenet")),
+        ..request
+    };
+    let error = evaluate(
+        &dualposenet,
+        &dir.join("dualposenet"),
+        &device,
+        &wrong,
+        &Quiet,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        error.contains("state.json") || error.contains("VI-Net"),
+        "{error}"
+    );
 }

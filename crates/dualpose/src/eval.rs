@@ -50,6 +50,10 @@ pub struct EvalArgs {
     /// splits).
     #[arg(long)]
     iterative: bool,
+    /// A VI-Net run folder or checkpoint: its rotation on this checkpoint's translation and size
+    /// is reported as the `vinet` variant (NOCS splits).
+    #[arg(long, value_name = "RUN")]
+    vinet: Option<PathBuf>,
     /// Evaluate only the first N images (frames).
     #[arg(long)]
     images: Option<usize>,
@@ -67,6 +71,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         overwrite: args.overwrite,
         gt_masks: args.gt_masks,
         iterative: args.iterative,
+        vinet: args.vinet,
         limit: args.images,
         out: args.out,
     };

@@ -77,6 +77,7 @@ fn estimate(prediction: &Prediction, variant: Variant) -> Option<Similarity> {
         Variant::Refined => prediction.refined,
         Variant::Iterative => prediction.iterative,
         Variant::RefinedIterative => prediction.refined_iterative,
+        Variant::VINet => prediction.vinet,
         Variant::Implicit => prediction.implicit,
         Variant::Pca => None,
     }

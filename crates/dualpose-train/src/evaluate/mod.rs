@@ -38,6 +38,9 @@ pub enum Variant {
     Iterative,
     /// The refined pose after the second stage.
     RefinedIterative,
+    /// VI-Net's rotation with the evaluated checkpoint's translation and size
+    /// ([`EvalRequest::vinet`]).
+    VINet,
 }
 
 impl Variant {
@@ -50,6 +53,7 @@ impl Variant {
             Self::Pca => "pca",
             Self::Iterative => "iterative",
             Self::RefinedIterative => "refined+iterative",
+            Self::VINet => "vinet",
         }
     }
 }
@@ -84,6 +88,9 @@ pub struct EvalRequest {
     /// Apply the run's second stage too (instance-level splits): the `iterative` variant, and
     /// `refined+iterative` with `refine`.
     pub iterative: bool,
+    /// A VI-Net checkpoint (or run folder) whose rotation is evaluated on the evaluated
+    /// checkpoint's translation and size: the `vinet` variant (NOCS splits).
+    pub vinet: Option<PathBuf>,
     /// Only the first N images or frames.
     pub limit: Option<usize>,
     /// Output folder (default: `<run>/eval/test`, see [`default_output`]).
@@ -112,7 +119,8 @@ impl SplitKind {
 impl EvalRequest {
     /// The variants evaluated, in report order. On NOCS splits: the explicit pose (left out
     /// when only `refine` is asked), the implicit one with `variants` (and an implicit
-    /// decoder), the refined one with `refine`, and the PCA baseline. On instance-level splits:
+    /// decoder), the refined one with `refine`, VI-Net's rotation with `vinet`, and the PCA
+    /// baseline. On instance-level splits:
     /// the explicit pose, the refined one with `refine`, the second stage's with `iterative`, and
     /// `refined+iterative` with both.
     pub fn variants(&self, kind: SplitKind, has_implicit: bool) -> Vec<Variant> {
@@ -138,6 +146,9 @@ impl EvalRequest {
         }
         if self.refine {
             variants.push(Variant::Refined);
+        }
+        if self.vinet.is_some() {
+            variants.push(Variant::VINet);
         }
         if self.baseline == Some(Baseline::Pca) {
             variants.push(Variant::Pca);
@@ -190,6 +201,12 @@ pub fn evaluate(
         }
         predictor = predictor.with_second_stage(&dir, config.iterative.test_overrides())?;
     }
+    if let Some(vinet) = &request.vinet {
+        if !matches!(test, TestSection::Nocs(_)) {
+            fail!("--vinet applies to NOCS splits (VI-Net estimates category-level rotations)");
+        }
+        predictor.load_vinet(vinet)?;
+    }
     // One sampling seed for both kinds of split: the configuration's.
     let seed = config.optim.seed;
     let variants = request.variants(SplitKind::of(test), state.model.implicit);
@@ -237,6 +254,7 @@ mod tests {
             overwrite: false,
             gt_masks: false,
             iterative: false,
+            vinet: None,
             limit: None,
             out: None,
         };
@@ -246,6 +264,7 @@ mod tests {
             refine: true,
             variants: true,
             baseline: Some(Baseline::Pca),
+            vinet: Some(PathBuf::from("runs/vinet")),
             ..request.clone()
         };
         assert_eq!(
@@ -254,10 +273,11 @@ mod tests {
                 Variant::Explicit,
                 Variant::Implicit,
                 Variant::Refined,
+                Variant::VINet,
                 Variant::Pca
             ]
         );
-        assert_eq!(all.variants(nocs, false).len(), 3, "no implicit decoder");
+        assert_eq!(all.variants(nocs, false).len(), 4, "no implicit decoder");
         let instance = SplitKind::Instance;
         assert_eq!(request.variants(instance, true), [Variant::Explicit]);
         let both = EvalRequest {

@@ -227,6 +227,7 @@ impl NocsEval<'_> {
                     Variant::Refined => prediction.refined,
                     Variant::Iterative => prediction.iterative,
                     Variant::RefinedIterative => prediction.refined_iterative,
+                    Variant::VINet => prediction.vinet,
                     Variant::Pca => {
                         pca_pose(&pixels.points).map(|(pose, scales)| PoseEstimate { pose, scales })
                     }

@@ -5,6 +5,7 @@
 
 pub mod batch;
 pub mod colour;
+pub mod predict;
 
 use std::path::Path;
 
