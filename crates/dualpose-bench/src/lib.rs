@@ -3,6 +3,7 @@
 //! - [`sht`]: one spherical convolution layer (forward + backward) and the transforms alone, with
 //!   the dense and the separated transform;
 //! - [`model`]: DualPoseNet's training samples/s, inference latency and refinement time;
+//! - [`vinet`]: VI-Net's training samples/s, inference latency and its parts, peak memory;
 //! - [`metrics`]: the NOCS evaluator on generated result frames;
 //! - [`data`]: dataset generation, cache preparation and the training loader.
 //!
@@ -17,6 +18,7 @@ pub mod memory;
 pub mod metrics;
 pub mod model;
 pub mod sht;
+pub mod vinet;
 
 use std::path::Path;
 use std::time::Instant;
@@ -66,6 +68,18 @@ pub fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<()> {
             path.display()
         ))
     })
+}
+
+/// The peak resident memory of this process in MiB (0 where `/proc` is not there).
+pub fn peak_rss_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(0.0, |kib| kib / 1024.0)
 }
 
 /// The cores rayon and the machine offer.

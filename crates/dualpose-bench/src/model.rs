@@ -97,6 +97,8 @@ pub struct ModelRecord {
     pub refine_iters: usize,
     /// `refine_s_per_instance / refine_iters`.
     pub refine_s_per_iter: f64,
+    /// The process's peak resident memory at the end (MiB), from `/proc/self/status`.
+    pub peak_rss_mib: f64,
 }
 
 /// Milliseconds of each part of a batch-1 forward.
@@ -352,6 +354,7 @@ pub fn measure(backend: &str, base: &Device, settings: &ModelSettings) -> Result
         refine_s_per_instance: refine_s,
         refine_iters,
         refine_s_per_iter: refine_s / refine_iters.max(1) as f64,
+        peak_rss_mib: crate::peak_rss_mib(),
     })
 }
 
@@ -458,6 +461,7 @@ mod tests {
             "forward_parts_ms",
             "memory_read_gb_s",
             "aggregation_read_bound_ms",
+            "peak_rss_mib",
         ] {
             assert!(value.get(key).is_some(), "missing {key}");
         }

@@ -139,9 +139,28 @@ pub(crate) fn write_module<M: Module>(
     Ok(())
 }
 
-/// Reads `state.json` of a checkpoint folder.
+/// Reads `state.json` of a DualPoseNet checkpoint folder; another model's checkpoint is an
+/// error naming its kind.
 pub fn read_state(dir: &Path) -> Result<TrainerState> {
+    let kind = model_kind(dir)?;
+    if kind != "dualposenet" {
+        fail!(
+            "{} is a {kind} checkpoint, and this needs DualPoseNet's (VI-Net's rotation is evaluated with `dualpose eval --vinet RUN` on a DualPoseNet run)",
+            dir.display()
+        );
+    }
     read_state_as(dir)
+}
+
+/// The model a checkpoint holds: the `kind` its `state.json` records (`"vinet"`), or
+/// `"dualposenet"` for checkpoints without one (DualPoseNet's, which predate the field).
+pub fn model_kind(dir: &Path) -> Result<String> {
+    #[derive(Deserialize)]
+    struct Kind {
+        kind: Option<String>,
+    }
+    let Kind { kind } = read_state_as(dir)?;
+    Ok(kind.unwrap_or_else(|| "dualposenet".into()))
 }
 
 /// Reads `state.json` of a checkpoint folder of any stage as `T`.

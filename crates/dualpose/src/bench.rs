@@ -9,7 +9,8 @@ use dualpose_bench::data::DataSettings;
 use dualpose_bench::metrics::MetricsSettings;
 use dualpose_bench::model::ModelSettings;
 use dualpose_bench::sht::ShtSettings;
-use dualpose_bench::{data, metrics, model, sht, write_json};
+use dualpose_bench::vinet::VINetSettings;
+use dualpose_bench::{data, metrics, model, sht, vinet, write_json};
 
 use crate::backend::{Backend, BackendArg};
 
@@ -23,6 +24,8 @@ pub enum BenchTarget {
     Metrics(Measured<MetricsSettings>),
     /// DualPoseNet: training samples/s, inference latency, refinement time.
     Model(OnBackend<ModelSettings>),
+    /// VI-Net: training samples/s, inference latency and its parts, peak memory.
+    Vinet(OnBackend<VINetSettings>),
     /// Dataset generation, cache preparation and the training loader.
     Data(OnBackend<DataSettings>),
 }
@@ -69,6 +72,12 @@ pub fn run(target: BenchTarget) -> Result<()> {
             let name = args.backend.backend.name();
             let record = model::measure(name, &args.backend.device()?, &args.measured.settings)?;
             print!("{}", record.summary());
+            write(&args.measured.json, &record)
+        }
+        BenchTarget::Vinet(args) => {
+            let name = args.backend.backend.name();
+            let record = vinet::measure(name, &args.backend.device()?, &args.measured.settings)?;
+            println!("{}", record.summary());
             write(&args.measured.json, &record)
         }
         BenchTarget::Data(args) => {

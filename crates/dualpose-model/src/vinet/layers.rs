@@ -95,11 +95,16 @@ impl SpaConv {
         }
     }
 
-    /// `[B, C_in, n, n]` -> `[B, C_out, n / stride, n / stride]`.
+    /// `[B, C_in, n, n]` -> `[B, C_out, n / stride, n / stride]`. Both passes run as one
+    /// convolution over the batch and its flipped copy.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let x = pad_sphere(x, 1);
-        let plain = self.conv.forward(x.clone());
-        let flipped = self.conv.forward(x.flip([2])).flip([2]);
+        let b = x.dims()[0];
+        let both = self
+            .conv
+            .forward(Tensor::cat(vec![x.clone(), x.flip([2])], 0));
+        let plain = both.clone().narrow(0, 0, b);
+        let flipped = both.narrow(0, b, b).flip([2]);
         // Ties keep the plain pass, as `torch.stack(..).max(0)` does.
         let mask = flipped.clone().greater(plain.clone());
         plain.mask_where(mask, flipped)
