@@ -28,6 +28,12 @@ a backend's convolutions into 1e-3 gradient differences that say nothing about t
 
 Usage (any torch; no GPU):
     python3 scripts/make_vinet_fixture.py [--out tests/fixtures/vinet]
+    python3 scripts/make_vinet_fixture.py --bench small --batch 32 [--threads 2]
+
+With --bench, the same layers are the speed reference of `dualpose bench vinet`: the preset's
+network in float32 with the official initialisation, a training step (forward, loss, backward,
+Adam (0.5, 0.999), epsilon 1e-6) at --batch and a batch-1 forward in evaluation mode, medians of
+--iters runs after a warm-up, printed as JSON.
 
 Writes, under --out:
     config.json             the configuration (dualpose_model::VINetConfig's JSON)
@@ -312,7 +318,7 @@ class Net:
             bins = torch.stack(
                 [torch.sigmoid(rho_prob).max(1)[1], torch.sigmoid(phi_prob).max(1)[1]], 1
             )
-        vp_rot = vp_rotation(bins, x.size(2))
+        vp_rot = vp_rotation(bins, x.size(2)).to(x.dtype)
         ip_rot = self.i_branch(x, vp_rot, cfg)
         return {
             "features": x,
@@ -361,7 +367,7 @@ def transformed_feature(x, vp_rot):
         [grid_rho.cos() * grid_phi.sin(), grid_rho.sin() * grid_phi.sin(), grid_phi.cos()]
     )
     sph_xyz = sph_xyz.reshape(1, 3, -1).repeat(b, 1, 1)
-    new_sph_xyz = vp_rot.transpose(1, 2) @ sph_xyz
+    new_sph_xyz = vp_rot.transpose(1, 2).double() @ sph_xyz
     unknown = sph_xyz.transpose(1, 2)  # [b, n^2, 3]
     known = new_sph_xyz.transpose(1, 2)
     d2 = ((unknown[:, :, None, :] - known[:, None, :, :]) ** 2).sum(-1)
@@ -370,10 +376,9 @@ def transformed_feature(x, vp_rot):
     dist_recip = 1.0 / (dist + 1e-8)
     weight = dist_recip / dist_recip.sum(2, keepdim=True)
     x = x.reshape(b, c, n * n)
-    picked = torch.gather(
-        x[:, :, None, :].expand(b, c, n * n, n * n), 3, order[:, None, :, :].expand(b, c, n * n, 3)
-    )
-    return (picked * weight[:, None, :, :]).sum(3).reshape(b, c, n, n)
+    index = order.reshape(b, 1, n * n * 3).expand(b, c, n * n * 3)
+    picked = torch.gather(x, 2, index).reshape(b, c, n * n, 3)
+    return (picked * weight[:, None, :, :].to(x.dtype)).sum(3).reshape(b, c, n, n)
 
 
 def ortho6d_to_mat(x_raw, y_raw):
@@ -442,11 +447,122 @@ def instance_points(rng):
     return pts.astype(np.float32), colours.astype(np.float32)
 
 
+PRESETS = {
+    # dualpose_model::VINetConfig::small() and ::paper().
+    "small": {
+        "grid": 32,
+        "dis_channels": 1,
+        "rgb_channels": 3,
+        "widths": [16, 32, 64, 64],
+        "blocks": [2, 2, 2, 2],
+        "viewpoint_embed": [64, 128],
+        "classifier_hidden": [64, 32],
+        "inplane_convs": [64, 64, 64, 128, 128],
+        "inplane_hidden": [64, 32],
+    },
+    "paper": {
+        "grid": 64,
+        "dis_channels": 1,
+        "rgb_channels": 3,
+        "widths": [64, 128, 256, 256],
+        "blocks": [2, 2, 2, 2],
+        "viewpoint_embed": [256, 1024],
+        "classifier_hidden": [512, 256],
+        "inplane_convs": [256, 256, 256, 512, 1024],
+        "inplane_hidden": [512, 256],
+    },
+}
+
+
+def bench(args):
+    """The speed reference: a training step and a batch-1 inference, float32."""
+    import time
+
+    torch.set_default_dtype(torch.float32)
+    torch.set_num_threads(args.threads)
+    cfg = PRESETS[args.bench]
+    n, m = cfg["grid"], cfg["grid"] // 2
+    rng = np.random.default_rng(0)
+    weights = draw_weights(cfg, rng)
+    params = {}
+    for k, v in weights.items():
+        t = torch.tensor(v, dtype=torch.float32)
+        if not k.endswith(("running_mean", "running_var")):
+            t.requires_grad_(True)
+        params[k] = t
+    trainable = [t for t in params.values() if t.requires_grad]
+    optimizer = torch.optim.Adam(trainable, lr=1e-3, betas=(0.5, 0.999), eps=1e-6)
+
+    def maps(batch):
+        return torch.rand(batch, 1, n, n) * 0.6, torch.rand(batch, 3, n, n)
+
+    b = args.batch
+    dis, rgb = maps(b)
+    bins = torch.tensor([[(7 * i) % m, (3 * i + 1) % m] for i in range(b)])
+    labels = F.one_hot(bins, m).float()
+    rotation = vp_rotation(bins, m).float()
+
+    def median(f):
+        f()
+        times = []
+        for _ in range(args.iters):
+            start = time.perf_counter()
+            f()
+            times.append(time.perf_counter() - start)
+        return sorted(times)[len(times) // 2]
+
+    def step():
+        optimizer.zero_grad()
+        out = Net(params, training=True).forward(dis, rgb, bins, cfg)
+        loss = (
+            VIEWPOINT_WEIGHT
+            * (
+                sigmoid_focal_loss(out["azimuth_logits"], labels[:, 0])
+                + sigmoid_focal_loss(out["colatitude_logits"], labels[:, 1])
+            )
+            + (out["rotation"] - rotation).abs().mean()
+        )
+        loss.backward()
+        optimizer.step()
+
+    train_step_s = median(step)
+    single = maps(1)
+
+    def infer():
+        with torch.no_grad():
+            Net(params, training=False).forward(single[0], single[1], None, cfg)
+
+    infer_s = median(infer)
+    print(
+        json.dumps(
+            {
+                "reference": "pytorch",
+                "torch": torch.__version__,
+                "threads": torch.get_num_threads(),
+                "config": args.bench,
+                "params": sum(t.numel() for t in trainable),
+                "batch": b,
+                "train_step_s": train_step_s,
+                "train_samples_per_s": b / train_step_s,
+                "infer_ms_per_instance": infer_s * 1e3,
+            },
+            indent=2,
+        )
+    )
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="tests/fixtures/vinet")
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--bench", choices=sorted(PRESETS), help="time the preset instead")
+    parser.add_argument("--batch", type=int, default=32)
+    parser.add_argument("--iters", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
+    if args.bench:
+        bench(args)
+        return
     os.makedirs(args.out, exist_ok=True)
     rng = np.random.default_rng(args.seed)
     cfg = CONFIG

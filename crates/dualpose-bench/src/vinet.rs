@@ -52,6 +52,7 @@ pub struct VINetRecord {
     pub config: String,
     pub backend: String,
     pub threads: usize,
+    /// Trainable parameters (without the batch norms' running statistics).
     pub params: usize,
     pub batch: usize,
     /// Whole training steps (forward, loss, backward, the fused host Adam in PyTorch's form).
@@ -114,6 +115,24 @@ fn targets(
     (bins, VINetTargets::new(&rotations, m, device))
 }
 
+/// The trainable parameters of a module on an autodiff device: `Module::num_params` also counts
+/// the batch norms' running statistics, which are not trained (PyTorch's count of the same
+/// network leaves them out).
+fn trainable_params<M: Module>(module: &M) -> usize {
+    struct Count(usize);
+    impl burn::module::ModuleVisitor for Count {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            let value = param.val();
+            if value.is_require_grad() {
+                self.0 += value.shape().num_elements();
+            }
+        }
+    }
+    let mut count = Count(0);
+    module.visit(&mut count);
+    count.0
+}
+
 /// Measures VI-Net of `settings` on `base` (a plain device, named `backend`).
 pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result<VINetRecord> {
     if settings.batch == 0 {
@@ -128,7 +147,7 @@ pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result
     };
     let device = base.clone().autodiff();
     let model = config.init_seeded(0, &device)?;
-    let params = model.num_params();
+    let params = trainable_params(&model);
     let input = random_input(&config, settings.batch, &device);
     let (bins, targets) = targets(&config, settings.batch, &device);
     let loss = |model: &VINet| {

@@ -1,6 +1,7 @@
 //! A checkpoint's weights as safetensors, for use from PyTorch, numpy and others.
 //!
-//! Tensor names are the module paths of `DualPoseNet` (for example `encoder.stages.0.p.weight`),
+//! Tensor names are the module paths of `DualPoseNet` (for example `encoder.stages.0.p.weight`)
+//! or of `VINet` (`backbone.distance.stem.conv.weight`),
 //! the same for every checkpoint of a configuration; [`safetensors_index`] lists them with their
 //! shapes (`docs/training.md` documents the scheme). Linear weights keep Burn's `[d_in, d_out]`
 //! layout (transpose them for `torch.nn.Linear`). The network configuration is written next to
@@ -48,10 +49,28 @@ pub fn safetensors_index(path: &Path) -> Result<Vec<TensorEntry>> {
 
 /// Writes the weights of the checkpoint at `from` (a checkpoint folder, its `model.bpk`, or a
 /// run folder) to `out`, atomically, loading them on `device`, and the configuration to
-/// `<out>.json`.
+/// `<out>.json`. The checkpoint's kind picks the network: DualPoseNet's, or VI-Net's (whose
+/// configuration file then holds `kind = "vinet"` beside its fields).
 pub fn export(from: &Path, out: &Path, device: &Device) -> Result<()> {
     let dir = checkpoint::resolve(from)?;
+    if checkpoint::model_kind(&dir)? == crate::vinet::KIND {
+        let (model, state) = crate::vinet::load_vinet(&dir, device)?;
+        let mut config = serde_json::to_value(&state.model)?;
+        if let Some(fields) = config.as_object_mut() {
+            fields.insert("kind".into(), crate::vinet::KIND.into());
+        }
+        return write_export(&model, &config, out);
+    }
     let (model, state) = checkpoint::load_model(&dir, device)?;
+    write_export(&model, &serde_json::to_value(&state.model)?, out)
+}
+
+/// Writes `model` as safetensors to `out` and `config` to `<out>.json`, both atomically.
+fn write_export<M: ModuleSnapshot>(
+    model: &M,
+    config: &serde_json::Value,
+    out: &Path,
+) -> Result<()> {
     let folder = match out.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
@@ -69,7 +88,7 @@ pub fn export(from: &Path, out: &Path, device: &Device) -> Result<()> {
     let config_path = PathBuf::from(format!("{}.json", out.display()));
     dualpose_data::write_atomically(
         &config_path,
-        serde_json::to_string_pretty(&state.model)?.as_bytes(),
+        serde_json::to_string_pretty(config)?.as_bytes(),
     )?;
     Ok(())
 }

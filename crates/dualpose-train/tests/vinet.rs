@@ -82,6 +82,21 @@ fn vinet_trains_logs_its_terms_checkpoints_its_kind_and_resumes_exactly() {
     assert!(state.header.checksums.contains_key("model.bpk"));
     let (model, _) = load_vinet(&checkpoint, &Device::flex()).expect("the checkpoint loads");
     assert!(burn::module::Module::num_params(&model) > 1000);
+    // Export writes VI-Net's weights by their module paths, and its configuration with its kind.
+    let exported = dir.join("vinet.safetensors");
+    dualpose_train::export::export(&dir.join("a"), &exported, &Device::flex()).expect("export");
+    let index = dualpose_train::export::safetensors_index(&exported).unwrap();
+    assert!(
+        index
+            .iter()
+            .any(|t| t.name == "backbone.distance.stem.conv.weight" && t.shape == [4, 1, 3, 3]),
+        "{index:?}"
+    );
+    let json = std::fs::read_to_string(dir.join("vinet.safetensors.json")).unwrap();
+    assert!(
+        json.contains("\"kind\": \"vinet\"") && json.contains("inplane_convs"),
+        "{json}"
+    );
 
     // Three steps, then three more resumed: the same log as six at once.
     let half = config(&dir, &["eval.every=3", "optim.max_steps=3"]);
