@@ -240,3 +240,29 @@ fn vinet_rotation_is_evaluated_on_dualposenet_translation_and_size() {
         "{error}"
     );
 }
+
+#[cfg(feature = "wgpu")]
+#[test]
+#[ignore = "needs a Vulkan driver; CI runs it on Mesa lavapipe with --ignored"]
+fn vinet_trains_on_wgpu() {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("vinet-wgpu");
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = config(&dir, &["optim.max_steps=2", "eval.every=2"]);
+    let device = Device::wgpu(burn::tensor::DeviceKind::Cpu);
+    let summary = train(
+        &config,
+        &dir.join("a"),
+        &[device],
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .expect("training on wgpu");
+    assert_eq!(summary.steps, 2);
+    assert!(summary.log.iter().all(|l| l.loss.is_finite()));
+    assert!(
+        summary
+            .log
+            .iter()
+            .any(|l| l.val_loss.is_some_and(f64::is_finite))
+    );
+}
