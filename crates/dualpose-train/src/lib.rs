@@ -1,5 +1,5 @@
-//! Training, evaluation and inference of DualPoseNet: everything the `dualpose` command runs,
-//! as a library. The face of the crate, in the order a user meets it (re-exported at the root):
+//! Training, evaluation and inference of DualPoseNet and VI-Net (`[model] kind`, [`vinet`]):
+//! everything the `dualpose` command runs, as a library. The face of the crate, in the order a user meets it (re-exported at the root):
 //!
 //! 1. **Configure**: [`Config::load`] / [`Config::parse`] read the TOML configuration with
 //!    `--set` overrides ([`config`]); an error names the key ([`TrainError::Config`]).
@@ -15,9 +15,10 @@
 //! 6. **Export**: [`export`] writes the weights as safetensors.
 //!
 //! Underneath, for a new stage or a custom run: [`Stage`] ([`stage`]) is what a stage owns and
-//! [`Run`] ([`run`]) the one loop that trains any stage: the run-folder lock, resume, Adam on
-//! the step schedule ([`schedule`]), the loader over the caches ([`batch`], [`prepare`]), the
-//! JSONL log with the stage's named terms and its plots ([`log`]), validation, atomic
+//! [`Run`] ([`run`]) the one loop that trains any stage over its own batch type: the run-folder
+//! lock, resume, Adam on its schedule ([`schedule`]: step decay or warm-up and cosine), the
+//! loader over the caches ([`batch`], [`prepare`]), the JSONL log with the stage's named terms
+//! and its plots ([`log`]), validation, atomic
 //! checkpoints ([`checkpoint`]) and the stop rules; [`backend`] chooses a device by name.
 
 //! Every fallible function returns [`TrainError`], which names the file, key or value.
