@@ -142,25 +142,45 @@ pub(crate) fn write_module<M: Module>(
 /// Reads `state.json` of a DualPoseNet checkpoint folder; another model's checkpoint is an
 /// error naming its kind.
 pub fn read_state(dir: &Path) -> Result<TrainerState> {
-    let kind = model_kind(dir)?;
+    // Read once: the kind is checked on the same parsed text the state comes from.
+    let state: serde_json::Value = read_state_as(dir)?;
+    let kind = kind_of(&state);
     if kind != "dualposenet" {
         fail!(
             "{} is a {kind} checkpoint, and this needs DualPoseNet's (VI-Net's rotation is evaluated with `dualpose eval --vinet RUN` on a DualPoseNet run)",
             dir.display()
         );
     }
-    read_state_as(dir)
+    serde_json::from_value(state)
+        .with_context(|| format!("parsing {}", dir.join(STATE_FILE).display()))
 }
 
 /// The model a checkpoint holds: the `kind` its `state.json` records (`"vinet"`), or
 /// `"dualposenet"` for checkpoints without one (DualPoseNet's, which predate the field).
 pub fn model_kind(dir: &Path) -> Result<String> {
-    #[derive(Deserialize)]
-    struct Kind {
-        kind: Option<String>,
+    Ok(kind_of(&read_state_as(dir)?).to_string())
+}
+
+/// The `kind` of a parsed `state.json` ([`model_kind`]).
+fn kind_of(state: &serde_json::Value) -> &str {
+    state
+        .get("kind")
+        .and_then(|k| k.as_str())
+        .unwrap_or("dualposenet")
+}
+
+/// The `config.toml` of the run folder the checkpoint `dir` belongs to, parsed, with its path;
+/// `None` when the run folder has none (a checkpoint copied on its own).
+pub(crate) fn run_config(dir: &Path) -> Result<Option<(PathBuf, toml::Table)>> {
+    let path = run_folder(dir).join("config.toml");
+    if !path.is_file() {
+        return Ok(None);
     }
-    let Kind { kind } = read_state_as(dir)?;
-    Ok(kind.unwrap_or_else(|| "dualposenet".into()))
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let table: toml::Table = toml::from_str(&text)
+        .map_err(|e| TrainError::invalid(format!("{}: {e}", path.display())))?;
+    Ok(Some((path, table)))
 }
 
 /// Reads `state.json` of a checkpoint folder of any stage as `T`.
@@ -243,14 +263,9 @@ pub fn run_folder(checkpoint: &Path) -> PathBuf {
 /// evaluation was given: a checkpoint trained with `l2` and evaluated with a Huber config
 /// still refines with the L2 consistency loss its decoders were trained under.
 pub fn training_loss(dir: &Path, fallback: Loss) -> Result<Loss> {
-    let path = run_folder(dir).join("config.toml");
-    if !path.is_file() {
+    let Some((path, table)) = run_config(dir)? else {
         return Ok(fallback);
-    }
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let table: toml::Table = toml::from_str(&text)
-        .map_err(|e| TrainError::invalid(format!("{}: {e}", path.display())))?;
+    };
     let optim = table.get("optim");
     let kind: LossKind = match optim.and_then(|o| o.get("loss")) {
         None => LossKind::default(),

@@ -228,8 +228,7 @@ impl Predictor {
         let Some(vinet) = &self.vinet else {
             return Ok(());
         };
-        let mut with_pose = Vec::new();
-        let mut generators = Vec::new();
+        let (mut indices, mut objects, mut generators) = (Vec::new(), Vec::new(), Vec::new());
         for (i, ((p, prediction), rng)) in pixels
             .iter()
             .zip(predictions.iter())
@@ -237,14 +236,14 @@ impl Predictor {
             .enumerate()
         {
             if let Some(explicit) = prediction.explicit {
-                with_pose.push((i, (p, explicit.pose)));
+                indices.push(i);
+                objects.push((p, explicit.pose));
                 generators.push(rng);
             }
         }
-        let objects: Vec<_> = with_pose.iter().map(|(_, o)| *o).collect();
         let rotations = vinet.rotations(&objects, &mut generators)?;
-        for ((i, _), rotation) in with_pose.iter().zip(rotations) {
-            let prediction = &mut predictions[*i];
+        for (i, rotation) in indices.into_iter().zip(rotations) {
+            let prediction = &mut predictions[i];
             if let (Some(explicit), Some(rotation)) = (prediction.explicit, rotation) {
                 prediction.vinet = Some(PoseEstimate {
                     pose: Similarity {

@@ -18,7 +18,7 @@ use rand::Rng;
 use super::load_vinet;
 use crate::checkpoint;
 use crate::config::VINetSection;
-use crate::error::{Context, Result, TrainError};
+use crate::error::{Result, TrainError};
 
 /// A trained VI-Net ready to give rotations.
 pub struct VINetRotation {
@@ -126,14 +126,9 @@ impl VINetRotation {
 /// The points per object a VI-Net checkpoint trained on: `vinet.points` of its run folder's
 /// `config.toml` (the default without one).
 fn trained_points(dir: &Path) -> Result<usize> {
-    let path = checkpoint::run_folder(dir).join("config.toml");
-    if !path.is_file() {
+    let Some((path, table)) = checkpoint::run_config(dir)? else {
         return Ok(VINetSection::default().points);
-    }
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let table: toml::Table = toml::from_str(&text)
-        .map_err(|e| TrainError::invalid(format!("{}: {e}", path.display())))?;
+    };
     match table.get("vinet").and_then(|v| v.get("points")) {
         None => Ok(VINetSection::default().points),
         Some(value) => value
