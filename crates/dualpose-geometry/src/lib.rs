@@ -11,12 +11,15 @@
 //! - [`symmetry`]: the rotational symmetry of a model, found from its points, and the canonical
 //!   training rotation it gives.
 //! - [`spherical`]: distance and colour maps of a centred point cloud on the Driscoll-Healy grid.
+//! - [`neighbourhood`]: PointNet++'s farthest-point sampling, ball query and three nearest
+//!   neighbours (`f32`, as their CUDA kernels).
 //!
-//! All arithmetic is `f64`; `nalgebra` is re-exported so that callers use the same version.
+//! All arithmetic is `f64` except [`neighbourhood`]'s; `nalgebra` is re-exported so that callers use the same version.
 
 pub mod camera;
 pub mod datasets;
 pub mod iou;
+pub mod neighbourhood;
 pub mod pca;
 pub mod rotation;
 pub mod similarity;

@@ -13,7 +13,8 @@ use burn::module::Param;
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use common::{
-    Golden, Values, assert_within_tolerance, read_golden, relative_error, tensor, values,
+    Golden, Values, assert_within_tolerance, assert_within_tolerance_by_mode, read_golden,
+    relative_error, tensor, values,
 };
 use dualpose_model::vinet::loss::{VIEWPOINT_WEIGHT, VINetTargets, vinet_loss};
 use dualpose_model::vinet::target::{RotationTarget, input_maps};
@@ -246,22 +247,7 @@ fn compare(device: &Device) -> BTreeMap<String, f64> {
 
 /// [`LOOSE_TOLERANCE`] for the training-mode outputs, [`TOLERANCE`] for the rest.
 fn assert_backend_within_tolerance(backend: &str, errors: &BTreeMap<String, f64>) {
-    assert_within_tolerance(backend, errors, LOOSE_TOLERANCE);
-    let training = |name: &str| {
-        ["train.", "loss.", "running."]
-            .iter()
-            .any(|p| name.starts_with(p))
-    };
-    let strict: BTreeMap<String, f64> = errors
-        .iter()
-        .filter(|(name, _)| !training(name))
-        .map(|(name, e)| (name.clone(), *e))
-        .collect();
-    assert_within_tolerance(
-        &format!("{backend}, outside training mode"),
-        &strict,
-        TOLERANCE,
-    );
+    assert_within_tolerance_by_mode(backend, errors, TOLERANCE, LOOSE_TOLERANCE);
 }
 
 #[test]

@@ -10,6 +10,7 @@
 //! - [`target`]: the training targets (symmetric canonicalisation, the official axis order,
 //!   the bins) and the input maps, without Burn.
 //! - [`loss`]: the sigmoid focal loss of the bins and the L1 loss of the rotation.
+//! - [`pointnet`]: the translation-and-size network (PointNet++ MSG, official `model/PN2.py`).
 //!
 //! Maps are `[B, C, n, n]`: rows are colatitude (from +z), columns azimuth (from +x), as the
 //! official `Feat2Smap` returns them.
@@ -19,6 +20,7 @@ pub mod fpn;
 pub mod inplane;
 pub mod layers;
 pub mod loss;
+pub mod pointnet;
 pub mod resnet;
 pub mod target;
 pub mod viewpoint;

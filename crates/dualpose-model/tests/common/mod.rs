@@ -89,3 +89,30 @@ pub fn assert_within_tolerance(backend: &str, errors: &BTreeMap<String, f64>, to
         errors.len()
     );
 }
+
+/// Every error within `loose`, and those outside training mode (names not starting `train.`,
+/// `loss.` or `running.`) within `strict`: for backends whose float32 arithmetic batch
+/// normalisation over a fixture's few instances amplifies in training mode.
+pub fn assert_within_tolerance_by_mode(
+    backend: &str,
+    errors: &BTreeMap<String, f64>,
+    strict: f64,
+    loose: f64,
+) {
+    assert_within_tolerance(backend, errors, loose);
+    let training = |name: &str| {
+        ["train.", "loss.", "running."]
+            .iter()
+            .any(|p| name.starts_with(p))
+    };
+    let outside: BTreeMap<String, f64> = errors
+        .iter()
+        .filter(|(name, _)| !training(name))
+        .map(|(name, e)| (name.clone(), *e))
+        .collect();
+    assert_within_tolerance(
+        &format!("{backend}, outside training mode"),
+        &outside,
+        strict,
+    );
+}
