@@ -120,11 +120,7 @@ pub fn init_on_host<M: Module>(
     device: &Device,
     build: impl FnOnce(&Device) -> Result<M, ModelError>,
 ) -> Result<M, ModelError> {
-    static SEEDED_DRAWS: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    // A panic elsewhere while holding the lock leaves no state behind it to protect.
-    let _draws = SEEDED_DRAWS
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _draws = seeded_draws();
     let Some(host) = host_device() else {
         device.seed(seed);
         return build(device);
@@ -140,6 +136,25 @@ pub fn init_on_host<M: Module>(
     // values there: draw them all here first.
     module.visit(&mut Materialise);
     Ok(module.fork(device))
+}
+
+/// The lock of the backends' process-wide generators.
+static SEEDED_DRAWS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn seeded_draws() -> std::sync::MutexGuard<'static, ()> {
+    // A panic elsewhere while holding the lock leaves no state behind it to protect.
+    SEEDED_DRAWS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Runs `draw` (a forward with dropout, say) with `device`'s generator seeded by `seed`,
+/// holding the lock [`init_on_host`] holds, so that another thread's seeding or draws cannot
+/// come between: the same seed gives the same draws.
+pub fn with_seeded_draws<T>(device: &Device, seed: u64, draw: impl FnOnce() -> T) -> T {
+    let _draws = seeded_draws();
+    device.seed(seed);
+    draw()
 }
 
 /// The CPU device initial weights are drawn on.

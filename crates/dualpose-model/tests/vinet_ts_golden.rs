@@ -51,8 +51,11 @@ fn triples(v: &[f32]) -> Vec<[f32; 3]> {
     v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
 }
 
+/// Per instance, its triples.
+type Triples = Vec<Vec<[f32; 3]>>;
+
 /// The fixture's instances: points, colours, classes.
-fn instances(golden: &Golden) -> (Vec<Vec<[f32; 3]>>, Vec<Vec<[f32; 3]>>, Vec<usize>) {
+fn instances(golden: &Golden) -> (Triples, Triples, Vec<usize>) {
     let (mut points, mut colours) = (Vec::new(), Vec::new());
     while let Some(p) = golden.get(&format!("points.{}", points.len())) {
         colours.push(triples(&golden[&format!("colours.{}", points.len())].1));

@@ -23,10 +23,11 @@ struct Loaded {
     dir: PathBuf,
     backend: Backend,
     settings: FrameSettings,
-    predictor: predict::Predictor,
+    model: predict::LoadedModel,
 }
 
-/// A trained DualPoseNet, ready to predict the masked objects of RGB-D frames.
+/// A trained model (DualPoseNet or VI-Net, as its checkpoint records), ready to predict the
+/// masked objects of RGB-D frames.
 #[pyclass(frozen, module = "dualpose._native")]
 pub struct Predictor {
     // Boxed: the loaded model holds over-aligned values (64 bytes), which a Python object's
@@ -60,27 +61,39 @@ impl Loaded {
             .transpose()
             .map_err(errors::train)?;
         let settings = frame_settings(&dir, config.as_ref()).map_err(errors::train)?;
-        let (predictor, _) =
-            predict::Predictor::load(&dir, &device, settings.infer, None).map_err(errors::train)?;
+        let model = predict::LoadedModel::load(&dir, &device, settings.infer, None)
+            .map_err(errors::train)?;
         Ok(Self {
             dir,
             backend,
             settings,
-            predictor,
+            model,
         })
     }
 
     /// Loads what `refine` and `iterative` need and have not been loaded yet.
     fn prepare(&mut self, refine: bool, iterative: bool) -> PyResult<()> {
-        if refine && self.predictor.refiner.is_none() {
-            self.predictor
-                .load_refiner(&self.dir, self.settings.refine)
+        if refine {
+            let predictor = self
+                .model
+                .dualposenet("refine=True (the refined learning of pose consistency)")
                 .map_err(errors::train)?;
+            if predictor.refiner.is_none() {
+                predictor
+                    .load_refiner(&self.dir, self.settings.refine)
+                    .map_err(errors::train)?;
+            }
         }
-        if iterative && self.predictor.second.is_none() {
-            self.predictor
-                .load_second_stage(&self.dir, self.settings.second_stage)
+        if iterative {
+            let predictor = self
+                .model
+                .dualposenet("iterative=True (the second stage)")
                 .map_err(errors::train)?;
+            if predictor.second.is_none() {
+                predictor
+                    .load_second_stage(&self.dir, self.settings.second_stage)
+                    .map_err(errors::train)?;
+            }
         }
         Ok(())
     }
@@ -130,8 +143,13 @@ impl Loaded {
     ) -> PyResult<String> {
         self.prepare(refine, iterative)?;
         // What this call does not ask for stays loaded but out of the predictor's way.
-        let refiner = self.predictor.refiner.take_if(|_| !refine);
-        let second = self.predictor.second.take_if(|_| !iterative);
+        let (refiner, second) = match &mut self.model {
+            predict::LoadedModel::DualPoseNet(p, _) => (
+                p.refiner.take_if(|_| !refine),
+                p.second.take_if(|_| !iterative),
+            ),
+            predict::LoadedModel::VINet(_) => (None, None),
+        };
         let input = FrameInput {
             color: &frame.color,
             depth: &frame.depth,
@@ -141,12 +159,14 @@ impl Loaded {
             classes,
             intrinsics: frame.intrinsics,
         };
-        let inference = infer_frame(&input, &self.predictor, shown.progress());
-        if refiner.is_some() {
-            self.predictor.refiner = refiner;
-        }
-        if second.is_some() {
-            self.predictor.second = second;
+        let inference = infer_frame(&input, self.model.estimator(), shown.progress());
+        if let predict::LoadedModel::DualPoseNet(p, _) = &mut self.model {
+            if refiner.is_some() {
+                p.refiner = refiner;
+            }
+            if second.is_some() {
+                p.second = second;
+            }
         }
         let inference = inference.map_err(errors::train)?;
         if let Some(path) = overlay {

@@ -13,6 +13,7 @@ use dualpose_model::iterative::ResidualRefinerConfig;
 use dualpose_model::loss::{Loss, LossKind};
 use dualpose_model::optim::{AdamForm, AdamSettings, Placement};
 use dualpose_model::refine::RefineConfig;
+use dualpose_model::vinet::pointnet::TsNetConfig;
 use dualpose_model::{DualPoseNetConfig, VINetConfig};
 use serde::{Deserialize, Serialize};
 
@@ -113,6 +114,36 @@ pub struct VINetSection {
     /// The official colour handling: torchvision's `ColorJitter(0.2, 0.2, 0.2, 0.05)` on every
     /// instance and, on CAMERA-style (synthetic) images, `rgb_add_noise`'s per-pixel parts.
     pub colour_augment: bool,
+    /// The translation-and-size network (`[vinet.ts]`).
+    pub ts: TsSection,
+}
+
+/// `[vinet.ts]`: VI-Net's translation-and-size network (PointNet++, the official `--mode ts`),
+/// trained after the rotation network as its own stage in the run folder's `ts/`, on the same
+/// points with the official augmentation (the random rotation, each object axis scaled by a
+/// factor in `scale_noise`, the points centred by their mean and moved by `translation_noise`,
+/// the colour handling). In the file: `enabled`, `steps`, a `preset` (`paper`, the default, or
+/// `small`) and any field of [`TsNetConfig`] over it, resolved into `network` when read.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TsSection {
+    /// Whether the run trains it; without it VI-Net's rotation is evaluated on another model's
+    /// translation and size (`dualpose eval --vinet`).
+    pub enabled: bool,
+    /// Its steps under `[optim]`'s schedule and Adam (0: `optim.max_steps`).
+    pub steps: usize,
+    /// Its network.
+    pub network: TsNetConfig,
+}
+
+impl Default for TsSection {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            steps: 0,
+            network: TsNetConfig::paper(),
+        }
+    }
 }
 
 impl Default for VINetSection {
@@ -124,6 +155,7 @@ impl Default for VINetSection {
             scale_noise: [0.8, 1.2],
             rotation_degrees: 20.0,
             colour_augment: true,
+            ts: TsSection::default(),
         }
     }
 }
@@ -790,7 +822,7 @@ fn resolve_vinet(model: &toml::Table) -> Result<VINetConfig> {
             VINetConfig::PRESETS.join(", ")
         )
     };
-    let config: VINetConfig = override_fields(&base, model, &["kind", "preset"])?;
+    let config: VINetConfig = override_fields(&base, model, &["kind", "preset"], "model")?;
     config
         .validate()
         .map_err(|e| TrainError::Config(format!("[model]: {e}")))?;
@@ -799,12 +831,12 @@ fn resolve_vinet(model: &toml::Table) -> Result<VINetConfig> {
 
 /// `base` with the keys of `model` (other than `skip`) over its fields; an unknown key is an
 /// error that lists the known ones.
-fn override_fields<T>(base: &T, model: &toml::Table, skip: &[&str]) -> Result<T>
+fn override_fields<T>(base: &T, model: &toml::Table, skip: &[&str], section: &str) -> Result<T>
 where
     T: Serialize + serde::de::DeserializeOwned,
 {
     let mut fields = toml::Table::try_from(base)
-        .map_err(|e| TrainError::Config(format!("model preset as TOML: {e}")))?;
+        .map_err(|e| TrainError::Config(format!("{section} preset as TOML: {e}")))?;
     for (key, value) in model {
         if skip.contains(&key.as_str()) {
             continue;
@@ -813,7 +845,7 @@ where
             let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
             known.sort();
             fail!(Config;
-                "unknown key model.{key}; known: {}, {}",
+                "unknown key {section}.{key}; known: {}, {}",
                 skip.join(", "),
                 known.join(", ")
             );
@@ -822,7 +854,61 @@ where
     }
     toml::Value::Table(fields)
         .try_into()
-        .map_err(|e| TrainError::Config(format!("invalid value in [model]: {e}")))
+        .map_err(|e| TrainError::Config(format!("invalid value in [{section}]: {e}")))
+}
+
+/// Replaces `[vinet.ts]`'s `preset` and network keys by the whole network (`network`), as
+/// [`resolve_model_section`] does for `[model]`; a section already resolved keeps its network.
+fn resolve_ts_section(table: &mut toml::Table) -> Result<()> {
+    let Some(toml::Value::Table(vinet)) = table.get_mut("vinet") else {
+        return Ok(());
+    };
+    let ts = match vinet.get("ts") {
+        None => toml::Table::new(),
+        Some(toml::Value::Table(ts)) => ts.clone(),
+        Some(other) => fail!(Config; "[vinet.ts] must be a table, not {other}"),
+    };
+    let mut section = toml::Table::new();
+    let mut overrides = toml::Table::new();
+    for (key, value) in &ts {
+        match key.as_str() {
+            "enabled" | "steps" | "preset" | "network" => {
+                section.insert(key.clone(), value.clone())
+            }
+            _ => overrides.insert(key.clone(), value.clone()),
+        };
+    }
+    let base = match (section.remove("network"), section.remove("preset")) {
+        (Some(_), Some(_)) => {
+            fail!(Config; "[vinet.ts] has both a preset and a resolved network; keep one")
+        }
+        (Some(network), None) => network
+            .try_into::<TsNetConfig>()
+            .map_err(|e| TrainError::Config(format!("invalid vinet.ts.network: {e}")))?,
+        (None, preset) => {
+            let name = preset.as_ref().map_or(Some("paper"), |v| v.as_str());
+            name.and_then(TsNetConfig::preset).ok_or_else(|| {
+                TrainError::Config(format!(
+                    "vinet.ts.preset = {}: expected paper or small",
+                    preset.map(|v| v.to_string()).unwrap_or_default()
+                ))
+            })?
+        }
+    };
+    let network: TsNetConfig = override_fields(
+        &base,
+        &overrides,
+        &["enabled", "steps", "preset"],
+        "vinet.ts",
+    )?;
+    network
+        .validate()
+        .map_err(|e| TrainError::Config(format!("[vinet.ts]: {e}")))?;
+    let as_table = toml::Table::try_from(&network)
+        .map_err(|e| TrainError::Config(format!("vinet.ts network as TOML: {e}")))?;
+    section.insert("network".into(), toml::Value::Table(as_table));
+    vinet.insert("ts".into(), toml::Value::Table(section));
+    Ok(())
 }
 
 /// DualPoseNet's `[model]`: its preset, then its variant, then its other keys.
@@ -851,7 +937,8 @@ fn resolve_dualposenet(model: &toml::Table) -> Result<DualPoseNetConfig> {
             ),
         },
     }
-    let config: DualPoseNetConfig = override_fields(&base, model, &["kind", "preset", "variant"])?;
+    let config: DualPoseNetConfig =
+        override_fields(&base, model, &["kind", "preset", "variant"], "model")?;
     config
         .plan()
         .map_err(|e| TrainError::Config(format!("[model]: {e}")))?;
@@ -947,6 +1034,7 @@ impl Config {
         }
         check_dataset_sections(&mut table)?;
         resolve_model_section(&mut table)?;
+        resolve_ts_section(&mut table)?;
         let mut config: Config = table
             .try_into()
             .map_err(|e| TrainError::Config(format!("invalid configuration: {e}")))?;
@@ -1037,6 +1125,13 @@ impl Config {
             );
         }
         if let ModelConfig::VINet(_) = self.model {
+            let first = v.ts.network.centres.first().copied().unwrap_or(0);
+            if v.ts.enabled && v.points < first {
+                fail!(Config;
+                    "vinet.points = {} is fewer than the {first} centres of the translation-and-size network's first level (vinet.ts.centres)",
+                    v.points
+                );
+            }
             if self.iterative.enabled {
                 fail!(Config; "[iterative] is DualPoseNet's second stage: disable it for [model] kind = \"vinet\"");
             }

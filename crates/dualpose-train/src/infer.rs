@@ -17,7 +17,7 @@ use dualpose_model::refine::RefineConfig;
 use crate::checkpoint;
 use crate::config::Config;
 use crate::error::{Context, Result, fail};
-use crate::predict::{PoseEstimate, Predictor, object_rng};
+use crate::predict::{PoseEstimate, PoseEstimator, object_rng};
 use crate::progress::Progress;
 
 /// One frame to run on, already read.
@@ -131,7 +131,7 @@ fn instance_ids(mask: &InstanceMask, path: &Path) -> Result<Vec<u8>> {
 /// Runs `predictor` on every instance of the frame (refined when the predictor refines).
 pub fn infer_frame(
     frame: &FrameInput,
-    predictor: &Predictor,
+    predictor: &dyn PoseEstimator,
     progress: &dyn Progress,
 ) -> Result<FrameInference> {
     let size = check_sizes(frame)?;
@@ -139,27 +139,32 @@ pub fn infer_frame(
     let mut objects = Vec::new();
     let mut overlay = Image::from_rgb(size.0, size.1, frame.color.data.clone())
         .context("the colour image has an unexpected size")?;
-    let (kept, pixels_kept) = usable_instances(frame, &ids, predictor.infer.min_points, progress);
+    let (kept, pixels_kept) = usable_instances(frame, &ids, predictor.min_points(), progress);
+    let class_of = |id: u8| {
+        frame
+            .classes
+            .iter()
+            .find(|(instance, _)| *instance == id)
+            .map(|&(_, class)| class)
+    };
+    let classes: Vec<_> = kept.iter().map(|&(_, id)| class_of(id)).collect();
     // Every instance of the frame in one batched forward per pass.
     let mut rngs: Vec<_> = kept.iter().map(|&(k, _)| object_rng(0, 0, k)).collect();
-    let predictions = predictor.predict_many(&pixels_kept, &mut rngs)?;
+    let predictions = predictor.predict_objects(&pixels_kept, &classes, &mut rngs)?;
     for (((k, id), pixels), prediction) in kept.into_iter().zip(&pixels_kept).zip(predictions) {
         let found = [
             ("refined+iterative", prediction.refined_iterative),
             ("iterative", prediction.iterative),
             ("refined", prediction.refined),
             ("explicit", prediction.explicit),
+            ("vinet", prediction.vinet),
         ]
         .into_iter()
         .find_map(|(name, e)| e.map(|e| (name, e)));
         let Some((source, estimate)) = found else {
             continue;
         };
-        let class_id = frame
-            .classes
-            .iter()
-            .find(|(instance, _)| *instance == id)
-            .map(|&(_, class)| class);
+        let class_id = class_of(id);
         let class = class_id
             .and_then(|c| CLASS_NAMES.get(usize::from(c)))
             .map(|s| s.to_string());

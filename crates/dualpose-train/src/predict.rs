@@ -1,6 +1,11 @@
-//! The one prediction pipeline of evaluation and inference: an object's masked pixels → the
-//! network's points → the 3-pass outlier-filtered inference → the explicit pose, and on request
-//! the implicit decoder's pose (Umeyama) and the refined pose (pose consistency).
+//! The one prediction seam of evaluation, inference and Python: [`PoseEstimator`], which each
+//! model's predictor implements, and [`LoadedModel`], which loads the predictor of whatever
+//! model a checkpoint's `state.json` records.
+//!
+//! DualPoseNet's [`Predictor`]: an object's masked pixels → the network's points → the 3-pass
+//! outlier-filtered inference → the explicit pose, and on request the implicit decoder's pose
+//! (Umeyama), the refined pose (pose consistency), the second stage's, and VI-Net's rotation on
+//! its translation and size. VI-Net's: [`crate::vinet::estimate::VINetEstimator`].
 
 use std::path::Path;
 use std::time::Instant;
@@ -19,9 +24,169 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::{self, TrainerState};
-use crate::error::{Result, TrainError};
+use crate::error::{Result, TrainError, fail};
 use crate::iterative::{SecondStage, StageOverrides};
+use crate::vinet::estimate::VINetEstimator;
 use crate::vinet::predict::VINetRotation;
+
+/// What every model's predictor does: the poses of masked objects.
+pub trait PoseEstimator {
+    /// The model's kind, as `state.json` records it (`dualposenet`, `vinet`).
+    fn kind(&self) -> &'static str;
+    /// The fewest pixels an object needs to be estimated.
+    fn min_points(&self) -> usize;
+    /// Estimates the objects `pixels` (OpenCV frame, metres) of NOCS class `classes[i]`
+    /// (1-based, where known; a model that needs it says so), object `i` sampled with
+    /// `rngs[i]`.
+    fn predict_objects(
+        &self,
+        pixels: &[InstancePixels],
+        classes: &[Option<u8>],
+        rngs: &mut [ChaCha8Rng],
+    ) -> Result<Vec<Prediction>>;
+
+    /// Estimates one object, sampled with `rng`.
+    fn predict_one(
+        &self,
+        pixels: &InstancePixels,
+        class: Option<u8>,
+        mut rng: ChaCha8Rng,
+    ) -> Result<Prediction> {
+        let predictions = self.predict_objects(
+            std::slice::from_ref(pixels),
+            &[class],
+            std::slice::from_mut(&mut rng),
+        )?;
+        predictions
+            .into_iter()
+            .next()
+            .ok_or_else(|| TrainError::invalid("the predictor returned no prediction"))
+    }
+}
+
+impl PoseEstimator for Predictor {
+    fn kind(&self) -> &'static str {
+        "dualposenet"
+    }
+
+    fn min_points(&self) -> usize {
+        self.infer.min_points
+    }
+
+    /// [`Predictor::predict_many`]; DualPoseNet does not read the classes.
+    fn predict_objects(
+        &self,
+        pixels: &[InstancePixels],
+        _classes: &[Option<u8>],
+        rngs: &mut [ChaCha8Rng],
+    ) -> Result<Vec<Prediction>> {
+        self.predict_many(pixels, rngs)
+    }
+}
+
+/// VI-Net with its own translation and size: its pose is [`Prediction::vinet`].
+pub struct VINetPredictor {
+    /// Both networks.
+    pub estimator: VINetEstimator,
+    /// The fewest pixels an object needs (`[infer] min_points`).
+    pub min_points: usize,
+}
+
+impl PoseEstimator for VINetPredictor {
+    fn kind(&self) -> &'static str {
+        crate::vinet::KIND
+    }
+
+    fn min_points(&self) -> usize {
+        self.min_points
+    }
+
+    fn predict_objects(
+        &self,
+        pixels: &[InstancePixels],
+        classes: &[Option<u8>],
+        rngs: &mut [ChaCha8Rng],
+    ) -> Result<Vec<Prediction>> {
+        let poses = self
+            .estimator
+            .estimate(pixels, classes, rngs, self.min_points)?;
+        Ok(poses
+            .into_iter()
+            .zip(pixels)
+            .map(|(pose, p)| Prediction {
+                vinet: pose,
+                passes: usize::from(pose.is_some()),
+                points_used: if pose.is_some() { p.len() } else { 0 },
+                ..Prediction::empty()
+            })
+            .collect())
+    }
+}
+
+/// The predictor of a checkpoint, by the model kind its `state.json` records.
+pub enum LoadedModel {
+    /// DualPoseNet, with its checkpoint's state.
+    DualPoseNet(Box<Predictor>, Box<TrainerState>),
+    /// VI-Net (its rotation checkpoint and its run folder's translation-and-size stage).
+    VINet(Box<VINetPredictor>),
+}
+
+impl LoadedModel {
+    /// Loads the checkpoint `dir` onto `device`: DualPoseNet with `infer` and, when given, the
+    /// refinement settings; VI-Net with `infer`'s `min_points` (refinement is DualPoseNet's, so
+    /// asking for it there is an error).
+    pub fn load(
+        dir: &Path,
+        device: &Device,
+        infer: InferConfig,
+        refine: Option<RefineConfig>,
+    ) -> Result<Self> {
+        match checkpoint::model_kind(dir)?.as_str() {
+            crate::vinet::KIND => {
+                if refine.is_some() {
+                    fail!(
+                        "refinement (the refined learning of pose consistency) is DualPoseNet's; {} holds a VI-Net checkpoint",
+                        dir.display()
+                    );
+                }
+                Ok(Self::VINet(Box::new(VINetPredictor {
+                    estimator: VINetEstimator::load(dir, device)?,
+                    min_points: infer.min_points,
+                })))
+            }
+            _ => {
+                let (predictor, state) = Predictor::load(dir, device, infer, refine)?;
+                Ok(Self::DualPoseNet(Box::new(predictor), Box::new(state)))
+            }
+        }
+    }
+
+    /// The predictor behind the seam.
+    pub fn estimator(&self) -> &dyn PoseEstimator {
+        match self {
+            Self::DualPoseNet(p, _) => p.as_ref(),
+            Self::VINet(p) => p.as_ref(),
+        }
+    }
+
+    /// The checkpoint's step.
+    pub fn step(&self) -> usize {
+        match self {
+            Self::DualPoseNet(_, state) => state.step,
+            Self::VINet(p) => p.estimator.state.header.step,
+        }
+    }
+
+    /// DualPoseNet's predictor, for what only it has (`what` names it in the error otherwise).
+    pub fn dualposenet(&mut self, what: &str) -> Result<&mut Predictor> {
+        match self {
+            Self::DualPoseNet(p, _) => Ok(p.as_mut()),
+            Self::VINet(_) => fail!(
+                "{what} is DualPoseNet's; this checkpoint is VI-Net's (its pose is the vinet variant)"
+            ),
+        }
+    }
+}
 
 /// A pose with its unit-diagonal box extents.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -45,8 +210,9 @@ pub struct Prediction {
     pub iterative: Option<PoseEstimate>,
     /// The refined pose after the second stage, when the predictor has both.
     pub refined_iterative: Option<PoseEstimate>,
-    /// VI-Net's rotation with the explicit pose's translation and size, when the predictor has
-    /// a VI-Net ([`Predictor::load_vinet`]).
+    /// VI-Net's pose: with its own translation and size from a VI-Net checkpoint
+    /// ([`VINetPredictor`]), or its rotation with DualPoseNet's explicit translation and size
+    /// when DualPoseNet's predictor has a VI-Net ([`Predictor::load_vinet`]).
     pub vinet: Option<PoseEstimate>,
     /// Passes of the outlier-filtered inference that ran.
     pub passes: usize,
@@ -56,6 +222,24 @@ pub struct Prediction {
     pub refinement: Option<(f32, f32, usize)>,
     /// Seconds spent refining.
     pub refine_seconds: f64,
+}
+
+impl Prediction {
+    /// No estimate.
+    pub fn empty() -> Self {
+        Self {
+            explicit: None,
+            implicit: None,
+            refined: None,
+            iterative: None,
+            refined_iterative: None,
+            vinet: None,
+            passes: 0,
+            points_used: 0,
+            refinement: None,
+            refine_seconds: 0.0,
+        }
+    }
 }
 
 /// Test-time refinement: the network on an autodiff device and the settings.
@@ -261,16 +445,9 @@ impl Predictor {
     /// implicit decoder's and the refined one.
     fn finish(&self, first: InstancePrediction) -> Result<Prediction> {
         let mut prediction = Prediction {
-            explicit: None,
-            implicit: None,
-            refined: None,
-            iterative: None,
-            refined_iterative: None,
-            vinet: None,
             passes: first.passes,
             points_used: first.points_used,
-            refinement: None,
-            refine_seconds: 0.0,
+            ..Prediction::empty()
         };
         if first.passes == 0 {
             return Ok(prediction);

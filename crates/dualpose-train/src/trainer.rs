@@ -1,5 +1,6 @@
 //! A training run of a configuration: its stages (DualPoseNet, then the second stage when
-//! `[iterative]` is enabled) chained in one run folder, locked for the whole run, through the
+//! `[iterative]` is enabled; VI-Net's rotation network, then its translation-and-size network
+//! when `[vinet.ts]` is enabled) chained in one run folder, locked for the whole run, through the
 //! one loop of [`crate::run`].
 
 use std::path::{Path, PathBuf};
@@ -20,6 +21,7 @@ use crate::prepare::prepare_all;
 use crate::progress::Progress;
 use crate::run::{Run, RunFolder, RunSettings, StageSummary, TrainOptions};
 use crate::vinet::VINetStage;
+use crate::vinet::ts::TsStage;
 
 /// What a finished run did.
 #[derive(Debug, Clone, PartialEq)]
@@ -33,6 +35,8 @@ pub struct TrainSummary {
     pub log: Vec<LogLine>,
     /// The second stage's run, when `[iterative]` is enabled.
     pub iterative: Option<StageSummary>,
+    /// VI-Net's translation-and-size stage, when `[vinet.ts]` is enabled.
+    pub ts: Option<StageSummary>,
 }
 
 /// Trains `config` in `run_dir` on `devices` (plain devices; their autodiff versions are used).
@@ -68,6 +72,10 @@ pub fn train(
     if config.iterative.enabled {
         stages.push(crate::iterative::FOLDER);
     }
+    let vinet_ts = matches!(config.model, ModelConfig::VINet(_)) && config.vinet.ts.enabled;
+    if vinet_ts {
+        stages.push(crate::vinet::ts::FOLDER);
+    }
     for stage in stages {
         folder.resume_point(stage, options.resume)?;
     }
@@ -77,12 +85,20 @@ pub fn train(
     let (set, val_set) = open_caches(&config, progress)?;
     let run = Run::new(folder, set, devices, settings, options)?;
     if let ModelConfig::VINet(_) = &config.model {
-        let first = run.train(&VINetStage::new(&config, device, val_set)?, progress)?;
+        let first = run.train(
+            &VINetStage::new(&config, device, val_set.clone())?,
+            progress,
+        )?;
+        let ts = match vinet_ts {
+            true => Some(run.train(&TsStage::new(&config, device, val_set)?, progress)?),
+            false => None,
+        };
         return Ok(TrainSummary {
             steps: first.steps,
             checkpoint: first.checkpoint,
             log: first.log,
             iterative: None,
+            ts,
         });
     }
     let first = match options.second_stage_only {
@@ -105,6 +121,7 @@ pub fn train(
         checkpoint: first.checkpoint,
         log: first.log,
         iterative,
+        ts: None,
     })
 }
 

@@ -1,13 +1,15 @@
 //! VI-Net through the training library on generated data: a tiny network (the small preset
 //! narrowed to a 16 x 16 grid) trains through the one loop, logs its named terms, writes
-//! checkpoints that record its kind, resumes exactly, and refuses what it cannot train; its
-//! rotation is evaluated on a DualPoseNet's translation and size (the `vinet` variant).
+//! checkpoints that record its kind, resumes exactly, and refuses what it cannot train; then its
+//! translation-and-size network in `ts/`, the same way. The run is evaluated on its own (the
+//! `vinet` variant), and its rotation on a DualPoseNet's translation and size.
 
 use std::path::Path;
 
 use burn::prelude::*;
 use dualpose_eval::results::{read_results_file, result_files};
 use dualpose_train::evaluate::{EvalRequest, evaluate};
+use dualpose_train::vinet::ts::TsState;
 use dualpose_train::vinet::{VINetState, load_vinet};
 use dualpose_train::{Config, Quiet, TrainOptions, TrainSummary, train};
 
@@ -19,7 +21,7 @@ fn single_threaded() {
 }
 
 /// The tiny VI-Net over the shared tiny configuration in `dir`.
-const TINY: [&str; 11] = [
+const TINY: [&str; 15] = [
     "model.kind=\"vinet\"",
     "model.grid=16",
     "model.widths=[4, 8, 8, 8]",
@@ -32,6 +34,11 @@ const TINY: [&str; 11] = [
     "optim.warmup_steps=2",
     // Fixed, so that a run stopped at step 3 follows the same cosine as one of 6 steps.
     "optim.cosine_steps=6",
+    // A tiny translation-and-size network.
+    "vinet.ts.centres=[32, 16, 8, 4]",
+    "vinet.ts.abstraction=[[4, 4, 8], [4, 4, 8], [8, 8, 8], [8, 8, 8]]",
+    "vinet.ts.propagation=[[8, 8], [8, 8], [8, 8], [8, 8]]",
+    "vinet.ts.head_hidden=[8, 4]",
 ];
 
 fn config(dir: &Path, sets: &[&str]) -> Config {
@@ -98,19 +105,39 @@ fn vinet_trains_logs_its_terms_checkpoints_its_kind_and_resumes_exactly() {
         "{json}"
     );
 
-    // Three steps, then three more resumed: the same log as six at once.
+    // The translation-and-size stage trained after it, in `ts/`, with its own terms.
+    let ts = a.ts.as_ref().expect("the translation-and-size stage");
+    assert_eq!(ts.steps, 6);
+    for line in &ts.log {
+        let names: Vec<&str> = line.terms.0.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["loss_translation", "loss_size"]);
+        let sum = line.terms.0[0].1 + line.terms.0[1].1;
+        assert!((line.loss - sum).abs() <= 1e-5 * line.loss, "{line:?}");
+    }
+    let ts_checkpoint = ts.checkpoint.clone().expect("a ts checkpoint");
+    assert!(ts_checkpoint.starts_with(dir.join("a").join("ts")));
+    let ts_state: TsState = dualpose_train::checkpoint::read_state_as(&ts_checkpoint).unwrap();
+    assert_eq!(
+        (ts_state.kind.as_str(), ts_state.header.step),
+        ("vinet-ts", 6)
+    );
+
+    // Three steps, then three more resumed: the same logs as six at once, for both stages.
     let half = config(&dir, &["eval.every=3", "optim.max_steps=3"]);
     let b_dir = dir.join("b");
     run(&half, &b_dir, false).expect("the first half");
     let b = run(&full, &b_dir, true).expect("the resumed half");
-    assert_eq!(b.log.len(), a.log.len());
-    for (x, y) in a.log.iter().zip(&b.log) {
-        assert_eq!(x.step, y.step);
-        assert!(
-            (x.loss - y.loss).abs() <= 1e-6 * x.loss.abs(),
-            "{x:?} vs {y:?}"
-        );
-        assert_eq!(x.lr, y.lr);
+    let b_ts = b.ts.as_ref().expect("the resumed ts stage");
+    for (a_log, b_log) in [(&a.log, &b.log), (&ts.log, &b_ts.log)] {
+        assert_eq!(b_log.len(), a_log.len());
+        for (x, y) in a_log.iter().zip(b_log) {
+            assert_eq!(x.step, y.step);
+            assert!(
+                (x.loss - y.loss).abs() <= 1e-6 * x.loss.abs(),
+                "{x:?} vs {y:?}"
+            );
+            assert_eq!(x.lr, y.lr);
+        }
     }
 }
 
@@ -239,6 +266,70 @@ fn vinet_rotation_is_evaluated_on_dualposenet_translation_and_size() {
         error.contains("state.json") || error.contains("VI-Net"),
         "{error}"
     );
+
+    // The VI-Net run on its own: its translation and size, its rotation, the vinet variant.
+    let own_out = dir.join("eval-own");
+    let own = EvalRequest {
+        limit: Some(3),
+        out: Some(own_out.clone()),
+        ..EvalRequest::default()
+    };
+    let summary = evaluate(&vinet, &dir.join("vinet"), &device, &own, &Quiet).expect("VI-Net");
+    let names: Vec<&str> = summary.tables.iter().map(|(v, _)| v.name()).collect();
+    assert_eq!(names, ["vinet"]);
+    let files = result_files(&own_out.join("vinet").join("results")).unwrap();
+    assert_eq!(files.len(), 3);
+    let mut posed = 0;
+    for frame in files.iter().flat_map(|f| read_results_file(f).unwrap()) {
+        for p in &frame.predictions {
+            let Some(pose) = p.pose else { continue };
+            let r = pose.fixed_view::<3, 3>(0, 0).into_owned();
+            let scale = r.column(0).norm();
+            assert!(scale > 0.0 && scale.is_finite(), "a diagonal: {scale}");
+            assert!((r.determinant() / scale.powi(3) - 1.0).abs() < 1e-4);
+            assert!(
+                (p.scales.norm() - 1.0).abs() < 1e-6,
+                "unit-diagonal extents"
+            );
+            // Its own translation: near the object's points (the generated scenes lie within
+            // a few metres of the camera).
+            assert!(pose[(2, 3)] > 0.0 && pose[(2, 3)] < 5.0, "{pose}");
+            posed += 1;
+        }
+    }
+    assert!(posed > 0);
+    // DualPoseNet's options are refused for it, naming what they are.
+    for (request, named) in [
+        (
+            EvalRequest {
+                refine: true,
+                ..own.clone()
+            },
+            "refinement",
+        ),
+        (
+            EvalRequest {
+                variants: true,
+                ..own.clone()
+            },
+            "--variants",
+        ),
+        (
+            EvalRequest {
+                vinet: Some(dir.join("vinet")),
+                ..own.clone()
+            },
+            "--vinet",
+        ),
+    ] {
+        let error = evaluate(&vinet, &dir.join("vinet"), &device, &request, &Quiet)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            error.contains(named) && error.contains("DualPoseNet"),
+            "{error}"
+        );
+    }
 }
 
 #[cfg(feature = "wgpu")]
@@ -259,6 +350,9 @@ fn vinet_trains_on_wgpu() {
     .expect("training on wgpu");
     assert_eq!(summary.steps, 2);
     assert!(summary.log.iter().all(|l| l.loss.is_finite()));
+    let ts = summary.ts.as_ref().expect("the translation-and-size stage");
+    assert_eq!(ts.steps, 2);
+    assert!(ts.log.iter().all(|l| l.loss.is_finite()));
     assert!(
         summary
             .log

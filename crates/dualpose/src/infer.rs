@@ -11,7 +11,7 @@ use dualpose_train::checkpoint;
 use dualpose_train::infer::{
     FrameInput, FrameSettings, SettingsSource, classes_of_meta, frame_settings, infer_frame,
 };
-use dualpose_train::predict::Predictor;
+use dualpose_train::predict::LoadedModel;
 
 use crate::backend::BackendArg;
 use crate::config::{CheckpointArg, OptionalConfigArgs};
@@ -107,11 +107,13 @@ pub fn run(args: InferArgs) -> Result<()> {
         eprintln!("settings: {}", path.display());
     }
     let refine = args.refine.then_some(refine);
-    let (mut predictor, _) = Predictor::load(&dir, &args.backend.device()?, infer, refine)?;
+    let mut loaded = LoadedModel::load(&dir, &args.backend.device()?, infer, refine)?;
     if args.iterative {
         // As `dualpose eval --iterative`: the `[iterative]` test settings of the configuration
         // the other settings came from.
-        predictor = predictor.with_second_stage(&dir, second_stage)?;
+        loaded
+            .dualposenet("--iterative (the second stage)")?
+            .load_second_stage(&dir, second_stage)?;
     }
     let frame = FrameInput {
         color: &color,
@@ -126,7 +128,7 @@ pub fn run(args: InferArgs) -> Result<()> {
         intrinsics: args.intrinsics,
     };
     let bars = Bars::notes_on_stderr();
-    let inference = infer_frame(&frame, &predictor, &bars)?;
+    let inference = infer_frame(&frame, loaded.estimator(), &bars)?;
     inference
         .overlay
         .save_png(&args.overlay)

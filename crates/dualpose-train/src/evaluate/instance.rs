@@ -16,7 +16,7 @@ use super::unreadable::Unreadable;
 use super::{EvalRequest, EvalSummary, Variant};
 use crate::config::{LinemodTest, TestSection, YcbTest};
 use crate::error::{Context, Result, fail};
-use crate::predict::{Prediction, Predictor, object_rng};
+use crate::predict::{PoseEstimator, Prediction, object_rng};
 use crate::progress::Progress;
 
 /// The options of `dualpose eval` that only NOCS splits have are refused on instance-level
@@ -95,7 +95,7 @@ fn find_prefix(root: &Path, entry: &str) -> Option<PathBuf> {
 /// One evaluation of a YCB-Video or LineMOD test split.
 pub struct InstanceEval<'a> {
     /// The network.
-    pub predictor: &'a Predictor,
+    pub predictor: &'a dyn PoseEstimator,
     /// The variants, in report order.
     pub variants: &'a [Variant],
     /// Only the first N frames.
@@ -271,7 +271,7 @@ impl InstanceEval<'_> {
         }
         let prediction = self
             .predictor
-            .predict(&pixels, &mut object_rng(self.seed, k, 0))?;
+            .predict_one(&pixels, None, object_rng(self.seed, k, 0))?;
         collector.record(&truth.truth(known), |v| estimate(&prediction, v));
         Ok(())
     }
@@ -452,7 +452,11 @@ impl InstanceEval<'_> {
             .iter()
             .map(|&j| object_rng(self.seed, k, j))
             .collect();
-        let mut predictions = self.predictor.predict_many(&pixels, &mut rngs)?.into_iter();
+        let classes = vec![None; pixels.len()];
+        let mut predictions = self
+            .predictor
+            .predict_objects(&pixels, &classes, &mut rngs)?
+            .into_iter();
         for (j, (object, name)) in frame.meta.objects.iter().zip(names).enumerate() {
             let found = if detected.contains(&j) {
                 predictions.next()

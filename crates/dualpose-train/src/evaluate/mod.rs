@@ -20,7 +20,7 @@ use burn::tensor::Device;
 use crate::checkpoint;
 use crate::config::{Config, TestSection};
 use crate::error::{Context, Result, fail};
-use crate::predict::Predictor;
+use crate::predict::LoadedModel;
 use crate::progress::Progress;
 
 /// A way of reading a pose, evaluated side by side.
@@ -38,8 +38,8 @@ pub enum Variant {
     Iterative,
     /// The refined pose after the second stage.
     RefinedIterative,
-    /// VI-Net's rotation with the evaluated checkpoint's translation and size
-    /// ([`EvalRequest::vinet`]).
+    /// VI-Net: a VI-Net checkpoint's own pose, or VI-Net's rotation with the evaluated
+    /// DualPoseNet checkpoint's translation and size ([`EvalRequest::vinet`]).
     VINet,
 }
 
@@ -157,6 +157,17 @@ impl EvalRequest {
     }
 }
 
+impl EvalRequest {
+    /// The variants of a VI-Net checkpoint: its pose, and the PCA baseline when asked.
+    pub fn vinet_variants(&self) -> Vec<Variant> {
+        let mut variants = vec![Variant::VINet];
+        if self.baseline == Some(Baseline::Pca) {
+            variants.push(Variant::Pca);
+        }
+        variants
+    }
+}
+
 /// The default output folder of an evaluation of `checkpoint`: `eval/test` inside the run
 /// folder the checkpoint belongs to.
 pub fn default_output(checkpoint: &Path) -> PathBuf {
@@ -192,35 +203,58 @@ pub fn evaluate(
         .refine
         .then(|| config.checkpoint_refine_config(&dir))
         .transpose()?;
-    let (mut predictor, state) = Predictor::load(&dir, device, config.infer_config(), refine)?;
+    let mut loaded = LoadedModel::load(&dir, device, config.infer_config(), refine)?;
     if request.iterative {
         if matches!(test, TestSection::Nocs(_)) {
             fail!(
                 "--iterative applies to YCB-Video and LineMOD splits (the instance-level path of DualPoseNet (Iterative))"
             );
         }
-        predictor = predictor.with_second_stage(&dir, config.iterative.test_overrides())?;
+        let overrides = config.iterative.test_overrides();
+        loaded
+            .dualposenet("--iterative (the second stage)")?
+            .load_second_stage(&dir, overrides)?;
     }
     if let Some(vinet) = &request.vinet {
         if !matches!(test, TestSection::Nocs(_)) {
             fail!("--vinet applies to NOCS splits (VI-Net estimates category-level rotations)");
         }
-        predictor.load_vinet(vinet)?;
+        loaded
+            .dualposenet("--vinet (VI-Net's rotation on the checkpoint's translation and size)")?
+            .load_vinet(vinet)?;
+    }
+    if request.variants && matches!(loaded, LoadedModel::VINet(_)) {
+        fail!(
+            "--variants lists DualPoseNet's decoders; a VI-Net checkpoint has one pose, the vinet variant"
+        );
     }
     // One sampling seed for both kinds of split: the configuration's.
     let seed = config.optim.seed;
-    let variants = request.variants(SplitKind::of(test), state.model.implicit);
+    let variants = match &mut loaded {
+        LoadedModel::DualPoseNet(predictor, state) => {
+            let variants = request.variants(SplitKind::of(test), state.model.implicit);
+            predictor.implicit = variants.contains(&Variant::Implicit);
+            variants
+        }
+        LoadedModel::VINet(_) => {
+            if !matches!(test, TestSection::Nocs(_)) {
+                fail!("a VI-Net checkpoint evaluates on NOCS splits (category level) only");
+            }
+            request.vinet_variants()
+        }
+    };
+    let step = loaded.step();
+    let predictor = loaded.estimator();
     match test {
         TestSection::Nocs(split) => {
-            predictor.implicit = variants.contains(&Variant::Implicit);
             let run = nocs::NocsEval {
                 split,
-                predictor: &predictor,
+                predictor,
                 variants: &variants,
                 request,
                 seed,
                 iou_mode: config.eval.iou_mode,
-                step: state.step,
+                step,
                 out: &out,
                 policy: config.data.frame_policy(),
             };
@@ -230,7 +264,7 @@ pub fn evaluate(
             instance::refuse_nocs_options(request)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let run = instance::InstanceEval {
-                predictor: &predictor,
+                predictor,
                 variants: &variants,
                 limit: request.limit,
                 seed,

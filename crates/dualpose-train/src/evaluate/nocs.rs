@@ -22,7 +22,7 @@ use super::unreadable::Unreadable;
 use super::{EvalRequest, EvalSummary, Variant};
 use crate::config::NocsTest;
 use crate::error::{Context, Result, TrainError, fail};
-use crate::predict::{PoseEstimate, Predictor, object_rng};
+use crate::predict::{PoseEstimate, PoseEstimator, object_rng};
 use crate::progress::Progress;
 
 /// One NOCS evaluation run.
@@ -30,7 +30,7 @@ pub(crate) struct NocsEval<'a> {
     /// The test split.
     pub split: &'a NocsTest,
     /// The network.
-    pub predictor: &'a Predictor,
+    pub predictor: &'a dyn PoseEstimator,
     /// The variants, in report order.
     pub variants: &'a [Variant],
     /// The command's options.
@@ -212,7 +212,14 @@ impl NocsEval<'_> {
         let mut rngs: Vec<_> = (0..pixels.len())
             .map(|object| object_rng(self.seed, index, object))
             .collect();
-        let predictions = self.predictor.predict_many(&pixels, &mut rngs)?;
+        let classes: Vec<_> = frame
+            .detections
+            .iter()
+            .map(|d| u8::try_from(d.class_id).ok())
+            .collect();
+        let predictions = self
+            .predictor
+            .predict_objects(&pixels, &classes, &mut rngs)?;
         let mut per_variant: Vec<Vec<PredictedObject>> = vec![Vec::new(); self.variants.len()];
         for ((det, pixels), prediction) in frame.detections.iter().zip(&pixels).zip(predictions) {
             if prediction.refined.is_some() {

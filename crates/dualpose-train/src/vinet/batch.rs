@@ -102,47 +102,28 @@ impl VINetBatcher {
     /// mode, on the record's points).
     fn instance(&self, record: &Record, rng: &mut BatchRng) -> Option<Instance> {
         let s = &self.settings;
-        let t = record.targets?;
-        let o = &record.observed;
-        // The cache holds the camera-to-object rotation's quaternion; the object-to-camera one
-        // is its transpose.
-        let rotation = quat_wxyz_to_matrix(t.quaternion.map(f64::from)).transpose();
-        let translation = Vector3::from(t.translation.map(f64::from));
-        let size = Vector3::from(t.size.map(f64::from));
-        let turn = if s.rotation_degrees > 0.0 {
-            let d = s.rotation_degrees.to_radians();
-            let mut angle = || rng.random_range(-d..=d);
-            rot_x(angle()) * rot_y(angle()) * rot_z(angle())
-        } else {
-            Matrix3::identity()
-        };
-        let turned = rotation * turn;
+        let pose = RecordPose::of(record)?;
+        let turn = random_turn(s.rotation_degrees, rng);
+        let turned = pose.rotation * turn;
         // Points about the object's centre, turned in its own frame, then moved by the noisy
         // translation and scaled by the noisy diagonal.
-        let carry = turned * rotation.transpose();
+        let carry = turned * pose.rotation.transpose();
         let noise_t =
             Vector3::from_fn(|_, _| rng.random_range(-s.translation_noise..=s.translation_noise));
         let [low, high] = s.scale_noise;
         let noise_s = rng.random_range(low..=high);
-        let scale = noise_s / size.norm().max(1e-12);
-        let points: Vec<[f32; 3]> = o
+        let scale = noise_s / pose.size.norm().max(1e-12);
+        let points: Vec<[f32; 3]> = record
+            .observed
             .points
             .iter()
             .map(|p| {
                 let p = Vector3::from(p.map(f64::from));
-                let q = (carry * (p - translation) - noise_t) * scale;
+                let q = (carry * (p - pose.translation) - noise_t) * scale;
                 [q.x as f32, q.y as f32, q.z as f32]
             })
             .collect();
-        let mut colours: Vec<[f32; 3]> = o
-            .colours
-            .iter()
-            .map(|c| std::array::from_fn(|k| (c[k] + RGB_MEAN[k] / 255.0).clamp(0.0, 1.0)))
-            .collect();
-        if s.colour_augment {
-            colour_jitter(&mut colours, rng);
-            synthetic_noise(&mut colours, rng);
-        }
+        let colours = record_colours(record, s.colour_augment, rng);
         let (dis, rgb) = input_maps(&points, &colours, self.grid);
         let symmetric = nocs::is_symmetric_class(i64::from(record.class_id));
         let m = self.grid / 2;
@@ -155,6 +136,57 @@ impl VINetBatcher {
             bins,
         })
     }
+}
+
+/// A record's ground truth in the flipped frame, as the official augmentation uses it.
+pub(crate) struct RecordPose {
+    /// Object to camera.
+    pub rotation: Matrix3<f64>,
+    /// The object's centre relative to the record's centroid, metres.
+    pub translation: Vector3<f64>,
+    /// The box's extents, metres.
+    pub size: Vector3<f64>,
+}
+
+impl RecordPose {
+    /// The pose of `record`; `None` without targets.
+    pub fn of(record: &Record) -> Option<Self> {
+        let t = record.targets?;
+        // The cache holds the camera-to-object rotation's quaternion; the object-to-camera one
+        // is its transpose.
+        Some(Self {
+            rotation: quat_wxyz_to_matrix(t.quaternion.map(f64::from)).transpose(),
+            translation: Vector3::from(t.translation.map(f64::from)),
+            size: Vector3::from(t.size.map(f64::from)),
+        })
+    }
+}
+
+/// The official random rotation (`random_rotate`): about x, y and z by angles uniform in
+/// `[-degrees, degrees]`, drawn in that order; the identity, drawing nothing, for 0.
+pub(crate) fn random_turn(degrees: f64, rng: &mut BatchRng) -> Matrix3<f64> {
+    if degrees > 0.0 {
+        let d = degrees.to_radians();
+        let mut angle = || rng.random_range(-d..=d);
+        rot_x(angle()) * rot_y(angle()) * rot_z(angle())
+    } else {
+        Matrix3::identity()
+    }
+}
+
+/// The record's point colours in [0, 1], with the official colour handling when `augment`.
+pub(crate) fn record_colours(record: &Record, augment: bool, rng: &mut BatchRng) -> Vec<[f32; 3]> {
+    let mut colours: Vec<[f32; 3]> = record
+        .observed
+        .colours
+        .iter()
+        .map(|c| std::array::from_fn(|k| (c[k] + RGB_MEAN[k] / 255.0).clamp(0.0, 1.0)))
+        .collect();
+    if augment {
+        colour_jitter(&mut colours, rng);
+        synthetic_noise(&mut colours, rng);
+    }
+    colours
 }
 
 fn to_rows(r: &Matrix3<f64>) -> [[f64; 3]; 3] {

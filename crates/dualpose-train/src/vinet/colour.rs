@@ -80,7 +80,7 @@ pub fn synthetic_noise(colours: &mut [[f32; 3]], rng: &mut impl Rng) {
 }
 
 /// A standard normal draw (Box-Muller).
-fn standard_normal(rng: &mut impl Rng) -> f32 {
+pub(crate) fn standard_normal(rng: &mut impl Rng) -> f32 {
     let u: f32 = rng.random_range(f32::EPSILON..1.0);
     let v: f32 = rng.random();
     (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()

@@ -1,11 +1,15 @@
 //! VI-Net's training: its rotation network (`dualpose_model::vinet`) trained on maps made from
 //! the cache records' points ([`batch`], with the official augmentation and colour handling of
-//! [`colour`]), as one stage of the one loop; `state.json` records the model's kind and
-//! configuration.
+//! [`colour`]), then its translation-and-size network ([`ts`], in the run folder's `ts/`), each
+//! a stage of the one loop; `state.json` records the model's kind and configuration.
+//! [`estimate`] predicts poses with both, [`predict`] VI-Net's rotation on another model's
+//! translation and size.
 
 pub mod batch;
 pub mod colour;
+pub mod estimate;
 pub mod predict;
+pub mod ts;
 
 use std::path::Path;
 

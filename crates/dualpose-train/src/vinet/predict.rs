@@ -1,6 +1,6 @@
-//! VI-Net's rotation at test time, for objects whose translation and size another model
-//! estimated (DualPoseNet's explicit decoder, until VI-Net's own translation-and-size network
-//! exists): each object's points centred by that translation and divided by that diagonal,
+//! VI-Net's rotation at test time on objects whose translation and size another model
+//! estimated (DualPoseNet's explicit decoder; the measured alternative to VI-Net's own
+//! translation-and-size network, [`super::estimate`]): each object's points centred by that translation and divided by that diagonal,
 //! sampled and binned into the maps, one batched forward in evaluation mode (running
 //! statistics, the bins of the largest logits).
 
@@ -9,12 +9,13 @@ use std::path::Path;
 use burn::tensor::{Device, Tensor, TensorData};
 use dualpose_data::instance::{InstancePixels, sample_indices};
 use dualpose_geometry::camera::flip;
-use dualpose_geometry::nalgebra::{Matrix3, Vector3};
+use dualpose_geometry::nalgebra::Matrix3;
 use dualpose_geometry::similarity::Similarity;
-use dualpose_model::vinet::target::{from_network_axes, input_maps};
+use dualpose_model::vinet::target::input_maps;
 use dualpose_model::vinet::{VINet, VINetInput};
 use rand::Rng;
 
+use super::estimate::network_rotation_to_camera;
 use super::load_vinet;
 use crate::checkpoint;
 use crate::config::VINetSection;
@@ -86,14 +87,8 @@ impl VINetRotation {
             .convert::<f32>()
             .try_to_vec::<f32>()
             .map_err(|e| TrainError::invalid(format!("reading VI-Net's rotations: {e:?}")))?;
-        let flip = Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0));
         for (k, &i) in kept.iter().enumerate() {
-            let r: [[f64; 3]; 3] = std::array::from_fn(|a| {
-                std::array::from_fn(|c| f64::from(values[9 * k + 3 * a + c]))
-            });
-            let r = from_network_axes(&r);
-            let flipped = Matrix3::from_fn(|a, c| r[a][c]);
-            rotations[i] = Some(flip * flipped);
+            rotations[i] = Some(network_rotation_to_camera(&values[9 * k..9 * k + 9]));
         }
         Ok(rotations)
     }
@@ -125,7 +120,7 @@ impl VINetRotation {
 
 /// The points per object a VI-Net checkpoint trained on: `vinet.points` of its run folder's
 /// `config.toml` (the default without one).
-fn trained_points(dir: &Path) -> Result<usize> {
+pub(crate) fn trained_points(dir: &Path) -> Result<usize> {
     let Some((path, table)) = checkpoint::run_config(dir)? else {
         return Ok(VINetSection::default().points);
     };

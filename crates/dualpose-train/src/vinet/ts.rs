@@ -1,0 +1,436 @@
+//! VI-Net's translation-and-size stage (the official `--mode ts`): its PointNet++ network
+//! (`dualpose_model::vinet::pointnet`) trained after the rotation network on the same records,
+//! in the run folder's [`FOLDER`], with the official augmentation of `provider/dataset.py`.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use burn::data::dataset::Dataset;
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use dualpose_data::DataError;
+use dualpose_data::cache::Record;
+use dualpose_data::loader::BatchRng;
+use dualpose_geometry::nalgebra::{Matrix3, Vector3};
+use dualpose_model::model::with_seeded_draws;
+use dualpose_model::vinet::pointnet::{TsInput, TsNet, TsNetConfig, ts_loss};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::batch::{RecordPose, random_turn, record_colours};
+use super::colour::standard_normal;
+use crate::batch::CacheDataset;
+use crate::checkpoint;
+use crate::config::{Config, VINetSection};
+use crate::error::{Context, Result, fail};
+use crate::stage::{
+    CheckpointHeader, Fresh, MakeBatch, Stage, StageBatch, StageFacts, StepLoss, share_size,
+};
+
+/// The stage's folder in the run folder.
+pub const FOLDER: &str = "ts";
+
+/// The `kind` its checkpoints' `state.json` records.
+pub const KIND: &str = "vinet-ts";
+
+/// The loss terms its log writes.
+const TERMS: [&str; 2] = ["loss_translation", "loss_size"];
+
+/// Each point's official jitter: normal with this deviation per axis (metres), clipped to
+/// [`POINT_JITTER_CLIP`].
+const POINT_JITTER: f32 = 0.001;
+const POINT_JITTER_CLIP: f32 = 0.005;
+
+/// A translation-and-size checkpoint's `state.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TsState {
+    /// Step, data order and checksums.
+    #[serde(flatten)]
+    pub header: CheckpointHeader,
+    /// The model's kind, [`KIND`].
+    pub kind: String,
+    /// The network.
+    pub model: TsNetConfig,
+}
+
+/// Loads a translation-and-size checkpoint onto `device`, after verifying its weights.
+pub fn load_ts(dir: &Path, device: &Device) -> Result<(TsNet, TsState)> {
+    let state: TsState = checkpoint::read_state_as(dir)?;
+    if state.kind != KIND {
+        fail!(
+            "{} holds a {} checkpoint, not VI-Net's translation-and-size network",
+            dir.display(),
+            state.kind
+        );
+    }
+    let model = state
+        .model
+        .init(device)
+        .context("building the network of the checkpoint")?;
+    let model = checkpoint::load_weights(dir, &state.header.checksums, model)?;
+    Ok((model, state))
+}
+
+/// One instance on the host: its points centred by their mean, colours, category, targets.
+#[derive(Debug, Clone)]
+pub struct TsInstance {
+    /// Points (flipped frame, metres), centred by their mean and moved by the noise.
+    pub points: Vec<[f32; 3]>,
+    /// Colours in [0, 1].
+    pub colours: Vec<[f32; 3]>,
+    /// Category (0-based).
+    pub class: usize,
+    /// The object's centre relative to the points' frame.
+    pub translation: [f32; 3],
+    /// The box's extents.
+    pub size: [f32; 3],
+}
+
+/// A batch on the device, with its instances kept for splitting.
+#[derive(Debug, Clone)]
+pub struct TsBatch {
+    /// The network's input.
+    pub input: TsInput,
+    /// Target translations `[B, 3]`.
+    pub translation: Tensor<2>,
+    /// Target sizes `[B, 3]`.
+    pub size: Tensor<2>,
+    /// The instances.
+    pub instances: Arc<Vec<TsInstance>>,
+    /// Record indices over the concatenated caches.
+    pub indices: Vec<usize>,
+    /// The network's configuration (its neighbourhoods).
+    pub model: TsNetConfig,
+    /// The seed of the heads' dropout for this batch, drawn with the batch's augmentation, so
+    /// that a resumed run drops the same units.
+    pub dropout_seed: u64,
+}
+
+impl TsBatch {
+    /// The batch of `instances` on `device`.
+    pub fn new(
+        model: &TsNetConfig,
+        instances: Vec<TsInstance>,
+        indices: Vec<usize>,
+        device: &Device,
+    ) -> std::result::Result<Self, String> {
+        let points: Vec<_> = instances.iter().map(|i| i.points.clone()).collect();
+        let colours: Vec<_> = instances.iter().map(|i| i.colours.clone()).collect();
+        let classes: Vec<_> = instances.iter().map(|i| i.class).collect();
+        let input =
+            TsInput::new(model, &points, &colours, &classes, device).map_err(|e| e.to_string())?;
+        let b = instances.len();
+        let rows = |f: fn(&TsInstance) -> [f32; 3]| {
+            let values: Vec<f32> = instances.iter().flat_map(f).collect();
+            Tensor::<2>::from_data(TensorData::new(values, [b, 3]), device)
+        };
+        Ok(Self {
+            input,
+            translation: rows(|i| i.translation),
+            size: rows(|i| i.size),
+            instances: Arc::new(instances),
+            indices,
+            model: model.clone(),
+            dropout_seed: 0,
+        })
+    }
+}
+
+impl StageBatch for TsBatch {
+    fn len(&self) -> usize {
+        self.indices.len()
+    }
+
+    fn indices(&self) -> &[usize] {
+        &self.indices
+    }
+
+    /// Each share's neighbourhoods are computed again for its own rows.
+    fn split(&self, parts: usize) -> std::result::Result<Vec<Self>, String> {
+        let size = share_size(self.len(), parts)?;
+        let device = self.translation.device();
+        (0..parts)
+            .map(|r| {
+                let range = r * size..(r + 1) * size;
+                let instances = self.instances[range.clone()].to_vec();
+                let share = Self::new(
+                    &self.model,
+                    instances,
+                    self.indices[range].to_vec(),
+                    &device,
+                )?;
+                Ok(Self {
+                    dropout_seed: self.dropout_seed.wrapping_add(r as u64),
+                    ..share
+                })
+            })
+            .collect()
+    }
+
+    fn moved_to(self, device: &Device) -> Self {
+        Self {
+            input: self.input.to_device(device),
+            translation: self.translation.to_device(device),
+            size: self.size.to_device(device),
+            ..self
+        }
+    }
+}
+
+/// The official `--mode ts` sample of a record (`TrainingDataset._read_data`): the point
+/// jitter, the random rotation, the per-axis scale about the object's axes, the points centred
+/// by their mean, the translation noise, the colours. With `augment` off only the centring
+/// remains. `None` for a record without targets.
+pub fn ts_instance(
+    record: &Record,
+    settings: &VINetSection,
+    augment: bool,
+    rng: &mut BatchRng,
+) -> Option<TsInstance> {
+    let pose = RecordPose::of(record)?;
+    let t = pose.translation;
+    let mut points: Vec<Vector3<f64>> = record
+        .observed
+        .points
+        .iter()
+        .map(|p| {
+            let mut p = p.map(f64::from);
+            if augment {
+                for v in &mut p {
+                    let jitter = (POINT_JITTER * standard_normal(rng))
+                        .clamp(-POINT_JITTER_CLIP, POINT_JITTER_CLIP);
+                    *v += f64::from(jitter);
+                }
+            }
+            Vector3::from(p)
+        })
+        .collect();
+    let (mut translation, mut size) = (t, pose.size);
+    if augment {
+        let turned = pose.rotation * random_turn(settings.rotation_degrees, rng);
+        let [low, high] = settings.scale_noise;
+        let factors = Vector3::from_fn(|_, _| rng.random_range(low..=high));
+        // Turned in the object's frame (`turned Rᵀ`), then stretched along the turned
+        // object's axes (`turned diag(a) turnedᵀ`).
+        let carry = turned * Matrix3::from_diagonal(&factors) * pose.rotation.transpose();
+        for p in &mut points {
+            *p = carry * (*p - t) + t;
+        }
+        size = size.component_mul(&factors);
+    }
+    let centre = points.iter().sum::<Vector3<f64>>() / points.len().max(1) as f64;
+    translation -= centre;
+    let noise = match augment {
+        true => {
+            let n = settings.translation_noise;
+            Vector3::from_fn(|_, _| rng.random_range(-n..=n))
+        }
+        false => Vector3::zeros(),
+    };
+    translation += noise;
+    let points = points
+        .iter()
+        .map(|p| {
+            let q = p - centre + noise;
+            [q.x as f32, q.y as f32, q.z as f32]
+        })
+        .collect();
+    Some(TsInstance {
+        points,
+        colours: record_colours(record, augment && settings.colour_augment, rng),
+        class: usize::from(record.class_id.saturating_sub(1)),
+        translation: translation.map(|v| v as f32).into(),
+        size: size.map(|v| v as f32).into(),
+    })
+}
+
+/// Makes the batches of records.
+#[derive(Debug, Clone)]
+pub struct TsBatcher {
+    /// The network.
+    pub model: TsNetConfig,
+    /// `[vinet]`.
+    pub settings: VINetSection,
+    /// Whether to augment (training) or only centre (validation).
+    pub augment: bool,
+}
+
+impl TsBatcher {
+    /// The batch of `records` on `device`; a record without targets is an error naming it.
+    pub fn batch(
+        &self,
+        records: &[Record],
+        indices: Vec<usize>,
+        rng: &mut BatchRng,
+        device: &Device,
+    ) -> std::result::Result<TsBatch, DataError> {
+        let mut instances = Vec::with_capacity(records.len());
+        for (record, &index) in records.iter().zip(&indices) {
+            let instance = ts_instance(record, &self.settings, self.augment, rng)
+                .ok_or_else(|| {
+                    DataError::format(
+                        Path::new("."),
+                        format!(
+                            "cache record {index} (image {} instance {}): no targets for VI-Net's translation and size",
+                            record.image, record.instance_id
+                        ),
+                    )
+                })?;
+            instances.push(instance);
+        }
+        let dropout_seed = rng.random();
+        let batch = TsBatch::new(&self.model, instances, indices, device)
+            .map_err(|e| DataError::format(Path::new("."), e))?;
+        Ok(TsBatch {
+            dropout_seed,
+            ..batch
+        })
+    }
+}
+
+/// The translation-and-size network trained from `[vinet.ts]` and `[optim]`.
+pub struct TsStage<'a> {
+    config: &'a Config,
+    model_config: TsNetConfig,
+    device: Device,
+    val_set: Option<CacheDataset>,
+}
+
+impl<'a> TsStage<'a> {
+    /// The stage of `config` on `device`, validating on `val_set`.
+    pub fn new(config: &'a Config, device: &Device, val_set: Option<CacheDataset>) -> Result<Self> {
+        Ok(Self {
+            config,
+            model_config: config.vinet.ts.network.clone(),
+            device: device.clone(),
+            val_set,
+        })
+    }
+
+    /// The steps it trains.
+    pub fn steps(config: &Config) -> usize {
+        match config.vinet.ts.steps {
+            0 => config.optim.max_steps,
+            n => n,
+        }
+    }
+
+    fn batcher_with(&self, augment: bool) -> TsBatcher {
+        TsBatcher {
+            model: self.model_config.clone(),
+            settings: self.config.vinet.clone(),
+            augment,
+        }
+    }
+
+    fn losses(model: &TsNet, batch: &TsBatch) -> StepLoss {
+        let out = model.forward(&batch.input);
+        let l = ts_loss(&out, batch.translation.clone(), batch.size.clone());
+        StepLoss {
+            total: l.total,
+            terms: TERMS
+                .iter()
+                .map(|n| n.to_string())
+                .zip([l.translation, l.size])
+                .collect(),
+        }
+    }
+}
+
+impl Stage for TsStage<'_> {
+    type Module = TsNet;
+    type Batch = TsBatch;
+
+    fn facts(&self) -> StageFacts {
+        let steps = Self::steps(self.config);
+        let optim = crate::config::OptimSection {
+            max_steps: steps,
+            ..self.config.optim.clone()
+        };
+        // One device: the heads' dropout draws from the device's generator, seeded per batch
+        // under one process-wide lock, which replicas on other threads would wait on.
+        StageFacts {
+            label: "translation-and-size stage".into(),
+            folder: FOLDER.into(),
+            data_parallel: false,
+            ..StageFacts::first_stage("VI-Net translation and size", &TERMS, steps, &optim)
+        }
+    }
+
+    fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Batches on the autodiff device, so that batch norm trains on batch statistics.
+    fn batcher(&self) -> MakeBatch<TsBatch> {
+        let batcher = self.batcher_with(true);
+        let device = self.device.clone().autodiff();
+        Box::new(move |records, indices, rng| batcher.batch(&records, indices, rng, &device))
+    }
+
+    fn fresh(&self) -> Result<Fresh<TsNet>> {
+        let seed = self.config.optim.seed;
+        let module = self
+            .model_config
+            .init_seeded(seed, &self.device.clone().autodiff())
+            .context("building VI-Net's translation-and-size network")?;
+        Ok(Fresh::at_start(module, seed))
+    }
+
+    fn load(&self, dir: &Path) -> Result<TsNet> {
+        let (model, state) = load_ts(dir, &self.device.clone().autodiff())?;
+        if state.model != self.model_config {
+            fail!(
+                "the [vinet.ts] network differs from the checkpoint {} (a resumed run keeps its network)",
+                dir.display()
+            );
+        }
+        Ok(model)
+    }
+
+    fn loss(&self, model: &TsNet, batch: &TsBatch) -> Result<StepLoss> {
+        let device = batch.translation.device();
+        Ok(with_seeded_draws(&device, batch.dropout_seed, || {
+            Self::losses(model, batch)
+        }))
+    }
+
+    /// The mean loss over `[data.val]` in evaluation mode, on points only centred.
+    fn validate(&self, model: &TsNet) -> Result<Option<f64>> {
+        let Some(val) = &self.val_set else {
+            return Ok(None);
+        };
+        let batcher = self.batcher_with(false);
+        let model = model.valid();
+        let mut rng = BatchRng::seed_from_u64(0);
+        let indices: Vec<usize> = (0..val.len()).collect();
+        let (mut sum, mut count) = (0.0, 0usize);
+        for chunk in indices.chunks(self.config.data.batch_size.max(1)) {
+            let records = val.get_many(chunk.to_vec())?;
+            let batch = batcher.batch(&records, chunk.to_vec(), &mut rng, &self.device)?;
+            let total = Self::losses(&model, &batch).total.into_scalar::<f32>();
+            sum += f64::from(total) * chunk.len() as f64;
+            count += chunk.len();
+        }
+        Ok(Some(if count == 0 {
+            f64::NAN
+        } else {
+            sum / count as f64
+        }))
+    }
+
+    fn state_json(&self, header: CheckpointHeader) -> Result<String> {
+        Ok(serde_json::to_string_pretty(&TsState {
+            header,
+            kind: KIND.into(),
+            model: self.model_config.clone(),
+        })?)
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "PointNet++ on {} points, centres {:?}, propagation widths {:?}",
+            self.config.vinet.points, self.model_config.centres, self.model_config.propagation
+        )
+    }
+}
