@@ -1,6 +1,7 @@
 //! `dualpose bench vinet`: VI-Net's training samples/s, batch-1 inference latency and where the
 //! forward's time goes (the spherical FPN, the V-branch, the I-branch and its resampling
-//! tables), with the peak resident memory. `scripts/vinet_cost.sh` runs it beside `bench
+//! tables), its translation-and-size network ([`crate::vinet_ts`]), with the peak resident
+//! memory. `scripts/vinet_cost.sh` runs it beside `bench
 //! model` for DualPoseNet's presets.
 
 use std::time::Instant;
@@ -18,6 +19,7 @@ use serde::Serialize;
 
 use dualpose_train::error::Context;
 
+use crate::vinet_ts::TsRecord;
 use crate::{Result, bail, median_seconds, peak_rss_mib, sync};
 
 /// What `dualpose bench vinet` measures.
@@ -33,6 +35,9 @@ pub struct VINetSettings {
     /// Timed repetitions per measurement (after one warm-up run).
     #[cfg_attr(feature = "clap", arg(long, default_value_t = 3))]
     pub iters: usize,
+    /// Points per instance of the translation-and-size network (official `sample_num` 2048).
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 2048))]
+    pub points: usize,
 }
 
 impl Default for VINetSettings {
@@ -41,6 +46,7 @@ impl Default for VINetSettings {
             config: "small".into(),
             batch: 8,
             iters: 3,
+            points: 2048,
         }
     }
 }
@@ -69,6 +75,8 @@ pub struct VINetRecord {
     /// Building one viewpoint's 3-nearest-neighbour resampling table (the first use of a bin
     /// pair; later uses read the process-wide cache).
     pub resample_table_ms: f64,
+    /// The translation-and-size network of the same preset.
+    pub translation_size: TsRecord,
     /// The process's peak resident memory so far (MiB), from `/proc/self/status`.
     pub peak_rss_mib: f64,
 }
@@ -118,7 +126,7 @@ fn targets(
 /// The trainable parameters of a module on an autodiff device: `Module::num_params` also counts
 /// the batch norms' running statistics, which are not trained (PyTorch's count of the same
 /// network leaves them out).
-fn trainable_params<M: Module>(module: &M) -> usize {
+pub(crate) fn trainable_params<M: Module>(module: &M) -> usize {
     struct Count(usize);
     impl burn::module::ModuleVisitor for Count {
         fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
@@ -215,6 +223,13 @@ pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result
         std::hint::black_box(ResampleTable::new(&bins.rotation(m), m));
     }
     let resample_table_ms = start.elapsed().as_secs_f64() * 1e3 / tables as f64;
+    let translation_size = crate::vinet_ts::measure(
+        &settings.config,
+        base,
+        settings.batch,
+        settings.points,
+        settings.iters,
+    )?;
     Ok(VINetRecord {
         config: settings.config.clone(),
         backend: backend.to_string(),
@@ -232,6 +247,7 @@ pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result
             in_plane,
         },
         resample_table_ms,
+        translation_size,
         peak_rss_mib: peak_rss_mib(),
     })
 }
@@ -244,6 +260,7 @@ impl VINetRecord {
             "VI-Net {} on {} ({} threads): {} parameters\n\
              training, batch {}: {:.2} samples/s ({:.3} s per step: forward {:.3} s, forward + backward {:.3} s)\n\
              inference, batch 1: {:.1} ms per instance (backbone {:.1} ms, V-branch {:.1} ms, I-branch {:.1} ms); a new resampling table {:.1} ms\n\
+             {}\n\
              peak resident memory {:.0} MiB",
             self.config,
             self.backend,
@@ -259,6 +276,7 @@ impl VINetRecord {
             p.viewpoint,
             p.in_plane,
             self.resample_table_ms,
+            self.translation_size.summary(),
             self.peak_rss_mib
         )
     }
@@ -275,15 +293,20 @@ mod tests {
             config: "small".into(),
             batch: 2,
             iters: 1,
+            points: 256,
         };
         let record = measure("flex", &device, &settings).expect("measured");
         assert!(record.params > 100_000);
         assert!(record.train_samples_per_s > 0.0 && record.infer_ms_per_instance > 0.0);
+        let ts = &record.translation_size;
+        assert!(ts.params > 10_000 && ts.points == 256);
+        assert!(ts.train_samples_per_s > 0.0 && ts.neighbourhoods_s > 0.0);
         let json = serde_json::to_value(&record).unwrap();
         for key in [
             "train_step_s",
             "infer_parts_ms",
             "resample_table_ms",
+            "translation_size",
             "peak_rss_mib",
         ] {
             assert!(json.get(key).is_some(), "{key}");

@@ -219,3 +219,57 @@ def test_the_second_stage_equals_dualpose_infer_iterative(tmp_path_factory, cli)
     assert {o["estimate"] for o in objects} == {"iterative"}
     plain = predictor.predict(*arrays, YCB_INTRINSICS, depth_scale=0.1)
     assert {o["estimate"] for o in plain} == {"explicit"}
+
+
+# The tiny VI-Net of crates/dualpose-train/tests/vinet.rs: both of its stages.
+TINY_VINET = [
+    'model.kind="vinet"',
+    "model.grid=16",
+    "model.widths=[4, 8, 8, 8]",
+    "model.viewpoint_embed=[8, 16]",
+    "model.classifier_hidden=[8, 4]",
+    "model.inplane_convs=[8, 8, 8, 16, 16]",
+    "model.inplane_hidden=[8, 4]",
+    "vinet.points=96",
+    'optim.schedule="warmup_cosine"',
+    "optim.warmup_steps=2",
+    "vinet.ts.centres=[32, 16, 8, 4]",
+    "vinet.ts.abstraction=[[4, 4, 8], [4, 4, 8], [8, 8, 8], [8, 8, 8]]",
+    "vinet.ts.propagation=[[8, 8], [8, 8], [8, 8], [8, 8]]",
+    "vinet.ts.head_hidden=[8, 4]",
+]
+
+
+def test_a_vinet_run_predicts_as_dualpose_infer(tiny_run, cli, tmp_path):
+    _, data = tiny_run
+    text = (REPO / "tests" / "fixtures" / "configs" / "tiny-real.toml").read_text()
+    config = tmp_path / "vinet.toml"
+    config.write_text(text.replace("@DIR@", str(data.parent)))
+    run = tmp_path / "vinet"
+    sets = [arg for s in TINY_VINET for arg in ("--set", s)]
+    cli("train", "--config", config, "--out", run, *sets)
+    assert (run / "ts" / "checkpoints").is_dir()
+    prefix = data / "Real" / "test" / "scene_1" / "0000"
+    files = {
+        k: f"{prefix}_{k}.{'txt' if k == 'meta' else 'png'}"
+        for k in ("color", "depth", "mask", "meta")
+    }
+    expected = _cli_objects(cli, run, files, tmp_path)
+    predictor = dualpose.Predictor.load(run)
+    arrays = (
+        dualpose.read_color(files["color"]),
+        dualpose.read_depth(files["depth"]),
+        dualpose.read_mask(files["mask"]),
+        INTRINSICS,
+    )
+    objects = predictor.predict(*arrays, classes=files["meta"])
+    _assert_objects_equal(objects, expected)
+    assert {o["estimate"] for o in objects} == {"vinet"}
+    rotation = objects[0]["rotation"]
+    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-5)
+    # Refinement and the second stage are DualPoseNet's; VI-Net's size head needs the classes.
+    for kwargs, named in (({"refine": True}, "refine"), ({"iterative": True}, "iterative")):
+        with pytest.raises(ValueError, match=named):
+            predictor.predict(*arrays, classes=files["meta"], **kwargs)
+    with pytest.raises(ValueError, match="class"):
+        predictor.predict(*arrays)

@@ -1,7 +1,8 @@
 //! A checkpoint's weights as safetensors, for use from PyTorch, numpy and others.
 //!
 //! Tensor names are the module paths of `DualPoseNet` (for example `encoder.stages.0.p.weight`)
-//! or of `VINet` (`backbone.distance.stem.conv.weight`),
+//! or of `VINet` (`backbone.distance.stem.conv.weight`) or `TsNet`
+//! (`abstraction.0.scales.0.layers.0.linear.weight`),
 //! the same for every checkpoint of a configuration; [`safetensors_index`] lists them with their
 //! shapes (`docs/training.md` documents the scheme). Linear weights keep Burn's `[d_in, d_out]`
 //! layout (transpose them for `torch.nn.Linear`). The network configuration is written next to
@@ -49,20 +50,34 @@ pub fn safetensors_index(path: &Path) -> Result<Vec<TensorEntry>> {
 
 /// Writes the weights of the checkpoint at `from` (a checkpoint folder, its `model.bpk`, or a
 /// run folder) to `out`, atomically, loading them on `device`, and the configuration to
-/// `<out>.json`. The checkpoint's kind picks the network: DualPoseNet's, or VI-Net's (whose
-/// configuration file then holds `kind = "vinet"` beside its fields).
+/// `<out>.json`. The checkpoint's kind picks the network: DualPoseNet's, VI-Net's rotation
+/// network (`kind = "vinet"` beside its fields in the configuration file) or its
+/// translation-and-size network (`kind = "vinet-ts"`, the run's `ts/` folder).
 pub fn export(from: &Path, out: &Path, device: &Device) -> Result<()> {
     let dir = checkpoint::resolve(from)?;
-    if checkpoint::model_kind(&dir)? == crate::vinet::KIND {
-        let (model, state) = crate::vinet::load_vinet(&dir, device)?;
-        let mut config = serde_json::to_value(&state.model)?;
+    let with_kind = |config: serde_json::Value, kind: &str| {
+        let mut config = config;
         if let Some(fields) = config.as_object_mut() {
-            fields.insert("kind".into(), crate::vinet::KIND.into());
+            fields.insert("kind".into(), kind.into());
         }
-        return write_export(&model, &config, out);
+        config
+    };
+    match checkpoint::model_kind(&dir)?.as_str() {
+        crate::vinet::KIND => {
+            let (model, state) = crate::vinet::load_vinet(&dir, device)?;
+            let config = with_kind(serde_json::to_value(&state.model)?, crate::vinet::KIND);
+            write_export(&model, &config, out)
+        }
+        crate::vinet::ts::KIND => {
+            let (model, state) = crate::vinet::ts::load_ts(&dir, device)?;
+            let config = with_kind(serde_json::to_value(&state.model)?, crate::vinet::ts::KIND);
+            write_export(&model, &config, out)
+        }
+        _ => {
+            let (model, state) = checkpoint::load_model(&dir, device)?;
+            write_export(&model, &serde_json::to_value(&state.model)?, out)
+        }
     }
-    let (model, state) = checkpoint::load_model(&dir, device)?;
-    write_export(&model, &serde_json::to_value(&state.model)?, out)
 }
 
 /// Writes `model` as safetensors to `out` and `config` to `<out>.json`, both atomically.

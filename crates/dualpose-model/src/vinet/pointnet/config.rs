@@ -48,8 +48,9 @@ impl TsNetConfig {
         Self::new()
     }
 
-    /// The same architecture for CPU training: a quarter of the centres of each level and half
-    /// of every width.
+    /// The same architecture for CPU training: a quarter of the centres of each level, half
+    /// of the abstraction widths, a quarter of the per-point widths (the propagation to the
+    /// input points and the heads, where the time goes).
     pub fn small() -> Self {
         Self::new()
             .with_centres(vec![128, 64, 32, 16])
@@ -60,12 +61,12 @@ impl TsNetConfig {
                 vec![64, 64, 128],
             ])
             .with_propagation(vec![
+                vec![64, 64],
+                vec![64, 64],
                 vec![128, 128],
                 vec![128, 128],
-                vec![128, 128],
-                vec![256, 256],
             ])
-            .with_head_hidden([128, 64])
+            .with_head_hidden([64, 32])
     }
 
     /// The preset `name` ("paper" or "small").
