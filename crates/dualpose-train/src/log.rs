@@ -240,9 +240,10 @@ pub(crate) fn plot_log(lines: &[LogLine], path: &Path) -> Result<()> {
 }
 
 /// Plots the logs of the run folder `run`, also while it trains: its own (to `out`, default
-/// `<run>/plots/loss.png`) and, when the run has one, its second stage's (to
-/// `<run>/iterative/plots/loss.png`, or `out` with `-iterative` before the extension). Returns
-/// each plotted log with its file.
+/// `<run>/plots/loss.png`) and every stage folder's that has logged a step (DualPoseNet's
+/// second stage in `iterative/`, VI-Net's translation and size in `ts/`: to
+/// `<run>/<stage>/plots/loss.png`, or `out` with `-<stage>` before the extension), by folder
+/// name. Returns each plotted log with its file.
 pub fn plot_run(run: &Path, out: Option<&Path>) -> Result<Vec<(Vec<LogLine>, PathBuf)>> {
     let log_path = run.join("log.jsonl");
     if !log_path.is_file() {
@@ -252,18 +253,38 @@ pub fn plot_run(run: &Path, out: Option<&Path>) -> Result<Vec<(Vec<LogLine>, Pat
         )));
     }
     let mut plotted = vec![plot_file(&log_path, out, &run.join("plots"))?];
-    let stage = crate::iterative::stage_dir(run);
-    let stage_log = stage.join("log.jsonl");
-    if stage_log.is_file() && !read_log(&stage_log, usize::MAX)?.is_empty() {
+    for (name, stage) in stage_folders(run)? {
+        let stage_log = stage.join("log.jsonl");
+        if read_log(&stage_log, usize::MAX)?.is_empty() {
+            continue;
+        }
         let out = out.map(|o| {
             let stem = o
                 .file_stem()
                 .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-            o.with_file_name(format!("{stem}-iterative.png"))
+            o.with_file_name(format!("{stem}-{name}.png"))
         });
         plotted.push(plot_file(&stage_log, out.as_deref(), &stage.join("plots"))?);
     }
     Ok(plotted)
+}
+
+/// The run folder's stage folders (its subfolders with a `log.jsonl`: `iterative/`, `ts/`, or
+/// any stage's), by name.
+fn stage_folders(run: &Path) -> Result<Vec<(String, PathBuf)>> {
+    let entries =
+        std::fs::read_dir(run).with_context(|| format!("reading {}", run.display()))?;
+    let mut folders = Vec::new();
+    for entry in entries {
+        let path = entry.with_context(|| format!("reading {}", run.display()))?.path();
+        if path.join("log.jsonl").is_file()
+            && let Some(name) = path.file_name().and_then(|n| n.to_str())
+        {
+            folders.push((name.to_string(), path.clone()));
+        }
+    }
+    folders.sort();
+    Ok(folders)
 }
 
 /// Plots the log `log_path` to `out` (default `<plots>/loss.png`).
@@ -372,6 +393,26 @@ mod tests {
             .map(|(n, _)| n)
             .collect();
         assert_eq!(names, ["total", "add_1", "add_2"]);
+        // Any stage folder plots, by name (VI-Net's `ts/`), and to `out` with its suffix.
+        let ts = dir.path().join("ts");
+        std::fs::create_dir_all(&ts).unwrap();
+        std::fs::write(
+            ts.join("log.jsonl"),
+            "{\"step\":2,\"loss\":0.2,\"loss_translation\":0.1,\"loss_size\":0.1,\"lr\":0.001,\"samples_per_s\":9.0}\n",
+        )
+        .unwrap();
+        let out = dir.path().join("chart.png");
+        let plotted = plot_run(dir.path(), Some(&out)).unwrap();
+        let files: Vec<&Path> = plotted.iter().map(|(_, f)| f.as_path()).collect();
+        assert_eq!(
+            files,
+            [
+                out.as_path(),
+                &dir.path().join("chart-iterative.png"),
+                &dir.path().join("chart-ts.png")
+            ]
+        );
+        assert!(files.iter().all(|f| f.is_file()));
     }
 
     #[test]
