@@ -272,11 +272,12 @@ pub fn plot_run(run: &Path, out: Option<&Path>) -> Result<Vec<(Vec<LogLine>, Pat
 /// The run folder's stage folders (its subfolders with a `log.jsonl`: `iterative/`, `ts/`, or
 /// any stage's), by name.
 fn stage_folders(run: &Path) -> Result<Vec<(String, PathBuf)>> {
-    let entries =
-        std::fs::read_dir(run).with_context(|| format!("reading {}", run.display()))?;
+    let entries = std::fs::read_dir(run).with_context(|| format!("reading {}", run.display()))?;
     let mut folders = Vec::new();
     for entry in entries {
-        let path = entry.with_context(|| format!("reading {}", run.display()))?.path();
+        let path = entry
+            .with_context(|| format!("reading {}", run.display()))?
+            .path();
         if path.join("log.jsonl").is_file()
             && let Some(name) = path.file_name().and_then(|n| n.to_str())
         {

@@ -33,10 +33,19 @@ pub struct TrainSummary {
     pub checkpoint: Option<PathBuf>,
     /// The first stage's logged lines, the resumed history included.
     pub log: Vec<LogLine>,
-    /// The second stage's run, when `[iterative]` is enabled.
-    pub iterative: Option<StageSummary>,
-    /// VI-Net's translation-and-size stage, when `[vinet.ts]` is enabled.
-    pub ts: Option<StageSummary>,
+    /// Every later stage trained after the first, in order, by its folder in the run
+    /// (`iterative` with `[iterative]` enabled, `ts` for VI-Net with `[vinet.ts]` enabled).
+    pub later: Vec<(String, StageSummary)>,
+}
+
+impl TrainSummary {
+    /// The later stage in `folder` (`"iterative"`, `"ts"`), when the run trained one.
+    pub fn stage(&self, folder: &str) -> Option<&StageSummary> {
+        self.later
+            .iter()
+            .find(|(f, _)| f == folder)
+            .map(|(_, summary)| summary)
+    }
 }
 
 /// Trains `config` in `run_dir` on `devices` (plain devices; their autodiff versions are used).
@@ -89,16 +98,16 @@ pub fn train(
             &VINetStage::new(&config, device, val_set.clone())?,
             progress,
         )?;
-        let ts = match vinet_ts {
-            true => Some(run.train(&TsStage::new(&config, device, val_set)?, progress)?),
-            false => None,
-        };
+        let mut later = Vec::new();
+        if vinet_ts {
+            let ts = run.train(&TsStage::new(&config, device, val_set)?, progress)?;
+            later.push((crate::vinet::ts::FOLDER.to_string(), ts));
+        }
         return Ok(TrainSummary {
             steps: first.steps,
             checkpoint: first.checkpoint,
             log: first.log,
-            iterative: None,
-            ts,
+            later,
         });
     }
     let first = match options.second_stage_only {
@@ -109,19 +118,17 @@ pub fn train(
         record_early_start(run_dir, first.steps)?;
         config.iterative.start = first.steps;
     }
-    let iterative = match config.iterative.enabled {
-        true => {
-            let stage = IterativeStage::new(&config, run_dir, device, val_set)?;
-            Some(run.train(&stage, progress)?)
-        }
-        false => None,
-    };
+    let mut later = Vec::new();
+    if config.iterative.enabled {
+        let stage = IterativeStage::new(&config, run_dir, device, val_set)?;
+        let second = run.train(&stage, progress)?;
+        later.push((crate::iterative::FOLDER.to_string(), second));
+    }
     Ok(TrainSummary {
         steps: first.steps,
         checkpoint: first.checkpoint,
         log: first.log,
-        iterative,
-        ts: None,
+        later,
     })
 }
 

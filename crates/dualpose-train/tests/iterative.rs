@@ -82,7 +82,7 @@ fn the_second_stage_trains_resumes_exactly_and_is_evaluated() {
     )
     .unwrap();
     assert_eq!(a.steps, 6, "the first stage stops at iterative.start");
-    let second = a.iterative.expect("second stage");
+    let second = a.stage("iterative").cloned().expect("second stage");
     assert_eq!(second.steps, 12);
     assert_eq!(second.log.len(), 6);
     assert!(
@@ -122,7 +122,7 @@ fn the_second_stage_trains_resumes_exactly_and_is_evaluated() {
         &Quiet,
     )
     .unwrap();
-    assert!(c.iterative.is_none() && c.steps == 6);
+    assert!(c.stage("iterative").is_none() && c.steps == 6);
     let second_only = TrainOptions {
         second_stage_only: true,
         ..TrainOptions::default()
@@ -135,7 +135,10 @@ fn the_second_stage_trains_resumes_exactly_and_is_evaluated() {
         &Quiet,
     )
     .unwrap();
-    assert_eq!(c.iterative.expect("second stage").steps, 12);
+    assert_eq!(
+        c.stage("iterative").cloned().expect("second stage").steps,
+        12
+    );
     assert_eq!(second_stage_losses(&run_a), second_stage_losses(&run_c));
     assert_eq!(c.log.len(), 6, "the first stage's log, untouched");
     let resolved = std::fs::read_to_string(run_c.join("config.toml")).unwrap();
@@ -163,7 +166,10 @@ fn the_second_stage_trains_resumes_exactly_and_is_evaluated() {
         &Quiet,
     )
     .unwrap();
-    assert_eq!(b.iterative.expect("second stage").steps, 9);
+    assert_eq!(
+        b.stage("iterative").cloned().expect("second stage").steps,
+        9
+    );
     let resume = TrainOptions {
         resume: true,
         ..TrainOptions::default()
@@ -287,7 +293,7 @@ fn the_real_data_configs_train_a_second_stage_in_a_short_run() {
             trained.steps, 3,
             "{file}: the first stage stops at iterative.start"
         );
-        let second = trained.iterative.expect("a second stage");
+        let second = trained.stage("iterative").cloned().expect("a second stage");
         assert_eq!(second.steps, 6, "{file}");
         let checkpoint = run.join("iterative/checkpoints/step-00000006");
         assert!(checkpoint.join("model.bpk").is_file(), "{file}");
@@ -332,7 +338,7 @@ fn the_margin_starts_the_second_stage_early_and_its_best_checkpoint_is_evaluated
         summary.steps, 2,
         "the first stage ends at the first validation"
     );
-    let second = summary.iterative.expect("second stage");
+    let second = summary.stage("iterative").cloned().expect("second stage");
     assert_eq!(
         second.steps, 12,
         "the second stage trains the rest of the run"
@@ -355,7 +361,12 @@ fn the_margin_starts_the_second_stage_early_and_its_best_checkpoint_is_evaluated
     let again = train(&config, &run, std::slice::from_ref(&device), resume, &Quiet).unwrap();
     assert_eq!(again.steps, 2);
     assert_eq!(
-        again.iterative.expect("second stage").log.len(),
+        again
+            .stage("iterative")
+            .cloned()
+            .expect("second stage")
+            .log
+            .len(),
         second.log.len()
     );
     // Prediction takes the best checkpoint by default, the newest when asked.

@@ -106,7 +106,7 @@ fn vinet_trains_logs_its_terms_checkpoints_its_kind_and_resumes_exactly() {
     );
 
     // The translation-and-size stage trained after it, in `ts/`, with its own terms.
-    let ts = a.ts.as_ref().expect("the translation-and-size stage");
+    let ts = a.stage("ts").expect("the translation-and-size stage");
     assert_eq!(ts.steps, 6);
     for line in &ts.log {
         let names: Vec<&str> = line.terms.0.iter().map(|(n, _)| n.as_str()).collect();
@@ -127,7 +127,7 @@ fn vinet_trains_logs_its_terms_checkpoints_its_kind_and_resumes_exactly() {
     let b_dir = dir.join("b");
     run(&half, &b_dir, false).expect("the first half");
     let b = run(&full, &b_dir, true).expect("the resumed half");
-    let b_ts = b.ts.as_ref().expect("the resumed ts stage");
+    let b_ts = b.stage("ts").expect("the resumed ts stage");
     for (a_log, b_log) in [(&a.log, &b.log), (&ts.log, &b_ts.log)] {
         assert_eq!(b_log.len(), a_log.len());
         for (x, y) in a_log.iter().zip(b_log) {
@@ -350,7 +350,7 @@ fn vinet_trains_on_wgpu() {
     .expect("training on wgpu");
     assert_eq!(summary.steps, 2);
     assert!(summary.log.iter().all(|l| l.loss.is_finite()));
-    let ts = summary.ts.as_ref().expect("the translation-and-size stage");
+    let ts = summary.stage("ts").expect("the translation-and-size stage");
     assert_eq!(ts.steps, 2);
     assert!(ts.log.iter().all(|l| l.loss.is_finite()));
     assert!(

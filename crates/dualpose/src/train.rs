@@ -81,14 +81,14 @@ pub fn run(mut args: TrainArgs) -> Result<()> {
             config.first_stage_steps()
         ),
     }
-    if let Some(second) = &summary.iterative {
-        match &second.checkpoint {
+    for (folder, stage) in &summary.later {
+        match &stage.checkpoint {
             Some(dir) => println!(
-                "second stage done: {} steps; checkpoint {}",
-                second.steps,
+                "{folder} stage done: {} steps; checkpoint {}",
+                stage.steps,
                 dir.display()
             ),
-            None => println!("second stage: nothing to do at step {}", second.steps),
+            None => println!("{folder} stage: nothing to do at step {}", stage.steps),
         }
     }
     Ok(())
