@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # VI-Net against DualPoseNet on the same generated data (docs/evaluation.md, "VI-Net against
 # DualPoseNet"): for each seed, the embedded DualPoseNet default (configs/synthetic.toml) and the
-# embedded VI-Net default (configs/synthetic-vinet.toml) are trained, then the DualPoseNet run is
-# evaluated with the VI-Net run's rotation beside its own explicit pose (`dualpose eval --vinet`:
-# VI-Net's rotation on DualPoseNet's translation and size) on the default test split, on a noisy
+# embedded VI-Net default (configs/synthetic-vinet.toml, both of its networks) are trained, then
+# the VI-Net run is evaluated on its own (its translation and size, then its rotation) and the
+# DualPoseNet run with the VI-Net run's rotation beside its own explicit pose (`dualpose eval
+# --vinet`: VI-Net's rotation on DualPoseNet's translation and size) on the default test split, on a noisy
 # split (3 mm depth noise, 5 % depth holes, noisy detections) and on a REAL-style split (the
 # splits of scripts/ablation.sh). scripts/vinet_table.py turns the run folders into the table.
 #
@@ -64,6 +65,10 @@ for seed in ${SEEDS:-0 1}; do
         dir=$dpn/eval/$split
         timed "$dir/summary.json" "$dir/seconds" \
             eval --config configs/synthetic.toml --checkpoint "$dpn" --vinet "$vinet" \
+            --out "$dir" "${sets[@]}"
+        dir=$vinet/eval/$split
+        timed "$dir/summary.json" "$dir/seconds" \
+            eval --config configs/synthetic-vinet.toml --checkpoint "$vinet" \
             --out "$dir" "${sets[@]}"
     done
 done

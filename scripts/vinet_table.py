@@ -1,5 +1,6 @@
-"""The table of scripts/vinet_compare.sh: per split, DualPoseNet's explicit pose and VI-Net's
-rotation on DualPoseNet's translation and size, mean and half the range over the seeds.
+"""The table of scripts/vinet_compare.sh: per split, DualPoseNet's explicit pose, VI-Net with its
+own translation and size, and VI-Net's rotation on DualPoseNet's translation and size, mean and
+half the range over the seeds.
 
     python3 scripts/vinet_table.py runs/vinet-compare
 """
@@ -19,6 +20,7 @@ METRICS = [
 LABELS = {
     "explicit": "DualPoseNet (explicit)",
     "vinet": "VI-Net rotation, DualPoseNet t and s",
+    "vinet-own": "VI-Net (its own t and s)",
 }
 
 
@@ -46,6 +48,11 @@ def main():
                 continue
             for entry in json.loads(path.read_text()):
                 rows.setdefault(entry["variant"], []).append(entry)
+        for run in sorted(args.out.glob("vinet-seed*")):
+            path = run / "eval" / split / "summary.json"
+            if path.is_file():
+                for entry in json.loads(path.read_text()):
+                    rows.setdefault("vinet-own", []).append(entry)
         if not rows:
             continue
         seeds = max(len(v) for v in rows.values())

@@ -143,7 +143,12 @@ pub(crate) fn write_module<M: Module>(
 /// error naming its kind.
 pub fn read_state(dir: &Path) -> Result<TrainerState> {
     // Read once: the kind is checked on the same parsed text the state comes from.
-    let state: serde_json::Value = read_state_as(dir)?;
+    dualposenet_state(dir, read_state_as(dir)?)
+}
+
+/// DualPoseNet's state from the parsed `state.json` of the checkpoint `dir`; another model's
+/// is an error naming its kind.
+pub(crate) fn dualposenet_state(dir: &Path, state: serde_json::Value) -> Result<TrainerState> {
     let kind = kind_of(&state);
     if kind != "dualposenet" {
         fail!(
@@ -151,6 +156,15 @@ pub fn read_state(dir: &Path) -> Result<TrainerState> {
             dir.display()
         );
     }
+    serde_json::from_value(state)
+        .with_context(|| format!("parsing {}", dir.join(STATE_FILE).display()))
+}
+
+/// A stage's state from the parsed `state.json` of the checkpoint `dir`.
+pub fn state_from<T: serde::de::DeserializeOwned>(
+    dir: &Path,
+    state: serde_json::Value,
+) -> Result<T> {
     serde_json::from_value(state)
         .with_context(|| format!("parsing {}", dir.join(STATE_FILE).display()))
 }

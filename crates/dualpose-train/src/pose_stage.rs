@@ -91,15 +91,17 @@ impl Stage for PoseStage<'_> {
         Ok(Fresh::at_start(module, seed))
     }
 
-    fn load(&self, dir: &Path) -> Result<DualPoseNet> {
-        let (model, state) = checkpoint::load_model(dir, &self.device.clone().autodiff())?;
+    fn module_for(&self, dir: &Path, state: serde_json::Value) -> Result<DualPoseNet> {
+        let state = checkpoint::dualposenet_state(dir, state)?;
         if state.model != self.model_config {
             fail!(
                 "the [model] section differs from the checkpoint {} (a resumed run keeps its network)",
                 dir.display()
             );
         }
-        Ok(model)
+        self.model_config
+            .init(&self.device.clone().autodiff())
+            .context("building the network of the checkpoint")
     }
 
     fn loss(&self, model: &DualPoseNet, batch: &TrainingBatch) -> Result<StepLoss> {

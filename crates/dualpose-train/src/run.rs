@@ -229,8 +229,12 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         let (settings, placement) = (facts.adam, facts.placement);
         let (module, optimizer, step, sampler) = match &resume_from {
             Some(checkpoint_dir) => {
-                let module = stage.load(checkpoint_dir)?;
-                let header: CheckpointHeader = checkpoint::read_state_as(checkpoint_dir)?;
+                // state.json read once: the header and the stage's own check come from it.
+                let state: serde_json::Value = checkpoint::read_state_as(checkpoint_dir)?;
+                let header: CheckpointHeader =
+                    checkpoint::state_from(checkpoint_dir, state.clone())?;
+                let module = stage.module_for(checkpoint_dir, state)?;
+                let module = checkpoint::load_weights(checkpoint_dir, &header.checksums, module)?;
                 let host = checkpoint::read_optimizer(checkpoint_dir, &header.checksums)?
                     .with_form(settings.form);
                 progress.note(&format!(

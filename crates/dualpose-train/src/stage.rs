@@ -184,9 +184,11 @@ pub trait Stage: Sync {
     fn batcher(&self) -> MakeBatch<Self::Batch>;
     /// A new module and where it starts.
     fn fresh(&self) -> Result<Fresh<Self::Module>>;
-    /// The module of the checkpoint `dir` (verified), after checking that it belongs to this
-    /// stage's configuration.
-    fn load(&self, dir: &Path) -> Result<Self::Module>;
+    /// The module to load the checkpoint `dir` into (its initial values are replaced), after
+    /// checking that the checkpoint's `state.json` (`state`, read once by the loop) belongs to
+    /// this stage's configuration. The loop verifies and loads the weights, the optimiser state
+    /// and the data order ([`CheckpointHeader`]).
+    fn module_for(&self, dir: &Path, state: serde_json::Value) -> Result<Self::Module>;
     /// The loss of `batch` (on the module's device).
     fn loss(&self, module: &Self::Module, batch: &Self::Batch) -> Result<StepLoss>;
     /// The validation loss, when the stage has a validation split.

@@ -6,7 +6,6 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use burn::module::Module;
 use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::{Device, Tensor, TensorData};
 use dualpose_data::cache::{CacheWriter, Manifest, Record, Skipped};
@@ -207,15 +206,10 @@ impl Stage for ToyStage {
         })
     }
 
-    fn load(&self, dir: &Path) -> dualpose_train::Result<Linear> {
-        let state: ToyState = checkpoint::read_state_as(dir)?;
+    fn module_for(&self, dir: &Path, state: serde_json::Value) -> dualpose_train::Result<Linear> {
+        let state: ToyState = checkpoint::state_from(dir, state)?;
         assert_eq!(state.inputs, 3);
-        checkpoint::verify_file(dir, &state.header.checksums, checkpoint::MODEL_FILE)?;
-        let module = LinearConfig::new(3, 3)
-            .init(&self.autodiff())
-            .try_load_file(dir.join(checkpoint::MODEL_FILE))
-            .map_err(|e| dualpose_train::TrainError::invalid(format!("{e:?}")))?;
-        Ok(module)
+        Ok(LinearConfig::new(3, 3).init(&self.autodiff()))
     }
 
     fn loss(&self, linear: &Linear, batch: &ToyBatch) -> dualpose_train::Result<StepLoss> {
@@ -349,9 +343,12 @@ fn a_toy_stage_resumes_exactly() {
             device: Device::flex(),
             last: 50,
         };
-        let linear = stage
-            .load(&run.join("toy/checkpoints/step-00000050"))
-            .expect("checkpoint");
+        let dir = run.join("toy/checkpoints/step-00000050");
+        let state = checkpoint::read_state_as(&dir).expect("state.json");
+        let module = stage.module_for(&dir, state).expect("the module");
+        let header: dualpose_train::stage::CheckpointHeader =
+            checkpoint::read_state_as(&dir).expect("its header");
+        let linear = checkpoint::load_weights(&dir, &header.checksums, module).expect("checkpoint");
         linear
             .weight
             .val()

@@ -12,7 +12,7 @@ use dualpose_model::iterative::{ResidualRefiner, ResidualRefinerConfig};
 use super::validate::ValidationSet;
 use super::{
     DatasetFamily, FOLDER, FirstStageRef, IterativeState, LossPoints, ModelPoints, Perturbation,
-    family_of, first_stage, load_refiner, stage_loss, symmetric_of,
+    family_of, first_stage, stage_loss, symmetric_of,
 };
 use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
 use crate::checkpoint;
@@ -131,15 +131,17 @@ impl Stage for IterativeStage<'_> {
         })
     }
 
-    fn load(&self, dir: &Path) -> Result<ResidualRefiner> {
-        let (refiner, state) = load_refiner(dir, &self.autodiff)?;
+    fn module_for(&self, dir: &Path, state: serde_json::Value) -> Result<ResidualRefiner> {
+        let state: IterativeState = checkpoint::state_from(dir, state)?;
         if state.refiner != self.refiner_config || state.first_stage != self.first_ref {
             fail!(
                 "{} was trained with another [iterative] network or first stage (a resumed run keeps both)",
                 dir.display()
             );
         }
-        Ok(refiner)
+        self.refiner_config
+            .init(&self.autodiff)
+            .map_err(|e| TrainError::invalid(format!("{}: {e}", dir.display())))
     }
 
     fn loss(&self, refiner: &ResidualRefiner, batch: &TrainingBatch) -> Result<StepLoss> {

@@ -146,15 +146,17 @@ impl Stage for VINetStage<'_> {
         Ok(Fresh::at_start(module, seed))
     }
 
-    fn load(&self, dir: &Path) -> Result<VINet> {
-        let (model, state) = load_vinet(dir, &self.device.clone().autodiff())?;
-        if state.model != self.model_config {
+    fn module_for(&self, dir: &Path, state: serde_json::Value) -> Result<VINet> {
+        let state: VINetState = checkpoint::state_from(dir, state)?;
+        if state.kind != KIND || state.model != self.model_config {
             fail!(
-                "the [model] section differs from the checkpoint {} (a resumed run keeps its network)",
+                "the checkpoint {} holds another network than [model] (a resumed run keeps its network)",
                 dir.display()
             );
         }
-        Ok(model)
+        self.model_config
+            .init(&self.device.clone().autodiff())
+            .context("building VI-Net")
     }
 
     fn loss(&self, model: &VINet, batch: &VINetBatch) -> Result<StepLoss> {

@@ -377,15 +377,17 @@ impl Stage for TsStage<'_> {
         Ok(Fresh::at_start(module, seed))
     }
 
-    fn load(&self, dir: &Path) -> Result<TsNet> {
-        let (model, state) = load_ts(dir, &self.device.clone().autodiff())?;
-        if state.model != self.model_config {
+    fn module_for(&self, dir: &Path, state: serde_json::Value) -> Result<TsNet> {
+        let state: TsState = checkpoint::state_from(dir, state)?;
+        if state.kind != KIND || state.model != self.model_config {
             fail!(
-                "the [vinet.ts] network differs from the checkpoint {} (a resumed run keeps its network)",
+                "the checkpoint {} holds another network than [vinet.ts] (a resumed run keeps its network)",
                 dir.display()
             );
         }
-        Ok(model)
+        self.model_config
+            .init(&self.device.clone().autodiff())
+            .context("building VI-Net's translation-and-size network")
     }
 
     fn loss(&self, model: &TsNet, batch: &TsBatch) -> Result<StepLoss> {
