@@ -45,7 +45,9 @@ def _class_pairs(classes: Classes) -> List[Tuple[int, int]]:
 
 
 class Predictor:
-    """A trained DualPoseNet, ready to predict the masked objects of RGB-D frames."""
+    """A trained model, ready to predict the masked objects of RGB-D frames: DualPoseNet or
+    VI-Net, as the checkpoint's ``state.json`` records (a VI-Net run folder holds both of its
+    networks)."""
 
     def __init__(self, native: Any) -> None:
         self._native = native
@@ -111,16 +113,16 @@ class Predictor:
           boolean mask;
         - ``intrinsics``: ``(fx, fy, cx, cy)`` in pixels, or a 3x3 camera matrix;
         - ``classes``: each instance's class, as ``{instance id: class id or name}``, pairs, or
-          the path of a NOCS ``*_meta.txt``;
+          the path of a NOCS ``*_meta.txt`` (VI-Net needs them: its size head is per class);
         - ``refine``: the refinement of pose consistency; ``iterative``: the run's second stage
-          (both load on first use);
+          (both load on first use; DualPoseNet's, a ``ValueError`` for VI-Net);
         - ``overlay``: write the box overlay PNG there.
 
         Returns one dict per object with enough points: ``instance_id``, ``class_id``,
         ``class``, ``points``, ``passes``, ``pose`` (4x4 ``[[sR, t], [0, 0, 0, 1]]``, OpenCV
         camera frame, metres), ``rotation``, ``translation``, ``scale``, ``size``,
         ``box_corners``, ``refinement`` and ``estimate`` (``"explicit"``, ``"refined"``,
-        ``"iterative"`` or ``"refined+iterative"``), the arrays as float64 numpy arrays. The GIL
+        ``"iterative"`` or ``"refined+iterative"``; ``"vinet"`` for a VI-Net checkpoint), the arrays as float64 numpy arrays. The GIL
         is released while it runs.
         """
         text = self._native.predict(
