@@ -19,6 +19,7 @@ pub mod metrics;
 pub mod model;
 pub mod sht;
 pub mod vinet;
+pub mod vinet_layers;
 pub mod vinet_ts;
 
 use std::path::Path;

@@ -19,8 +19,10 @@ use serde::Serialize;
 
 use dualpose_train::error::Context;
 
+use crate::vinet_layers::ConvShape;
 use crate::vinet_ts::TsRecord;
 use crate::{Result, bail, median_seconds, peak_rss_mib, sync};
+use dualpose_model::vinet::layers::profile;
 
 /// What `dualpose bench vinet` measures.
 #[derive(Debug, Clone, PartialEq)]
@@ -72,6 +74,8 @@ pub struct VINetRecord {
     pub infer_ms_per_instance: f64,
     /// Parts of the batch-1 forward, each timed alone.
     pub infer_parts_ms: InferParts,
+    /// Every SPA-SConv convolution of the batch-1 forward, timed alone, by shape.
+    pub infer_convolutions: Vec<ConvShape>,
     /// Building one viewpoint's 3-nearest-neighbour resampling table (the first use of a bin
     /// pair; later uses read the process-wide cache).
     pub resample_table_ms: f64,
@@ -191,6 +195,8 @@ pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result
     let infer_s = median_seconds(settings.iters, || {
         sync(model.forward(single.clone(), None).rotation).map(|_| ())
     })?;
+    let (_, timings) = profile::convolutions(|| sync(model.forward(single.clone(), None).rotation));
+    let infer_convolutions = crate::vinet_layers::group(&timings, infer_s * 1e3);
     let ms = |f: &mut dyn FnMut() -> Result<()>| median_seconds(settings.iters, f).map(|s| s * 1e3);
     let features = model
         .backbone
@@ -246,6 +252,7 @@ pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result
             viewpoint,
             in_plane,
         },
+        infer_convolutions,
         resample_table_ms,
         translation_size,
         peak_rss_mib: peak_rss_mib(),
@@ -260,6 +267,7 @@ impl VINetRecord {
             "VI-Net {} on {} ({} threads): {} parameters\n\
              training, batch {}: {:.2} samples/s ({:.3} s per step: forward {:.3} s, forward + backward {:.3} s)\n\
              inference, batch 1: {:.1} ms per instance (backbone {:.1} ms, V-branch {:.1} ms, I-branch {:.1} ms); a new resampling table {:.1} ms\n\
+             convolutions of the batch-1 forward (each timed alone):\n{}\
              {}\n\
              peak resident memory {:.0} MiB",
             self.config,
@@ -276,6 +284,7 @@ impl VINetRecord {
             p.viewpoint,
             p.in_plane,
             self.resample_table_ms,
+            crate::vinet_layers::table(&self.infer_convolutions),
             self.translation_size.summary(),
             self.peak_rss_mib
         )

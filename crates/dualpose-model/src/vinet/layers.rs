@@ -100,14 +100,121 @@ impl SpaConv {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let x = pad_sphere(x, 1);
         let b = x.dims()[0];
-        let both = self
-            .conv
-            .forward(Tensor::cat(vec![x.clone(), x.flip([2])], 0));
+        let both = Tensor::cat(vec![x.clone(), x.flip([2])], 0);
+        let both = profile::timed(&self.conv, both);
         let plain = both.clone().narrow(0, 0, b);
         let flipped = both.narrow(0, b, b).flip([2]);
         // Ties keep the plain pass, as `torch.stack(..).max(0)` does.
         let mask = flipped.clone().greater(plain.clone());
         plain.mask_where(mask, flipped)
+    }
+}
+
+/// `conv` (no padding, no bias) on `x`: without autodiff as the product of its kernel with the
+/// unfolded input, which flex runs 1.2 times faster than its convolution on the paper network's
+/// batch-1 forward (`docs/benchmarks.md`); with autodiff as the convolution, whose backward is
+/// twice as fast as the unfolding's.
+fn convolve(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    if x.device().is_autodiff() {
+        conv.forward(x)
+    } else {
+        unfolded(conv, x)
+    }
+}
+
+/// `conv` (no padding, no bias) as the product of its kernel with the unfolded input:
+/// `[B, C_in, H, W]` -> `[B, C_out, H', W']`.
+fn unfolded(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let [b, _, h, w] = x.dims();
+    let weight = conv.weight.val();
+    let [c_out, c_in, k, _] = weight.dims();
+    let [stride, _] = conv.stride;
+    let (ho, wo) = ((h - k) / stride + 1, (w - k) / stride + 1);
+    let columns: Tensor<3> = burn::tensor::module::unfold4d(
+        x,
+        [k, k],
+        burn::tensor::ops::UnfoldOptions::new([stride, stride], [0, 0], [1, 1]),
+    );
+    weight
+        .reshape([1, c_out, c_in * k * k])
+        .matmul(columns)
+        .reshape([b, c_out, ho, wo])
+}
+
+/// Per-convolution timings of SPA-SConv for `dualpose bench vinet`: off unless
+/// [`profile::convolutions`] runs, which times each convolution alone (the device synchronised
+/// before and after it).
+pub mod profile {
+    use std::cell::RefCell;
+    use std::time::Instant;
+
+    use burn::nn::conv::Conv2d;
+    use burn::prelude::*;
+
+    /// One convolution as it ran.
+    #[derive(Debug, Clone, PartialEq)]
+    pub struct ConvTiming {
+        /// Input `[B, C_in, H, W]` (padded; the batch holds both passes).
+        pub input: [usize; 4],
+        /// Output `[B, C_out, H', W']`.
+        pub output: [usize; 4],
+        /// Seconds.
+        pub seconds: f64,
+    }
+
+    impl ConvTiming {
+        /// Multiply-adds of the 3x3 kernel.
+        pub fn macs(&self) -> f64 {
+            let [b, c_out, h, w] = self.output;
+            (b * c_out * h * w * self.input[1] * 9) as f64
+        }
+
+        /// Bytes read and written as float32: input, kernel, output.
+        pub fn bytes(&self) -> f64 {
+            let [_, c_out, _, _] = self.output;
+            let elements = self.input.iter().product::<usize>()
+                + c_out * self.input[1] * 9
+                + self.output.iter().product::<usize>();
+            4.0 * elements as f64
+        }
+    }
+
+    thread_local! {
+        static TIMINGS: RefCell<Option<Vec<ConvTiming>>> = const { RefCell::new(None) };
+    }
+
+    /// Runs `f` with every SPA-SConv convolution on this thread timed; returns its result and
+    /// the timings in order.
+    pub fn convolutions<T>(f: impl FnOnce() -> T) -> (T, Vec<ConvTiming>) {
+        TIMINGS.with(|t| *t.borrow_mut() = Some(Vec::new()));
+        let out = f();
+        let timings = TIMINGS.with(|t| t.borrow_mut().take()).unwrap_or_default();
+        (out, timings)
+    }
+
+    /// `conv.forward(x)`, timed when profiling.
+    pub(crate) fn timed(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+        if !TIMINGS.with(|t| t.borrow().is_some()) {
+            return super::convolve(conv, x);
+        }
+        let device = x.device();
+        let input = x.dims();
+        let _ = device.sync();
+        let start = Instant::now();
+        let y = super::convolve(conv, x);
+        let _ = device.sync();
+        let seconds = start.elapsed().as_secs_f64();
+        let output = y.dims();
+        TIMINGS.with(|t| {
+            if let Some(list) = t.borrow_mut().as_mut() {
+                list.push(ConvTiming {
+                    input,
+                    output,
+                    seconds,
+                });
+            }
+        });
+        y
     }
 }
 
