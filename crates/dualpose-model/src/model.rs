@@ -148,15 +148,6 @@ fn seeded_draws() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// Runs `draw` (a forward with dropout, say) with `device`'s generator seeded by `seed`,
-/// holding the lock [`init_on_host`] holds, so that another thread's seeding or draws cannot
-/// come between: the same seed gives the same draws.
-pub fn with_seeded_draws<T>(device: &Device, seed: u64, draw: impl FnOnce() -> T) -> T {
-    let _draws = seeded_draws();
-    device.seed(seed);
-    draw()
-}
-
 /// The CPU device initial weights are drawn on.
 fn host_device() -> Option<Device> {
     #[cfg(feature = "flex")]

@@ -12,9 +12,9 @@ use dualpose_data::DataError;
 use dualpose_data::cache::Record;
 use dualpose_data::loader::BatchRng;
 use dualpose_geometry::nalgebra::{Matrix3, Vector3};
-use dualpose_model::model::with_seeded_draws;
 use dualpose_model::vinet::pointnet::{TsInput, TsNet, TsNetConfig, ts_loss};
 use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::batch::{RecordPose, random_turn, record_colours};
@@ -84,6 +84,9 @@ pub struct TsInstance {
     pub translation: [f32; 3],
     /// The box's extents.
     pub size: [f32; 3],
+    /// The seed of its heads' dropout masks (drawn with its augmentation, so that a resumed run
+    /// and a data-parallel share drop the same units).
+    pub dropout_seed: u64,
 }
 
 /// A batch on the device, with its instances kept for splitting.
@@ -101,24 +104,25 @@ pub struct TsBatch {
     pub indices: Vec<usize>,
     /// The network's configuration (its neighbourhoods).
     pub model: TsNetConfig,
-    /// The seed of the heads' dropout for this batch, drawn with the batch's augmentation, so
-    /// that a resumed run drops the same units.
-    pub dropout_seed: u64,
 }
 
 impl TsBatch {
-    /// The batch of `instances` on `device`.
+    /// The batch of `instances` on `device`, with their dropout masks when `dropout`.
     pub fn new(
         model: &TsNetConfig,
         instances: Vec<TsInstance>,
         indices: Vec<usize>,
+        dropout: bool,
         device: &Device,
     ) -> std::result::Result<Self, String> {
         let points: Vec<_> = instances.iter().map(|i| i.points.clone()).collect();
         let colours: Vec<_> = instances.iter().map(|i| i.colours.clone()).collect();
         let classes: Vec<_> = instances.iter().map(|i| i.class).collect();
-        let input =
+        let mut input =
             TsInput::new(model, &points, &colours, &classes, device).map_err(|e| e.to_string())?;
+        if dropout {
+            input = with_dropout(input, model, &instances);
+        }
         let b = instances.len();
         let rows = |f: fn(&TsInstance) -> [f32; 3]| {
             let values: Vec<f32> = instances.iter().flat_map(f).collect();
@@ -131,9 +135,28 @@ impl TsBatch {
             instances: Arc::new(instances),
             indices,
             model: model.clone(),
-            dropout_seed: 0,
         })
     }
+}
+
+/// `input` with its heads' dropout masks, each instance's drawn from its own seed (one stream
+/// per head), so that they do not depend on the batch it is in.
+fn with_dropout(input: TsInput, model: &TsNetConfig, instances: &[TsInstance]) -> TsInput {
+    let n = instances.first().map_or(0, |i| i.points.len()).max(1);
+    let mut generators: Vec<[ChaCha8Rng; 2]> = instances
+        .iter()
+        .map(|i| {
+            std::array::from_fn(|head| {
+                let mut rng = ChaCha8Rng::seed_from_u64(i.dropout_seed);
+                rng.set_stream(head as u64);
+                rng
+            })
+        })
+        .collect();
+    let p = model.dropout;
+    input.with_dropout(model, |row, _, head| {
+        generators[row / n][head].random::<f64>() >= p
+    })
 }
 
 impl StageBatch for TsBatch {
@@ -153,16 +176,14 @@ impl StageBatch for TsBatch {
             .map(|r| {
                 let range = r * size..(r + 1) * size;
                 let instances = self.instances[range.clone()].to_vec();
-                let share = Self::new(
+                let dropout = self.input.dropout.is_some();
+                Self::new(
                     &self.model,
                     instances,
                     self.indices[range].to_vec(),
+                    dropout,
                     &device,
-                )?;
-                Ok(Self {
-                    dropout_seed: self.dropout_seed.wrapping_add(r as u64),
-                    ..share
-                })
+                )
             })
             .collect()
     }
@@ -235,9 +256,11 @@ pub fn ts_instance(
             [q.x as f32, q.y as f32, q.z as f32]
         })
         .collect();
+    let colours = record_colours(record, augment && settings.colour_augment, rng);
     Some(TsInstance {
+        dropout_seed: if augment { rng.random() } else { 0 },
         points,
-        colours: record_colours(record, augment && settings.colour_augment, rng),
+        colours,
         class: usize::from(record.class_id.saturating_sub(1)),
         translation: translation.map(|v| v as f32).into(),
         size: size.map(|v| v as f32).into(),
@@ -278,13 +301,8 @@ impl TsBatcher {
                 })?;
             instances.push(instance);
         }
-        let dropout_seed = rng.random();
-        let batch = TsBatch::new(&self.model, instances, indices, device)
-            .map_err(|e| DataError::format(Path::new("."), e))?;
-        Ok(TsBatch {
-            dropout_seed,
-            ..batch
-        })
+        TsBatch::new(&self.model, instances, indices, self.augment, device)
+            .map_err(|e| DataError::format(Path::new("."), e))
     }
 }
 
@@ -347,12 +365,9 @@ impl Stage for TsStage<'_> {
             max_steps: steps,
             ..self.config.optim.clone()
         };
-        // One device: the heads' dropout draws from the device's generator, seeded per batch
-        // under one process-wide lock, which replicas on other threads would wait on.
         StageFacts {
             label: "translation-and-size stage".into(),
             folder: FOLDER.into(),
-            data_parallel: false,
             ..StageFacts::first_stage("VI-Net translation and size", &TERMS, steps, &optim)
         }
     }
@@ -391,10 +406,7 @@ impl Stage for TsStage<'_> {
     }
 
     fn loss(&self, model: &TsNet, batch: &TsBatch) -> Result<StepLoss> {
-        let device = batch.translation.device();
-        Ok(with_seeded_draws(&device, batch.dropout_seed, || {
-            Self::losses(model, batch)
-        }))
+        Ok(Self::losses(model, batch))
     }
 
     /// The mean loss over `[data.val]` in evaluation mode, on points only centred.
@@ -434,5 +446,65 @@ impl Stage for TsStage<'_> {
             "PointNet++ on {} points, centres {:?}, propagation widths {:?}",
             self.config.vinet.points, self.model_config.centres, self.model_config.propagation
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> TsNetConfig {
+        TsNetConfig::new()
+            .with_centres(vec![8, 4, 2, 1])
+            .with_abstraction(vec![vec![4], vec![4], vec![4], vec![4]])
+            .with_propagation(vec![vec![4], vec![4], vec![4], vec![4]])
+            .with_head_hidden([4, 6])
+    }
+
+    fn instance(k: usize) -> TsInstance {
+        let points = (0..16)
+            .map(|i| {
+                let t = (i * 7 + k) as f32;
+                [0.01 * t.sin(), 0.02 * t.cos(), 0.003 * t]
+            })
+            .collect();
+        TsInstance {
+            points,
+            colours: vec![[0.5; 3]; 16],
+            class: k % 6,
+            translation: [0.0; 3],
+            size: [0.1; 3],
+            dropout_seed: 100 + k as u64,
+        }
+    }
+
+    fn values(t: &Tensor<2>) -> Vec<f32> {
+        t.clone().into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn dropout_masks_follow_each_instance_through_a_split() {
+        let device = Device::flex();
+        let config = tiny();
+        let instances: Vec<_> = (0..4).map(instance).collect();
+        let whole = TsBatch::new(&config, instances, vec![0, 1, 2, 3], true, &device).unwrap();
+        let masks = whole.input.dropout.as_ref().expect("masks");
+        let kept = values(&masks[0]);
+        let scale = 1.0 / (1.0 - config.dropout) as f32;
+        assert!(kept.iter().all(|&v| v == 0.0 || (v - scale).abs() < 1e-6));
+        let dropped = kept.iter().filter(|&&v| v == 0.0).count() as f64 / kept.len() as f64;
+        assert!(dropped > 0.05 && dropped < 0.5, "{dropped}");
+        assert_ne!(values(&masks[0]), values(&masks[1]), "one stream per head");
+        let shares = whole.split(2).unwrap();
+        for (head, mask) in masks.iter().enumerate() {
+            let joined: Vec<f32> = shares
+                .iter()
+                .flat_map(|s| values(&s.input.dropout.as_ref().unwrap()[head]))
+                .collect();
+            assert_eq!(joined, values(mask));
+        }
+        // Without augmentation there is no dropout.
+        let plain = TsBatch::new(&config, vec![instance(0)], vec![0], false, &device).unwrap();
+        assert!(plain.input.dropout.is_none());
     }
 }

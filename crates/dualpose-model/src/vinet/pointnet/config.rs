@@ -34,7 +34,8 @@ pub struct TsNetConfig {
     /// Hidden widths of the translation and size heads.
     #[config(default = "[256, 128]")]
     pub head_hidden: [usize; 2],
-    /// Dropout before each head's output layer (training only).
+    /// Dropout before each head's output layer (in training, by the masks of
+    /// [`super::TsInput::with_dropout`]).
     #[config(default = 0.2)]
     pub dropout: f64,
 }

@@ -42,6 +42,9 @@ pub struct TsInput {
     pub groupings: Vec<[Grouping; 2]>,
     /// Per feature-propagation module (from the input level up).
     pub propagations: Vec<Propagation>,
+    /// The heads' dropout masks in training (translation, size), `[B * N, head_hidden[1]]`:
+    /// 0 for a dropped unit, `1 / (1 - p)` for a kept one; `None`: no dropout.
+    pub dropout: Option<[Tensor<2>; 2]>,
 }
 
 /// The host side of one level: its centres per instance.
@@ -102,7 +105,37 @@ impl TsInput {
             classes: Tensor::from_data(TensorData::new(classes, [b]), device),
             groupings,
             propagations,
+            dropout: None,
         })
+    }
+
+    /// The input with dropout masks drawn by `keep(row, unit, head)`, which says whether unit
+    /// `unit` of row `row` (instance-major) is kept in head `head` (0 translation, 1 size), at
+    /// the rate `config.dropout`. Drawn by the caller, so that the draws are its own (a training
+    /// batch's seeded generator) and not the device's.
+    pub fn with_dropout(
+        mut self,
+        config: &TsNetConfig,
+        mut keep: impl FnMut(usize, usize, usize) -> bool,
+    ) -> Self {
+        if config.dropout <= 0.0 {
+            return self;
+        }
+        let rows = self.features.dims()[0];
+        let units = config.head_hidden[1];
+        let scale = (1.0 / (1.0 - config.dropout)) as f32;
+        let device = self.features.device();
+        let masks = std::array::from_fn(|head| {
+            let mut values = Vec::with_capacity(rows * units);
+            for row in 0..rows {
+                for unit in 0..units {
+                    values.push(if keep(row, unit, head) { scale } else { 0.0 });
+                }
+            }
+            Tensor::from_data(TensorData::new(values, [rows, units]), &device)
+        });
+        self.dropout = Some(masks);
+        self
     }
 
     /// Instances in the batch.
@@ -139,6 +172,7 @@ impl TsInput {
                     weights: p.weights.to_device(device),
                 })
                 .collect(),
+            dropout: self.dropout.map(|m| m.map(|t| t.to_device(device))),
         }
     }
 }

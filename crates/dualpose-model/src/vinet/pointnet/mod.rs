@@ -69,9 +69,7 @@ impl TsNetConfig {
             .collect();
         propagation.reverse();
         let c = self.point_features();
-        let head = |out, zero_bias| {
-            PointHead::new(c, self.head_hidden, out, self.dropout, zero_bias, device)
-        };
+        let head = |out, zero_bias| PointHead::new(c, self.head_hidden, out, zero_bias, device);
         Ok(TsNet {
             abstraction,
             propagation,
@@ -110,15 +108,19 @@ impl TsNet {
     pub fn forward(&self, input: &TsInput) -> TsOutput {
         let [b, n, _] = input.points.dims();
         let features = self.point_features(input);
+        let [t_mask, s_mask] = match &input.dropout {
+            Some([t, s]) => [Some(t), Some(s)],
+            None => [None, None],
+        };
         let offsets = self
             .translation
-            .forward(features.clone())
+            .forward(features.clone(), t_mask)
             .reshape([b, n, 3]);
         let translation = (offsets + input.points.clone()).mean_dim(1).reshape([b, 3]);
         let k = self.classes;
         let sizes = self
             .size
-            .forward(features)
+            .forward(features, s_mask)
             .reshape([b, n, k, 3])
             .mean_dim(1)
             .reshape([b * k, 3]);

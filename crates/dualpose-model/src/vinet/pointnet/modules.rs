@@ -2,7 +2,7 @@
 //! shared MLP, multi-scale set abstraction and feature propagation, and the per-point heads.
 
 use burn::module::Param;
-use burn::nn::{Dropout, DropoutConfig, Initializer, Linear, LinearConfig};
+use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
 
@@ -134,16 +134,14 @@ impl FeaturePropagation {
 }
 
 /// A per-point head of `model/PN2.py`: two 1x1 convolutions with bias, batch normalisation and
-/// ReLU, dropout, and the output convolution (PyTorch's default initialisation, which Burn's
-/// linear default equals).
+/// ReLU, dropout (by a mask the caller draws, [`super::TsInput::dropout`]), and the output
+/// convolution (PyTorch's default initialisation, which Burn's linear default equals).
 #[derive(Module, Debug)]
 pub struct PointHead {
     /// The hidden layers.
     pub hidden: Vec<Linear>,
     /// Their normalisation.
     pub norms: Vec<Norm>,
-    /// Dropout before the output.
-    pub dropout: Dropout,
     /// The output layer.
     pub output: Linear,
 }
@@ -155,7 +153,6 @@ impl PointHead {
         c_in: usize,
         hidden: [usize; 2],
         c_out: usize,
-        dropout: f64,
         zero_bias: bool,
         device: &Device,
     ) -> Self {
@@ -169,18 +166,22 @@ impl PointHead {
                 LinearConfig::new(hidden[0], hidden[1]).init(device),
             ],
             norms: vec![Norm::new(hidden[0], device), Norm::new(hidden[1], device)],
-            dropout: DropoutConfig::new(dropout).init(),
             output,
         }
     }
 
-    /// `[rows, C_in]` -> `[rows, C_out]`.
-    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+    /// `[rows, C_in]` -> `[rows, C_out]`; `dropout` multiplies the last hidden layer (`[rows,
+    /// hidden[1]]`: 0 for a dropped unit, `1 / (1 - p)` for a kept one).
+    pub fn forward(&self, x: Tensor<2>, dropout: Option<&Tensor<2>>) -> Tensor<2> {
         let x = self
             .hidden
             .iter()
             .zip(&self.norms)
             .fold(x, |x, (linear, norm)| relu(norm.forward(linear.forward(x))));
-        self.output.forward(self.dropout.forward(x))
+        let x = match dropout {
+            Some(mask) => x * mask.clone(),
+            None => x,
+        };
+        self.output.forward(x)
     }
 }
