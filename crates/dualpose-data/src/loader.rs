@@ -61,6 +61,11 @@ impl TrainingSet {
         })
     }
 
+    /// The record indices of each cache, in order.
+    pub fn source_ranges(&self) -> Vec<std::ops::Range<usize>> {
+        self.starts.windows(2).map(|w| w[0]..w[1]).collect()
+    }
+
     /// Records over all caches.
     pub fn len(&self) -> usize {
         self.starts[self.starts.len() - 1]
@@ -283,13 +288,22 @@ pub struct SamplerState {
 }
 
 /// Batches of a fixed size over shuffled epochs; a batch never straddles two epochs (the
-/// remainder of an epoch is dropped, as a `drop_last` loader).
+/// remainder of an epoch is dropped, as a `drop_last` loader). An epoch is a permutation of
+/// every record, or with [`EpochSampler::mixed`] a draw of fixed shares from each source.
 #[derive(Debug, Clone)]
 pub struct EpochSampler {
     len: usize,
     batch: usize,
     state: SamplerState,
     order: Vec<usize>,
+    mix: Option<Mix>,
+}
+
+/// The sources of a mixed epoch: each one's records and its share of the epoch.
+#[derive(Debug, Clone)]
+struct Mix {
+    sources: Vec<std::ops::Range<usize>>,
+    counts: Vec<usize>,
 }
 
 impl EpochSampler {
@@ -305,7 +319,51 @@ impl EpochSampler {
             batch,
             state,
             order: Vec::new(),
+            mix: None,
         };
+        sampler.order = sampler.permutation(state.epoch);
+        Ok(sampler)
+    }
+
+    /// A sampler whose every epoch (as many records as all `sources` together) draws
+    /// `shares[k]` of its records from source `k` (a range of record indices) and shuffles
+    /// them, as the official VI-Net dataset's `reset` mixes CAMERA and REAL: the first sources
+    /// get `floor(share * len)` records, the last the rest; a source with more records than its
+    /// count gives distinct ones, one with as many or fewer draws with repetition. `shares`
+    /// must be positive, one per source, summing to 1.
+    pub fn mixed(
+        sources: &[std::ops::Range<usize>],
+        shares: &[f64],
+        batch: usize,
+        state: SamplerState,
+    ) -> Result<Self, String> {
+        if sources.len() != shares.len() || sources.is_empty() {
+            return Err(format!(
+                "{} shares for {} training sources",
+                shares.len(),
+                sources.len()
+            ));
+        }
+        let total: f64 = shares.iter().sum();
+        if shares.iter().any(|s| !(s.is_finite() && *s > 0.0)) || (total - 1.0).abs() > 1e-6 {
+            return Err(format!("shares {shares:?} must be positive and sum to 1"));
+        }
+        if let Some(k) = sources.iter().position(|r| r.is_empty()) {
+            return Err(format!(
+                "training source {k} holds no record to draw its share from"
+            ));
+        }
+        let len: usize = sources.iter().map(|r| r.len()).sum();
+        let mut counts: Vec<usize> = shares[..shares.len() - 1]
+            .iter()
+            .map(|s| (s * len as f64) as usize)
+            .collect();
+        counts.push(len - counts.iter().sum::<usize>().min(len));
+        let mut sampler = Self::new(len, batch, state)?;
+        sampler.mix = Some(Mix {
+            sources: sources.to_vec(),
+            counts,
+        });
         sampler.order = sampler.permutation(state.epoch);
         Ok(sampler)
     }
@@ -313,7 +371,15 @@ impl EpochSampler {
     fn permutation(&self, epoch: u64) -> Vec<usize> {
         let mut rng = ChaCha8Rng::seed_from_u64(self.state.seed);
         rng.set_stream(epoch);
-        let mut order: Vec<usize> = (0..self.len).collect();
+        let mut order: Vec<usize> = match &self.mix {
+            None => (0..self.len).collect(),
+            Some(mix) => mix
+                .sources
+                .iter()
+                .zip(&mix.counts)
+                .flat_map(|(range, &count)| draw(range, count, &mut rng))
+                .collect(),
+        };
         for i in (1..order.len()).rev() {
             order.swap(i, rng.random_range(0..=i));
         }
@@ -335,6 +401,25 @@ impl EpochSampler {
         let start = self.state.position;
         self.state.position += self.batch;
         self.order[start..start + self.batch].to_vec()
+    }
+}
+
+/// `count` record indices of `range`: distinct (a partial shuffle) when the range holds more,
+/// else drawn with repetition (numpy's `choice` with and without `replace`, as the official
+/// dataset switches).
+fn draw(range: &std::ops::Range<usize>, count: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
+    if range.len() > count {
+        let mut all: Vec<usize> = range.clone().collect();
+        for i in 0..count {
+            let j = rng.random_range(i..all.len());
+            all.swap(i, j);
+        }
+        all.truncate(count);
+        all
+    } else {
+        (0..count)
+            .map(|_| rng.random_range(range.clone()))
+            .collect()
     }
 }
 
@@ -421,6 +506,49 @@ impl<B> Drop for Loader<B> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_mixed_sampler_draws_each_source_s_share_and_resumes_exactly() {
+        let state = SamplerState {
+            seed: 3,
+            epoch: 0,
+            position: 0,
+        };
+        // 300 CAMERA-like records and 100 REAL-like ones, 75 % and 25 %: an epoch of 400 draws
+        // 300 distinct from the first (as many as it has: with repetition) and 100 from the
+        // second (with repetition, as the official `choice`).
+        let sources = [0..300, 300..400];
+        let mut sampler = EpochSampler::mixed(&sources, &[0.75, 0.25], 40, state).unwrap();
+        let epoch: Vec<usize> = (0..10).flat_map(|_| sampler.next_batch()).collect();
+        let first = epoch.iter().filter(|&&i| i < 300).count();
+        assert_eq!((first, epoch.len() - first), (300, 100));
+        // A share smaller than the source gives distinct records.
+        let mut small = EpochSampler::mixed(&sources, &[0.5, 0.5], 40, state).unwrap();
+        let mut camera: Vec<usize> = (0..10)
+            .flat_map(|_| small.next_batch())
+            .filter(|&i| i < 300)
+            .collect();
+        assert_eq!(camera.len(), 200);
+        camera.sort_unstable();
+        camera.dedup();
+        assert_eq!(camera.len(), 200, "distinct");
+        // The next epoch differs, and a sampler resumed mid-epoch continues the same order.
+        let mut resumed = EpochSampler::mixed(&sources, &[0.75, 0.25], 40, state).unwrap();
+        for _ in 0..13 {
+            resumed.next_batch();
+        }
+        let at = resumed.state();
+        let mut again = EpochSampler::mixed(&sources, &[0.75, 0.25], 40, at).unwrap();
+        assert_eq!(again.next_batch(), resumed.next_batch());
+        assert_ne!(sampler.next_batch(), epoch[..40].to_vec());
+        // Shares that do not fit are refused.
+        for shares in [&[0.5, 0.4][..], &[1.0][..], &[1.2, -0.2][..]] {
+            assert!(
+                EpochSampler::mixed(&sources, shares, 40, state).is_err(),
+                "{shares:?}"
+            );
+        }
+    }
 
     #[test]
     fn sampler_covers_each_epoch_once_and_resumes_exactly() {

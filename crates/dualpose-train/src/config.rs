@@ -445,6 +445,11 @@ pub struct DataSection {
     /// of the size: distances and points in half precision, colours as their 8-bit values).
     #[serde(default)]
     pub cache_form: dualpose_data::cache::RecordForm,
+    /// Each training source's share of every epoch, one per `[[data.train]]` in order, summing
+    /// to 1 (`[0.75, 0.25]`: VI-Net's official CAMERA / REAL mix); empty (the default): every
+    /// record once per epoch, the sources in proportion to their sizes.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub shares: Vec<f64>,
 }
 
 fn default_cache_dir() -> PathBuf {
@@ -478,6 +483,7 @@ impl Default for DataSection {
             on_error: Default::default(),
             max_skipped: Default::default(),
             cache_form: Default::default(),
+            shares: Vec::new(),
         }
     }
 }
@@ -1051,6 +1057,17 @@ impl Config {
         }
         if d.shard_records == 0 {
             fail!(Config; "data.shard_records must be at least 1");
+        }
+        if !d.shares.is_empty() {
+            let total: f64 = d.shares.iter().sum();
+            let positive = d.shares.iter().all(|s| s.is_finite() && *s > 0.0);
+            if d.shares.len() != d.train.len() || !positive || (total - 1.0).abs() > 1e-6 {
+                fail!(Config;
+                    "data.shares = {:?}: one positive share per [[data.train]] source ({} of them), summing to 1",
+                    d.shares,
+                    d.train.len()
+                );
+            }
         }
         if let Err(message) = d.max_skipped.validate() {
             fail!(Config; "{message}");

@@ -37,7 +37,7 @@ pub struct TrainOptions {
 }
 
 /// The loop's settings, the same for every stage of a run.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RunSettings {
     /// Instances per step (the global batch over all devices).
     pub batch_size: usize,
@@ -55,6 +55,8 @@ pub struct RunSettings {
     pub eval_every: usize,
     /// Plot the losses at the end of each stage.
     pub plots: bool,
+    /// Each training source's share of an epoch (`data.shares`; empty: every record once).
+    pub shares: Vec<f64>,
 }
 
 impl RunSettings {
@@ -69,6 +71,7 @@ impl RunSettings {
             keep_best: config.checkpoint.keep_best,
             eval_every: config.eval.every,
             plots: config.log.plots,
+            shares: config.data.shares.clone(),
         }
     }
 
@@ -299,7 +302,7 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         let (first, total) = (self.step, self.facts.last_step);
         self.note_start(progress)?;
         let task = progress.task(&self.facts.label, "steps");
-        let settings = self.run.settings;
+        let settings = self.run.settings.clone();
         while self.step < total {
             let (values, lr) = self.train_step()?;
             let val_loss = self.validate_if_due()?;
@@ -544,7 +547,16 @@ fn start_loader<B: StageBatch>(
     batcher: MakeBatch<B>,
 ) -> Result<Loader<B>> {
     let batch = run.settings.batch_size;
-    let sampler = EpochSampler::new(run.set.len(), batch, sampler).map_err(|e| {
+    let sampler = match run.settings.shares.is_empty() {
+        true => EpochSampler::new(run.set.len(), batch, sampler),
+        false => EpochSampler::mixed(
+            &run.set.source_ranges(),
+            &run.settings.shares,
+            batch,
+            sampler,
+        ),
+    };
+    let sampler = sampler.map_err(|e| {
         TrainError::invalid(format!(
             "{e} (data.batch_size = {batch}; the caches hold {} instances)",
             run.set.len()

@@ -242,6 +242,7 @@ fn settings() -> RunSettings {
         keep_best: true,
         eval_every: 0,
         plots: true,
+        shares: Vec::new(),
     }
 }
 

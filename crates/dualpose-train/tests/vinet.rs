@@ -142,6 +142,43 @@ fn vinet_trains_logs_its_terms_checkpoints_its_kind_and_resumes_exactly() {
 }
 
 #[test]
+fn vinet_trains_on_fixed_shares_of_its_sources() {
+    single_threaded();
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("vinet-shares");
+    let _ = std::fs::remove_dir_all(&dir);
+    // The same split listed twice (two caches), mixed 75 / 25 as the official CAMERA / REAL.
+    let text = include_str!("../../../tests/fixtures/configs/tiny-real.toml")
+        .replace("@DIR@", &dir.display().to_string())
+        + "\n[[data.train]]\nstyle = \"real\"\nlist = \"train_list.txt\"\npose_source = \"labels\"\n";
+    let sets: Vec<String> = TINY
+        .iter()
+        .chain(&[
+            "data.shares=[0.75, 0.25]",
+            "optim.max_steps=2",
+            "vinet.ts.enabled=false",
+        ])
+        .map(|s| s.to_string())
+        .collect();
+    let config = Config::parse(&text, &sets).expect("two sources with shares");
+    assert_eq!(config.data.shares, [0.75, 0.25]);
+    let summary = run(&config, &dir.join("run"), false).expect("training on the mix");
+    assert_eq!(summary.steps, 2);
+    assert!(summary.later.is_empty());
+    let saved = std::fs::read_to_string(dir.join("run").join("config.toml")).unwrap();
+    let saved = Config::parse(&saved, &[]).expect("the saved configuration reads back");
+    assert_eq!(saved.data.shares, [0.75, 0.25]);
+    for (shares, needle) in [("[0.5, 0.4]", "summing to 1"), ("[1.0]", "2 of them")] {
+        let mut sets = sets.clone();
+        sets.push(format!("data.shares={shares}"));
+        let error = Config::parse(&text, &sets).unwrap_err().to_string();
+        assert!(
+            error.contains("data.shares") && error.contains(needle),
+            "{error}"
+        );
+    }
+}
+
+#[test]
 fn vinet_configurations_are_checked() {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("vinet-config");
     let text = include_str!("../../../tests/fixtures/configs/tiny-real.toml")

@@ -107,6 +107,13 @@ fn the_shipped_configs_parse() {
             "{name}"
         );
         assert_eq!(c.data.train.len(), sources, "{name}");
+        // REAL275's epochs draw the official 75 % CAMERA, 25 % REAL.
+        let shares: &[f64] = if sources == 2 { &[0.75, 0.25] } else { &[] };
+        assert_eq!(c.data.shares, shares, "{name}");
+        assert_eq!(
+            c.vinet.ts.network,
+            dualpose_model::vinet::pointnet::TsNetConfig::paper()
+        );
         assert_eq!(c.cache_shape(), (64, 2048), "{name}");
         let s = crate::schedule::Schedule::of(&c.optim);
         let cosine = 0.5 * (1.0 + (std::f64::consts::PI * 2000.0 / 200_000.0).cos());
