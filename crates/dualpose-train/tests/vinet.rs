@@ -179,6 +179,32 @@ fn vinet_trains_on_fixed_shares_of_its_sources() {
 }
 
 #[test]
+fn both_stages_train_on_two_replicas() {
+    single_threaded();
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("vinet-replicas");
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = config(&dir, &["optim.max_steps=2", "log.every=1"]);
+    let pair = [Device::flex(), Device::flex()];
+    let two = train(
+        &config,
+        &dir.join("two"),
+        &pair,
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .expect("two replicas");
+    // Each replica normalises over its own share (PyTorch's DataParallel without synchronised
+    // batch norm, as the official multi-GPU training), so the losses are not one device's; the
+    // two stages train, and the replicas' averaged gradients keep them finite.
+    let ts = two.stage("ts").expect("the translation-and-size stage");
+    assert_eq!((two.steps, ts.steps), (2, 2));
+    for line in two.log.iter().chain(&ts.log) {
+        assert!(line.loss.is_finite() && line.loss > 0.0, "{line:?}");
+    }
+    assert_eq!(two.log.len() + ts.log.len(), 4);
+}
+
+#[test]
 fn vinet_configurations_are_checked() {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("vinet-config");
     let text = include_str!("../../../tests/fixtures/configs/tiny-real.toml")
