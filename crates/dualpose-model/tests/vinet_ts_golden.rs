@@ -13,20 +13,14 @@ use burn::module::Param;
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use common::{
-    Golden, Values, assert_within_tolerance, assert_within_tolerance_by_mode, read_golden,
-    relative_error, tensor, values,
+    Golden, Values, assert_within_tolerance, read_golden, relative_error, tensor, values,
 };
 use dualpose_geometry::neighbourhood::farthest_points;
 use dualpose_model::vinet::pointnet::{TsInput, TsNet, TsNetConfig, ts_loss};
 
-/// Largest accepted `max |rust - golden| / max |golden|` per tensor (indices exactly), on flex
-/// and ndarray for everything, on wgpu outside training mode.
+/// Largest accepted `max |rust - golden| / max |golden|` per tensor (indices exactly), on every
+/// backend.
 const TOLERANCE: f64 = 1e-4;
-
-/// The same for wgpu's training-mode outputs: its float32 matrix products differ from the
-/// float64 reference by about 1e-5 before the batch normalisation over the fixture's four
-/// instances, which amplifies that to about 1e-4 in the point features.
-const LOOSE_TOLERANCE: f64 = 1e-3;
 
 fn fixture(name: &str) -> std::path::PathBuf {
     common::fixture("vinet-ts", name)
@@ -221,7 +215,7 @@ fn translation_and_size_equal_the_independent_implementation_on_ndarray() {
 #[ignore = "needs a Vulkan driver; CI runs it on Mesa lavapipe with --ignored"]
 fn translation_and_size_equal_the_independent_implementation_on_wgpu() {
     let device = Device::wgpu(burn::tensor::DeviceKind::Cpu);
-    assert_within_tolerance_by_mode("wgpu", &compare(&device), TOLERANCE, LOOSE_TOLERANCE);
+    assert_within_tolerance("wgpu", &compare(&device), TOLERANCE);
 }
 
 #[test]

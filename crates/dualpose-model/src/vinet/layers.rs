@@ -272,18 +272,60 @@ impl Norm {
         let dims = x.dims();
         let count = dims.iter().product::<usize>() / dims[1];
         let device = x.device();
-        let result =
-            burn::tensor::module::batch_norm_train(x, bn.gamma.val(), bn.beta.val(), bn.epsilon);
+        let (output, batch_mean, batch_var) = if D == 2 {
+            let (output, mean, var) = self.rows_train(x.reshape([count, dims[1]]));
+            (output.reshape(dims), mean, var)
+        } else {
+            let result = burn::tensor::module::batch_norm_train(
+                x,
+                bn.gamma.val(),
+                bn.beta.val(),
+                bn.epsilon,
+            );
+            (result.output, result.mean, result.variance)
+        };
         let unbiased = count as f64 / (count.max(2) - 1) as f64;
         let momentum = bn.momentum;
         let mean = bn.running_mean.value_sync().to_device(&device) * (1.0 - momentum)
-            + result.mean.detach() * momentum;
+            + batch_mean.detach() * momentum;
         let var = bn.running_var.value_sync().to_device(&device) * (1.0 - momentum)
-            + result.variance.detach() * (momentum * unbiased);
+            + batch_var.detach() * (momentum * unbiased);
         bn.running_mean.update(mean.detach());
         bn.running_var.update(var.detach());
-        result.output
+        output
     }
+
+    /// Training-mode normalisation of rows `[N, C]` by their batch statistics, written out
+    /// (mean, centred square, division): for the point layers' long, narrow inputs it runs forward
+    /// and backward 1.3 to 2.4 times faster on flex than the fused `batch_norm_train`, which
+    /// reduces along the strided channel layout. Returns the output and the batch's mean and
+    /// biased variance `[C]`.
+    fn rows_train(&self, x: Tensor<2>) -> (Tensor<2>, Tensor<1>, Tensor<1>) {
+        let bn = &self.bn;
+        let [_, c] = x.dims();
+        let mean = column_mean(x.clone());
+        let centred = x - mean.clone();
+        let var = column_mean(centred.clone().powi_scalar(2));
+        let scale = bn.gamma.val().reshape([1, c]) / (var.clone() + bn.epsilon).sqrt();
+        let output = centred * scale + bn.beta.val().reshape([1, c]);
+        (output, mean.reshape([c]), var.reshape([c]))
+    }
+}
+
+/// The mean of each column of `x` `[N, C]` -> `[1, C]`, summed in blocks of about `sqrt(N)`
+/// rows (a divisor of `N`) and the block means averaged: float32 sums over hundreds of
+/// thousands of rows in one pass lose about 1e-4 of the statistics, which the blocks keep near
+/// 1e-6.
+fn column_mean(x: Tensor<2>) -> Tensor<2> {
+    let [n, c] = x.dims();
+    let root = (n as f64).sqrt().ceil() as usize;
+    let block = (root.max(1)..=n)
+        .find(|d| n.is_multiple_of(*d))
+        .unwrap_or(n.max(1));
+    x.reshape([n / block, block, c])
+        .mean_dim(1)
+        .mean_dim(0)
+        .reshape([1, c])
 }
 
 /// A convolution-free block head: `relu(norm(x))`.
