@@ -36,7 +36,8 @@ pub struct InferArgs {
     /// Instance mask: ids per pixel (0 and 255 background), or a binary 0 / 255 mask (one object).
     #[arg(long)]
     mask: PathBuf,
-    /// Optional NOCS `*_meta.txt` giving each instance id its class.
+    /// NOCS `*_meta.txt` giving each instance id its class (optional for DualPoseNet; VI-Net needs
+    /// it, its size head being per class).
     #[arg(long)]
     meta: Option<PathBuf>,
     /// Camera intrinsics `fx,fy,cx,cy` (pixels).

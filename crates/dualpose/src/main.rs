@@ -34,7 +34,7 @@ enum Command {
     },
     /// Evaluate NOCS result pickles: NOCS mAP, the combined metric, per class, with curves.
     Metrics(metrics::MetricsArgs),
-    /// Train DualPoseNet from a TOML configuration.
+    /// Train a model (DualPoseNet or VI-Net, by `[model] kind`) from a TOML configuration.
     Train(train::TrainArgs),
     /// Plot the loss curves of a run (also while it trains).
     Plot(train::PlotArgs),
