@@ -21,6 +21,7 @@ use crate::prepare::prepare_all;
 use crate::progress::Progress;
 use crate::run::{Run, RunFolder, RunSettings, StageSummary, TrainOptions};
 use crate::vinet::VINetStage;
+use crate::vinet::batch::SyntheticRecords;
 use crate::vinet::ts::TsStage;
 
 /// What a finished run did.
@@ -92,15 +93,15 @@ pub fn train(
     dualpose_io::write_atomically(&resolved, config.resolved_toml()?.as_bytes())
         .with_context(|| format!("writing {}", resolved.display()))?;
     let (set, val_set) = open_caches(&config, progress)?;
+    let synthetic = SyntheticRecords::of(&config, &set.source_ranges());
     let run = Run::new(folder, set, devices, settings, options)?;
     if let ModelConfig::VINet(_) = &config.model {
-        let first = run.train(
-            &VINetStage::new(&config, device, val_set.clone())?,
-            progress,
-        )?;
+        let stage = VINetStage::new(&config, device, val_set.clone(), synthetic.clone())?;
+        let first = run.train(&stage, progress)?;
         let mut later = Vec::new();
         if vinet_ts {
-            let ts = run.train(&TsStage::new(&config, device, val_set)?, progress)?;
+            let stage = TsStage::new(&config, device, val_set, synthetic)?;
+            let ts = run.train(&stage, progress)?;
             later.push((crate::vinet::ts::FOLDER.to_string(), ts));
         }
         return Ok(TrainSummary {

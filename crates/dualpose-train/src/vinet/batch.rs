@@ -17,7 +17,12 @@ use dualpose_model::vinet::{VINetInput, ViewpointBins};
 use rand::Rng;
 
 use super::colour::{colour_jitter, synthetic_noise};
-use crate::config::VINetSection;
+use std::ops::Range;
+use std::sync::Arc;
+
+use dualpose_data::nocs::Style;
+
+use crate::config::{Config, SourceSection, VINetSection};
 use crate::stage::{StageBatch, share_size};
 
 /// A batch on the device.
@@ -41,6 +46,35 @@ struct Instance {
     bins: ViewpointBins,
 }
 
+/// The records (indices over the concatenated training caches) of CAMERA-style sources: the
+/// synthetic images, whose colours get `rgb_add_noise`'s per-pixel parts as the official code
+/// gives only them.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SyntheticRecords(pub Arc<Vec<Range<usize>>>);
+
+impl SyntheticRecords {
+    /// The ranges of `config`'s CAMERA-style training sources among `ranges` (each source's
+    /// records, in `[[data.train]]` order).
+    pub fn of(config: &Config, ranges: &[Range<usize>]) -> Self {
+        let synthetic = config
+            .data
+            .train
+            .iter()
+            .zip(ranges)
+            .filter(
+                |(source, _)| matches!(source, SourceSection::Nocs(n) if n.style == Style::Camera),
+            )
+            .map(|(_, range)| range.clone())
+            .collect();
+        Self(Arc::new(synthetic))
+    }
+
+    /// Whether record `index` is synthetic.
+    pub fn contains(&self, index: usize) -> bool {
+        self.0.iter().any(|r| r.contains(&index))
+    }
+}
+
 /// What the batches are made with.
 #[derive(Debug, Clone)]
 pub struct VINetBatcher {
@@ -48,6 +82,8 @@ pub struct VINetBatcher {
     pub grid: usize,
     /// The settings of `[vinet]`.
     pub settings: VINetSection,
+    /// Which records are synthetic.
+    pub synthetic: SyntheticRecords,
 }
 
 impl VINetBatcher {
@@ -65,7 +101,7 @@ impl VINetBatcher {
         let m = n / 2;
         let mut instances = Vec::with_capacity(records.len());
         for (record, &index) in records.iter().zip(&indices) {
-            let instance = self.instance(record, rng).ok_or_else(|| {
+            let instance = self.instance(record, index, rng).ok_or_else(|| {
                 DataError::format(
                     std::path::Path::new("."),
                     format!(
@@ -100,7 +136,7 @@ impl VINetBatcher {
 
     /// One record's maps and targets (the official `TrainingDataset._read_data` in its rotation
     /// mode, on the record's points).
-    fn instance(&self, record: &Record, rng: &mut BatchRng) -> Option<Instance> {
+    fn instance(&self, record: &Record, index: usize, rng: &mut BatchRng) -> Option<Instance> {
         let s = &self.settings;
         let pose = RecordPose::of(record)?;
         let turn = random_turn(s.rotation_degrees, rng);
@@ -123,7 +159,8 @@ impl VINetBatcher {
                 [q.x as f32, q.y as f32, q.z as f32]
             })
             .collect();
-        let colours = record_colours(record, s.colour_augment, rng);
+        let synthetic = self.synthetic.contains(index);
+        let colours = record_colours(record, s.colour_augment, synthetic, rng);
         let (dis, rgb) = input_maps(&points, &colours, self.grid);
         let symmetric = nocs::is_symmetric_class(i64::from(record.class_id));
         let m = self.grid / 2;
@@ -174,8 +211,14 @@ pub(crate) fn random_turn(degrees: f64, rng: &mut BatchRng) -> Matrix3<f64> {
     }
 }
 
-/// The record's point colours in [0, 1], with the official colour handling when `augment`.
-pub(crate) fn record_colours(record: &Record, augment: bool, rng: &mut BatchRng) -> Vec<[f32; 3]> {
+/// The record's point colours in [0, 1], with the official colour handling when `augment`
+/// (the jitter, and on a `synthetic` record the per-pixel noise).
+pub(crate) fn record_colours(
+    record: &Record,
+    augment: bool,
+    synthetic: bool,
+    rng: &mut BatchRng,
+) -> Vec<[f32; 3]> {
     let mut colours: Vec<[f32; 3]> = record
         .observed
         .colours
@@ -184,7 +227,9 @@ pub(crate) fn record_colours(record: &Record, augment: bool, rng: &mut BatchRng)
         .collect();
     if augment {
         colour_jitter(&mut colours, rng);
-        synthetic_noise(&mut colours, rng);
+        if synthetic {
+            synthetic_noise(&mut colours, rng);
+        }
     }
     colours
 }
@@ -239,5 +284,20 @@ impl StageBatch for VINetBatch {
             bins: self.bins,
             indices: self.indices,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_camera_style_sources_are_synthetic() {
+        let text = "[data]\nroot = \"data\"\n\n[[data.train]]\nstyle = \"camera\"\nlist = \"a.txt\"\n\n[[data.train]]\nstyle = \"real\"\nlist = \"b.txt\"\n";
+        let config = Config::parse(text, &[]).expect("two sources");
+        let synthetic = SyntheticRecords::of(&config, &[0..10, 10..15]);
+        assert!(synthetic.contains(0) && synthetic.contains(9));
+        assert!(!synthetic.contains(10) && !synthetic.contains(14) && !synthetic.contains(15));
+        assert!(!SyntheticRecords::default().contains(0));
     }
 }

@@ -26,7 +26,7 @@ use crate::checkpoint;
 use crate::config::{Config, ModelConfig, VINetSection};
 use crate::error::{Context, Result, fail};
 use crate::stage::{CheckpointHeader, Fresh, MakeBatch, Stage, StageFacts, StepLoss};
-use batch::{VINetBatch, VINetBatcher};
+use batch::{SyntheticRecords, VINetBatch, VINetBatcher};
 
 /// The `kind` a VI-Net checkpoint's `state.json` records.
 pub const KIND: &str = "vinet";
@@ -70,12 +70,18 @@ pub struct VINetStage<'a> {
     model_config: VINetConfig,
     device: Device,
     val_set: Option<CacheDataset>,
+    synthetic: SyntheticRecords,
 }
 
 impl<'a> VINetStage<'a> {
     /// The stage of `config` (whose `[model]` is VI-Net's) on `device`, validating on
-    /// `val_set`.
-    pub fn new(config: &'a Config, device: &Device, val_set: Option<CacheDataset>) -> Result<Self> {
+    /// `val_set`; `synthetic` says which training records are CAMERA-style.
+    pub fn new(
+        config: &'a Config,
+        device: &Device,
+        val_set: Option<CacheDataset>,
+        synthetic: SyntheticRecords,
+    ) -> Result<Self> {
         let ModelConfig::VINet(model_config) = &config.model else {
             fail!(Config; "the VI-Net stage needs [model] kind = \"vinet\"");
         };
@@ -84,6 +90,7 @@ impl<'a> VINetStage<'a> {
             model_config: model_config.clone(),
             device: device.clone(),
             val_set,
+            synthetic,
         })
     }
 
@@ -91,6 +98,7 @@ impl<'a> VINetStage<'a> {
         VINetBatcher {
             grid: self.model_config.grid,
             settings,
+            synthetic: self.synthetic.clone(),
         }
     }
 

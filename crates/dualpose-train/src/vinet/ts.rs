@@ -17,7 +17,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::batch::{RecordPose, random_turn, record_colours};
+use super::batch::{RecordPose, SyntheticRecords, random_turn, record_colours};
 use super::colour::standard_normal;
 use crate::batch::CacheDataset;
 use crate::checkpoint;
@@ -206,6 +206,7 @@ pub fn ts_instance(
     record: &Record,
     settings: &VINetSection,
     augment: bool,
+    synthetic: bool,
     rng: &mut BatchRng,
 ) -> Option<TsInstance> {
     let pose = RecordPose::of(record)?;
@@ -256,7 +257,7 @@ pub fn ts_instance(
             [q.x as f32, q.y as f32, q.z as f32]
         })
         .collect();
-    let colours = record_colours(record, augment && settings.colour_augment, rng);
+    let colours = record_colours(record, augment && settings.colour_augment, synthetic, rng);
     Some(TsInstance {
         dropout_seed: if augment { rng.random() } else { 0 },
         points,
@@ -276,6 +277,8 @@ pub struct TsBatcher {
     pub settings: VINetSection,
     /// Whether to augment (training) or only centre (validation).
     pub augment: bool,
+    /// Which records are synthetic.
+    pub synthetic: SyntheticRecords,
 }
 
 impl TsBatcher {
@@ -289,7 +292,8 @@ impl TsBatcher {
     ) -> std::result::Result<TsBatch, DataError> {
         let mut instances = Vec::with_capacity(records.len());
         for (record, &index) in records.iter().zip(&indices) {
-            let instance = ts_instance(record, &self.settings, self.augment, rng)
+            let synthetic = self.synthetic.contains(index);
+            let instance = ts_instance(record, &self.settings, self.augment, synthetic, rng)
                 .ok_or_else(|| {
                     DataError::format(
                         Path::new("."),
@@ -312,16 +316,24 @@ pub struct TsStage<'a> {
     model_config: TsNetConfig,
     device: Device,
     val_set: Option<CacheDataset>,
+    synthetic: SyntheticRecords,
 }
 
 impl<'a> TsStage<'a> {
-    /// The stage of `config` on `device`, validating on `val_set`.
-    pub fn new(config: &'a Config, device: &Device, val_set: Option<CacheDataset>) -> Result<Self> {
+    /// The stage of `config` on `device`, validating on `val_set`; `synthetic` says which
+    /// training records are CAMERA-style.
+    pub fn new(
+        config: &'a Config,
+        device: &Device,
+        val_set: Option<CacheDataset>,
+        synthetic: SyntheticRecords,
+    ) -> Result<Self> {
         Ok(Self {
             config,
             model_config: config.vinet.ts.network.clone(),
             device: device.clone(),
             val_set,
+            synthetic,
         })
     }
 
@@ -338,6 +350,7 @@ impl<'a> TsStage<'a> {
             model: self.model_config.clone(),
             settings: self.config.vinet.clone(),
             augment,
+            synthetic: self.synthetic.clone(),
         }
     }
 
