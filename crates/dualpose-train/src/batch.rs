@@ -29,6 +29,31 @@ impl CacheDataset {
     }
 }
 
+impl CacheDataset {
+    /// The mean over every record of a loss given per batch: the records in order, in batches
+    /// of `batch` (the last one shorter), `batch_loss` giving each batch's mean over its records
+    /// (the records and their indices); NaN for an empty dataset. The validation loss of every
+    /// stage that scores its batches alike.
+    pub(crate) fn mean_loss(
+        &self,
+        batch: usize,
+        mut batch_loss: impl FnMut(Vec<Record>, Vec<usize>) -> crate::error::Result<f64>,
+    ) -> crate::error::Result<f64> {
+        let indices: Vec<usize> = (0..self.len()).collect();
+        let (mut sum, mut count) = (0.0, 0usize);
+        for chunk in indices.chunks(batch.max(1)) {
+            let records = self.get_many(chunk.to_vec())?;
+            sum += batch_loss(records, chunk.to_vec())? * chunk.len() as f64;
+            count += chunk.len();
+        }
+        Ok(if count == 0 {
+            f64::NAN
+        } else {
+            sum / count as f64
+        })
+    }
+}
+
 impl Dataset<Record, DataError> for CacheDataset {
     /// Record `index`; past the end, an error naming the index.
     fn get(&self, index: usize) -> Result<Record, DataError> {

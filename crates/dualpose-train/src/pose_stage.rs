@@ -165,14 +165,8 @@ pub(crate) fn validation_loss(
     config: &Config,
     device: &Device,
 ) -> Result<f64> {
-    use burn::data::dataset::Dataset;
-    let batch = config.data.batch_size.max(1);
-    let (mut sum, mut count) = (0.0, 0usize);
-    let indices: Vec<usize> = (0..dataset.len()).collect();
-    for chunk in indices.chunks(batch) {
-        let records = dataset.get_many(chunk.to_vec())?;
-        let TrainingBatch { input, targets, .. } =
-            PoseBatcher.stack(records, chunk.to_vec(), device)?;
+    dataset.mean_loss(config.data.batch_size, |records, indices| {
+        let TrainingBatch { input, targets, .. } = PoseBatcher.stack(records, indices, device)?;
         let out = model.forward(input.clone());
         let terms = training_loss(
             &out,
@@ -181,12 +175,6 @@ pub(crate) fn validation_loss(
             config.optim.training_loss(),
             config.optim.lambda_implicit,
         );
-        sum += scalar(terms.total) * chunk.len() as f64;
-        count += chunk.len();
-    }
-    Ok(if count == 0 {
-        f64::NAN
-    } else {
-        sum / count as f64
+        Ok(scalar(terms.total))
     })
 }

@@ -13,7 +13,6 @@ pub mod ts;
 
 use std::path::Path;
 
-use burn::data::dataset::Dataset;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use dualpose_model::vinet::loss::vinet_loss;
@@ -34,34 +33,84 @@ pub const KIND: &str = "vinet";
 /// The loss terms VI-Net's log writes.
 const TERMS: [&str; 3] = ["loss_azimuth", "loss_colatitude", "loss_rotation"];
 
-/// A VI-Net checkpoint's `state.json`.
+/// The `state.json` of a checkpoint of one of VI-Net's networks: the header, the network's
+/// `kind` and its configuration `C`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct VINetState {
+pub struct NetworkState<C> {
     /// Step, data order and checksums.
     #[serde(flatten)]
     pub header: CheckpointHeader,
-    /// The model's kind, [`KIND`].
+    /// The network's kind ([`KIND`], [`ts::KIND`]).
     pub kind: String,
     /// The network.
-    pub model: VINetConfig,
+    pub model: C,
 }
 
-/// Loads a VI-Net checkpoint onto `device`, after verifying its weights.
-pub fn load_vinet(dir: &Path, device: &Device) -> Result<(VINet, VINetState)> {
-    let state: VINetState = checkpoint::read_state_as(dir)?;
-    if state.kind != KIND {
+/// A VI-Net rotation checkpoint's `state.json`.
+pub type VINetState = NetworkState<VINetConfig>;
+
+impl<C: serde::de::DeserializeOwned + PartialEq> NetworkState<C> {
+    /// The state parsed from `state` (the checkpoint `dir`'s `state.json`), after checking that
+    /// it is a `kind` checkpoint of the network `expected`: what a resumed stage needs
+    /// (`section` names the configuration that differs).
+    pub(crate) fn check(
+        dir: &Path,
+        state: serde_json::Value,
+        kind: &str,
+        expected: &C,
+        section: &str,
+    ) -> Result<Self> {
+        let state: Self = checkpoint::state_from(dir, state)?;
+        if state.kind != kind || &state.model != expected {
+            fail!(
+                "the checkpoint {} holds another network than {section} (a resumed run keeps its network)",
+                dir.display()
+            );
+        }
+        Ok(state)
+    }
+
+    /// The `state.json` text of a `kind` checkpoint of `model` after `header`.
+    pub(crate) fn json(header: CheckpointHeader, kind: &str, model: &C) -> Result<String>
+    where
+        C: Serialize + Clone,
+    {
+        Ok(serde_json::to_string_pretty(&NetworkState {
+            header,
+            kind: kind.into(),
+            model: model.clone(),
+        })?)
+    }
+}
+
+/// Loads the checkpoint `dir` of VI-Net's network of `kind` (`what` names it in the error
+/// for another kind) with `build`, after verifying its weights.
+pub(crate) fn load_network<C, M>(
+    dir: &Path,
+    kind: &str,
+    what: &str,
+    build: impl FnOnce(&C) -> std::result::Result<M, dualpose_model::ModelError>,
+) -> Result<(M, NetworkState<C>)>
+where
+    C: serde::de::DeserializeOwned,
+    M: Module,
+{
+    let state: NetworkState<C> = checkpoint::read_state_as(dir)?;
+    if state.kind != kind {
         fail!(
-            "{} holds a {} checkpoint, not VI-Net",
+            "{} holds a {} checkpoint, not {what}",
             dir.display(),
             state.kind
         );
     }
-    let model = state
-        .model
-        .init(device)
-        .context("building the network of the checkpoint")?;
+    let model = build(&state.model).context("building the network of the checkpoint")?;
     let model = checkpoint::load_weights(dir, &state.header.checksums, model)?;
     Ok((model, state))
+}
+
+/// Loads a VI-Net checkpoint onto `device`, after verifying its weights.
+pub fn load_vinet(dir: &Path, device: &Device) -> Result<(VINet, VINetState)> {
+    load_network(dir, KIND, "VI-Net", |c: &VINetConfig| c.init(device))
 }
 
 /// VI-Net's rotation network trained from `[model]`, `[vinet]` and `[optim]`.
@@ -155,13 +204,7 @@ impl Stage for VINetStage<'_> {
     }
 
     fn module_for(&self, dir: &Path, state: serde_json::Value) -> Result<VINet> {
-        let state: VINetState = checkpoint::state_from(dir, state)?;
-        if state.kind != KIND || state.model != self.model_config {
-            fail!(
-                "the checkpoint {} holds another network than [model] (a resumed run keeps its network)",
-                dir.display()
-            );
-        }
+        VINetState::check(dir, state, KIND, &self.model_config, "[model]")?;
         self.model_config
             .init(&self.device.clone().autodiff())
             .context("building VI-Net")
@@ -187,27 +230,15 @@ impl Stage for VINetStage<'_> {
         let batcher = self.batcher_with(plain);
         let model = model.valid();
         let mut rng = dualpose_data::loader::BatchRng::seed_from_u64(0);
-        let indices: Vec<usize> = (0..val.len()).collect();
-        let (mut sum, mut count) = (0.0, 0usize);
-        for chunk in indices.chunks(self.config.data.batch_size.max(1)) {
-            let records = val.get_many(chunk.to_vec())?;
-            let batch = batcher.batch(&records, chunk.to_vec(), &mut rng, &self.device)?;
-            sum += scalar(self.losses(&model, &batch, false).total) * chunk.len() as f64;
-            count += chunk.len();
-        }
-        Ok(Some(if count == 0 {
-            f64::NAN
-        } else {
-            sum / count as f64
-        }))
+        let loss = val.mean_loss(self.config.data.batch_size, |records, indices| {
+            let batch = batcher.batch(&records, indices, &mut rng, &self.device)?;
+            Ok(scalar(self.losses(&model, &batch, false).total))
+        })?;
+        Ok(Some(loss))
     }
 
     fn state_json(&self, header: CheckpointHeader) -> Result<String> {
-        Ok(serde_json::to_string_pretty(&VINetState {
-            header,
-            kind: KIND.into(),
-            model: self.model_config.clone(),
-        })?)
+        VINetState::json(header, KIND, &self.model_config)
     }
 
     fn describe(&self) -> String {

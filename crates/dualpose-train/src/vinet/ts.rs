@@ -5,7 +5,6 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use burn::data::dataset::Dataset;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use dualpose_data::DataError;
@@ -15,14 +14,13 @@ use dualpose_geometry::nalgebra::{Matrix3, Vector3};
 use dualpose_model::vinet::pointnet::{TsInput, TsNet, TsNetConfig, ts_loss};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 
 use super::batch::{RecordPose, SyntheticRecords, random_turn, record_colours};
 use super::colour::standard_normal;
+use super::{NetworkState, load_network};
 use crate::batch::CacheDataset;
-use crate::checkpoint;
 use crate::config::{Config, VINetSection};
-use crate::error::{Context, Result, fail};
+use crate::error::{Context, Result};
 use crate::stage::{
     CheckpointHeader, Fresh, MakeBatch, Stage, StageBatch, StageFacts, StepLoss, share_size,
 };
@@ -42,33 +40,16 @@ const POINT_JITTER: f32 = 0.001;
 const POINT_JITTER_CLIP: f32 = 0.005;
 
 /// A translation-and-size checkpoint's `state.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TsState {
-    /// Step, data order and checksums.
-    #[serde(flatten)]
-    pub header: CheckpointHeader,
-    /// The model's kind, [`KIND`].
-    pub kind: String,
-    /// The network.
-    pub model: TsNetConfig,
-}
+pub type TsState = NetworkState<TsNetConfig>;
 
 /// Loads a translation-and-size checkpoint onto `device`, after verifying its weights.
 pub fn load_ts(dir: &Path, device: &Device) -> Result<(TsNet, TsState)> {
-    let state: TsState = checkpoint::read_state_as(dir)?;
-    if state.kind != KIND {
-        fail!(
-            "{} holds a {} checkpoint, not VI-Net's translation-and-size network",
-            dir.display(),
-            state.kind
-        );
-    }
-    let model = state
-        .model
-        .init(device)
-        .context("building the network of the checkpoint")?;
-    let model = checkpoint::load_weights(dir, &state.header.checksums, model)?;
-    Ok((model, state))
+    load_network(
+        dir,
+        KIND,
+        "VI-Net's translation-and-size network",
+        |c: &TsNetConfig| c.init(device),
+    )
 }
 
 /// One instance on the host: its points centred by their mean, colours, category, targets.
@@ -406,13 +387,7 @@ impl Stage for TsStage<'_> {
     }
 
     fn module_for(&self, dir: &Path, state: serde_json::Value) -> Result<TsNet> {
-        let state: TsState = checkpoint::state_from(dir, state)?;
-        if state.kind != KIND || state.model != self.model_config {
-            fail!(
-                "the checkpoint {} holds another network than [vinet.ts] (a resumed run keeps its network)",
-                dir.display()
-            );
-        }
+        TsState::check(dir, state, KIND, &self.model_config, "[vinet.ts]")?;
         self.model_config
             .init(&self.device.clone().autodiff())
             .context("building VI-Net's translation-and-size network")
@@ -430,28 +405,16 @@ impl Stage for TsStage<'_> {
         let batcher = self.batcher_with(false);
         let model = model.valid();
         let mut rng = BatchRng::seed_from_u64(0);
-        let indices: Vec<usize> = (0..val.len()).collect();
-        let (mut sum, mut count) = (0.0, 0usize);
-        for chunk in indices.chunks(self.config.data.batch_size.max(1)) {
-            let records = val.get_many(chunk.to_vec())?;
-            let batch = batcher.batch(&records, chunk.to_vec(), &mut rng, &self.device)?;
+        let loss = val.mean_loss(self.config.data.batch_size, |records, indices| {
+            let batch = batcher.batch(&records, indices, &mut rng, &self.device)?;
             let total = Self::losses(&model, &batch).total.into_scalar::<f32>();
-            sum += f64::from(total) * chunk.len() as f64;
-            count += chunk.len();
-        }
-        Ok(Some(if count == 0 {
-            f64::NAN
-        } else {
-            sum / count as f64
-        }))
+            Ok(f64::from(total))
+        })?;
+        Ok(Some(loss))
     }
 
     fn state_json(&self, header: CheckpointHeader) -> Result<String> {
-        Ok(serde_json::to_string_pretty(&TsState {
-            header,
-            kind: KIND.into(),
-            model: self.model_config.clone(),
-        })?)
+        TsState::json(header, KIND, &self.model_config)
     }
 
     fn describe(&self) -> String {
