@@ -145,6 +145,37 @@ pub(crate) fn trainable_params<M: Module>(module: &M) -> usize {
     count.0
 }
 
+/// The median seconds of a whole training step of `model` (on an autodiff device) under
+/// `loss`: forward, backward and the fused host Adam with VI-Net's official settings (betas
+/// 0.5 and 0.999, epsilon 1e-6, PyTorch's form) at lr 1e-3, `base` synchronised after each;
+/// with the stepped model.
+pub(crate) fn timed_training_steps<M: Module>(
+    model: M,
+    loss: impl Fn(&M) -> Tensor<1>,
+    base: &Device,
+    iters: usize,
+) -> Result<(f64, M)> {
+    let settings = AdamSettings {
+        beta_1: 0.5,
+        beta_2: 0.999,
+        epsilon: 1e-6,
+        form: AdamForm::PyTorch,
+    };
+    let device = base.clone().autodiff();
+    let mut adam = Adam::new(settings, Placement::Auto, &device);
+    let mut slot = Some(model);
+    let seconds = median_seconds(iters, || {
+        let model = slot.take().context("the model")?;
+        let grads = GradientsParams::from_grads(loss(&model).backward(), &model);
+        let stepped = adam.step(1e-3, model, grads)?;
+        base.sync()
+            .map_err(|e| dualpose_train::TrainError::invalid(format!("{e:?}")))?;
+        slot = Some(stepped);
+        Ok(())
+    })?;
+    Ok((seconds, slot.context("the model")?))
+}
+
 /// Measures VI-Net of `settings` on `base` (a plain device, named `backend`).
 pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result<VINetRecord> {
     if settings.batch == 0 {
@@ -172,24 +203,8 @@ pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result
         std::hint::black_box(grads);
         Ok(())
     })?;
-    let adam_settings = AdamSettings {
-        beta_1: 0.5,
-        beta_2: 0.999,
-        epsilon: 1e-6,
-        form: AdamForm::PyTorch,
-    };
-    let mut adam = Adam::new(adam_settings, Placement::Auto, &device);
-    let mut slot = Some(model);
-    let train_step_s = median_seconds(settings.iters, || {
-        let model = slot.take().context("the model")?;
-        let grads = GradientsParams::from_grads(loss(&model).backward(), &model);
-        let stepped = adam.step(1e-3, model, grads)?;
-        base.sync()
-            .map_err(|e| dualpose_train::TrainError::invalid(format!("{e:?}")))?;
-        slot = Some(stepped);
-        Ok(())
-    })?;
-    let model = slot.context("the model")?.valid();
+    let (train_step_s, model) = timed_training_steps(model, loss, base, settings.iters)?;
+    let model = model.valid();
 
     let single = random_input(&config, 1, base);
     let infer_s = median_seconds(settings.iters, || {

@@ -2,9 +2,7 @@
 //! same preset on generated box-surface point clouds, its neighbourhoods (computed on the host)
 //! timed apart from the network.
 
-use burn::optim::GradientsParams;
 use burn::prelude::*;
-use dualpose_model::optim::{Adam, AdamForm, AdamSettings, Placement};
 use dualpose_model::vinet::pointnet::{TsInput, TsNet, TsNetConfig, ts_loss};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -97,24 +95,8 @@ pub fn measure(
         ts_loss(&out, target.clone(), target.clone() + 0.1).total
     };
     let train_forward_s = median_seconds(iters, || sync(loss(&model)).map(|_| ()))?;
-    let settings = AdamSettings {
-        beta_1: 0.5,
-        beta_2: 0.999,
-        epsilon: 1e-6,
-        form: AdamForm::PyTorch,
-    };
-    let mut adam = Adam::new(settings, Placement::Auto, &device);
-    let mut slot = Some(model);
-    let train_step_s = median_seconds(iters, || {
-        let model = slot.take().context("the model")?;
-        let grads = GradientsParams::from_grads(loss(&model).backward(), &model);
-        let stepped = adam.step(1e-3, model, grads)?;
-        base.sync()
-            .map_err(|e| dualpose_train::TrainError::invalid(format!("{e:?}")))?;
-        slot = Some(stepped);
-        Ok(())
-    })?;
-    let model = slot.context("the model")?.valid();
+    let (train_step_s, model) = crate::vinet::timed_training_steps(model, loss, base, iters)?;
+    let model = model.valid();
     let infer_s = median_seconds(iters, || {
         let single = batch_input(&config, 1, points, base)?;
         sync(model.forward(&single).translation).map(|_| ())

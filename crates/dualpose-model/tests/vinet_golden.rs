@@ -11,7 +11,6 @@ use std::collections::BTreeMap;
 
 use burn::module::Param;
 use burn::prelude::*;
-use burn::store::{ModuleSnapshot, SafetensorsStore};
 use common::{
     Golden, Values, assert_within_tolerance, assert_within_tolerance_by_mode, read_golden,
     relative_error, tensor, values,
@@ -39,18 +38,11 @@ fn golden() -> Golden {
 }
 
 fn config() -> VINetConfig {
-    let text = std::fs::read_to_string(fixture("config.json")).expect("config");
-    serde_json::from_str(&text).expect("config JSON")
+    common::fixture_config("vinet")
 }
 
 fn network(device: &Device) -> VINet {
-    let mut model = config().init(device).expect("model");
-    model
-        .load_from(&mut SafetensorsStore::from_file(fixture(
-            "weights.safetensors",
-        )))
-        .expect("the fixture weights");
-    model
+    common::with_fixture_weights("vinet", config().init(device).expect("model"))
 }
 
 /// The bins of a golden `[B, 2]` tensor (azimuth, colatitude).

@@ -11,7 +11,6 @@ use std::collections::BTreeMap;
 
 use burn::module::Param;
 use burn::prelude::*;
-use burn::store::{ModuleSnapshot, SafetensorsStore};
 use common::{
     Golden, Values, assert_within_tolerance, read_golden, relative_error, tensor, values,
 };
@@ -27,18 +26,11 @@ fn fixture(name: &str) -> std::path::PathBuf {
 }
 
 fn config() -> TsNetConfig {
-    let text = std::fs::read_to_string(fixture("config.json")).expect("config");
-    serde_json::from_str(&text).expect("config JSON")
+    common::fixture_config("vinet-ts")
 }
 
 fn network(device: &Device) -> TsNet {
-    let mut model = config().init(device).expect("model");
-    model
-        .load_from(&mut SafetensorsStore::from_file(fixture(
-            "weights.safetensors",
-        )))
-        .expect("the fixture weights");
-    model
+    common::with_fixture_weights("vinet-ts", config().init(device).expect("model"))
 }
 
 fn triples(v: &[f32]) -> Vec<[f32; 3]> {

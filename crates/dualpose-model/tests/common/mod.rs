@@ -23,6 +23,23 @@ pub fn fixture(folder: &str, name: &str) -> PathBuf {
         .join(name)
 }
 
+/// The configuration a fixture folder's `config.json` holds.
+pub fn fixture_config<T: serde::de::DeserializeOwned>(folder: &str) -> T {
+    let text = std::fs::read_to_string(fixture(folder, "config.json")).expect("config");
+    serde_json::from_str(&text).expect("config JSON")
+}
+
+/// `model` with the weights of a fixture folder's `weights.safetensors`.
+pub fn with_fixture_weights<M: burn::store::ModuleSnapshot>(folder: &str, mut model: M) -> M {
+    model
+        .load_from(&mut burn::store::SafetensorsStore::from_file(fixture(
+            folder,
+            "weights.safetensors",
+        )))
+        .expect("the fixture weights");
+    model
+}
+
 /// The float32 tensors of a safetensors file.
 pub fn read_golden(path: &Path) -> Golden {
     let bytes = std::fs::read(path).expect("golden fixture");
