@@ -4,6 +4,8 @@
 //! made deterministic. These are index computations on the input points only, so a network
 //! computes them once per batch on the host and gathers by them on the device.
 
+use nalgebra::RealField;
+
 /// Farthest-point sampling of `count` points (the kernel `furthest_point_sampling`): the first
 /// point, then repeatedly the point whose squared distance to the chosen ones is largest. On
 /// equal distances the earlier point wins (the kernel keeps a strictly larger one per thread,
@@ -69,13 +71,19 @@ pub fn ball_query(
 /// weights of `three_interpolate` as the feature-propagation module makes them: `1 / (d + 1e-8)`
 /// of the Euclidean distances, normalised to sum 1. With fewer than three known points the
 /// missing neighbours are point 0 with weight 0, as the kernel's initial (infinite) distance
-/// gives.
-pub fn three_nearest(unknown: &[[f32; 3]], known: &[[f32; 3]]) -> Vec<([usize; 3], [f32; 3])> {
+/// gives. In the points' precision: `f32` as the kernel, `f64` where a caller wants the exact
+/// order (VI-Net's resampling tables).
+pub fn three_nearest<T: RealField + Copy>(
+    unknown: &[[T; 3]],
+    known: &[[T; 3]],
+) -> Vec<([usize; 3], [T; 3])> {
+    // The kernel's initial `1e40` is infinite in float32.
+    let infinite = T::from_subset(&f64::INFINITY);
+    let offset = T::from_subset(&1e-8);
     unknown
         .iter()
         .map(|u| {
-            // The kernel's initial `1e40` is infinite in float32.
-            let mut best = [(f32::INFINITY, 0usize); 3];
+            let mut best = [(infinite, 0usize); 3];
             for (k, p) in known.iter().enumerate() {
                 let d = squared_distance(p, u);
                 if d < best[0].0 {
@@ -86,14 +94,14 @@ pub fn three_nearest(unknown: &[[f32; 3]], known: &[[f32; 3]]) -> Vec<([usize; 3
                     best[2] = (d, k);
                 }
             }
-            let recip = best.map(|(d, _)| 1.0 / (d.sqrt() + 1e-8));
-            let total: f32 = recip.iter().sum();
+            let recip = best.map(|(d, _)| T::one() / (d.sqrt() + offset));
+            let total = recip[0] + recip[1] + recip[2];
             (best.map(|(_, k)| k), recip.map(|r| r / total))
         })
         .collect()
 }
 
-fn squared_distance(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+fn squared_distance<T: RealField + Copy>(a: &[T; 3], b: &[T; 3]) -> T {
     let (dx, dy, dz) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
     dx * dx + dy * dy + dz * dz
 }

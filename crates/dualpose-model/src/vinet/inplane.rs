@@ -9,6 +9,7 @@ use burn::nn::conv::Conv2d;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::relu;
+use dualpose_geometry::neighbourhood::three_nearest;
 
 use super::layers::{Norm, padded_conv2d};
 use super::viewpoint::ViewpointBins;
@@ -35,7 +36,8 @@ pub fn grid_direction(row: usize, column: usize, m: usize) -> [f64; 3] {
 impl ResampleTable {
     /// The table of viewpoint rotation `r` (row-major): grid point `k` moves to `r^T p_k`, and
     /// each grid point `u` reads its three nearest moved points (Euclidean distance, in f64; on
-    /// equal distances the lower index wins, as the official kernel's strict comparisons do).
+    /// equal distances the lower index wins, as the official kernel's strict comparisons do:
+    /// [`three_nearest`]).
     pub fn new(r: &[[f64; 3]; 3], m: usize) -> Self {
         let grid: Vec<[f64; 3]> = (0..m * m)
             .map(|k| grid_direction(k / m, k % m, m))
@@ -46,24 +48,9 @@ impl ResampleTable {
             .collect();
         let mut index = Vec::with_capacity(3 * m * m);
         let mut weight = Vec::with_capacity(3 * m * m);
-        for u in &grid {
-            let mut best = [(f64::INFINITY, 0usize); 3];
-            for (k, q) in moved.iter().enumerate() {
-                let d = (u[0] - q[0]).powi(2) + (u[1] - q[1]).powi(2) + (u[2] - q[2]).powi(2);
-                if d < best[0].0 {
-                    best = [(d, k), best[0], best[1]];
-                } else if d < best[1].0 {
-                    best = [best[0], (d, k), best[1]];
-                } else if d < best[2].0 {
-                    best[2] = (d, k);
-                }
-            }
-            let reciprocal = best.map(|(d, _)| 1.0 / (d.sqrt() + 1e-8));
-            let total: f64 = reciprocal.iter().sum();
-            for ((_, k), w) in best.iter().zip(reciprocal) {
-                index.push(*k);
-                weight.push((w / total) as f32);
-            }
+        for (nearest, weights) in three_nearest(&grid, &moved) {
+            index.extend(nearest);
+            weight.extend(weights.map(|w| w as f32));
         }
         Self { index, weight }
     }
