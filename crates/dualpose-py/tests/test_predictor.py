@@ -221,22 +221,12 @@ def test_the_second_stage_equals_dualpose_infer_iterative(tmp_path_factory, cli)
     assert {o["estimate"] for o in plain} == {"explicit"}
 
 
-# The tiny VI-Net of crates/dualpose-train/tests/vinet.rs: both of its stages.
+# The tiny VI-Net of crates/dualpose-train/tests/vinet.rs (both of its stages): its `--set`
+# overrides of tiny-real.toml.
 TINY_VINET = [
-    'model.kind="vinet"',
-    "model.grid=16",
-    "model.widths=[4, 8, 8, 8]",
-    "model.viewpoint_embed=[8, 16]",
-    "model.classifier_hidden=[8, 4]",
-    "model.inplane_convs=[8, 8, 8, 16, 16]",
-    "model.inplane_hidden=[8, 4]",
-    "vinet.points=96",
-    'optim.schedule="warmup_cosine"',
-    "optim.warmup_steps=2",
-    "vinet.ts.centres=[32, 16, 8, 4]",
-    "vinet.ts.abstraction=[[4, 4, 8], [4, 4, 8], [8, 8, 8], [8, 8, 8]]",
-    "vinet.ts.propagation=[[8, 8], [8, 8], [8, 8], [8, 8]]",
-    "vinet.ts.head_hidden=[8, 4]",
+    line.strip()
+    for line in (REPO / "tests" / "fixtures" / "configs" / "tiny-vinet.sets").read_text().splitlines()
+    if line.strip() and not line.startswith("#")
 ]
 
 

@@ -20,32 +20,23 @@ fn single_threaded() {
         .build_global();
 }
 
-/// The tiny VI-Net over the shared tiny configuration in `dir`.
-const TINY: [&str; 15] = [
-    "model.kind=\"vinet\"",
-    "model.grid=16",
-    "model.widths=[4, 8, 8, 8]",
-    "model.viewpoint_embed=[8, 16]",
-    "model.classifier_hidden=[8, 4]",
-    "model.inplane_convs=[8, 8, 8, 16, 16]",
-    "model.inplane_hidden=[8, 4]",
-    "vinet.points=96",
-    "optim.schedule=\"warmup_cosine\"",
-    "optim.warmup_steps=2",
-    // Fixed, so that a run stopped at step 3 follows the same cosine as one of 6 steps.
-    "optim.cosine_steps=6",
-    // A tiny translation-and-size network.
-    "vinet.ts.centres=[32, 16, 8, 4]",
-    "vinet.ts.abstraction=[[4, 4, 8], [4, 4, 8], [8, 8, 8], [8, 8, 8]]",
-    "vinet.ts.propagation=[[8, 8], [8, 8], [8, 8], [8, 8]]",
-    "vinet.ts.head_hidden=[8, 4]",
-];
+/// The tiny VI-Net's `--set` overrides of the shared tiny configuration
+/// (`tests/fixtures/configs/tiny-vinet.sets`, which the Python test reads too).
+fn tiny() -> Vec<String> {
+    include_str!("../../../tests/fixtures/configs/tiny-vinet.sets")
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(str::to_string)
+        .collect()
+}
 
 fn config(dir: &Path, sets: &[&str]) -> Config {
     let text = include_str!("../../../tests/fixtures/configs/tiny-real.toml")
         .replace("@DIR@", &dir.display().to_string());
-    let sets: Vec<String> = TINY.iter().chain(sets).map(|s| s.to_string()).collect();
-    Config::parse(&text, &sets).expect("the tiny VI-Net configuration")
+    let mut all = tiny();
+    all.extend(sets.iter().map(|s| s.to_string()));
+    Config::parse(&text, &all).expect("the tiny VI-Net configuration")
 }
 
 fn run(config: &Config, dir: &Path, resume: bool) -> dualpose_train::Result<TrainSummary> {
@@ -150,15 +141,15 @@ fn vinet_trains_on_fixed_shares_of_its_sources() {
     let text = include_str!("../../../tests/fixtures/configs/tiny-real.toml")
         .replace("@DIR@", &dir.display().to_string())
         + "\n[[data.train]]\nstyle = \"real\"\nlist = \"train_list.txt\"\npose_source = \"labels\"\n";
-    let sets: Vec<String> = TINY
-        .iter()
-        .chain(&[
+    let mut sets = tiny();
+    sets.extend(
+        [
             "data.shares=[0.75, 0.25]",
             "optim.max_steps=2",
             "vinet.ts.enabled=false",
-        ])
-        .map(|s| s.to_string())
-        .collect();
+        ]
+        .map(String::from),
+    );
     let config = Config::parse(&text, &sets).expect("two sources with shares");
     assert_eq!(config.data.shares, [0.75, 0.25]);
     let summary = run(&config, &dir.join("run"), false).expect("training on the mix");
