@@ -30,14 +30,13 @@ outputs and loss, and weight gradients, float32).
 """
 
 import argparse
-import json
 import math
 import os
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors_io import write_safetensors
+from safetensors_io import write_fixture
 
 torch.set_default_dtype(torch.float64)
 
@@ -321,14 +320,8 @@ def main():
     for name in GRADIENT_NAMES:
         golden[f"grad.{name}"] = p[name].grad.numpy()
 
-    write_safetensors(os.path.join(args.out, "weights.safetensors"),
-                      {k: np.asarray(v, dtype=np.float32) for k, v in weights.items()})
-    golden = {k: np.asarray(v, dtype=np.float32) for k, v in golden.items()}
-    write_safetensors(os.path.join(args.out, "golden.safetensors"), golden)
-    with open(os.path.join(args.out, "config.json"), "w") as f:
-        json.dump(cfg, f, indent=2)
-        f.write("\n")
-    print(f"wrote {len(weights)} weights and {len(golden)} golden tensors to {args.out}")
+    weights = {k: np.asarray(v, dtype=np.float32) for k, v in weights.items()}
+    golden = write_fixture(args.out, weights, golden, cfg)
     print(f"train loss {float(golden['loss.total'][0]):.6f}, eval loss {float(total.detach()):.6f}")
 
 

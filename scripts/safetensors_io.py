@@ -46,3 +46,18 @@ def write_safetensors(path, tensors):
         f.write(text)
         for raw in chunks:
             f.write(raw)
+
+
+def write_fixture(out, weights, golden, config):
+    """Writes a golden fixture folder: `weights.safetensors` (as given), `golden.safetensors`
+    (every tensor as float32) and `config.json`; returns the golden tensors written."""
+    import os
+
+    write_safetensors(os.path.join(out, "weights.safetensors"), weights)
+    golden = {k: np.asarray(v, dtype=np.float32) for k, v in golden.items()}
+    write_safetensors(os.path.join(out, "golden.safetensors"), golden)
+    with open(os.path.join(out, "config.json"), "w") as f:
+        json.dump(config, f, indent=2)
+        f.write("\n")
+    print(f"wrote {len(weights)} weights and {len(golden)} golden tensors to {out}")
+    return golden
