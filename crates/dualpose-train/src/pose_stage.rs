@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use burn::module::Module;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use dualpose_model::loss::training_loss;
 use dualpose_model::{DualPoseNet, DualPoseNetConfig};
 
@@ -14,7 +14,7 @@ use crate::checkpoint::{self, TrainerState};
 use crate::config::Config;
 use crate::error::{Context, Result, fail};
 use crate::iterative::validate::ValidationSet;
-use crate::stage::{CheckpointHeader, Fresh, MakeBatch, Stage, StageFacts, StepLoss};
+use crate::stage::{CheckpointHeader, Fresh, MakeBatch, Stage, StageFacts, StepLoss, scalar};
 
 /// The first stage's folder inside the run folder: the run folder itself.
 pub const FOLDER: &str = "";
@@ -54,11 +54,6 @@ impl<'a> PoseStage<'a> {
             margin,
         })
     }
-}
-
-/// The value of a one-element loss tensor.
-fn scalar(t: Tensor<1>) -> f64 {
-    f64::from(t.into_scalar::<f32>())
 }
 
 impl Stage for PoseStage<'_> {

@@ -33,6 +33,11 @@ pub struct StepLoss {
     pub terms: Vec<(String, Tensor<1>)>,
 }
 
+/// The value of a one-element loss tensor.
+pub(crate) fn scalar(t: Tensor<1>) -> f64 {
+    f64::from(t.into_scalar::<f32>())
+}
+
 /// What the loop needs to know about a stage, fixed for its whole training.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StageFacts {

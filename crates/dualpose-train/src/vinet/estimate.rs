@@ -203,29 +203,41 @@ impl VINetEstimator {
             dis.extend(d);
             rgb.extend(c);
         }
-        let b = sampled.len();
-        let input = VINetInput {
-            dis: Tensor::from_data(TensorData::new(dis, [b, 1, n, n]), &self.device),
-            rgb: Tensor::from_data(TensorData::new(rgb, [b, 3, n, n]), &self.device),
-        };
-        let values = self
-            .rotation
-            .forward(input, None)
-            .rotation
-            .into_data()
-            .convert::<f32>()
-            .try_to_vec::<f32>()
-            .map_err(|e| TrainError::invalid(format!("reading VI-Net's rotations: {e:?}")))?;
-        Ok(values
-            .chunks_exact(9)
-            .map(network_rotation_to_camera)
-            .collect())
+        camera_rotations(&self.rotation, n, dis, rgb, &self.device)
     }
+}
+
+/// The object-to-camera rotations (OpenCV frame) VI-Net's rotation network gives for the
+/// channel-first maps `dis` and `rgb` of `n x n` cells, one forward in evaluation mode (the bins
+/// of the largest logits).
+pub(crate) fn camera_rotations(
+    model: &VINet,
+    n: usize,
+    dis: Vec<f32>,
+    rgb: Vec<f32>,
+    device: &Device,
+) -> Result<Vec<Matrix3<f64>>> {
+    let b = dis.len() / (n * n);
+    let input = VINetInput {
+        dis: Tensor::from_data(TensorData::new(dis, [b, 1, n, n]), device),
+        rgb: Tensor::from_data(TensorData::new(rgb, [b, 3, n, n]), device),
+    };
+    let values = model
+        .forward(input, None)
+        .rotation
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec::<f32>()
+        .map_err(|e| TrainError::invalid(format!("reading VI-Net's rotations: {e:?}")))?;
+    Ok(values
+        .chunks_exact(9)
+        .map(network_rotation_to_camera)
+        .collect())
 }
 
 /// A rotation of the network (row-major, its axis order, flipped frame) as the object-to-camera
 /// rotation in the OpenCV frame.
-pub(crate) fn network_rotation_to_camera(v: &[f32]) -> Matrix3<f64> {
+fn network_rotation_to_camera(v: &[f32]) -> Matrix3<f64> {
     let r: [[f64; 3]; 3] =
         std::array::from_fn(|a| std::array::from_fn(|c| f64::from(v[3 * a + c])));
     let r = from_network_axes(&r);

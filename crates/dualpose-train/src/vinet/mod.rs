@@ -14,7 +14,7 @@ pub mod ts;
 use std::path::Path;
 
 use burn::module::Module;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use dualpose_model::vinet::loss::vinet_loss;
 use dualpose_model::vinet::{VINet, VINetConfig};
 use rand::SeedableRng;
@@ -24,7 +24,7 @@ use crate::batch::CacheDataset;
 use crate::checkpoint;
 use crate::config::{Config, ModelConfig, VINetSection};
 use crate::error::{Context, Result, fail};
-use crate::stage::{CheckpointHeader, Fresh, MakeBatch, Stage, StageFacts, StepLoss};
+use crate::stage::{CheckpointHeader, Fresh, MakeBatch, Stage, StageFacts, StepLoss, scalar};
 use batch::{SyntheticRecords, VINetBatch, VINetBatcher};
 
 /// The `kind` a VI-Net checkpoint's `state.json` records.
@@ -164,10 +164,6 @@ impl<'a> VINetStage<'a> {
                 .collect(),
         }
     }
-}
-
-fn scalar(t: Tensor<1>) -> f64 {
-    f64::from(t.into_scalar::<f32>())
 }
 
 impl Stage for VINetStage<'_> {

@@ -6,16 +6,16 @@
 
 use std::path::Path;
 
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::Device;
 use dualpose_data::instance::{InstancePixels, sample_indices};
 use dualpose_geometry::camera::flip;
 use dualpose_geometry::nalgebra::Matrix3;
 use dualpose_geometry::similarity::Similarity;
+use dualpose_model::vinet::VINet;
 use dualpose_model::vinet::target::input_maps;
-use dualpose_model::vinet::{VINet, VINetInput};
 use rand::Rng;
 
-use super::estimate::network_rotation_to_camera;
+use super::estimate::camera_rotations;
 use super::load_vinet;
 use crate::checkpoint;
 use crate::config::VINetSection;
@@ -75,20 +75,9 @@ impl VINetRotation {
         if kept.is_empty() {
             return Ok(rotations);
         }
-        let b = kept.len();
-        let input = VINetInput {
-            dis: Tensor::from_data(TensorData::new(dis, [b, 1, n, n]), &self.device),
-            rgb: Tensor::from_data(TensorData::new(rgb, [b, 3, n, n]), &self.device),
-        };
-        let out = self.model.forward(input, None);
-        let values = out
-            .rotation
-            .into_data()
-            .convert::<f32>()
-            .try_to_vec::<f32>()
-            .map_err(|e| TrainError::invalid(format!("reading VI-Net's rotations: {e:?}")))?;
-        for (k, &i) in kept.iter().enumerate() {
-            rotations[i] = Some(network_rotation_to_camera(&values[9 * k..9 * k + 9]));
+        let computed = camera_rotations(&self.model, n, dis, rgb, &self.device)?;
+        for (&i, rotation) in kept.iter().zip(computed) {
+            rotations[i] = Some(rotation);
         }
         Ok(rotations)
     }

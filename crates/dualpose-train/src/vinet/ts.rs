@@ -22,7 +22,7 @@ use crate::batch::CacheDataset;
 use crate::config::{Config, VINetSection};
 use crate::error::{Context, Result};
 use crate::stage::{
-    CheckpointHeader, Fresh, MakeBatch, Stage, StageBatch, StageFacts, StepLoss, share_size,
+    CheckpointHeader, Fresh, MakeBatch, Stage, StageBatch, StageFacts, StepLoss, scalar, share_size,
 };
 
 /// The stage's folder in the run folder.
@@ -407,8 +407,7 @@ impl Stage for TsStage<'_> {
         let mut rng = BatchRng::seed_from_u64(0);
         let loss = val.mean_loss(self.config.data.batch_size, |records, indices| {
             let batch = batcher.batch(&records, indices, &mut rng, &self.device)?;
-            let total = Self::losses(&model, &batch).total.into_scalar::<f32>();
-            Ok(f64::from(total))
+            Ok(scalar(Self::losses(&model, &batch).total))
         })?;
         Ok(Some(loss))
     }
