@@ -120,7 +120,11 @@ pub fn init_on_host<M: Module>(
     device: &Device,
     build: impl FnOnce(&Device) -> Result<M, ModelError>,
 ) -> Result<M, ModelError> {
-    let _draws = seeded_draws();
+    static SEEDED_DRAWS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    // A panic elsewhere while holding the lock leaves no state behind it to protect.
+    let _draws = SEEDED_DRAWS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let Some(host) = host_device() else {
         device.seed(seed);
         return build(device);
@@ -136,16 +140,6 @@ pub fn init_on_host<M: Module>(
     // values there: draw them all here first.
     module.visit(&mut Materialise);
     Ok(module.fork(device))
-}
-
-/// The lock of the backends' process-wide generators.
-static SEEDED_DRAWS: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn seeded_draws() -> std::sync::MutexGuard<'static, ()> {
-    // A panic elsewhere while holding the lock leaves no state behind it to protect.
-    SEEDED_DRAWS
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// The CPU device initial weights are drawn on.
