@@ -3,7 +3,7 @@
 //! on the same points centred by the estimated translation and divided by the estimated
 //! diagonal; one batched forward of each network in evaluation mode.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use dualpose_data::instance::{InstancePixels, sample_indices};
@@ -44,8 +44,6 @@ pub struct VINetEstimator {
     device: Device,
     /// The rotation checkpoint's state.
     pub state: VINetState,
-    /// The translation-and-size checkpoint folder.
-    pub ts_dir: PathBuf,
 }
 
 impl VINetEstimator {
@@ -70,7 +68,6 @@ impl VINetEstimator {
             points: trained_points(dir)?,
             device: device.clone(),
             state,
-            ts_dir,
         })
     }
 
