@@ -20,6 +20,9 @@ pub enum TrainError {
     #[cfg(feature = "synth")]
     #[error(transparent)]
     Synth(#[from] dualpose_synth::SynthError),
+    /// A network could not be exported to ONNX.
+    #[error(transparent)]
+    Onnx(#[from] dualpose_onnx::OnnxError),
     /// A plot could not be drawn or written.
     #[error(transparent)]
     Plot(#[from] dualpose_plot::PlotError),

@@ -7,6 +7,12 @@
 //! shapes (`docs/training.md` documents the scheme). Linear weights keep Burn's `[d_in, d_out]`
 //! layout (transpose them for `torch.nn.Linear`). The network configuration is written next to
 //! the file (`<out>.json`).
+//!
+//! [`onnx`] writes the network itself as an ONNX graph instead.
+
+pub mod onnx;
+
+pub use onnx::{OnnxSample, OnnxSource, OnnxSummary, export_onnx};
 
 use std::path::{Path, PathBuf};
 
