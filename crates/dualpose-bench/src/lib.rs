@@ -3,6 +3,7 @@
 //! - [`sht`]: one spherical convolution layer (forward + backward) and the transforms alone, with
 //!   the dense and the separated transform;
 //! - [`model`]: DualPoseNet's training samples/s, inference latency and refinement time;
+//! - [`forward`]: DualPoseNet's inference forward at several batch sizes (beside onnxruntime);
 //! - [`vinet`]: VI-Net's training samples/s, inference latency and its parts, peak memory;
 //! - [`metrics`]: the NOCS evaluator on generated result frames;
 //! - [`data`]: dataset generation, cache preparation and the training loader.
@@ -14,6 +15,7 @@
 #![deny(missing_docs)]
 
 pub mod data;
+pub mod forward;
 pub mod memory;
 pub mod metrics;
 pub mod model;

@@ -153,7 +153,7 @@ fn forward_parts(model: &DualPoseNet, input: &PoseInput, iters: usize) -> Result
     })
 }
 
-fn load_config(name: &str) -> Result<DualPoseNetConfig> {
+pub(crate) fn load_config(name: &str) -> Result<DualPoseNetConfig> {
     if let Some(preset) = DualPoseNetConfig::preset(name) {
         return Ok(preset);
     }
@@ -168,7 +168,7 @@ fn wait(device: &Device) -> Result<()> {
         .map_err(|e| TrainError::invalid(format!("waiting for the device: {e:?}")))
 }
 
-fn random_input(config: &DualPoseNetConfig, batch: usize, device: &Device) -> PoseInput {
+pub(crate) fn random_input(config: &DualPoseNetConfig, batch: usize, device: &Device) -> PoseInput {
     let n = config.grid;
     PoseInput {
         dis: Tensor::random(

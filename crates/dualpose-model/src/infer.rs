@@ -5,7 +5,7 @@ use burn::prelude::*;
 use dualpose_geometry::nalgebra::{Matrix3, Vector3};
 use dualpose_geometry::rotation::quat_wxyz_to_matrix;
 use dualpose_geometry::similarity::Similarity;
-use dualpose_geometry::spherical::bin_points;
+use dualpose_geometry::spherical::{SphericalMaps, bin_points};
 use rand::Rng;
 use rand::seq::index::sample;
 use serde::{Deserialize, Serialize};
@@ -105,16 +105,16 @@ pub fn decode(
     (flipped.flipped(), size.map(|s| s / sigma))
 }
 
-/// Builds the network input of centred `points`: maps on the configured grid and `N` sampled
-/// points (without replacement when there are more than `N`).
-fn prepare<R: Rng>(
-    config: &DualPoseNetConfig,
+/// The spherical maps of one pass: `points` (flipped frame, metres) centred by their mean
+/// (summed in f64, in order) and binned on the `grid` with their `colours`; returns the maps,
+/// the centroid and the centred points. What a deployment computes before the network
+/// (`docs/deployment.md`).
+pub fn centred_maps(
     points: &[[f32; 3]],
     colours: &[[f32; 3]],
-    rng: &mut R,
-    device: &Device,
-) -> (PoseInput, [f64; 3]) {
-    let count = points.len() as f64;
+    grid: usize,
+) -> (SphericalMaps, [f64; 3], Vec<[f32; 3]>) {
+    let count = points.len().max(1) as f64;
     let centroid = points
         .iter()
         .fold([0.0f64; 3], |a, p| {
@@ -135,7 +135,19 @@ fn prepare<R: Rng>(
             ]
         })
         .collect();
-    let maps = bin_points(&centred, colours, config.grid);
+    (bin_points(&centred, colours, grid), centroid, centred)
+}
+
+/// Builds the network input of `points`: maps of the centred points on the configured grid
+/// ([`centred_maps`]) and `N` sampled points (without replacement when there are more than `N`).
+fn prepare<R: Rng>(
+    config: &DualPoseNetConfig,
+    points: &[[f32; 3]],
+    colours: &[[f32; 3]],
+    rng: &mut R,
+    device: &Device,
+) -> (PoseInput, [f64; 3]) {
+    let (maps, centroid, centred) = centred_maps(points, colours, config.grid);
     let n = config.n_points;
     let chosen: Vec<usize> = if centred.len() > n {
         sample(rng, centred.len(), n).into_vec()

@@ -90,6 +90,61 @@ pub fn to_bytes(model: &ModelProto) -> Result<Vec<u8>, OnnxError> {
         .map_err(|e| OnnxError::Encode(e.to_string()))
 }
 
+/// Parses a serialised ONNX model.
+pub fn from_bytes(bytes: &[u8]) -> Result<ModelProto, OnnxError> {
+    ModelProto::parse_from_bytes(bytes).map_err(|e| OnnxError::Encode(e.to_string()))
+}
+
+/// Checks how `model`'s graph is wired, as `onnx.checker` would: every name is produced once
+/// (an input, an initializer or one node output), every node reads only names produced
+/// before it, and every graph output is produced.
+pub fn check_wiring(model: &ModelProto) -> Result<(), OnnxError> {
+    let graph = model
+        .graph
+        .as_ref()
+        .ok_or_else(|| OnnxError::Model("the model has no graph".into()))?;
+    let mut known = std::collections::HashSet::new();
+    let define = |known: &mut std::collections::HashSet<String>, name: &str, what: &str| {
+        if known.insert(name.to_string()) {
+            Ok(())
+        } else {
+            Err(OnnxError::Model(format!(
+                "{what} {name:?} is defined twice"
+            )))
+        }
+    };
+    for input in &graph.input {
+        define(&mut known, &input.name, "input")?;
+    }
+    for init in &graph.initializer {
+        define(&mut known, &init.name, "initializer")?;
+    }
+    for node in &graph.node {
+        if let Some(missing) = node
+            .input
+            .iter()
+            .find(|i| !i.is_empty() && !known.contains(*i))
+        {
+            return Err(OnnxError::Model(format!(
+                "node {} ({}) reads {missing:?} before it is produced",
+                node.name, node.op_type
+            )));
+        }
+        for out in &node.output {
+            define(&mut known, out, "node output")?;
+        }
+    }
+    for out in &graph.output {
+        if !known.contains(&out.name) {
+            return Err(OnnxError::Model(format!(
+                "output {:?} is never produced",
+                out.name
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// DualPoseNet's model ([`dualposenet::build`]).
 pub fn dualposenet_model(
     model: &dualpose_model::DualPoseNet,

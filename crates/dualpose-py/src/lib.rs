@@ -8,6 +8,7 @@
 //! - [`synth`]: the dataset generator;
 //! - [`frames`]: RGB-D frame files to arrays and arrays to frames;
 //! - [`predictor`]: a trained model's predictions on one frame;
+//! - [`deploy`]: the ONNX export and what a runtime computes around the graph;
 //! - [`convert`], [`errors`], [`progress`]: Python values, exceptions and progress.
 //!
 //! Every long call releases the GIL; every library error becomes a `ValueError` or an
@@ -16,6 +17,7 @@
 use pyo3::prelude::*;
 
 mod convert;
+mod deploy;
 mod errors;
 mod frames;
 mod metrics;
@@ -41,6 +43,7 @@ fn native(module: &Bound<'_, PyModule>) -> PyResult<()> {
     pickles::register(module)?;
     synth::register(module)?;
     frames::register(module)?;
+    deploy::register(module)?;
     module.add_class::<predictor::Predictor>()?;
     Ok(())
 }

@@ -100,15 +100,15 @@ impl Loaded {
 }
 
 /// The frame of one `predict` call, read from its arrays.
-struct Arrays {
-    color: dualpose_data::nocs::RgbImage,
-    depth: dualpose_data::nocs::DepthMap,
-    mask: dualpose_data::nocs::InstanceMask,
-    intrinsics: Intrinsics,
+pub(crate) struct Arrays {
+    pub(crate) color: dualpose_data::nocs::RgbImage,
+    pub(crate) depth: dualpose_data::nocs::DepthMap,
+    pub(crate) mask: dualpose_data::nocs::InstanceMask,
+    pub(crate) intrinsics: Intrinsics,
 }
 
 impl Arrays {
-    fn read(
+    pub(crate) fn read(
         color: &PyReadonlyArray3<'_, u8>,
         depth: &PyReadonlyArray2<'_, f64>,
         mask: &PyReadonlyArray2<'_, u8>,

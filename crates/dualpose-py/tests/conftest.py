@@ -83,6 +83,30 @@ def tiny_run(tmp_path_factory, cli):
     return run, folder / "data"
 
 
+# The tiny VI-Net of crates/dualpose-train/tests/vinet.rs (both of its stages): its `--set`
+# overrides of tiny-real.toml.
+TINY_VINET = [
+    line.strip()
+    for line in (REPO / "tests" / "fixtures" / "configs" / "tiny-vinet.sets").read_text().splitlines()
+    if line.strip() and not line.startswith("#")
+]
+
+
+@pytest.fixture(scope="session")
+def tiny_vinet_run(tiny_run, tmp_path_factory, cli):
+    """A VI-Net run (rotation, then translation and size in its `ts` folder) trained briefly on
+    the tiny run's data."""
+    _, data = tiny_run
+    folder = tmp_path_factory.mktemp("tiny-vinet")
+    text = (REPO / "tests" / "fixtures" / "configs" / "tiny-real.toml").read_text()
+    config = folder / "vinet.toml"
+    config.write_text(text.replace("@DIR@", str(data.parent)))
+    run = folder / "vinet"
+    sets = [arg for s in TINY_VINET for arg in ("--set", s)]
+    cli("train", "--config", config, "--out", run, *sets)
+    return run
+
+
 def assert_releases_gil(target, *args, **kwargs) -> None:
     """Runs `target(*args, **kwargs)` in a thread while this one keeps ticking: held, the GIL
     would stop the ticks for the whole call."""

@@ -221,23 +221,9 @@ def test_the_second_stage_equals_dualpose_infer_iterative(tmp_path_factory, cli)
     assert {o["estimate"] for o in plain} == {"explicit"}
 
 
-# The tiny VI-Net of crates/dualpose-train/tests/vinet.rs (both of its stages): its `--set`
-# overrides of tiny-real.toml.
-TINY_VINET = [
-    line.strip()
-    for line in (REPO / "tests" / "fixtures" / "configs" / "tiny-vinet.sets").read_text().splitlines()
-    if line.strip() and not line.startswith("#")
-]
-
-
-def test_a_vinet_run_predicts_as_dualpose_infer(tiny_run, cli, tmp_path):
+def test_a_vinet_run_predicts_as_dualpose_infer(tiny_run, tiny_vinet_run, cli, tmp_path):
     _, data = tiny_run
-    text = (REPO / "tests" / "fixtures" / "configs" / "tiny-real.toml").read_text()
-    config = tmp_path / "vinet.toml"
-    config.write_text(text.replace("@DIR@", str(data.parent)))
-    run = tmp_path / "vinet"
-    sets = [arg for s in TINY_VINET for arg in ("--set", s)]
-    cli("train", "--config", config, "--out", run, *sets)
+    run = tiny_vinet_run
     assert (run / "ts" / "checkpoints").is_dir()
     prefix = data / "Real" / "test" / "scene_1" / "0000"
     files = {

@@ -6,11 +6,12 @@ use std::path::PathBuf;
 use anyhow::{Result, bail};
 use clap::{Args, Subcommand};
 use dualpose_bench::data::DataSettings;
+use dualpose_bench::forward::ForwardSettings;
 use dualpose_bench::metrics::MetricsSettings;
 use dualpose_bench::model::ModelSettings;
 use dualpose_bench::sht::ShtSettings;
 use dualpose_bench::vinet::VINetSettings;
-use dualpose_bench::{data, metrics, model, sht, vinet, write_json};
+use dualpose_bench::{data, forward, metrics, model, sht, vinet, write_json};
 
 use crate::backend::{Backend, BackendArg};
 
@@ -24,6 +25,9 @@ pub enum BenchTarget {
     Metrics(Measured<MetricsSettings>),
     /// DualPoseNet: training samples/s, inference latency, refinement time.
     Model(OnBackend<ModelSettings>),
+    /// DualPoseNet's inference forward at several batch sizes (the Burn side of
+    /// `scripts/onnx_latency.py`).
+    Forward(OnBackend<ForwardSettings>),
     /// VI-Net: training samples/s, inference latency and its parts, peak memory.
     Vinet(OnBackend<VINetSettings>),
     /// Dataset generation, cache preparation and the training loader.
@@ -71,6 +75,13 @@ pub fn run(target: BenchTarget) -> Result<()> {
         BenchTarget::Model(args) => {
             let name = args.backend.backend.name();
             let record = model::measure(name, &args.backend.device()?, &args.measured.settings)?;
+            print!("{}", record.summary());
+            write(&args.measured.json, &record)
+        }
+        BenchTarget::Forward(args) => {
+            let name = args.backend.backend.name();
+            let settings = &args.measured.settings;
+            let record = forward::measure(name, &args.backend.device()?, settings)?;
             print!("{}", record.summary());
             write(&args.measured.json, &record)
         }

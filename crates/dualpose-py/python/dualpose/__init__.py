@@ -9,12 +9,15 @@
 - Data: :func:`synth` (the generator), :func:`read_color`, :func:`read_depth`,
   :func:`read_mask`, :func:`read_meta`.
 - A trained model: :class:`Predictor` (``Predictor.load(run).predict(color, depth, mask, K)``).
+- Deployment: :func:`export_onnx` (the network as an ONNX graph), :func:`observed_points` and
+  :func:`spherical_maps` (what a runtime computes before the graph, ``docs/deployment.md``).
 
 Bad arguments raise ``ValueError``, file problems ``OSError`` (``FileNotFoundError`` for a
 missing file), each with a message naming the argument, file or key. Long calls release the GIL.
 """
 
 from . import _native
+from ._deploy import export_onnx, observed_points, spherical_maps
 from ._frames import read_color, read_depth, read_mask, read_meta
 from ._metrics import (
     accuracy_below,
@@ -51,8 +54,10 @@ __all__ = [
     "add",
     "add_s",
     "adds_auc",
+    "export_onnx",
     "generated_results",
     "linemod_accuracy",
+    "observed_points",
     "read_color",
     "read_depth",
     "read_detections",
@@ -62,6 +67,7 @@ __all__ = [
     "read_results",
     "score_frames",
     "score_results",
+    "spherical_maps",
     "synth",
     "write_detections",
     "write_pickle",

@@ -47,6 +47,26 @@ def read_color_png(path: str) -> npt.NDArray[np.uint8]: ...
 def read_depth_png(path: str) -> npt.NDArray[np.uint16]: ...
 def read_mask_png(path: str) -> npt.NDArray[np.uint8]: ...
 def read_meta_classes(path: str) -> List[Tuple[int, int]]: ...
+def observed_points(
+    color: npt.NDArray[np.uint8],
+    depth: npt.NDArray[np.float64],
+    mask: npt.NDArray[np.uint8],
+    intrinsics: Tuple[float, float, float, float],
+    instance_id: int,
+    depth_scale: float,
+) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
+def spherical_maps(
+    points: npt.NDArray[np.float32], colours: npt.NDArray[np.float32], grid: int
+) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], Tuple[float, float, float]]: ...
+def export_onnx(
+    out: str,
+    checkpoint: Optional[str],
+    untrained: Optional[Tuple[str, str]],
+    seed: int,
+    sample: Optional[str],
+    sample_batch: int,
+    backend: str,
+) -> List[Tuple[str, str]]: ...
 
 class Predictor:
     """A loaded checkpoint."""
