@@ -69,8 +69,9 @@ def session(model: Path, level: ort.GraphOptimizationLevel, profile: Path | None
     return ort.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
 
 
-def time_by_operator(model: Path, feed: dict, folder: Path) -> list:
-    """(operator type, share of the run's node time) of one profiled optimised run."""
+def node_times(model: Path, feed: dict, folder: Path) -> tuple:
+    """Milliseconds of one profiled optimised run's nodes, by part of the network (the prefix
+    of the node names the export gives) and by operator type."""
     s = session(model, ort.GraphOptimizationLevel.ORT_ENABLE_ALL, folder / "profile")
     s.run(None, feed)
     s.run(None, feed)
@@ -79,13 +80,16 @@ def time_by_operator(model: Path, feed: dict, folder: Path) -> list:
     runs = [e for e in events if e.get("name") == "model_run"]
     last = runs[-1]
     window = (last["ts"], last["ts"] + last["dur"])
+    by_part: Counter = Counter()
     by_op: Counter = Counter()
     for e in events:
         if e.get("cat") == "Node" and e["name"].endswith("_kernel_time"):
             if window[0] <= e["ts"] <= window[1]:
-                by_op[e["args"]["op_name"]] += e["dur"]
-    total = sum(by_op.values()) or 1
-    return [(op, d / total) for op, d in by_op.most_common(6)]
+                name = e["name"].removeprefix("fused ")
+                part = name.split("/")[0] if "/" in name else "other"
+                by_part[part] += e["dur"] / 1e3
+                by_op[e["args"]["op_name"]] += e["dur"] / 1e3
+    return by_part, by_op
 
 
 def main() -> None:
@@ -111,7 +115,10 @@ def main() -> None:
             check=True,
             stdout=subprocess.DEVNULL,
         )
-        burn = {r["batch"]: r["ms"] for r in json.loads(burn_json.read_text())["rows"]}
+        burn_rows = json.loads(burn_json.read_text())["rows"]
+        burn = {r["batch"]: r["ms"] for r in burn_rows}
+        burn_parts = {r["batch"]: r["parts"] for r in burn_rows}
+        burn_products = {r["batch"]: r["products_ms"] for r in burn_rows}
         rng = np.random.default_rng(0)
         levels = {
             "disabled": ort.GraphOptimizationLevel.ORT_DISABLE_ALL,
@@ -123,15 +130,30 @@ def main() -> None:
             feed = inputs(sessions["default"], batch, rng)
             ort_ms = {name: median_ms(s, feed, args.iters) for name, s in sessions.items()}
             rows.append((batch, burn[batch], ort_ms["disabled"], ort_ms["default"]))
-            profiles[batch] = time_by_operator(model, feed, folder)
+            profiles[batch] = node_times(model, feed, folder)
     print(f"onnxruntime {ort.__version__}, {os.cpu_count()} logical CPUs, median of {args.iters}")
     print("| batch | dualpose (flex) ms | onnxruntime, optimisations off, ms | onnxruntime, default (all optimisations), ms | flex / onnxruntime default |")
     print("|---|---|---|---|---|")
     for batch, b, off, on in rows:
         print(f"| {batch} | {b:.1f} | {off:.1f} | {on:.1f} | {b / on:.2f} |")
-    for batch, shares in profiles.items():
-        text = ", ".join(f"{op} {100 * share:.0f}%" for op, share in shares)
-        print(f"onnxruntime (default) at batch {batch}, node time by operator: {text}")
+    parts = ["spherical", "aggregation", "explicit", "implicit"]
+    print()
+    print("| batch | part | dualpose (flex), timed alone, ms | onnxruntime (default), node time, ms |")
+    print("|---|---|---|---|")
+    for batch, (by_part, by_op) in profiles.items():
+        for part in parts + ["other"] * ("other" in by_part):
+            own = burn_parts[batch].get(part)
+            own = "" if own is None else f"{own:.2f}"
+            print(f"| {batch} | {part} | {own} | {by_part.get(part, 0.0):.2f} |")
+        ops = ", ".join(f"{op} {ms:.1f}" for op, ms in by_op.most_common(5))
+        print(f"| {batch} | onnxruntime by operator (ms) | | {ops} |")
+    print()
+    for batch, p in burn_products.items():
+        print(
+            f"flex, batch {batch}, products alone: first aggregation FC {p['aggregation_fc']:.2f} ms; "
+            f"implicit first hidden layer {p['implicit_rank3']:.2f} ms (rank 3), "
+            f"{p['implicit_rank2']:.2f} ms (rank 2)"
+        )
 
 
 if __name__ == "__main__":

@@ -101,7 +101,7 @@ pub struct ModelRecord {
     pub peak_rss_mib: f64,
 }
 
-/// Milliseconds of each part of a batch-1 forward.
+/// Milliseconds of each part of a forward.
 #[derive(Debug, Clone, Serialize)]
 pub struct ForwardParts {
     /// The spherical streams and fusion.
@@ -114,8 +114,12 @@ pub struct ForwardParts {
     pub implicit: f64,
 }
 
-/// Times the parts of a batch-1 forward of `model` (median of `iters` after a warm-up).
-fn forward_parts(model: &DualPoseNet, input: &PoseInput, iters: usize) -> Result<ForwardParts> {
+/// Times the parts of a forward of `model` on `input` (median of `iters` after a warm-up).
+pub(crate) fn forward_parts(
+    model: &DualPoseNet,
+    input: &PoseInput,
+    iters: usize,
+) -> Result<ForwardParts> {
     let ms = |f: &mut dyn FnMut() -> Result<()>| median_seconds(iters, f).map(|s| s * 1e3);
     let taps = model
         .encoder

@@ -47,8 +47,11 @@ pub fn build(
             Dim::Fixed(config.x_channels),
         ],
     );
+    g.scope("spherical");
     let taps = encoder_taps(g, model, config, dis, rgb)?;
+    g.scope("aggregation");
     let feature = aggregate(g, model, config, &taps)?;
+    g.scope("explicit");
     let d = config.feature_dim();
     let slope = config.leaky_slope;
     let explicit = &model.explicit;
@@ -77,20 +80,32 @@ pub fn build(
     g.output(&size, "size", Elem::F32, &[batch(), Dim::Fixed(3)]);
     g.output(&feature, "feature", Elem::F32, &[batch(), Dim::Fixed(d)]);
     if let Some(implicit) = &model.implicit {
-        let points_dims = [batch(), Dim::named("points"), Dim::Fixed(3)];
-        let points = g.input("points", Elem::F32, &points_dims);
-        let wp = g.linear("implicit.first_point", &points, &implicit.first_point)?;
-        let wf = g.linear("implicit.first_feature", &feature, &implicit.first_feature)?;
-        let wf = g.unsqueeze(&wf, &[1]);
-        let sum = g.add(&wp, &wf);
-        let mut h = g.leaky_relu(&sum, slope);
-        for (i, layer) in implicit.hidden.iter().enumerate() {
-            let y = g.linear(&format!("implicit.hidden.{i}"), &h, layer)?;
-            h = g.leaky_relu(&y, slope);
-        }
-        let canonical = g.linear("implicit.output", &h, &implicit.output)?;
-        g.output(&canonical, "canonical", Elem::F32, &points_dims);
+        g.scope("implicit");
+        implicit_decoder(g, implicit, &feature, slope)?;
     }
+    Ok(())
+}
+
+/// The implicit decoder on the input `points [B, N, 3]` and f: the output `canonical`.
+fn implicit_decoder(
+    g: &mut Graph,
+    implicit: &dualpose_model::decoder::ImplicitDecoder,
+    feature: &Value,
+    slope: f64,
+) -> Result<(), OnnxError> {
+    let points_dims = [Dim::named("batch"), Dim::named("points"), Dim::Fixed(3)];
+    let points = g.input("points", Elem::F32, &points_dims);
+    let wp = g.linear("implicit.first_point", &points, &implicit.first_point)?;
+    let wf = g.linear("implicit.first_feature", feature, &implicit.first_feature)?;
+    let wf = g.unsqueeze(&wf, &[1]);
+    let sum = g.add(&wp, &wf);
+    let mut h = g.leaky_relu(&sum, slope);
+    for (i, layer) in implicit.hidden.iter().enumerate() {
+        let y = g.linear(&format!("implicit.hidden.{i}"), &h, layer)?;
+        h = g.leaky_relu(&y, slope);
+    }
+    let canonical = g.linear("implicit.output", &h, &implicit.output)?;
+    g.output(&canonical, "canonical", Elem::F32, &points_dims);
     Ok(())
 }
 
@@ -207,76 +222,9 @@ fn spherical_conv(
     conv: &SphericalConv,
     x: &Value,
 ) -> Result<Value, OnnxError> {
-    let n = conv.grid();
-    let kernel = conv.degree_kernels(); // [L, C_in, C_out]
-    let [bandwidth, c_in, c_out] = kernel.dims();
-    let (n_i, l_i, c_in_i, c_out_i) = (n as i64, bandwidth as i64, c_in as i64, c_out as i64);
     let y = match conv.transform().kind() {
-        TransformKind::Dense => {
-            let t = DenseTables::new(n).map_err(|e| OnnxError::Model(e.to_string()))?;
-            let k_count = bandwidth * bandwidth;
-            let degree: Vec<usize> = (0..k_count).map(|k| tables::degree_order(k).0).collect();
-            let kernel = crate::graph::host_values(kernel)?;
-            let per_block = c_in * c_out;
-            let per_coefficient: Vec<f32> = degree
-                .iter()
-                .flat_map(|&l| kernel[l * per_block..(l + 1) * per_block].iter().copied())
-                .collect();
-            let analysis = g.constant_f64(
-                &format!("sphere.{n}.analysis_t"),
-                &t.analysis_t,
-                &[k_count, n * n],
-            );
-            let synthesis = g.constant_f64(
-                &format!("sphere.{n}.synthesis_t"),
-                &t.synthesis_t,
-                &[n * n, k_count],
-            );
-            let mix = g.constant(
-                &format!("{name}.coefficient_kernels"),
-                &per_coefficient,
-                &[k_count, c_in, c_out],
-            );
-            let flat = g.reshape(x, &[0, n_i * n_i, c_in_i]); // [B, n^2, C_in]
-            let spectrum = g.matmul(&analysis, &flat); // [B, L^2, C_in]
-            let by_coefficient = g.transpose(&spectrum, &[1, 0, 2]); // [L^2, B, C_in]
-            let mixed = g.matmul(&by_coefficient, &mix); // [L^2, B, C_out]
-            let mixed = g.transpose(&mixed, &[1, 0, 2]); // [B, L^2, C_out]
-            let maps = g.matmul(&synthesis, &mixed); // [B, n^2, C_out]
-            g.reshape(&maps, &[0, n_i, n_i, c_out_i])
-        }
-        _ => {
-            let t = SeparatedTables::new(n).map_err(|e| OnnxError::Model(e.to_string()))?;
-            let modes = t.modes();
-            let r_i = modes as i64;
-            let prefix = format!("sphere.{n}");
-            let dft_t = g.constant_f64(&format!("{prefix}.dft_t"), &t.dft_t, &[modes, n]);
-            let dft = g.constant_f64(&format!("{prefix}.dft"), &t.dft, &[n, modes]);
-            let analysis = g.constant_f64(
-                &format!("{prefix}.legendre_analysis"),
-                &t.legendre_analysis,
-                &[modes, bandwidth, n],
-            );
-            let synthesis = g.constant_f64(
-                &format!("{prefix}.legendre_synthesis"),
-                &t.legendre_synthesis,
-                &[modes, n, bandwidth],
-            );
-            let mix = g.weight(&format!("{name}.degree_kernels"), kernel)?;
-            let rows = g.reshape(x, &[0, n_i, n_i * c_in_i]); // [B, n_lon, n_colat*C_in]
-            let y1 = g.matmul(&dft_t, &rows); // [B, R, n_colat*C_in]
-            let y1 = g.reshape(&y1, &[0, r_i, n_i, c_in_i]);
-            let spectrum = g.matmul(&analysis, &y1); // [B, R, L, C_in]
-            let by_degree = g.transpose(&spectrum, &[2, 0, 1, 3]); // [L, B, R, C_in]
-            let by_degree = g.reshape(&by_degree, &[l_i, -1, c_in_i]);
-            let mixed = g.matmul(&by_degree, &mix); // [L, B*R, C_out]
-            let mixed = g.reshape(&mixed, &[l_i, -1, r_i, c_out_i]);
-            let mixed = g.transpose(&mixed, &[1, 2, 0, 3]); // [B, R, L, C_out]
-            let z = g.matmul(&synthesis, &mixed); // [B, R, n_colat, C_out]
-            let z = g.reshape(&z, &[0, r_i, n_i * c_out_i]);
-            let maps = g.matmul(&dft, &z); // [B, n_lon, n_colat*C_out]
-            g.reshape(&maps, &[0, n_i, n_i, c_out_i])
-        }
+        TransformKind::Dense => dense_linear(g, name, conv, x)?,
+        _ => separated_linear(g, name, conv, x)?,
     };
     let bias = g.weight(&format!("{name}.bias"), conv.bias.val())?;
     let y = g.add(&y, &bias);
@@ -287,6 +235,100 @@ fn spherical_conv(
         }
         None => y,
     })
+}
+
+fn table_error(e: dualpose_sphere::SphereError) -> OnnxError {
+    OnnxError::Model(e.to_string())
+}
+
+/// The linear part with the dense transform: `S^T (K_l (A^T x))`, the kernel of each
+/// coefficient's degree expanded to one `[C_in, C_out]` matrix per coefficient.
+fn dense_linear(
+    g: &mut Graph,
+    name: &str,
+    conv: &SphericalConv,
+    x: &Value,
+) -> Result<Value, OnnxError> {
+    let n = conv.grid();
+    let kernel = conv.degree_kernels(); // [L, C_in, C_out]
+    let [bandwidth, c_in, c_out] = kernel.dims();
+    let t = DenseTables::new(n).map_err(table_error)?;
+    let k_count = bandwidth * bandwidth;
+    let kernel = crate::graph::host_values(kernel)?;
+    let per_block = c_in * c_out;
+    let per_coefficient: Vec<f32> = (0..k_count)
+        .map(|k| tables::degree_order(k).0)
+        .flat_map(|l| kernel[l * per_block..(l + 1) * per_block].iter().copied())
+        .collect();
+    let analysis = g.constant_f64(
+        &format!("sphere.{n}.analysis_t"),
+        &t.analysis_t,
+        &[k_count, n * n],
+    );
+    let synthesis = g.constant_f64(
+        &format!("sphere.{n}.synthesis_t"),
+        &t.synthesis_t,
+        &[n * n, k_count],
+    );
+    let mix = g.constant(
+        &format!("{name}.coefficient_kernels"),
+        &per_coefficient,
+        &[k_count, c_in, c_out],
+    );
+    let (n_i, c_in_i, c_out_i) = (n as i64, c_in as i64, c_out as i64);
+    let flat = g.reshape(x, &[0, n_i * n_i, c_in_i]); // [B, n^2, C_in]
+    let spectrum = g.matmul(&analysis, &flat); // [B, L^2, C_in]
+    let by_coefficient = g.transpose(&spectrum, &[1, 0, 2]); // [L^2, B, C_in]
+    let mixed = g.matmul(&by_coefficient, &mix); // [L^2, B, C_out]
+    let mixed = g.transpose(&mixed, &[1, 0, 2]); // [B, L^2, C_out]
+    let maps = g.matmul(&synthesis, &mixed); // [B, n^2, C_out]
+    Ok(g.reshape(&maps, &[0, n_i, n_i, c_out_i]))
+}
+
+/// The linear part with the separated transform: the longitude DFT and the per-order Legendre
+/// products each way, the coefficients regrouped by degree for the mixing.
+fn separated_linear(
+    g: &mut Graph,
+    name: &str,
+    conv: &SphericalConv,
+    x: &Value,
+) -> Result<Value, OnnxError> {
+    let n = conv.grid();
+    let kernel = conv.degree_kernels(); // [L, C_in, C_out]
+    let [bandwidth, c_in, c_out] = kernel.dims();
+    let t = SeparatedTables::new(n).map_err(table_error)?;
+    let modes = t.modes();
+    let p = format!("sphere.{n}");
+    let dft_t = g.constant_f64(&format!("{p}.dft_t"), &t.dft_t, &[modes, n]);
+    let dft = g.constant_f64(&format!("{p}.dft"), &t.dft, &[n, modes]);
+    let analysis_shape = [modes, bandwidth, n];
+    let analysis = g.constant_f64(
+        &format!("{p}.legendre_analysis"),
+        &t.legendre_analysis,
+        &analysis_shape,
+    );
+    let synthesis_shape = [modes, n, bandwidth];
+    let synthesis = g.constant_f64(
+        &format!("{p}.legendre_synthesis"),
+        &t.legendre_synthesis,
+        &synthesis_shape,
+    );
+    let mix = g.weight(&format!("{name}.degree_kernels"), kernel)?;
+    let (n_i, l_i, r_i) = (n as i64, bandwidth as i64, modes as i64);
+    let (c_in_i, c_out_i) = (c_in as i64, c_out as i64);
+    let rows = g.reshape(x, &[0, n_i, n_i * c_in_i]); // [B, n_lon, n_colat*C_in]
+    let y1 = g.matmul(&dft_t, &rows); // [B, R, n_colat*C_in]
+    let y1 = g.reshape(&y1, &[0, r_i, n_i, c_in_i]);
+    let spectrum = g.matmul(&analysis, &y1); // [B, R, L, C_in]
+    let by_degree = g.transpose(&spectrum, &[2, 0, 1, 3]); // [L, B, R, C_in]
+    let by_degree = g.reshape(&by_degree, &[l_i, -1, c_in_i]);
+    let mixed = g.matmul(&by_degree, &mix); // [L, B*R, C_out]
+    let mixed = g.reshape(&mixed, &[l_i, -1, r_i, c_out_i]);
+    let mixed = g.transpose(&mixed, &[1, 2, 0, 3]); // [B, R, L, C_out]
+    let z = g.matmul(&synthesis, &mixed); // [B, R, n_colat, C_out]
+    let z = g.reshape(&z, &[0, r_i, n_i * c_out_i]);
+    let maps = g.matmul(&dft, &z); // [B, n_lon, n_colat*C_out]
+    Ok(g.reshape(&maps, &[0, n_i, n_i, c_out_i]))
 }
 
 /// The area-weighted 2x2 pooling on `[B, n, n, C]` -> `[B, n/2, n/2, C]`.

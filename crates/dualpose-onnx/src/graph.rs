@@ -100,6 +100,9 @@ pub struct Graph {
     outputs: Vec<ValueInfoProto>,
     /// Initializer names, so that a table shared by several layers is stored once.
     names: std::collections::HashSet<String>,
+    /// The part of the network the next nodes belong to (a prefix of their names, which
+    /// runtimes' profiles show).
+    scope: String,
     count: usize,
 }
 
@@ -216,10 +219,19 @@ impl Graph {
         format!("{hint}_{}", self.count)
     }
 
+    /// Names the nodes added from now on `scope/...` (`spherical`, `aggregation`, ...).
+    pub fn scope(&mut self, scope: &str) {
+        self.scope = scope.to_string();
+    }
+
     fn node(&mut self, op: &str, inputs: &[&Value], attrs: Vec<Attr>, outputs: &[&str]) {
         let mut n = NodeProto::new();
         n.op_type = op.to_string();
-        n.name = format!("{op}_{}", self.nodes.len());
+        n.name = if self.scope.is_empty() {
+            format!("{op}_{}", self.nodes.len())
+        } else {
+            format!("{}/{op}_{}", self.scope, self.nodes.len())
+        };
         n.input = inputs.iter().map(|v| v.0.clone()).collect();
         n.output = outputs.iter().map(|s| s.to_string()).collect();
         n.attribute = attrs.into_iter().map(Attr::proto).collect();

@@ -42,58 +42,14 @@ pub fn build(g: &mut Graph, model: &TsNet, config: &TsNetConfig) -> Result<(), O
     );
     let features = g.input("features", Elem::F32, &[Dim::named("rows"), Dim::Fixed(6)]);
     let classes = g.input("classes", Elem::I64, &[batch()]);
-    let mut levels = vec![features];
-    for (l, sa) in model.abstraction.iter().enumerate() {
-        let below = levels[l].clone();
-        let mut pooled = Vec::new();
-        for (s, mlp) in sa.scales.iter().enumerate() {
-            let (rows_name, offsets_name) = grouping_names(l, s);
-            let grouped = || Dim::named(format!("grouped_{l}_{s}"));
-            let group_rows = g.input(&rows_name, Elem::I64, &[grouped()]);
-            let offsets = g.input(&offsets_name, Elem::F32, &[grouped(), Dim::Fixed(3)]);
-            let neighbours = g.gather(&below, &group_rows, 0);
-            let x = g.concat(&[&offsets, &neighbours], 1);
-            let name = format!("abstraction.{l}.scales.{s}");
-            let x = shared_mlp(g, &name, mlp, &x)?;
-            let samples = config.samples[s] as i64;
-            let x = g.reshape(&x, &[-1, samples, mlp_width(mlp)?]);
-            pooled.push(g.reduce_max(&x, &[1], false));
-        }
-        let refs: Vec<&Value> = pooled.iter().collect();
-        levels.push(g.concat(&refs, 1));
-    }
-    let mut above = levels.pop().ok_or(OnnxError::Model("no levels".into()))?;
-    for (l, fp) in model.propagation.iter().enumerate().rev() {
-        let (rows_name, weights_name) = propagation_names(l);
-        let p_rows = g.input(
-            &rows_name,
-            Elem::I64,
-            &[Dim::named(format!("interpolated_{l}"))],
-        );
-        let weights = g.input(
-            &weights_name,
-            Elem::F32,
-            &[
-                Dim::named(format!("level_rows_{l}")),
-                Dim::Fixed(3),
-                Dim::Fixed(1),
-            ],
-        );
-        let c = fp_input_width(model, config, l);
-        let picked = g.gather(&above, &p_rows, 0);
-        let picked = g.reshape(&picked, &[-1, 3, c as i64]);
-        let weighted = g.mul(&picked, &weights);
-        let interpolated = g.reduce_sum(&weighted, &[1], false);
-        let x = g.concat(&[&interpolated, &levels[l]], 1);
-        above = shared_mlp(g, &format!("propagation.{l}.mlp"), &fp.mlp, &x)?;
-    }
+    let per_point = point_features(g, model, config, features)?;
     let shape = g.op("Shape", &[&points], vec![]);
-    let offsets = head(g, "translation", &model.translation, &above)?;
+    let offsets = head(g, "translation", &model.translation, &per_point)?;
     let offsets = g.op("Reshape", &[&offsets, &shape], vec![]); // [B, N, 3]
     let moved = g.add(&offsets, &points);
     let translation = g.reduce_mean(&moved, &[1], false);
     let k = model.classes as i64;
-    let sizes = head(g, "size", &model.size, &above)?;
+    let sizes = head(g, "size", &model.size, &per_point)?;
     let leading = g.narrow(&shape, 0, 0, 2);
     let tail = g.ints(&[k, 3]);
     let size_shape = g.concat(&[&leading, &tail], 0);
@@ -113,6 +69,58 @@ pub fn build(g: &mut Graph, model: &TsNet, config: &TsNetConfig) -> Result<(), O
     );
     g.output(&size, "size", Elem::F32, &[batch(), Dim::Fixed(3)]);
     Ok(())
+}
+
+/// The per-point features the heads read: the set-abstraction levels up, then the feature
+/// propagation back down, each level's neighbourhoods graph inputs.
+fn point_features(
+    g: &mut Graph,
+    model: &TsNet,
+    config: &TsNetConfig,
+    features: Value,
+) -> Result<Value, OnnxError> {
+    let mut levels = vec![features];
+    for (l, sa) in model.abstraction.iter().enumerate() {
+        let below = levels[l].clone();
+        let mut pooled = Vec::new();
+        for (s, mlp) in sa.scales.iter().enumerate() {
+            let (rows_name, offsets_name) = grouping_names(l, s);
+            let grouped = || Dim::named(format!("grouped_{l}_{s}"));
+            let group_rows = g.input(&rows_name, Elem::I64, &[grouped()]);
+            let offsets = g.input(&offsets_name, Elem::F32, &[grouped(), Dim::Fixed(3)]);
+            let neighbours = g.gather(&below, &group_rows, 0);
+            let x = g.concat(&[&offsets, &neighbours], 1);
+            let x = shared_mlp(g, &format!("abstraction.{l}.scales.{s}"), mlp, &x)?;
+            let samples = config.samples[s] as i64;
+            let x = g.reshape(&x, &[-1, samples, mlp_width(mlp)?]);
+            pooled.push(g.reduce_max(&x, &[1], false));
+        }
+        let refs: Vec<&Value> = pooled.iter().collect();
+        levels.push(g.concat(&refs, 1));
+    }
+    let mut above = levels.pop().ok_or(OnnxError::Model("no levels".into()))?;
+    for (l, fp) in model.propagation.iter().enumerate().rev() {
+        let (rows_name, weights_name) = propagation_names(l);
+        let p_rows = g.input(
+            &rows_name,
+            Elem::I64,
+            &[Dim::named(format!("interpolated_{l}"))],
+        );
+        let below_rows = Dim::named(format!("level_rows_{l}"));
+        let weights = g.input(
+            &weights_name,
+            Elem::F32,
+            &[below_rows, Dim::Fixed(3), Dim::Fixed(1)],
+        );
+        let c = fp_input_width(model, config, l);
+        let picked = g.gather(&above, &p_rows, 0);
+        let picked = g.reshape(&picked, &[-1, 3, c as i64]);
+        let weighted = g.mul(&picked, &weights);
+        let interpolated = g.reduce_sum(&weighted, &[1], false);
+        let x = g.concat(&[&interpolated, &levels[l]], 1);
+        above = shared_mlp(g, &format!("propagation.{l}.mlp"), &fp.mlp, &x)?;
+    }
+    Ok(above)
 }
 
 /// The channels of level `l + 1`'s features as propagation module `l` receives them: the top

@@ -26,7 +26,9 @@ pub fn build(g: &mut Graph, model: &VINet, config: &VINetConfig) -> Result<(), O
     let dis = g.input("dis", Elem::F32, &map(config.dis_channels));
     let rgb = g.input("rgb", Elem::F32, &map(config.rgb_channels));
     let as_map = |value: Value| Map { value, size: n };
+    g.scope("backbone");
     let features = fpn(g, "backbone", &model.backbone, &as_map(dis), &as_map(rgb))?;
+    g.scope("viewpoint");
     let (azimuth, colatitude) = viewpoint_logits(g, "viewpoint", &model.viewpoint, &features)?;
     let features = features.value;
     let m = config.bins();
@@ -46,6 +48,7 @@ pub fn build(g: &mut Graph, model: &VINet, config: &VINetConfig) -> Result<(), O
     let a2 = g.unsqueeze(&a_idx, &[1]);
     let c2 = g.unsqueeze(&c_idx, &[1]);
     let bins = g.concat(&[&a2, &c2], 1);
+    g.scope("in_plane");
     let tables = BinTables::new(m);
     let viewpoint = tables.rotations(g, &bin);
     let resampled = tables.resample(g, &features, &bin, m);
