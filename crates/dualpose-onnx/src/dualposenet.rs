@@ -65,20 +65,10 @@ pub fn build(
         slope,
     )?;
     let size = head(g, "explicit.size", &explicit.size, &feature, slope)?;
-    g.output(
-        &quaternion,
-        "quaternion",
-        Elem::F32,
-        &[batch(), Dim::Fixed(4)],
-    );
-    g.output(
-        &translation,
-        "translation",
-        Elem::F32,
-        &[batch(), Dim::Fixed(3)],
-    );
-    g.output(&size, "size", Elem::F32, &[batch(), Dim::Fixed(3)]);
-    g.output(&feature, "feature", Elem::F32, &[batch(), Dim::Fixed(d)]);
+    g.output_rows(&quaternion, "quaternion", 4);
+    g.output_rows(&translation, "translation", 3);
+    g.output_rows(&size, "size", 3);
+    g.output_rows(&feature, "feature", d);
     if let Some(implicit) = &model.implicit {
         g.scope("implicit");
         implicit_decoder(g, implicit, &feature, slope)?;

@@ -147,18 +147,34 @@ impl Graph {
         self.outputs.push(value_info(name, elem, dims));
     }
 
+    /// A float32 graph output `[batch, width]` of `value`.
+    pub fn output_rows(&mut self, value: &Value, name: &str, width: usize) {
+        self.output(
+            value,
+            name,
+            Elem::F32,
+            &[Dim::named("batch"), Dim::Fixed(width)],
+        );
+    }
+
+    /// An initializer `name` of `shape` with its little-endian bytes `raw` (stored once: a
+    /// name already stored is returned as it is).
+    fn initializer(&mut self, name: &str, dtype: DataType, shape: &[usize], raw: Vec<u8>) -> Value {
+        if self.names.insert(name.to_string()) {
+            let mut t = TensorProto::new();
+            t.name = name.to_string();
+            t.data_type = dtype as i32;
+            t.dims = shape.iter().map(|&d| d as i64).collect();
+            t.raw_data = raw;
+            self.initializers.push(t);
+        }
+        Value(name.to_string())
+    }
+
     /// A float32 initializer `name` of `shape` holding `values`.
     pub fn constant(&mut self, name: &str, values: &[f32], shape: &[usize]) -> Value {
-        if !self.names.insert(name.to_string()) {
-            return Value(name.to_string());
-        }
-        let mut t = TensorProto::new();
-        t.name = name.to_string();
-        t.data_type = DataType::FLOAT as i32;
-        t.dims = shape.iter().map(|&d| d as i64).collect();
-        t.raw_data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.initializers.push(t);
-        Value(name.to_string())
+        let raw = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.initializer(name, DataType::FLOAT, shape, raw)
     }
 
     /// A float32 initializer from host f64 values (converted as the Burn constants are).
@@ -169,30 +185,14 @@ impl Graph {
 
     /// An int64 initializer.
     pub fn int64s(&mut self, name: &str, values: &[i64], shape: &[usize]) -> Value {
-        if !self.names.insert(name.to_string()) {
-            return Value(name.to_string());
-        }
-        let mut t = TensorProto::new();
-        t.name = name.to_string();
-        t.data_type = DataType::INT64 as i32;
-        t.dims = shape.iter().map(|&d| d as i64).collect();
-        t.raw_data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.initializers.push(t);
-        Value(name.to_string())
+        let raw = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.initializer(name, DataType::INT64, shape, raw)
     }
 
     /// An int32 initializer.
     pub fn int32s(&mut self, name: &str, values: &[i32], shape: &[usize]) -> Value {
-        if !self.names.insert(name.to_string()) {
-            return Value(name.to_string());
-        }
-        let mut t = TensorProto::new();
-        t.name = name.to_string();
-        t.data_type = DataType::INT32 as i32;
-        t.dims = shape.iter().map(|&d| d as i64).collect();
-        t.raw_data = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        self.initializers.push(t);
-        Value(name.to_string())
+        let raw = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.initializer(name, DataType::INT32, shape, raw)
     }
 
     /// A weight of the network as an initializer `name`, with its Burn shape.

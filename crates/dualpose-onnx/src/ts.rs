@@ -61,13 +61,8 @@ pub fn build(g: &mut Graph, model: &TsNet, config: &TsNetConfig) -> Result<(), O
         &[&sizes, &class],
         vec![crate::graph::Attr::Int("batch_dims", 1)],
     );
-    g.output(
-        &translation,
-        "translation",
-        Elem::F32,
-        &[batch(), Dim::Fixed(3)],
-    );
-    g.output(&size, "size", Elem::F32, &[batch(), Dim::Fixed(3)]);
+    g.output_rows(&translation, "translation", 3);
+    g.output_rows(&size, "size", 3);
     Ok(())
 }
 

@@ -271,7 +271,7 @@ fn encoder(g: &mut Graph, name: &str, e: &ResNetEncoder, x: &Map) -> Result<[Map
 /// Aligned-corner bilinear upsampling by 2 as the two interpolation products.
 fn upsample2(g: &mut Graph, x: &Map) -> Map {
     let n = x.size;
-    let matrix = interpolation_matrix(n);
+    let matrix = dualpose_model::vinet::fpn::interpolation_values(n);
     let rows = g.constant(&format!("upsample.{n}.rows"), &matrix, &[2 * n, n]);
     let transposed: Vec<f32> = (0..n * 2 * n)
         .map(|k| matrix[(k % (2 * n)) * n + k / (2 * n)])
@@ -282,25 +282,6 @@ fn upsample2(g: &mut Graph, x: &Map) -> Map {
         value: g.matmul(&rows, &right),
         size: 2 * n,
     }
-}
-
-/// The `[2n, n]` aligned-corner interpolation matrix (as `fpn::upsample2` builds it).
-fn interpolation_matrix(n: usize) -> Vec<f32> {
-    let out = 2 * n;
-    let mut values = vec![0.0f32; out * n];
-    for i in 0..out {
-        let position = if out > 1 {
-            i as f64 * (n - 1) as f64 / (out - 1) as f64
-        } else {
-            0.0
-        };
-        let low = (position.floor() as usize).min(n - 1);
-        let high = (low + 1).min(n - 1);
-        let frac = position - low as f64;
-        values[i * n + low] += (1.0 - frac) as f32;
-        values[i * n + high] += frac as f32;
-    }
-    values
 }
 
 /// The spherical FPN: both encoders, the fusions at three scales and the top-down pyramid.

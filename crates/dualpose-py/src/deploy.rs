@@ -5,7 +5,6 @@
 use std::path::PathBuf;
 
 use dualpose_data::instance::masked_pixels;
-use dualpose_train::backend::Backend;
 use dualpose_train::export::{OnnxSample, OnnxSource, export_onnx as export};
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
@@ -106,12 +105,7 @@ fn export_onnx(
     sample_batch: usize,
     backend: &str,
 ) -> PyResult<Vec<(String, String)>> {
-    let backend: Backend = backend
-        .parse()
-        .map_err(|e| errors::value(format!("backend: {e}")))?;
-    let device = backend
-        .device()
-        .map_err(|e| errors::value(format!("backend {}: {e}", backend.name())))?;
+    let (_, device) = crate::predictor::backend_device(backend)?;
     let source = match (&checkpoint, &untrained) {
         (Some(path), None) => OnnxSource::Checkpoint(path),
         (None, Some((kind, preset))) => OnnxSource::Untrained { kind, preset, seed },

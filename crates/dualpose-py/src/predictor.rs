@@ -42,6 +42,17 @@ fn lock(predictor: &Predictor) -> PyResult<std::sync::MutexGuard<'_, Box<Loaded>
         .map_err(|_| errors::value("the predictor failed in an earlier call; load it again"))
 }
 
+/// The compiled backend called `name` and its device.
+pub(crate) fn backend_device(name: &str) -> PyResult<(Backend, dualpose_train::backend::Device)> {
+    let backend: Backend = name
+        .parse()
+        .map_err(|e| errors::value(format!("backend: {e}")))?;
+    let device = backend
+        .device()
+        .map_err(|e| errors::value(format!("backend {}: {e}", backend.name())))?;
+    Ok((backend, device))
+}
+
 impl Loaded {
     fn open(
         checkpoint: &Path,
@@ -49,12 +60,7 @@ impl Loaded {
         config: Option<&Path>,
         sets: &[String],
     ) -> PyResult<Self> {
-        let backend: Backend = backend
-            .parse()
-            .map_err(|e| errors::value(format!("backend: {e}")))?;
-        let device = backend
-            .device()
-            .map_err(|e| errors::value(format!("backend {}: {e}", backend.name())))?;
+        let (backend, device) = backend_device(backend)?;
         let dir = checkpoint::resolve(checkpoint).map_err(errors::train)?;
         let config = config
             .map(|path| Config::load(path, sets))

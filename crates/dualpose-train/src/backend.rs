@@ -3,7 +3,8 @@
 //! that was not compiled in is an error naming the cargo feature that adds it.
 
 use crate::error::{Result, TrainError, fail};
-use burn::tensor::Device;
+/// The device a backend gives (Burn's).
+pub use burn::tensor::Device;
 
 /// A Burn backend.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -202,6 +202,7 @@ fn exported_weights_load_with_equal_outputs() {
     let _serial = one_at_a_time();
     let t = trained();
     exported_weights_match(&t.dir, &t.run_a);
+    onnx_export_matches_its_sample(&t.dir, &t.run_a);
 }
 
 #[test]
@@ -445,6 +446,53 @@ fn exported_weights_match(dir: &Path, run_a: &Path) {
     };
     assert_eq!(quaternion(&model), quaternion(&fresh));
     assert!(safetensors_index(&dir.join("m.safetensors.json")).is_err());
+}
+
+/// The ONNX export of the checkpoint: wired, with the checkpoint's checksum in its metadata, and
+/// a sample whose tensors are the graph's inputs and outputs with their fixed sizes.
+fn onnx_export_matches_its_sample(dir: &Path, run_a: &Path) {
+    use dualpose_train::export::{OnnxSample, OnnxSource, export_onnx};
+    let (model, sample) = (dir.join("m.onnx"), dir.join("m.sample.safetensors"));
+    let request = OnnxSample {
+        path: &sample,
+        batch: 3,
+        seed: 1,
+    };
+    let summary = export_onnx(
+        OnnxSource::Checkpoint(run_a),
+        &model,
+        Some(request),
+        &Device::flex(),
+    )
+    .expect("exports");
+    let checkpoint = dualpose_train::checkpoint::resolve(run_a).unwrap();
+    let state = dualpose_train::checkpoint::read_state(&checkpoint).unwrap();
+    let meta: std::collections::HashMap<_, _> = summary.metadata.iter().cloned().collect();
+    assert_eq!(meta["kind"], "dualposenet");
+    assert_eq!(
+        meta["checkpoint_checksum"],
+        format!("xxh3:{}", state.checksums["model.bpk"])
+    );
+    let proto = dualpose_onnx::from_bytes(&std::fs::read(&model).unwrap()).unwrap();
+    dualpose_onnx::check_wiring(&proto).unwrap();
+    let bytes = std::fs::read(&sample).unwrap();
+    let tensors = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let graph = proto.graph.as_ref().unwrap();
+    for (prefix, values) in [("input/", &graph.input), ("output/", &graph.output)] {
+        for value in values.iter() {
+            let view = tensors.tensor(&format!("{prefix}{}", value.name)).unwrap();
+            let dims = &value.type_.tensor_type().shape.dim;
+            assert_eq!(view.shape().len(), dims.len(), "{}", value.name);
+            for (size, dim) in view.shape().iter().zip(dims) {
+                if dim.has_dim_value() {
+                    assert_eq!(*size as i64, dim.dim_value(), "{}", value.name);
+                } else if dim.dim_param() == "batch" {
+                    assert_eq!(*size, 3, "{}", value.name);
+                }
+            }
+        }
+    }
+    assert_eq!(tensors.len(), graph.input.len() + graph.output.len());
 }
 
 fn request(out: PathBuf) -> EvalRequest {

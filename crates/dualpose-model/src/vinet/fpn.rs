@@ -23,6 +23,12 @@ pub fn upsample2(x: Tensor<4>) -> Tensor<4> {
 /// The `[2n, n]` matrix of aligned-corner linear interpolation from `n` to `2n` samples: output
 /// `i` reads input position `i (n - 1) / (2n - 1)`.
 fn interpolation_matrix(n: usize, device: &Device) -> Tensor<2> {
+    let values = interpolation_values(n);
+    Tensor::from_data(TensorData::new(values, [2 * n, n]), device)
+}
+
+/// The values of [`upsample2`]'s `[2n, n]` interpolation matrix, row-major.
+pub fn interpolation_values(n: usize) -> Vec<f32> {
     let out = 2 * n;
     let mut values = vec![0.0f32; out * n];
     for i in 0..out {
@@ -37,7 +43,7 @@ fn interpolation_matrix(n: usize, device: &Device) -> Tensor<2> {
         values[i * n + low] += (1.0 - frac) as f32;
         values[i * n + high] += frac as f32;
     }
-    Tensor::from_data(TensorData::new(values, [out, n]), device)
+    values
 }
 
 /// The top-down pyramid (official `FPN` with `ds_rate = 2`).

@@ -303,18 +303,23 @@ struct Named {
     bytes: Vec<u8>,
 }
 
+fn named(name: &str, dtype: Dtype, shape: Vec<usize>, bytes: Vec<u8>) -> Named {
+    Named {
+        name: name.to_string(),
+        dtype,
+        shape,
+        bytes,
+    }
+}
+
 fn float_tensor<const D: usize>(name: &str, t: Tensor<D>) -> Result<Named> {
     let shape = t.dims().to_vec();
     let values = t
         .into_data()
         .try_to_vec_as::<f32>()
         .map_err(|e| TrainError::invalid(format!("reading {name}: {e:?}")))?;
-    Ok(Named {
-        name: name.to_string(),
-        dtype: Dtype::F32,
-        shape,
-        bytes: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
-    })
+    let bytes = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    Ok(named(name, Dtype::F32, shape, bytes))
 }
 
 fn int_tensor<const D: usize>(name: &str, t: Tensor<D, Int>) -> Result<Named> {
@@ -323,12 +328,8 @@ fn int_tensor<const D: usize>(name: &str, t: Tensor<D, Int>) -> Result<Named> {
         .into_data()
         .try_to_vec_as::<i64>()
         .map_err(|e| TrainError::invalid(format!("reading {name}: {e:?}")))?;
-    Ok(Named {
-        name: name.to_string(),
-        dtype: Dtype::I64,
-        shape,
-        bytes: values.iter().flat_map(|v| v.to_le_bytes()).collect(),
-    })
+    let bytes = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    Ok(named(name, Dtype::I64, shape, bytes))
 }
 
 fn uniform(rng: &mut ChaCha8Rng, count: usize, low: f32, high: f32) -> Vec<f32> {
