@@ -6,7 +6,8 @@
 //!   tables; both decoders);
 //! - [`vinet`]: VI-Net's rotation network, the viewpoint chosen in the graph and the resampling
 //!   tables of every viewpoint stored as constants;
-//! - [`ts`]: VI-Net's translation-and-size network, with its neighbourhood searches as inputs.
+//! - [`ts`]: VI-Net's translation-and-size network, with its neighbourhood searches as inputs;
+//! - [`iterative`]: DualPoseNet (Iterative)'s residual refiner, one iteration.
 //!
 //! The graphs use opset [`OPSET`] and IR version [`IR_VERSION`], every batch dimension is
 //! dynamic, and [`Metadata`] is stored in the model's `metadata_props`. What stays outside the
@@ -18,6 +19,7 @@
 
 pub mod dualposenet;
 pub mod graph;
+pub mod iterative;
 pub mod ts;
 pub mod vinet;
 
@@ -176,4 +178,14 @@ pub fn ts_model(
     let mut g = graph::Graph::default();
     ts::build(&mut g, model, config)?;
     Ok(self::model(g, "vinet_ts", metadata))
+}
+
+/// DualPoseNet (Iterative)'s refiner's model ([`iterative::build`]).
+pub fn iterative_model(
+    refiner: &dualpose_model::iterative::ResidualRefiner,
+    metadata: &Metadata,
+) -> Result<ModelProto, OnnxError> {
+    let mut g = graph::Graph::default();
+    iterative::build(&mut g, refiner)?;
+    Ok(self::model(g, "dualposenet_iterative", metadata))
 }

@@ -155,3 +155,24 @@ fn a_miswired_graph_is_refused() {
     let message = check_wiring(&model).expect_err("refused").to_string();
     assert!(message.contains("reads \"nowhere\""), "{message}");
 }
+
+#[test]
+fn the_second_stage_refiner_exports_one_iteration() {
+    let config = dualpose_model::iterative::ResidualRefinerConfig {
+        feature_dim: 16,
+        point_widths: vec![8, 12],
+        head_widths: vec![10],
+    };
+    let refiner = config.init_seeded(0, &device()).expect("builds");
+    let model = round_trip(
+        dualpose_onnx::iterative_model(&refiner, &Metadata::default()).expect("exports"),
+    );
+    let graph = model.graph.as_ref().expect("graph");
+    assert_eq!(names(&graph.input), ["points", "feature"]);
+    assert_eq!(
+        names(&graph.output),
+        ["delta_rotation", "delta_translation"]
+    );
+    assert_eq!(dims(&graph.input[1]), ["batch", "16"]);
+    assert_eq!(dims(&graph.output[0]), ["batch", "3", "3"]);
+}

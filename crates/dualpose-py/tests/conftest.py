@@ -107,6 +107,20 @@ def tiny_vinet_run(tiny_run, tmp_path_factory, cli):
     return run
 
 
+@pytest.fixture(scope="session")
+def tiny_iterative_run(tmp_path_factory, cli):
+    """A YCB-style run of DualPoseNet (Iterative), both stages, trained for 9 steps; its data
+    under the run's parent folder."""
+    folder = tmp_path_factory.mktemp("tiny-ycb")
+    config = folder / "train.toml"
+    shared = REPO / "tests" / "fixtures" / "configs" / "tiny-ycb-iterative.toml"
+    text = shared.read_text().replace("@DIR@", str(folder)).replace("@MAX_STEPS@", "9")
+    config.write_text(text)
+    run = folder / "run"
+    cli("train", "--config", config, "--out", run)
+    return run
+
+
 def assert_releases_gil(target, *args, **kwargs) -> None:
     """Runs `target(*args, **kwargs)` in a thread while this one keeps ticking: held, the GIL
     would stop the ticks for the whole call."""

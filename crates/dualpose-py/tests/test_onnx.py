@@ -112,6 +112,17 @@ def test_a_trained_vinet_exports_both_networks(tiny_vinet_run, tmp_path):
         _check_export(model, sample, kind)
 
 
+def test_the_second_stage_exports_one_iteration(tiny_iterative_run, tmp_path):
+    model, sample = tmp_path / "refiner.onnx", tmp_path / "refiner.safetensors"
+    meta = dualpose.export_onnx(model, tiny_iterative_run / "iterative", sample=sample)
+    assert meta["kind"] == "dualposenet-iterative"
+    assert json.loads(meta["class_names"])[0] == "002_master_chef_can"
+    _check_export(model, sample, "dualposenet-iterative")
+    # Trained: its residual is not the identity the zero output layers start from.
+    _, expected = _sample(sample)
+    assert np.abs(expected["delta_translation"]).max() > 0
+
+
 def test_bad_export_arguments_name_what_is_wrong(tmp_path):
     out = tmp_path / "model.onnx"
     with pytest.raises(ValueError, match="preset \"large\""):

@@ -183,14 +183,9 @@ def test_predict_releases_the_gil(frame):
 YCB_INTRINSICS = (1066.778, 1067.487, 312.9869, 241.3109)
 
 
-def test_the_second_stage_equals_dualpose_infer_iterative(tmp_path_factory, cli):
-    folder = tmp_path_factory.mktemp("tiny-ycb")
-    config = folder / "train.toml"
-    shared = REPO / "tests" / "fixtures" / "configs" / "tiny-ycb-iterative.toml"
-    text = shared.read_text().replace("@DIR@", str(folder)).replace("@MAX_STEPS@", "9")
-    config.write_text(text)
-    run = folder / "run"
-    cli("train", "--config", config, "--out", run)
+def test_the_second_stage_equals_dualpose_infer_iterative(tiny_iterative_run, tmp_path_factory, cli):
+    run = tiny_iterative_run
+    folder = run.parent
     prefix = str(sorted((folder / "data" / "data").rglob("*-color.png"))[0])[: -len("-color.png")]
     color, depth, mask = (f"{prefix}-{k}.png" for k in ("color", "depth", "label"))
     text = cli(

@@ -9,6 +9,7 @@
 use std::path::Path;
 
 use burn::prelude::*;
+use dualpose_model::iterative::ResidualRefiner;
 use dualpose_model::vinet::pointnet::{TsInput, TsNet, TsNetConfig};
 use dualpose_model::vinet::{VINet, VINetConfig, VINetInput};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig, PoseInput};
@@ -19,15 +20,21 @@ use safetensors::{Dtype, tensor::TensorView};
 
 use crate::checkpoint;
 use crate::error::{Context, Result, TrainError, fail};
+use crate::iterative::IterativeState;
 
-/// The models an ONNX export can hold, by their checkpoint kind.
+/// The models with presets, which `--untrained` exports, by their checkpoint kind.
 pub const KINDS: [&str; 3] = ["dualposenet", crate::vinet::KIND, crate::vinet::ts::KIND];
+
+/// The kind the metadata gives DualPoseNet (Iterative)'s second stage (its checkpoints, in the
+/// run's `iterative/` folder, record their refiner rather than a kind).
+pub const ITERATIVE_KIND: &str = "dualposenet-iterative";
 
 /// Where the network comes from.
 #[derive(Debug, Clone, Copy)]
 pub enum OnnxSource<'a> {
     /// A checkpoint folder, its `model.bpk`, or a run folder (its newest checkpoint); VI-Net's
-    /// translation-and-size network is the run's `ts/` folder.
+    /// translation-and-size network is the run's `ts/` folder, DualPoseNet (Iterative)'s
+    /// second stage its `iterative/` folder.
     Checkpoint(&'a Path),
     /// The seeded initial weights of a preset (`kind` one of [`KINDS`], `preset` `paper` or
     /// `small`).
@@ -72,6 +79,7 @@ enum Network {
     DualPoseNet(Box<DualPoseNet>, DualPoseNetConfig),
     VINet(Box<VINet>, VINetConfig),
     Ts(Box<TsNet>, TsNetConfig),
+    Iterative(Box<ResidualRefiner>, Box<IterativeState>),
 }
 
 /// Writes the network of `source` to `out` as an ONNX model (atomically), and the `sample`
@@ -90,6 +98,7 @@ pub fn export_onnx(
         Network::DualPoseNet(m, c) => dualpose_onnx::dualposenet_model(m, c, &metadata)?,
         Network::VINet(m, c) => dualpose_onnx::vinet_model(m, c, &metadata)?,
         Network::Ts(m, c) => dualpose_onnx::ts_model(m, c, &metadata)?,
+        Network::Iterative(m, _) => dualpose_onnx::iterative_model(m, &metadata)?,
     };
     let bytes = dualpose_onnx::to_bytes(&model)?;
     dualpose_io::write_atomically(out, &bytes)
@@ -120,7 +129,22 @@ fn load(source: OnnxSource<'_>, device: &Device) -> Result<(Network, Origin)> {
     match source {
         OnnxSource::Checkpoint(path) => {
             let dir = checkpoint::resolve(path)?;
-            let (network, step, checksums) = match checkpoint::model_kind(&dir)?.as_str() {
+            let state: serde_json::Value = checkpoint::read_state_as(&dir)?;
+            let kind = if state.get("refiner").is_some() {
+                ITERATIVE_KIND.to_string()
+            } else {
+                checkpoint::model_kind(&dir)?
+            };
+            let (network, step, checksums) = match kind.as_str() {
+                ITERATIVE_KIND => {
+                    let (m, s) = crate::iterative::load_refiner(&dir, device)?;
+                    let (step, checksums) = (s.step, s.checksums.clone());
+                    (
+                        Network::Iterative(Box::new(m), Box::new(s)),
+                        step,
+                        checksums,
+                    )
+                }
                 crate::vinet::KIND => {
                     let (m, s) = crate::vinet::load_vinet(&dir, device)?;
                     let network = Network::VINet(Box::new(m), s.model);
@@ -216,6 +240,7 @@ impl Network {
                 crate::vinet::ts::KIND,
                 preset(*c == TsNetConfig::paper(), *c == TsNetConfig::small()),
             ),
+            Network::Iterative(..) => (ITERATIVE_KIND, "custom"),
         }
     }
 }
@@ -231,6 +256,11 @@ fn metadata(network: &Network, origin: Origin) -> Metadata {
         .with("opset", dualpose_onnx::OPSET.to_string());
     let classes = match &origin {
         Origin::Checkpoint { dir, .. } if kind == "dualposenet" => run_class_names(dir),
+        Origin::Checkpoint { dir, .. } if kind == ITERATIVE_KIND => {
+            // Its run folder is the first stage's, above `iterative/`.
+            let stage = checkpoint::run_folder(dir);
+            run_class_names(stage.parent().unwrap_or(&stage))
+        }
         _ => nocs_class_names(),
     };
     m = match origin {
@@ -261,6 +291,17 @@ fn metadata(network: &Network, origin: Origin) -> Metadata {
             "dis [batch, 1, n, n] and rgb [batch, 3, n, n]: VI-Net's maps (rows colatitude, \
              columns azimuth) of the points normalised by the translation-and-size estimate",
         ),
+        Network::Iterative(_, state) => m
+            .with(
+                "points",
+                state.input_points.map_or("any".into(), |p| p.to_string()),
+            )
+            .with("iterations", state.iterations.to_string())
+            .with(
+                "input_layout",
+                "points [batch, N, 3]: the observed points in the current estimate's object frame \
+                 divided by its box diagonal; feature [batch, D]: the first stage's pose feature",
+            ),
         Network::Ts(_, c) => m.with("classes", c.classes.to_string()).with(
             "input_layout",
             "the fields of dualpose's TsInput: points, features, classes, the groupings and \
@@ -276,12 +317,18 @@ fn nocs_class_names() -> Vec<String> {
         .collect()
 }
 
-/// The class names of the dataset family the checkpoint's run trained on (NOCS's when the run
-/// folder has no readable `config.toml`).
+/// The class names of the dataset family the run trained on (the run folder of the checkpoint
+/// `dir`, or `dir` itself when it is the run folder; NOCS's when it has no readable
+/// `config.toml`).
 fn run_class_names(dir: &Path) -> Vec<String> {
     use crate::iterative::DatasetFamily;
     use dualpose_geometry::datasets::{linemod, ycb};
-    let config = checkpoint::run_folder(dir).join("config.toml");
+    let run = if dir.join("config.toml").is_file() {
+        dir.to_path_buf()
+    } else {
+        checkpoint::run_folder(dir)
+    };
+    let config = run.join("config.toml");
     let family = crate::config::Config::load(&config, &[])
         .ok()
         .and_then(|c| crate::iterative::family_of(&c).ok());
@@ -346,6 +393,7 @@ fn write_sample(network: &Network, sample: OnnxSample<'_>, device: &Device) -> R
         Network::DualPoseNet(m, c) => dualposenet_sample(m, c, sample.batch, &mut rng, device)?,
         Network::VINet(m, c) => vinet_sample(m, c, sample.batch, &mut rng, device)?,
         Network::Ts(m, c) => ts_sample(m, c, sample.batch, &mut rng, device)?,
+        Network::Iterative(m, s) => iterative_sample(m, s, sample.batch, &mut rng, device)?,
     };
     let views = tensors
         .iter()
@@ -498,5 +546,32 @@ fn ts_sample(
     let out = model.forward(&input);
     named.push(float_tensor("output/translation", out.translation)?);
     named.push(float_tensor("output/size", out.size)?);
+    Ok(named)
+}
+
+fn iterative_sample(
+    model: &ResidualRefiner,
+    state: &IterativeState,
+    b: usize,
+    rng: &mut ChaCha8Rng,
+    device: &Device,
+) -> Result<Vec<Named>> {
+    let n = state.input_points.unwrap_or(500);
+    let d = state.refiner.feature_dim;
+    let points: Tensor<3> = Tensor::from_data(
+        TensorData::new(uniform(rng, b * n * 3, -0.5, 0.5), [b, n, 3]),
+        device,
+    );
+    let feature: Tensor<2> = Tensor::from_data(
+        TensorData::new(uniform(rng, b * d, 0.0, 1.0), [b, d]),
+        device,
+    );
+    let mut named = vec![
+        float_tensor("input/points", points.clone())?,
+        float_tensor("input/feature", feature.clone())?,
+    ];
+    let (rotation, translation) = model.forward(points, feature);
+    named.push(float_tensor("output/delta_rotation", rotation)?);
+    named.push(float_tensor("output/delta_translation", translation)?);
     Ok(named)
 }
