@@ -679,6 +679,64 @@ impl Prepared {
     }
 }
 
+/// Why the cache in a folder must be (re)built.
+#[derive(Debug)]
+pub enum Stale {
+    /// The folder has no manifest: no cache yet, or its preparation was interrupted.
+    Missing,
+    /// It was prepared with other settings or data (another fingerprint).
+    Settings,
+    /// It left `frames` unreadable frames out and `on_error` is `"stop"`.
+    LeftOut {
+        /// Frames left out.
+        frames: usize,
+    },
+    /// A shard is missing, cut short or disagrees with the manifest (the error names it).
+    Damaged(DataError),
+}
+
+impl std::fmt::Display for Stale {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Stale::Missing => write!(f, "no complete cache there yet"),
+            Stale::Settings => write!(f, "it was prepared with other settings or data"),
+            Stale::LeftOut { frames } => write!(
+                f,
+                "it left {frames} unreadable frames out, and data.on_error is \"stop\""
+            ),
+            Stale::Damaged(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+/// What [`freshness`] finds in a cache folder.
+#[derive(Debug)]
+pub enum Freshness {
+    /// A complete cache of the job: its manifest.
+    UpToDate(Manifest),
+    /// It must be (re)built, and why.
+    Stale(Stale),
+}
+
+/// Whether the cache in `out` is a complete, undamaged cache of `job` (what [`prepare`] checks
+/// before building): callers say why before an expensive rebuild.
+pub fn freshness(job: &PrepareJob, out: &Path) -> Result<Freshness, DataError> {
+    let Some(existing) = read_manifest(out)? else {
+        return Ok(Freshness::Stale(Stale::Missing));
+    };
+    if existing.config_hash != job.fingerprint() {
+        return Ok(Freshness::Stale(Stale::Settings));
+    }
+    if !existing.unreadable.is_empty() && job.policy.on_error != OnError::Skip {
+        let frames = existing.unreadable.len();
+        return Ok(Freshness::Stale(Stale::LeftOut { frames }));
+    }
+    Ok(match crate::cache::Cache::open(out) {
+        Ok(_) => Freshness::UpToDate(existing),
+        Err(e) => Freshness::Stale(Stale::Damaged(e)),
+    })
+}
+
 /// Builds the cache of `job` in `out`, unless a complete cache with the same fingerprint is
 /// there (and, under `on_error = "stop"`, left no frame out). A folder without a manifest (an
 /// interrupted run) is rebuilt. `progress(done, total)` is called after each image.
@@ -691,12 +749,7 @@ pub fn prepare(
     out: &Path,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Prepared, DataError> {
-    let hash = job.fingerprint();
-    if let Some(existing) = read_manifest(out)?
-        && existing.config_hash == hash
-        && (existing.unreadable.is_empty() || job.policy.on_error == OnError::Skip)
-        && crate::cache::Cache::open(out).is_ok()
-    {
+    if let Freshness::UpToDate(existing) = freshness(job, out)? {
         return Ok(Prepared::UpToDate(existing));
     }
     let extents = Extents {
@@ -766,7 +819,7 @@ pub fn prepare(
     })?;
     let manifest = Manifest {
         format: 0,
-        config_hash: hash,
+        config_hash: job.fingerprint(),
         grid: 0,
         n_points: 0,
         record_bytes: 0,

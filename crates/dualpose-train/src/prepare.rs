@@ -8,7 +8,9 @@ use std::time::Instant;
 use dualpose_data::cache::Cache;
 use dualpose_data::check::{OnError, tally};
 use dualpose_data::nocs::{CLASS_NAMES, read_image_list};
-use dualpose_data::prepare::{DatasetKind, PipelineSettings, PrepareJob, Prepared, prepare};
+use dualpose_data::prepare::{
+    DatasetKind, Freshness, PipelineSettings, PrepareJob, Prepared, Stale, freshness, prepare,
+};
 
 use crate::config::{Config, LinemodSplit, SourceSection};
 use crate::error::{Context, Result, fail};
@@ -189,6 +191,11 @@ pub fn prepare_all(config: &Config, out: &Path, progress: &dyn Progress) -> Resu
     }
     for (source, dir) in work {
         let job = job(config, source)?;
+        if let Freshness::Stale(why) = freshness(&job, dir)?
+            && !matches!(why, Stale::Missing)
+        {
+            progress.note(&format!("{}: rebuilding the cache: {why}", dir.display()));
+        }
         let start = Instant::now();
         let task = progress.task(&format!("prepare {}", dir.display()), "images");
         let result = prepare(&job, dir, &|d, t| task.update(d, t, "")).with_context(|| {

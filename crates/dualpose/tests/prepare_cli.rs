@@ -66,9 +66,28 @@ fn prepare_generates_the_data_and_builds_up_to_date_caches() {
     );
     bytes[middle] ^= 0x04;
     std::fs::write(&shard, &bytes).unwrap();
-    // A changed setting rebuilds; an unknown key is refused, naming it.
-    let (ok, stdout, _) = run(&["--set", "data.min_points=100"]);
+    // A shard cut short is rebuilt, and the rebuild says which shard and why before it starts.
+    std::fs::write(&shard, &bytes[..middle]).unwrap();
+    let (ok, stdout, stderr) = run(&[]);
+    let said = format!("{stdout}{stderr}");
+    let notice = said.find("rebuilding the cache").expect("a notice");
+    assert!(
+        ok && said[notice..].contains("shard-00000.bin")
+            && said[notice..].contains(&format!("{middle} bytes, expected")),
+        "{said}"
+    );
+    assert!(
+        notice < said.find("instances from 28 images").expect("rebuilt"),
+        "{said}"
+    );
+    // A changed setting rebuilds, saying so; an unknown key is refused, naming it.
+    let (ok, stdout, stderr) = run(&["--set", "data.min_points=100"]);
     assert!(ok && !stdout.contains("train-0: up to date"), "{stdout}");
+    assert!(
+        format!("{stdout}{stderr}")
+            .contains("rebuilding the cache: it was prepared with other settings"),
+        "{stdout}{stderr}"
+    );
     let (ok, _, stderr) = run(&["--set", "data.minpoints=100"]);
     assert!(
         !ok && stderr.contains("minpoints") && stderr.contains("c.toml"),
