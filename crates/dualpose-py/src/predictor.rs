@@ -21,6 +21,8 @@ use crate::{errors, frames};
 /// A loaded checkpoint and the settings inference applies with it.
 struct Loaded {
     dir: PathBuf,
+    /// The run's `(class id, name)` pairs.
+    classes: Vec<(u8, String)>,
     backend: Backend,
     settings: FrameSettings,
     model: predict::LoadedModel,
@@ -69,8 +71,10 @@ impl Loaded {
         let settings = frame_settings(&dir, config.as_ref()).map_err(errors::train)?;
         let model = predict::LoadedModel::load(&dir, &device, settings.infer, None)
             .map_err(errors::train)?;
+        let classes = checkpoint::run_classes(&dir).map_err(errors::train)?;
         Ok(Self {
             dir,
+            classes,
             backend,
             settings,
             model,
@@ -163,6 +167,7 @@ impl Loaded {
             depth_path: Path::new("`depth`"),
             mask_path: Path::new("`mask`"),
             classes,
+            class_names: &self.classes,
             intrinsics: frame.intrinsics,
         };
         let inference = infer_frame(&input, self.model.estimator(), shown.progress());
@@ -235,6 +240,13 @@ impl Predictor {
                 &shown,
             )
         })
+    }
+
+    /// The run's classes as `(class id, name)` pairs: NOCS's categories, or its YCB-Video or
+    /// LineMOD objects.
+    #[getter]
+    fn class_names(&self) -> PyResult<Vec<(u8, String)>> {
+        Ok(lock(self)?.classes.clone())
     }
 
     /// The checkpoint folder loaded.

@@ -214,6 +214,15 @@ def test_the_second_stage_equals_dualpose_infer_iterative(tiny_iterative_run, tm
     assert {o["estimate"] for o in objects} == {"iterative"}
     plain = predictor.predict(*arrays, YCB_INTRINSICS, depth_scale=0.1)
     assert {o["estimate"] for o in plain} == {"explicit"}
+    # The run's own class names: YCB-Video's objects, by label value; NOCS's are refused.
+    assert predictor.class_names[13] == "024_bowl" and len(predictor.class_names) == 21
+    label = int(objects[0]["instance_id"])
+    named = predictor.predict(
+        *arrays, YCB_INTRINSICS, classes={label: predictor.class_names[label]}, depth_scale=0.1
+    )
+    assert named[0]["class"] == predictor.class_names[label] and named[0]["class_id"] == label
+    with pytest.raises(ValueError, match="unknown class 'bowl' for this run.*024_bowl"):
+        predictor.predict(*arrays, YCB_INTRINSICS, classes={label: "bowl"}, depth_scale=0.1)
 
 
 def test_a_vinet_run_predicts_as_dualpose_infer(tiny_run, tiny_vinet_run, cli, tmp_path):

@@ -186,15 +186,71 @@ fn kind_of(state: &serde_json::Value) -> &str {
 /// The `config.toml` of the run folder the checkpoint `dir` belongs to, parsed, with its path;
 /// `None` when the run folder has none (a checkpoint copied on its own).
 pub(crate) fn run_config(dir: &Path) -> Result<Option<(PathBuf, toml::Table)>> {
-    let path = run_folder(dir).join("config.toml");
+    run_config_at(&run_folder(dir).join("config.toml"))
+}
+
+/// The classes of NOCS (its categories), as `(class id, name)` from 1.
+pub fn nocs_classes() -> Vec<(u8, String)> {
+    let names = &dualpose_data::nocs::CLASS_NAMES;
+    (1..names.len())
+        .map(|id| (id as u8, names[id].to_string()))
+        .collect()
+}
+
+/// The classes of the dataset the run of the checkpoint or run folder `dir` trained on, as
+/// `(class id, name)`: NOCS's categories, YCB-Video's objects (label value = `classes.txt`
+/// index + 1) or LineMOD's (object id, named `obj_01`, ...), by the `kind` of the first
+/// `[[data.train]]` source of the run folder's `config.toml` (NOCS's without one).
+pub fn run_classes(dir: &Path) -> Result<Vec<(u8, String)>> {
+    use dualpose_geometry::datasets::{linemod, ycb};
+    let config = if dir.join("config.toml").is_file() {
+        dir.join("config.toml")
+    } else {
+        // A second stage's checkpoints sit in the run's `iterative/` (or `ts/`) folder.
+        let stage = run_folder(dir);
+        match stage.join("config.toml").is_file() {
+            true => stage.join("config.toml"),
+            false => stage.parent().unwrap_or(&stage).join("config.toml"),
+        }
+    };
+    let Some((path, table)) = run_config_at(&config)? else {
+        return Ok(nocs_classes());
+    };
+    let kind = table
+        .get("data")
+        .and_then(|d| d.get("train"))
+        .and_then(|t| t.as_array())
+        .and_then(|t| t.first())
+        .and_then(|s| s.get("kind"))
+        .and_then(|k| k.as_str())
+        .unwrap_or("nocs");
+    Ok(match kind {
+        "ycb" => (1..)
+            .zip(ycb::CLASSES)
+            .map(|(id, name)| (id, name.to_string()))
+            .collect(),
+        "linemod" => linemod::OBJECTS
+            .iter()
+            .map(|&o| (o as u8, format!("obj_{o:02}")))
+            .collect(),
+        "nocs" => nocs_classes(),
+        other => fail!(
+            "{}: data.train kind {other:?} is not nocs, ycb or linemod",
+            path.display()
+        ),
+    })
+}
+
+/// Reads `config.toml` at `path`, parsed; `None` when there is none.
+fn run_config_at(path: &Path) -> Result<Option<(PathBuf, toml::Table)>> {
     if !path.is_file() {
         return Ok(None);
     }
     let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let table: toml::Table = toml::from_str(&text)
         .map_err(|e| TrainError::invalid(format!("{}: {e}", path.display())))?;
-    Ok(Some((path, table)))
+    Ok(Some((path.to_path_buf(), table)))
 }
 
 /// Reads `state.json` of a checkpoint folder of any stage as `T`.

@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use dualpose_data::instance::{InstancePixels, masked_pixels};
-use dualpose_data::nocs::{CLASS_NAMES, DepthMap, InstanceMask, RgbImage, read_meta};
+use dualpose_data::nocs::{DepthMap, InstanceMask, RgbImage, read_meta};
 use dualpose_geometry::camera::Intrinsics;
 use dualpose_geometry::iou::transformed_corners;
 use dualpose_geometry::nalgebra::Vector3;
@@ -32,9 +32,12 @@ pub struct FrameInput<'a> {
     pub depth_path: &'a Path,
     /// The mask's file, for messages.
     pub mask_path: &'a Path,
-    /// `(instance id, NOCS class id)` pairs naming the class of instances (from a NOCS
+    /// `(instance id, class id)` pairs naming the class of instances (from a NOCS
     /// `*_meta.txt`, [`classes_of_meta`], or given directly); instances not listed have none.
     pub classes: Vec<(u8, u8)>,
+    /// The run's `(class id, name)` pairs ([`checkpoint::run_classes`]), which name the output's
+    /// classes.
+    pub class_names: &'a [(u8, String)],
     /// Camera intrinsics.
     pub intrinsics: Intrinsics,
 }
@@ -165,9 +168,10 @@ pub fn infer_frame(
             continue;
         };
         let class_id = class_of(id);
-        let class = class_id
-            .and_then(|c| CLASS_NAMES.get(usize::from(c)))
-            .map(|s| s.to_string());
+        let class = class_id.and_then(|c| {
+            let named = frame.class_names.iter().find(|(id, _)| *id == c);
+            named.map(|(_, name)| name.clone())
+        });
         let object = object_pose(id, class_id, class, pixels.len(), &estimate);
         draw(
             &mut overlay,

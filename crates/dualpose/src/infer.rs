@@ -116,6 +116,7 @@ pub fn run(args: InferArgs) -> Result<()> {
             .dualposenet("--iterative (the second stage)")?
             .load_second_stage(&dir, second_stage)?;
     }
+    let class_names = dualpose_train::checkpoint::run_classes(&dir)?;
     let frame = FrameInput {
         color: &color,
         depth: &depth,
@@ -126,6 +127,7 @@ pub fn run(args: InferArgs) -> Result<()> {
             Some(path) => classes_of_meta(path)?,
             None => Vec::new(),
         },
+        class_names: &class_names,
         intrinsics: args.intrinsics,
     };
     let bars = Bars::notes_on_stderr();

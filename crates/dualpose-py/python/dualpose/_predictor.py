@@ -24,19 +24,23 @@ _ARRAYS = {
 }
 
 
-def _class_pairs(classes: Classes) -> List[Tuple[int, int]]:
+def _class_pairs(classes: Classes, known: Sequence[Tuple[int, str]]) -> List[Tuple[int, int]]:
+    """`(instance id, class id)` pairs; class names are the run's own (`known`)."""
     if classes is None:
         return []
     if isinstance(classes, (str, os.PathLike)):
         return _native.read_meta_classes(os.fspath(classes))
+    ids = {name: class_id for class_id, name in known}
     items = classes.items() if isinstance(classes, Mapping) else classes
     pairs = []
     for instance, cls in items:
         if isinstance(cls, str):
-            if cls not in _native.CLASS_NAMES[1:]:
-                names = ", ".join(_native.CLASS_NAMES[1:])
-                raise ValueError(f"classes[{instance}]: unknown class {cls!r} (one of {names})")
-            cls = _native.CLASS_NAMES.index(cls)
+            if cls not in ids:
+                names = ", ".join(name for _, name in known)
+                raise ValueError(
+                    f"classes[{instance}]: unknown class {cls!r} for this run (one of {names})"
+                )
+            cls = ids[cls]
         for name, value in (("instance id", instance), ("class id", cls)):
             if not 0 <= int(value) <= 255:
                 raise ValueError(f"classes[{instance}]: {name} {value} is not in 0..255")
@@ -76,6 +80,12 @@ class Predictor:
         )
 
     @property
+    def class_names(self) -> Dict[int, str]:
+        """The run's classes by class id: NOCS's categories, or the YCB-Video or LineMOD
+        objects it was trained on; ``predict(classes=...)`` takes these names."""
+        return dict(self._native.class_names)
+
+    @property
     def checkpoint(self) -> str:
         """The checkpoint folder loaded."""
         return os.fspath(self._native.checkpoint)
@@ -112,8 +122,9 @@ class Predictor:
         - ``mask``: (H, W) instance ids (0 and 255 background), or one object's 0 / 255 or
           boolean mask;
         - ``intrinsics``: ``(fx, fy, cx, cy)`` in pixels, or a 3x3 camera matrix;
-        - ``classes``: each instance's class, as ``{instance id: class id or name}``, pairs, or
-          the path of a NOCS ``*_meta.txt`` (VI-Net needs them: its size head is per class);
+        - ``classes``: each instance's class, as ``{instance id: class id or name}`` (the
+          run's own names, :attr:`class_names`), pairs, or the path of a NOCS ``*_meta.txt``
+          (VI-Net needs them: its size head is per class);
         - ``refine``: the refinement of pose consistency; ``iterative``: the run's second stage
           (both load on first use; DualPoseNet's, a ``ValueError`` for VI-Net);
         - ``overlay``: write the box overlay PNG there.
@@ -130,7 +141,7 @@ class Predictor:
             depth_map(depth),
             instance_mask(mask),
             camera_intrinsics(intrinsics),
-            _class_pairs(classes),
+            _class_pairs(classes, self._native.class_names),
             bool(refine),
             bool(iterative),
             float(depth_scale),

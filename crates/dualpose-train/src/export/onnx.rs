@@ -93,7 +93,7 @@ pub fn export_onnx(
 ) -> Result<OnnxSummary> {
     let (network, origin) = load(source, device)?;
     let (kind, preset) = network.names();
-    let metadata = metadata(&network, origin);
+    let metadata = metadata(&network, origin)?;
     let model = match &network {
         Network::DualPoseNet(m, c) => dualpose_onnx::dualposenet_model(m, c, &metadata)?,
         Network::VINet(m, c) => dualpose_onnx::vinet_model(m, c, &metadata)?,
@@ -247,7 +247,7 @@ impl Network {
 
 /// The model's metadata: kind, preset, grid, class names, version, where the weights came from,
 /// and the inputs' layout.
-fn metadata(network: &Network, origin: Origin) -> Metadata {
+fn metadata(network: &Network, origin: Origin) -> Result<Metadata> {
     let (kind, preset) = network.names();
     let mut m = Metadata::default()
         .with("kind", kind)
@@ -255,13 +255,8 @@ fn metadata(network: &Network, origin: Origin) -> Metadata {
         .with("version", env!("CARGO_PKG_VERSION"))
         .with("opset", dualpose_onnx::OPSET.to_string());
     let classes = match &origin {
-        Origin::Checkpoint { dir, .. } if kind == "dualposenet" => run_class_names(dir),
-        Origin::Checkpoint { dir, .. } if kind == ITERATIVE_KIND => {
-            // Its run folder is the first stage's, above `iterative/`.
-            let stage = checkpoint::run_folder(dir);
-            run_class_names(stage.parent().unwrap_or(&stage))
-        }
-        _ => nocs_class_names(),
+        Origin::Checkpoint { dir, .. } => checkpoint::run_classes(dir)?,
+        Origin::Seed(_) => checkpoint::nocs_classes(),
     };
     m = match origin {
         Origin::Checkpoint {
@@ -274,9 +269,9 @@ fn metadata(network: &Network, origin: Origin) -> Metadata {
             .with("checkpoint_checksum", format!("xxh3:{checksum}")),
         Origin::Seed(seed) => m.with("checkpoint", format!("untrained (seed {seed})")),
     };
-    let quoted: Vec<String> = classes.iter().map(|c| format!("{c:?}")).collect();
+    let quoted: Vec<String> = classes.iter().map(|(_, c)| format!("{c:?}")).collect();
     m = m.with("class_names", format!("[{}]", quoted.join(", ")));
-    match network {
+    Ok(match network {
         Network::DualPoseNet(_, c) => m
             .with("grid", c.grid.to_string())
             .with("points", c.n_points.to_string())
@@ -284,7 +279,7 @@ fn metadata(network: &Network, origin: Origin) -> Metadata {
                 "input_layout",
                 "dis [batch, n_lon, n_colat, 1] and rgb [batch, n_lon, n_colat, 3]: dualpose's \
                  spherical maps of the centred points (batch-major); points [batch, N, 3]: \
-                 centred points, flipped camera frame (x, -y, -z), metres",
+                 centred points, flipped camera frame (-x, -y, z), metres",
             ),
         Network::VINet(_, c) => m.with("grid", c.grid.to_string()).with(
             "input_layout",
@@ -307,39 +302,7 @@ fn metadata(network: &Network, origin: Origin) -> Metadata {
             "the fields of dualpose's TsInput: points, features, classes, the groupings and \
              propagations its neighbourhood searches compute",
         ),
-    }
-}
-
-fn nocs_class_names() -> Vec<String> {
-    dualpose_data::nocs::CLASS_NAMES[1..]
-        .iter()
-        .map(|s| s.to_string())
-        .collect()
-}
-
-/// The class names of the dataset family the run trained on (the run folder of the checkpoint
-/// `dir`, or `dir` itself when it is the run folder; NOCS's when it has no readable
-/// `config.toml`).
-fn run_class_names(dir: &Path) -> Vec<String> {
-    use crate::iterative::DatasetFamily;
-    use dualpose_geometry::datasets::{linemod, ycb};
-    let run = if dir.join("config.toml").is_file() {
-        dir.to_path_buf()
-    } else {
-        checkpoint::run_folder(dir)
-    };
-    let config = run.join("config.toml");
-    let family = crate::config::Config::load(&config, &[])
-        .ok()
-        .and_then(|c| crate::iterative::family_of(&c).ok());
-    match family {
-        Some(DatasetFamily::Ycb) => ycb::CLASSES.iter().map(|s| s.to_string()).collect(),
-        Some(DatasetFamily::Linemod) => linemod::OBJECTS
-            .iter()
-            .map(|o| format!("obj_{o:02}"))
-            .collect(),
-        _ => nocs_class_names(),
-    }
+    })
 }
 
 /// One named host tensor of a sample.
