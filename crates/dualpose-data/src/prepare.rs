@@ -713,7 +713,7 @@ impl std::fmt::Display for Stale {
 #[derive(Debug)]
 pub enum Freshness {
     /// A complete cache of the job: its manifest.
-    UpToDate(Manifest),
+    UpToDate(Box<Manifest>),
     /// It must be (re)built, and why.
     Stale(Stale),
 }
@@ -732,7 +732,7 @@ pub fn freshness(job: &PrepareJob, out: &Path) -> Result<Freshness, DataError> {
         return Ok(Freshness::Stale(Stale::LeftOut { frames }));
     }
     Ok(match crate::cache::Cache::open(out) {
-        Ok(_) => Freshness::UpToDate(existing),
+        Ok(_) => Freshness::UpToDate(Box::new(existing)),
         Err(e) => Freshness::Stale(Stale::Damaged(e)),
     })
 }
@@ -750,7 +750,7 @@ pub fn prepare(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Prepared, DataError> {
     if let Freshness::UpToDate(existing) = freshness(job, out)? {
-        return Ok(Prepared::UpToDate(existing));
+        return Ok(Prepared::UpToDate(*existing));
     }
     let extents = Extents {
         models: job.root.join("obj_models"),
