@@ -526,6 +526,20 @@ fn nocs_evaluation(dir: &Path, base: &Config, run_a: &Path) {
         "{}",
         summary.summary
     );
+    // The legacy and the fixed 3D IoU side by side; the configured one is the headline.
+    assert!(
+        summary
+            .summary
+            .contains("IoU50 legacy | IoU75 legacy | IoU25 fixed")
+    );
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("eval/summary.json")).unwrap())
+            .unwrap();
+    for row in &rows {
+        assert_eq!(row["iou_mode"], "legacy");
+        assert_eq!(row["iou50"], row["legacy_iou50"]);
+        assert!(row["fixed_iou50"].is_number() && row["fixed_iou75"].is_number());
+    }
     // A rerun finds every image done: the result files are not rewritten.
     let before = std::fs::metadata(dir.join("eval/explicit/results"))
         .and_then(|_| std::fs::read(first_pickle(&dir.join("eval/explicit/results"))))

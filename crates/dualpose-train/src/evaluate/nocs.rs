@@ -47,13 +47,21 @@ pub(crate) struct NocsEval<'a> {
     pub policy: dualpose_data::check::FramePolicy,
 }
 
-/// The summary figures of one variant (`summary.json`).
+/// The summary figures of one variant (`summary.json`): `iou25` ... with the configured
+/// `iou_mode`, beside the legacy and the fixed 3D IoU's figures.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 struct VariantSummary {
     variant: String,
+    iou_mode: String,
     iou25: f64,
     iou50: f64,
     iou75: f64,
+    legacy_iou25: f64,
+    legacy_iou50: f64,
+    legacy_iou75: f64,
+    fixed_iou25: f64,
+    fixed_iou50: f64,
+    fixed_iou75: f64,
     deg5_cm2: f64,
     deg5_cm5: f64,
     deg10_cm2: f64,
@@ -287,11 +295,34 @@ impl NocsEval<'_> {
                 *v,
                 format!("== {v} ({} images) ==\n{}", scored.frames, report.table()),
             ));
+            let other_mode = match self.iou_mode {
+                IouMode::Legacy => IouMode::Fixed,
+                IouMode::Fixed => IouMode::Legacy,
+            };
+            let other = EvalOptions {
+                iou_mode: other_mode,
+                ..EvalOptions::default()
+            };
+            let other = score_results_dir(&dir.join("results"), other, false)?
+                .report
+                .nocs;
+            let this = &report.nocs;
+            let (legacy, fixed) = match self.iou_mode {
+                IouMode::Legacy => (this, &other),
+                IouMode::Fixed => (&other, this),
+            };
             summaries.push(VariantSummary {
                 variant: v.name().to_string(),
+                iou_mode: self.iou_mode.to_string(),
                 iou25: report.nocs.iou25,
                 iou50: report.nocs.iou50,
                 iou75: report.nocs.iou75,
+                legacy_iou25: legacy.iou25,
+                legacy_iou50: legacy.iou50,
+                legacy_iou75: legacy.iou75,
+                fixed_iou25: fixed.iou25,
+                fixed_iou50: fixed.iou50,
+                fixed_iou75: fixed.iou75,
                 deg5_cm2: report.nocs.deg5_cm2,
                 deg5_cm5: report.nocs.deg5_cm5,
                 deg10_cm2: report.nocs.deg10_cm2,
@@ -333,20 +364,29 @@ fn write_misses(file: &Path, targets: &[PathBuf]) -> Result<()> {
 /// The Markdown table of the variants' headline figures (and the refinement cost).
 fn summary_table(summaries: &[VariantSummary], totals: &RefineTotals) -> String {
     let mut table = String::from(
-        "| variant | IoU25 | IoU50 | IoU75 | 5°2cm | 5°5cm | 10°2cm | 10°5cm | IoU50 10° 20 % |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| variant | IoU25 legacy | IoU50 legacy | IoU75 legacy | IoU25 fixed | IoU50 fixed | IoU75 fixed | 5°2cm | 5°5cm | 10°2cm | 10°5cm | IoU50 10° 20 % |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for s in summaries {
         table.push_str(&format!(
-            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |\n",
+            "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} |\n",
             s.variant,
-            s.iou25,
-            s.iou50,
-            s.iou75,
+            s.legacy_iou25,
+            s.legacy_iou50,
+            s.legacy_iou75,
+            s.fixed_iou25,
+            s.fixed_iou50,
+            s.fixed_iou75,
             s.deg5_cm2,
             s.deg5_cm5,
             s.deg10_cm2,
             s.deg10_cm5,
             s.combined_iou50_10deg_20pct
+        ));
+    }
+    if let Some(first) = summaries.first() {
+        table.push_str(&format!(
+            "\nThe 3D IoU both ways: `legacy` (the official evaluator's, with its axis bug, which every published NOCS-family number up to 2023 uses) and `fixed` (CATRE's corrected box); the pose and combined columns match with the `{}` IoU (`--iou`).\n",
+            first.iou_mode
         ));
     }
     if totals.instances > 0 {
