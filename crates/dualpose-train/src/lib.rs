@@ -92,7 +92,6 @@ pub mod gradients;
 pub mod infer;
 pub mod iterative;
 pub mod log;
-pub mod memory;
 pub(crate) mod parallel;
 pub mod pose_stage;
 pub mod predict;

@@ -9,6 +9,7 @@ mod eval;
 mod export;
 mod gradients;
 mod infer;
+mod memory;
 mod metrics;
 mod prepare;
 mod synth;
@@ -58,7 +59,7 @@ fn main() -> std::process::ExitCode {
     // Large tensors are reused from malloc's heap instead of being mapped and unmapped each
     // step; `DUALPOSE_DEFAULT_MALLOC=1` keeps glibc's defaults (for comparisons).
     if std::env::var_os("DUALPOSE_DEFAULT_MALLOC").is_none() {
-        dualpose_train::memory::keep_freed_memory();
+        memory::keep_freed_memory();
     }
     let cli = Cli::parse();
     match run(cli.command) {
