@@ -407,11 +407,11 @@ pub struct Manifest {
     /// Frames left out because files are missing (the official rule for an incomplete image,
     /// under either `data.on_error`), the missing files of each.
     #[serde(default)]
-    pub incomplete: Vec<crate::check::Problem>,
+    pub incomplete: Vec<crate::problem::Problem>,
     /// Frames left out because they could not be read (`data.on_error = "skip"`), one problem
     /// each, in frame order.
     #[serde(default)]
-    pub unreadable: Vec<crate::check::Problem>,
+    pub unreadable: Vec<crate::problem::Problem>,
     /// Free-form description of the source.
     pub source: serde_json::Value,
 }

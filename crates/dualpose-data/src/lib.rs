@@ -20,6 +20,7 @@ pub mod nocs;
 pub mod ply;
 pub mod png_io;
 pub mod prepare;
+pub mod problem;
 pub mod synthesize;
 pub mod ycb;
 

@@ -698,6 +698,39 @@ impl Default for EvalSection {
     }
 }
 
+/// What a loaded second stage applies, when not what it was trained with.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StageOverrides {
+    /// Iterations (`iterative.test_iterations`).
+    pub iterations: Option<usize>,
+    /// Points read per instance (`iterative.loss_points`, for checkpoints that do not record it).
+    pub points: Option<usize>,
+    /// Which checkpoint (`iterative.test_checkpoint`).
+    pub checkpoint: StageCheckpoint,
+}
+
+/// Which second-stage checkpoint prediction applies (`iterative.test_checkpoint`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StageCheckpoint {
+    /// The one of the lowest validation ADD(-S) (`checkpoints/best/`), else the newest.
+    #[default]
+    Best,
+    /// The newest.
+    Last,
+}
+
+/// What the second stage's ADD is measured on (`iterative.loss_on`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LossPoints {
+    /// The object's model points, posed by the ground truth (DenseFusion).
+    #[default]
+    Model,
+    /// The observed points, whose object coordinates follow from the ground truth.
+    Observed,
+}
+
 /// `[iterative]`: the second-stage residual refiner (DualPoseNet (Iterative)). With `enabled`,
 /// the first stage trains steps `0..start` and the second, with the first frozen, steps
 /// `start..optim.max_steps`; `dualpose eval --iterative` and `dualpose infer --iterative` then
@@ -733,7 +766,7 @@ pub struct IterativeSection {
     /// (DenseFusion's loss: a residual that differs by a symmetry costs nothing under ADD-S; the
     /// instance-level caches hold them), or `"observed"`, the observed points, whose true object
     /// coordinates follow from the ground truth (also for NOCS sources, which have no models).
-    pub loss_on: crate::iterative::LossPoints,
+    pub loss_on: LossPoints,
     /// In training, the first stage's rotation estimate is turned by a random angle up to this
     /// many degrees (about a random axis) before the first iteration (0: as estimated).
     pub perturb_degrees: f64,
@@ -749,15 +782,15 @@ pub struct IterativeSection {
     /// --iterative` apply: `"best"`, the one of the lowest validation ADD(-S) (kept in
     /// `iterative/checkpoints/best/` when `[data.val]` is set; the newest where there is none),
     /// or `"last"`, the newest.
-    pub test_checkpoint: crate::iterative::StageCheckpoint,
+    pub test_checkpoint: StageCheckpoint,
 }
 
 impl IterativeSection {
     /// What `dualpose eval --iterative` applies: `test_iterations` (else `iterations`) times,
     /// on `loss_points` points per instance where the checkpoint does not record its count,
     /// from the `test_checkpoint` checkpoint.
-    pub fn test_overrides(&self) -> crate::iterative::StageOverrides {
-        crate::iterative::StageOverrides {
+    pub fn test_overrides(&self) -> StageOverrides {
+        StageOverrides {
             iterations: Some(self.test_iterations.unwrap_or(self.iterations)),
             points: Some(self.loss_points),
             checkpoint: self.test_checkpoint,
@@ -777,11 +810,11 @@ impl Default for IterativeSection {
             lr: 1e-4,
             lr_decay_steps: 0,
             loss_points: 256,
-            loss_on: crate::iterative::LossPoints::Model,
+            loss_on: LossPoints::Model,
             perturb_degrees: 0.0,
             perturb_translation: 0.0,
             start_margin: 0.0,
-            test_checkpoint: crate::iterative::StageCheckpoint::Best,
+            test_checkpoint: StageCheckpoint::Best,
         }
     }
 }

@@ -12,6 +12,8 @@
 //! the iterations.
 
 pub mod stage;
+
+pub use crate::config::{LossPoints, StageCheckpoint, StageOverrides};
 pub(crate) mod validate;
 
 use std::collections::BTreeMap;
@@ -130,28 +132,6 @@ pub struct SecondStage {
     pub dir: PathBuf,
 }
 
-/// What a loaded second stage applies, when not what it was trained with.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct StageOverrides {
-    /// Iterations (`iterative.test_iterations`).
-    pub iterations: Option<usize>,
-    /// Points read per instance (`iterative.loss_points`, for checkpoints that do not record it).
-    pub points: Option<usize>,
-    /// Which checkpoint (`iterative.test_checkpoint`).
-    pub checkpoint: StageCheckpoint,
-}
-
-/// Which second-stage checkpoint prediction applies (`iterative.test_checkpoint`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum StageCheckpoint {
-    /// The one of the lowest validation ADD(-S) (`checkpoints/best/`), else the newest.
-    #[default]
-    Best,
-    /// The newest.
-    Last,
-}
-
 impl SecondStage {
     /// Loads the second stage of the run that the first-stage checkpoint `first` belongs to
     /// (its best or newest checkpoint, as `overrides.checkpoint` says); it must have been
@@ -192,17 +172,6 @@ impl SecondStage {
             dir,
         })
     }
-}
-
-/// What the second stage's ADD is measured on (`iterative.loss_on`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum LossPoints {
-    /// The object's model points, posed by the ground truth (DenseFusion).
-    #[default]
-    Model,
-    /// The observed points, whose object coordinates follow from the ground truth.
-    Observed,
 }
 
 /// The model points of the training caches' objects (`models.json`), by class id.
