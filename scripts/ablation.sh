@@ -40,10 +40,8 @@ base=configs/synthetic.toml
 noisy_root=data/ablation-noisy
 real_root=data/ablation-real
 
-if [[ -z "${DUALPOSE:-}" ]]; then
-    cargo build --release -p dualpose
-    DUALPOSE="${CARGO_TARGET_DIR:-target}/release/dualpose"
-fi
+# shellcheck source=scripts/lib.sh
+source scripts/lib.sh
 
 # name | training seeds | extra --set assignments of training (space separated)
 rows=(
@@ -69,24 +67,7 @@ wanted() {
     return 1
 }
 
-now() { date +%s.%N; }
-elapsed() { awk -v a="$1" -v b="$(now)" 'BEGIN { printf "%.1f\n", b - a }'; }
 
-# Runs `dualpose "$@"` unless $marker exists; writes the wall-clock seconds to $seconds_file.
-timed() {
-    local marker=$1 seconds_file=$2
-    shift 2
-    if [[ -e $marker ]]; then
-        echo "--- done already: $marker"
-        return 0
-    fi
-    echo "+++ dualpose $*"
-    local t0
-    t0=$(now)
-    "$DUALPOSE" "$@"
-    mkdir -p "$(dirname "$seconds_file")"
-    elapsed "$t0" >"$seconds_file"
-}
 
 # The robustness test splits: the same generator seed as the base data, so the noisy split
 # holds the clean split's scenes with noise on depth and detections.

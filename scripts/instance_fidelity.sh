@@ -34,13 +34,9 @@ cd "$(dirname "$0")/.."
 
 out=${OUT:-runs/instance-fidelity}
 base=${BASE:-runs/loss-instance}
-if [[ -z "${DUALPOSE:-}" ]]; then
-    cargo build --release -p dualpose
-    DUALPOSE="${CARGO_TARGET_DIR:-target}/release/dualpose"
-fi
+# shellcheck source=scripts/lib.sh
+source scripts/lib.sh
 
-now() { date +%s.%N; }
-elapsed() { awk -v a="$1" -v b="$(now)" 'BEGIN { printf "%.1f\n", b - a }'; }
 
 # The `train` arguments of a variant.
 variant_args() {

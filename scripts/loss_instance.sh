@@ -23,13 +23,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 out=${OUT:-runs/loss-instance}
-if [[ -z "${DUALPOSE:-}" ]]; then
-    cargo build --release -p dualpose
-    DUALPOSE="${CARGO_TARGET_DIR:-target}/release/dualpose"
-fi
+# shellcheck source=scripts/lib.sh
+source scripts/lib.sh
 
-now() { date +%s.%N; }
-elapsed() { awk -v a="$1" -v b="$(now)" 'BEGIN { printf "%.1f\n", b - a }'; }
 
 for seed in ${SEEDS:-0 1}; do
     for style in ${STYLES:-ycb linemod}; do

@@ -28,10 +28,8 @@ preset=${PRESET:-paper}
 forms=${FORMS:-exact compact}
 train_forms=${TRAIN:-${forms%% *}}
 
-if [[ -z "${DUALPOSE:-}" ]]; then
-    cargo build --release -p dualpose
-    DUALPOSE="${CARGO_TARGET_DIR:-target}/release/dualpose"
-fi
+# shellcheck source=scripts/lib.sh
+source scripts/lib.sh
 mkdir -p "$out"
 table="$out/scale.tsv"
 [[ -f "$table" ]] || printf 'style\timages\tstep\tform\tseconds\tpeak_rss_mb\tpeak_anon_mb\tpeak_file_mb\n' > "$table"

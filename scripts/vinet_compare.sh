@@ -18,24 +18,10 @@ out=${OUT:-runs/vinet-compare}
 noisy_root=data/ablation-noisy
 real_root=data/ablation-real
 
-if [[ -z "${DUALPOSE:-}" ]]; then
-    cargo build --release -p dualpose
-    DUALPOSE="${CARGO_TARGET_DIR:-target}/release/dualpose"
-fi
+# shellcheck source=scripts/lib.sh
+source scripts/lib.sh
 
-elapsed() { echo $(( $(date +%s) - $1 )); }
 
-# timed DONE SECONDS ARGS...: runs dualpose ARGS unless DONE exists, recording the wall time.
-timed() {
-    local done=$1 seconds=$2
-    shift 2
-    [[ -e $done ]] && return 0
-    local t0
-    t0=$(date +%s)
-    "$DUALPOSE" "$@"
-    mkdir -p "$(dirname "$seconds")"
-    elapsed "$t0" >"$seconds"
-}
 
 if [[ ! -e $noisy_root/synth.json ]]; then
     "$DUALPOSE" synth --out "$noisy_root" --images 2000 --seed 0 \

@@ -9,10 +9,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-runs/vinet-cost}
 mkdir -p "$out"
-if [[ -z "${DUALPOSE:-}" ]]; then
-    cargo build --release -p dualpose
-    DUALPOSE="${CARGO_TARGET_DIR:-target}/release/dualpose"
-fi
+# shellcheck source=scripts/lib.sh
+source scripts/lib.sh
 batch_small=${BATCH_SMALL:-32}
 batch_paper=${BATCH_PAPER:-8}
 for preset in small paper; do

@@ -39,11 +39,11 @@ enum Command {
     Train(train::TrainArgs),
     /// Plot the loss curves of a run (also while it trains).
     Plot(train::PlotArgs),
-    /// Evaluate a checkpoint on a test split (NOCS metrics, variants, baseline).
+    /// Evaluate a checkpoint on a test split (NOCS mAP and the combined metric, or ADD-S and ADD(-S) for YCB-Video and LineMOD; variants, baseline).
     Eval(eval::EvalArgs),
     /// Poses, sizes and 3D boxes for the masked objects of one RGB-D frame.
     Infer(infer::InferArgs),
-    /// Export a checkpoint's weights to safetensors.
+    /// Export a checkpoint's weights to safetensors, or its network to ONNX (`--format onnx`).
     Export(export::ExportArgs),
     /// The gradient norm of each loss term at a checkpoint, and its residuals against Huber's delta.
     Gradients(gradients::GradientsArgs),
@@ -51,7 +51,7 @@ enum Command {
     CheckData(check::CheckArgs),
     /// Turn the configured datasets into training caches.
     Prepare(prepare::PrepareArgs),
-    /// Generate a synthetic dataset in the NOCS CAMERA / REAL file formats.
+    /// Generate a synthetic dataset in the file formats of NOCS CAMERA or REAL, YCB-Video or LineMOD.
     Synth(synth::SynthArgs),
 }
 
