@@ -25,25 +25,25 @@ use crate::{Result, TrainError};
 #[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct DataSettings {
     /// Images to generate.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 200))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DataSettings::default().images))]
     pub images: usize,
     /// Dataset style.
-    #[cfg_attr(feature = "clap", arg(long, default_value = "camera"))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DataSettings::default().style))]
     pub style: Style,
     /// Worker threads for generation and preparation (default: all cores).
     #[cfg_attr(feature = "clap", arg(long))]
     pub threads: Option<usize>,
     /// Grid of the cached maps.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 64))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DataSettings::default().grid))]
     pub grid: usize,
     /// Points per instance.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 1024))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DataSettings::default().points))]
     pub points: usize,
     /// Batch size of the loader.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 64))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DataSettings::default().batch))]
     pub batch: usize,
     /// Batches to time.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 50))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DataSettings::default().batches))]
     pub batches: usize,
     /// Working folder (default: a temporary folder, removed afterwards).
     #[cfg_attr(feature = "clap", arg(long))]

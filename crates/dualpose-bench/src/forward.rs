@@ -13,16 +13,16 @@ use crate::{Result, median_seconds};
 #[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct ForwardSettings {
     /// `paper`, `small`, or a JSON file holding a `DualPoseNetConfig`.
-    #[cfg_attr(feature = "clap", arg(long, default_value = "paper"))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = ForwardSettings::default().config))]
     pub config: String,
     /// Batch sizes, comma-separated.
     #[cfg_attr(
         feature = "clap",
-        arg(long, value_delimiter = ',', default_value = "1,8")
+        arg(long, value_delimiter = ',', default_values_t = ForwardSettings::default().batches)
     )]
     pub batches: Vec<usize>,
     /// Timed repetitions per batch size (after one warm-up run).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 10))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = ForwardSettings::default().iters))]
     pub iters: usize,
 }
 

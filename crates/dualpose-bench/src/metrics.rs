@@ -12,10 +12,10 @@ use crate::{Result, bail, median_seconds};
 #[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct MetricsSettings {
     /// Number of generated images (REAL275's test split has 2,754).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 2754))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = MetricsSettings::default().images))]
     pub images: usize,
     /// Timed repetitions (after one warm-up run).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 3))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = MetricsSettings::default().iters))]
     pub iters: usize,
 }
 

@@ -22,16 +22,16 @@ use crate::{Result, TrainError, bail, median_seconds};
 #[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct ModelSettings {
     /// `paper`, `small`, or a JSON file holding a `DualPoseNetConfig`.
-    #[cfg_attr(feature = "clap", arg(long, default_value = "paper"))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = ModelSettings::default().config))]
     pub config: String,
     /// Training batch size.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 8))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = ModelSettings::default().batch))]
     pub batch: usize,
     /// Timed repetitions per measurement (after one warm-up run).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 3))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = ModelSettings::default().iters))]
     pub iters: usize,
     /// Refinement iteration cap (the paper's lr 1e-6 and epsilon 5e-5 are used).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 50))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = ModelSettings::default().refine_iters))]
     pub refine_iters: usize,
 }
 

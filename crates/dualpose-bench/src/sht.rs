@@ -15,19 +15,19 @@ use crate::{Result, median_seconds, sync};
 #[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct ShtSettings {
     /// Grid sizes n (repeatable).
-    #[cfg_attr(feature = "clap", arg(long = "grid", default_values_t = [64, 32, 16]))]
+    #[cfg_attr(feature = "clap", arg(long = "grid", default_values_t = ShtSettings::default().grids))]
     pub grids: Vec<usize>,
     /// Batch size B.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 64))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = ShtSettings::default().batch))]
     pub batch: usize,
     /// Input channels of the layer.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 16))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = ShtSettings::default().channels_in))]
     pub channels_in: usize,
     /// Output channels of the layer.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 32))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = ShtSettings::default().channels_out))]
     pub channels_out: usize,
     /// Timed repetitions per measurement (after one warm-up run).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 3))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = ShtSettings::default().iters))]
     pub iters: usize,
 }
 

@@ -29,16 +29,16 @@ use dualpose_model::vinet::layers::profile;
 #[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct VINetSettings {
     /// `paper` or `small`.
-    #[cfg_attr(feature = "clap", arg(long, default_value = "small"))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = VINetSettings::default().config))]
     pub config: String,
     /// Training batch size.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 8))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = VINetSettings::default().batch))]
     pub batch: usize,
     /// Timed repetitions per measurement (after one warm-up run).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 3))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = VINetSettings::default().iters))]
     pub iters: usize,
     /// Points per instance of the translation-and-size network (official `sample_num` 2048).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 2048))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = VINetSettings::default().points))]
     pub points: usize,
 }
 

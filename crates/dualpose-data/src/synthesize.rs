@@ -73,13 +73,13 @@ pub struct SynthSettings {
     pub root: PathBuf,
     /// Layout: `camera` (CAMERA25-like) or `real` (REAL275-like) category-level data, or `ycb`
     /// (YCB-Video) or `linemod` (DenseFusion's LineMOD) instance-level data.
-    #[cfg_attr(feature = "clap", arg(long, default_value = "camera"))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = SynthSettings::default().style))]
     pub style: SynthStyle,
     /// Number of images over all splits.
     #[cfg_attr(feature = "clap", arg(long))]
     pub images: usize,
     /// Seed of every random choice; the same seed gives the same files.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 0))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = SynthSettings::default().seed))]
     pub seed: u64,
     /// Camera views per scene (YCB: frames per video; LineMOD frames are all distinct scenes).
     #[cfg_attr(feature = "clap", arg(long, default_value_t = SynthSettings::default().views_per_scene))]
@@ -97,10 +97,10 @@ pub struct SynthSettings {
     #[cfg_attr(feature = "clap", arg(long, default_value_t = SynthSettings::default().holdout_fraction))]
     pub holdout_fraction: f64,
     /// Depth noise at 1 m in millimetres (grows with depth squared).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 0.0))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = SynthSettings::default().depth_noise_mm))]
     pub depth_noise_mm: f64,
     /// Fraction of depth pixels dropped (and half of the depth-edge pixels).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 0.0))]
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = SynthSettings::default().depth_holes))]
     pub depth_holes: f64,
     /// Perturb the segmentation results (jittered masks, missed and false detections).
     #[cfg_attr(feature = "clap", arg(long))]
