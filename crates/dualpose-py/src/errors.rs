@@ -1,6 +1,8 @@
 //! Library errors as Python exceptions: file problems become `OSError` (`FileNotFoundError`
-//! for a missing file, `FileExistsError` for an output folder that is not empty), everything
-//! else `ValueError`, each with the library's message, which
+//! for a missing file, `FileExistsError` for an output folder that is not empty or a stage
+//! that would be overwritten, `dualpose.CorruptedError` for a checkpoint file that fails its
+//! checksum, `BlockingIOError` for a run folder another process holds), a non-finite loss
+//! `FloatingPointError`, everything else `ValueError`, each with the library's message, which
 //! names the file, key or argument.
 
 use std::io::ErrorKind;
@@ -10,7 +12,17 @@ use dualpose_eval::EvalError;
 use dualpose_synth::SynthError;
 use dualpose_train::error::TrainError;
 use pyo3::PyErr;
-use pyo3::exceptions::{PyFileExistsError, PyFileNotFoundError, PyOSError, PyValueError};
+use pyo3::exceptions::{
+    PyBlockingIOError, PyFileExistsError, PyFileNotFoundError, PyFloatingPointError, PyOSError,
+    PyValueError,
+};
+
+pyo3::create_exception!(
+    _native,
+    CorruptedError,
+    PyOSError,
+    "A file does not match the checksum recorded for it (a checkpoint's `state.json`): it is corrupted."
+);
 
 /// How a failure is raised in Python.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -19,6 +31,9 @@ enum Kind {
     Exists,
     Os,
     Value,
+    Corrupted,
+    InUse,
+    NonFinite,
 }
 
 fn io_kind(error: &std::io::Error) -> Kind {
@@ -51,6 +66,10 @@ fn train_kind(error: &TrainError) -> Kind {
         TrainError::Eval(e) => eval_kind(e),
         TrainError::Io(e) => io_kind(e),
         TrainError::Synth(e) => synth_kind(e),
+        TrainError::Corrupted { .. } => Kind::Corrupted,
+        TrainError::WouldOverwrite { .. } => Kind::Exists,
+        TrainError::RunFolderInUse { .. } => Kind::InUse,
+        TrainError::NonFinite { .. } => Kind::NonFinite,
         _ => Kind::Value,
     }
 }
@@ -69,6 +88,9 @@ fn raise(kind: Kind, message: String) -> PyErr {
         Kind::Exists => PyFileExistsError::new_err(message),
         Kind::Os => PyOSError::new_err(message),
         Kind::Value => PyValueError::new_err(message),
+        Kind::Corrupted => CorruptedError::new_err(message),
+        Kind::InUse => PyBlockingIOError::new_err(message),
+        Kind::NonFinite => PyFloatingPointError::new_err(message),
     }
 }
 

@@ -11,8 +11,8 @@
 //! - [`deploy`]: the ONNX export and what a runtime computes around the graph;
 //! - [`convert`], [`errors`], [`progress`]: Python values, exceptions and progress.
 //!
-//! Every long call releases the GIL; every library error becomes a `ValueError` or an
-//! `OSError` carrying the library's message, and nothing panics across the boundary.
+//! Every long call releases the GIL; every library error becomes the Python exception of its
+//! kind (`errors`) carrying the library's message, and nothing panics across the boundary.
 
 use pyo3::prelude::*;
 
@@ -39,6 +39,10 @@ fn native(module: &Bound<'_, PyModule>) -> PyResult<()> {
             .collect::<Vec<_>>(),
     )?;
     module.add("DEFAULT_BACKEND", dualpose_train::backend::DEFAULT)?;
+    module.add(
+        "CorruptedError",
+        module.py().get_type::<errors::CorruptedError>(),
+    )?;
     metrics::register(module)?;
     pickles::register(module)?;
     synth::register(module)?;

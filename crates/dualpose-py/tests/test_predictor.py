@@ -253,3 +253,24 @@ def test_a_vinet_run_predicts_as_dualpose_infer(tiny_run, tiny_vinet_run, cli, t
             predictor.predict(*arrays, classes=files["meta"], **kwargs)
     with pytest.raises(ValueError, match="class"):
         predictor.predict(*arrays)
+
+
+def test_a_corrupted_checkpoint_raises_corrupted_error(tiny_run, tmp_path):
+    import shutil
+
+    run, _ = tiny_run
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    newest = sorted((copy / "checkpoints").glob("step-*"))[-1]
+    weights = newest / "model.bpk"
+    data = bytearray(weights.read_bytes())
+    data[len(data) // 2] ^= 0x10
+    weights.write_bytes(bytes(data))
+    for load in (
+        lambda: dualpose.Predictor.load(copy),
+        lambda: dualpose.export_onnx(tmp_path / "m.onnx", copy),
+    ):
+        with pytest.raises(dualpose.CorruptedError, match="model.bpk.*corrupted") as raised:
+            load()
+        assert isinstance(raised.value, OSError)
+    assert not (tmp_path / "m.onnx").exists()

@@ -271,10 +271,13 @@ pub fn verify_file(dir: &Path, checksums: &BTreeMap<String, String>, name: &str)
     let actual =
         dualpose_io::file_checksum(&path).with_context(|| format!("reading {}", path.display()))?;
     if &actual != expected {
-        fail!(Corrupted;
-            "{}: checksum {actual} differs from {expected} in {STATE_FILE}: the file is corrupted (use an earlier checkpoint)",
-            path.display()
-        );
+        return Err(TrainError::Corrupted {
+            message: format!(
+                "{}: checksum {actual} differs from {expected} in {STATE_FILE}: the file is corrupted (use an earlier checkpoint)",
+                path.display()
+            ),
+            path,
+        });
     }
     Ok(())
 }

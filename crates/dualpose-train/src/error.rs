@@ -1,6 +1,8 @@
 //! The crate's error type: every failure names the file, key or value it is about, with the
 //! context of what was being done.
 
+use std::path::PathBuf;
+
 use dualpose_data::DataError;
 use dualpose_model::ModelError;
 
@@ -35,20 +37,42 @@ pub enum TrainError {
     /// A configuration key or value is unknown or invalid (the message names the key).
     #[error("{0}")]
     Config(String),
-    /// Another process is training in the run folder (the message names the folder and the
-    /// process).
-    #[error("{0}")]
-    RunFolderInUse(String),
+    /// Another process is training in the run folder.
+    #[error("{message}")]
+    RunFolderInUse {
+        /// The run folder.
+        dir: PathBuf,
+        /// The process holding it, when its lock file names one.
+        pid: Option<u32>,
+        /// What happened, naming both.
+        message: String,
+    },
     /// A stage folder already holds checkpoints and the run was not asked to resume.
-    #[error("{0}")]
-    WouldOverwrite(String),
-    /// A loss or a parameter became NaN or infinite (the message names the step and the last
-    /// good checkpoint).
-    #[error("{0}")]
-    NonFinite(String),
+    #[error("{message}")]
+    WouldOverwrite {
+        /// The stage folder.
+        dir: PathBuf,
+        /// What happened and what to pass.
+        message: String,
+    },
+    /// A loss or a parameter became NaN or infinite.
+    #[error("{message}")]
+    NonFinite {
+        /// The step it happened at.
+        step: usize,
+        /// The last good checkpoint, to resume from; `None` before the first.
+        last_good: Option<PathBuf>,
+        /// What happened, naming the step, the batch and the last good checkpoint.
+        message: String,
+    },
     /// A checkpoint file does not match the checksum its `state.json` records.
-    #[error("{0}")]
-    Corrupted(String),
+    #[error("{message}")]
+    Corrupted {
+        /// The file.
+        path: PathBuf,
+        /// What differs.
+        message: String,
+    },
     /// An invalid argument or state, described in full.
     #[error("{0}")]
     Invalid(String),

@@ -111,10 +111,15 @@ pub struct RunFolder {
 impl RunFolder {
     /// Locks `dir` (creating it), or says which process holds it.
     pub fn lock(dir: &Path) -> Result<Self> {
-        let lock = FolderLock::acquire(dir).map_err(|e| {
-            TrainError::RunFolderInUse(format!(
+        let lock = FolderLock::acquire(dir).map_err(|e| TrainError::RunFolderInUse {
+            dir: dir.to_path_buf(),
+            pid: match &e {
+                dualpose_io::LockError::Held { pid, .. } => *pid,
+                _ => None,
+            },
+            message: format!(
                 "{e}: another `dualpose train` is writing this run folder (wait for it, or choose another --out)"
-            ))
+            ),
         })?;
         Ok(Self {
             dir: dir.to_path_buf(),
@@ -133,10 +138,13 @@ impl RunFolder {
         let stage = stage_dir(&self.dir, folder);
         let existing = checkpoint::list(&stage.join("checkpoints"))?;
         match (existing.last(), resume) {
-            (Some(_), false) => fail!(WouldOverwrite;
-                "{} already has checkpoints; pass --resume to continue it or --out for a new run",
-                stage.display()
-            ),
+            (Some(_), false) => Err(TrainError::WouldOverwrite {
+                message: format!(
+                    "{} already has checkpoints; pass --resume to continue it or --out for a new run",
+                    stage.display()
+                ),
+                dir: stage,
+            }),
             (Some((_, dir)), true) => Ok(Some(dir.clone())),
             (None, _) => Ok(None),
         }
@@ -407,13 +415,17 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         } else {
             values.value.to_string()
         };
-        fail!(NonFinite;
-            "{what} became {shown_value} at step {} (batch of cache records {}{more}); training stopped without saving. {}; lower {} or check the data",
-            self.step + 1,
-            shown.join(", "),
-            self.last_good_sentence(),
-            self.facts.lr_key
-        )
+        Err(TrainError::NonFinite {
+            step: self.step + 1,
+            last_good: self.last_good.clone(),
+            message: format!(
+                "{what} became {shown_value} at step {} (batch of cache records {}{more}); training stopped without saving. {}; lower {} or check the data",
+                self.step + 1,
+                shown.join(", "),
+                self.last_good_sentence(),
+                self.facts.lr_key
+            ),
+        })
     }
 
     /// The validation loss when validation is due at this step.
@@ -473,12 +485,16 @@ impl<'r, S: Stage> StageLoop<'r, S> {
     fn save_checkpoint(&mut self) -> Result<()> {
         let module = self.module()?;
         if let Some(bad) = first_non_finite_parameter(module) {
-            fail!(NonFinite;
-                "a {} parameter of {bad} is not finite at step {}; training stopped without saving. {}",
-                self.facts.label,
-                self.step,
-                self.last_good_sentence()
-            );
+            return Err(TrainError::NonFinite {
+                step: self.step,
+                last_good: self.last_good.clone(),
+                message: format!(
+                    "a {} parameter of {bad} is not finite at step {}; training stopped without saving. {}",
+                    self.facts.label,
+                    self.step,
+                    self.last_good_sentence()
+                ),
+            });
         }
         let saved = checkpoint::save_module(
             &self.dir.join("checkpoints"),

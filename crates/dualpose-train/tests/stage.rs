@@ -324,7 +324,7 @@ fn a_toy_stage_trains_through_the_core_with_its_own_terms_and_files() {
     assert!(err.to_string().contains("--resume"), "{err}");
     assert!(matches!(
         err.root(),
-        dualpose_train::TrainError::WouldOverwrite(_)
+        dualpose_train::TrainError::WouldOverwrite { dir, .. } if dir.ends_with("toy")
     ));
     assert_eq!(log_text(&run).len(), 80);
 }

@@ -145,7 +145,7 @@ fn training_logs_validates_keeps_checkpoints_and_plots() {
     let err = run(base, run_a, TrainOptions::default()).unwrap_err();
     assert!(err.to_string().contains("--resume"), "{err}");
     assert!(
-        matches!(err.root(), TrainError::WouldOverwrite(_)),
+        matches!(err.root(), TrainError::WouldOverwrite { dir, .. } if dir == run_a),
         "{err:?}"
     );
 }
@@ -306,7 +306,11 @@ fn nan_stops(dir: &Path, base: &Config) {
         ..TrainOptions::default()
     };
     let err = run(base, &run_c, nan_at(6)).unwrap_err();
-    assert!(matches!(err.root(), TrainError::NonFinite(_)), "{err:?}");
+    assert!(
+        matches!(err.root(), TrainError::NonFinite { step: 6, last_good: Some(good), .. }
+            if good.ends_with("step-00000004")),
+        "{err:?}"
+    );
     let err = err.to_string();
     assert!(
         err.contains("at step 6 (batch of cache records ")
@@ -315,9 +319,19 @@ fn nan_stops(dir: &Path, base: &Config) {
         "{err}"
     );
     assert!(!run_c.join("checkpoints/step-00000006").exists());
-    let err = run(base, &dir.join("c2"), nan_at(2))
-        .unwrap_err()
-        .to_string();
+    let err = run(base, &dir.join("c2"), nan_at(2)).unwrap_err();
+    assert!(
+        matches!(
+            err.root(),
+            TrainError::NonFinite {
+                step: 2,
+                last_good: None,
+                ..
+            }
+        ),
+        "{err:?}"
+    );
+    let err = err.to_string();
     assert!(err.contains("No checkpoint was written yet"), "{err}");
     assert!(!err.contains("is none"), "{err}");
 }
@@ -392,7 +406,8 @@ fn locked_run_folders_are_refused(dir: &Path, base: &Config) {
     let held = dualpose_io::FolderLock::acquire(&run_d).unwrap();
     let err = run(base, &run_d, TrainOptions::default()).unwrap_err();
     assert!(
-        matches!(err.root(), TrainError::RunFolderInUse(_)),
+        matches!(err.root(), TrainError::RunFolderInUse { dir, pid: Some(pid), .. }
+            if dir == &run_d && *pid == std::process::id()),
         "{err:?}"
     );
     let err = err.to_string();

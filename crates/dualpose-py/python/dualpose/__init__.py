@@ -13,7 +13,9 @@
   :func:`spherical_maps` (what a runtime computes before the graph, ``docs/deployment.md``).
 
 Bad arguments raise ``ValueError``, file problems ``OSError`` (``FileNotFoundError`` for a
-missing file), each with a message naming the argument, file or key. Long calls release the GIL.
+missing file, ``FileExistsError`` for an output that exists, :class:`CorruptedError` for a
+checkpoint file that fails its checksum), each with a message naming the argument, file or key.
+Long calls release the GIL.
 """
 
 from . import _native
@@ -41,6 +43,8 @@ from ._predictor import Predictor
 from ._synth import synth
 
 __version__: str = _native.__version__
+#: A file does not match the checksum recorded for it (an ``OSError``).
+CorruptedError = _native.CorruptedError
 #: The NOCS class names by id (0: background / distractor).
 CLASS_NAMES: tuple = tuple(_native.CLASS_NAMES)
 #: The Burn backends compiled into this build, default first.
@@ -49,6 +53,7 @@ BACKENDS: tuple = tuple(_native.BACKENDS)
 __all__ = [
     "BACKENDS",
     "CLASS_NAMES",
+    "CorruptedError",
     "Predictor",
     "accuracy_below",
     "add",

@@ -14,6 +14,9 @@ CLASS_NAMES: List[str]
 BACKENDS: List[str]
 DEFAULT_BACKEND: str
 
+class CorruptedError(OSError):
+    """A file does not match the checksum recorded for it."""
+
 def score_folder(
     folder: str, iou: str, skip_bad: bool, json: Optional[str], curves: Optional[str]
 ) -> Tuple[str, Dict[str, Any], List[str]]:
