@@ -504,7 +504,7 @@ impl DataSection {
     fn resolve_roots(&mut self) -> Result<()> {
         let base = self.root.take();
         if base.as_ref().is_some_and(|b| b.as_os_str().is_empty()) {
-            fail!(Config; "data.root is empty: name the dataset folder, or leave the key out");
+            fail!(Config["data.root"]; "data.root is empty: name the dataset folder, or leave the key out");
         }
         let resolve = |root: &mut PathBuf, key: &str| -> Result<()> {
             match &base {
@@ -512,7 +512,7 @@ impl DataSection {
                 Some(base) if root.is_relative() => *root = base.join(&*root),
                 Some(_) => {}
                 None if root.as_os_str().is_empty() => {
-                    fail!(Config; "{key}.root is missing: give it, or a dataset root as data.root")
+                    fail!(Config[format!("{key}.root")]; "{key}.root is missing: give it, or a dataset root as data.root")
                 }
                 None => {}
             }
@@ -826,11 +826,11 @@ fn resolve_model_section(table: &mut toml::Table) -> Result<()> {
     let model = match table.get("model") {
         None => toml::Table::new(),
         Some(toml::Value::Table(model)) => model.clone(),
-        Some(other) => fail!(Config; "[model] must be a table, not {other}"),
+        Some(other) => fail!(Config["model"]; "[model] must be a table, not {other}"),
     };
     let resolved = resolve_model(&model)?;
     let as_table = toml::Table::try_from(&resolved)
-        .map_err(|e| TrainError::Config(format!("model section as TOML: {e}")))?;
+        .map_err(|e| TrainError::config("model", format!("model section as TOML: {e}")))?;
     table.insert("model".into(), toml::Value::Table(as_table));
     Ok(())
 }
@@ -843,7 +843,7 @@ fn resolve_model(model: &toml::Table) -> Result<ModelConfig> {
             resolve_dualposenet(model).map(ModelConfig::DualPoseNet)
         }
         Some(Some("vinet")) => resolve_vinet(model).map(ModelConfig::VINet),
-        Some(_) => fail!(Config;
+        Some(_) => fail!(Config["model.kind"];
             "model.kind = {}: expected one of {}",
             model.get("kind").map(|v| v.to_string()).unwrap_or_default(),
             ModelConfig::KINDS.join(", ")
@@ -855,7 +855,7 @@ fn resolve_model(model: &toml::Table) -> Result<ModelConfig> {
 fn resolve_vinet(model: &toml::Table) -> Result<VINetConfig> {
     let preset = model.get("preset").map_or(Some("paper"), |v| v.as_str());
     let Some(base) = preset.and_then(VINetConfig::preset) else {
-        fail!(Config;
+        fail!(Config["model.preset"];
             "model.preset = {}: expected one of {} for kind = \"vinet\"",
             model.get("preset").map(|v| v.to_string()).unwrap_or_default(),
             VINetConfig::PRESETS.join(", ")
@@ -864,7 +864,7 @@ fn resolve_vinet(model: &toml::Table) -> Result<VINetConfig> {
     let config: VINetConfig = override_fields(&base, model, &["kind", "preset"], "model")?;
     config
         .validate()
-        .map_err(|e| TrainError::Config(format!("[model]: {e}")))?;
+        .map_err(|e| TrainError::config("model", format!("[model]: {e}")))?;
     Ok(config)
 }
 
@@ -875,7 +875,7 @@ where
     T: Serialize + serde::de::DeserializeOwned,
 {
     let mut fields = toml::Table::try_from(base)
-        .map_err(|e| TrainError::Config(format!("{section} preset as TOML: {e}")))?;
+        .map_err(|e| TrainError::config(section, format!("{section} preset as TOML: {e}")))?;
     for (key, value) in model {
         if skip.contains(&key.as_str()) {
             continue;
@@ -883,7 +883,7 @@ where
         if !fields.contains_key(key) {
             let mut known: Vec<&str> = fields.keys().map(String::as_str).collect();
             known.sort();
-            fail!(Config;
+            fail!(Config[format!("{section}.{key}")];
                 "unknown key {section}.{key}; known: {}, {}",
                 skip.join(", "),
                 known.join(", ")
@@ -893,7 +893,7 @@ where
     }
     toml::Value::Table(fields)
         .try_into()
-        .map_err(|e| TrainError::Config(format!("invalid value in [{section}]: {e}")))
+        .map_err(|e| TrainError::config(section, format!("invalid value in [{section}]: {e}")))
 }
 
 /// Replaces `[vinet.ts]`'s `preset` and network keys by the whole network (`network`), as
@@ -905,7 +905,7 @@ fn resolve_ts_section(table: &mut toml::Table) -> Result<()> {
     let ts = match vinet.get("ts") {
         None => toml::Table::new(),
         Some(toml::Value::Table(ts)) => ts.clone(),
-        Some(other) => fail!(Config; "[vinet.ts] must be a table, not {other}"),
+        Some(other) => fail!(Config["vinet.ts"]; "[vinet.ts] must be a table, not {other}"),
     };
     let mut section = toml::Table::new();
     let mut overrides = toml::Table::new();
@@ -919,18 +919,21 @@ fn resolve_ts_section(table: &mut toml::Table) -> Result<()> {
     }
     let base = match (section.remove("network"), section.remove("preset")) {
         (Some(_), Some(_)) => {
-            fail!(Config; "[vinet.ts] has both a preset and a resolved network; keep one")
+            fail!(Config["vinet.ts"]; "[vinet.ts] has both a preset and a resolved network; keep one")
         }
-        (Some(network), None) => network
-            .try_into::<TsNetConfig>()
-            .map_err(|e| TrainError::Config(format!("invalid vinet.ts.network: {e}")))?,
+        (Some(network), None) => network.try_into::<TsNetConfig>().map_err(|e| {
+            TrainError::config("vinet.ts.network", format!("invalid vinet.ts.network: {e}"))
+        })?,
         (None, preset) => {
             let name = preset.as_ref().map_or(Some("paper"), |v| v.as_str());
             name.and_then(TsNetConfig::preset).ok_or_else(|| {
-                TrainError::Config(format!(
-                    "vinet.ts.preset = {}: expected paper or small",
-                    preset.map(|v| v.to_string()).unwrap_or_default()
-                ))
+                TrainError::config(
+                    "vinet.ts.preset",
+                    format!(
+                        "vinet.ts.preset = {}: expected paper or small",
+                        preset.map(|v| v.to_string()).unwrap_or_default()
+                    ),
+                )
             })?
         }
     };
@@ -942,9 +945,9 @@ fn resolve_ts_section(table: &mut toml::Table) -> Result<()> {
     )?;
     network
         .validate()
-        .map_err(|e| TrainError::Config(format!("[vinet.ts]: {e}")))?;
+        .map_err(|e| TrainError::config("vinet.ts", format!("[vinet.ts]: {e}")))?;
     let as_table = toml::Table::try_from(&network)
-        .map_err(|e| TrainError::Config(format!("vinet.ts network as TOML: {e}")))?;
+        .map_err(|e| TrainError::config("vinet.ts", format!("vinet.ts network as TOML: {e}")))?;
     section.insert("network".into(), toml::Value::Table(as_table));
     vinet.insert("ts".into(), toml::Value::Table(section));
     Ok(())
@@ -958,7 +961,7 @@ fn resolve_dualposenet(model: &toml::Table) -> Result<DualPoseNetConfig> {
     };
     let Some(mut base) = preset.and_then(DualPoseNetConfig::preset) else {
         let given = model.get("preset").map(|v| v.to_string());
-        fail!(Config;
+        fail!(Config["model.preset"];
             "model.preset = {}: expected one of {}",
             given.unwrap_or_default(),
             DualPoseNetConfig::PRESETS.join(", ")
@@ -971,7 +974,7 @@ fn resolve_dualposenet(model: &toml::Table) -> Result<DualPoseNetConfig> {
             Some("no_implicit") => base.implicit = false,
             Some("early_fusion") => base.encoder = dualpose_model::EncoderVariant::EarlyFusion,
             Some("late_fusion") => base.encoder = dualpose_model::EncoderVariant::LateFusion,
-            _ => fail!(Config;
+            _ => fail!(Config["model.variant"];
                 "model.variant = {value}: expected full, no_implicit, early_fusion or late_fusion"
             ),
         },
@@ -980,19 +983,19 @@ fn resolve_dualposenet(model: &toml::Table) -> Result<DualPoseNetConfig> {
         override_fields(&base, model, &["kind", "preset", "variant"], "model")?;
     config
         .plan()
-        .map_err(|e| TrainError::Config(format!("[model]: {e}")))?;
+        .map_err(|e| TrainError::config("model", format!("[model]: {e}")))?;
     Ok(config)
 }
 
 /// Applies `key=value` (dotted path; the value parsed as TOML, or taken as a string) to `table`.
 pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<()> {
     let Some((key, raw)) = assignment.split_once('=') else {
-        fail!(Config; "--set `{assignment}`: expected key=value");
+        fail!(Config["--set"]; "--set `{assignment}`: expected key=value");
     };
     let key = key.trim();
     let path: Vec<&str> = key.split('.').collect();
     if path.iter().any(|p| p.is_empty()) {
-        fail!(Config; "--set `{assignment}`: empty key segment");
+        fail!(Config["--set"]; "--set `{assignment}`: empty key segment");
     }
     let value = match toml::from_str::<toml::Table>(&format!("v = {}", raw.trim())) {
         Ok(mut t) => t
@@ -1012,9 +1015,9 @@ pub fn apply_set(table: &mut toml::Table, assignment: &str) -> Result<()> {
         node = match entry {
             toml::Value::Table(t) => t,
             toml::Value::Array(_) => {
-                fail!(Config; "--set `{key}`: `{segment}` is a list; set it whole, e.g. {segment}=[...]")
+                fail!(Config[key]; "--set `{key}`: `{segment}` is a list; set it whole, e.g. {segment}=[...]")
             }
-            _ => fail!(Config; "--set `{key}`: `{segment}` is not a table"),
+            _ => fail!(Config[key]; "--set `{key}`: `{segment}` is not a table"),
         };
     }
     Ok(())
@@ -1035,23 +1038,25 @@ fn check_dataset_sections(table: &mut toml::Table) -> Result<()> {
     if let Some(toml::Value::Array(train)) = data.get_mut("train") {
         for (k, source) in train.iter_mut().enumerate() {
             with_kind(source);
-            source
-                .clone()
-                .try_into::<SourceSection>()
-                .map_err(|e| TrainError::Config(format!("data.train[{k}]: {}", e.message())))?;
+            source.clone().try_into::<SourceSection>().map_err(|e| {
+                TrainError::config(
+                    format!("data.train[{k}]"),
+                    format!("data.train[{k}]: {}", e.message()),
+                )
+            })?;
         }
     }
     if let Some(val) = data.get_mut("val") {
         with_kind(val);
         val.clone()
             .try_into::<SourceSection>()
-            .map_err(|e| TrainError::Config(format!("data.val: {}", e.message())))?;
+            .map_err(|e| TrainError::config("data.val", format!("data.val: {}", e.message())))?;
     }
     if let Some(test) = data.get_mut("test") {
         with_kind(test);
         test.clone()
             .try_into::<TestSection>()
-            .map_err(|e| TrainError::Config(format!("data.test: {}", e.message())))?;
+            .map_err(|e| TrainError::config("data.test", format!("data.test: {}", e.message())))?;
     }
     Ok(())
 }
@@ -1066,8 +1071,8 @@ impl Config {
 
     /// Parses TOML text with overrides and validates.
     pub fn parse(text: &str, sets: &[String]) -> Result<Self> {
-        let mut table: toml::Table =
-            toml::from_str(text).map_err(|e| TrainError::Config(format!("invalid TOML: {e}")))?;
+        let mut table: toml::Table = toml::from_str(text)
+            .map_err(|e| TrainError::config("", format!("invalid TOML: {e}")))?;
         for assignment in sets {
             apply_set(&mut table, assignment)?;
         }
@@ -1076,7 +1081,7 @@ impl Config {
         resolve_ts_section(&mut table)?;
         let mut config: Config = table
             .try_into()
-            .map_err(|e| TrainError::Config(format!("invalid configuration: {e}")))?;
+            .map_err(|e| TrainError::config("", format!("invalid configuration: {e}")))?;
         config.data.resolve_roots()?;
         config.validate()?;
         Ok(config)
@@ -1086,16 +1091,16 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         let d = &self.data;
         if d.batch_size == 0 {
-            fail!(Config; "data.batch_size must be at least 1");
+            fail!(Config["data.batch_size"]; "data.batch_size must be at least 1");
         }
         if d.shard_records == 0 {
-            fail!(Config; "data.shard_records must be at least 1");
+            fail!(Config["data.shard_records"]; "data.shard_records must be at least 1");
         }
         if !d.shares.is_empty() {
             let total: f64 = d.shares.iter().sum();
             let positive = d.shares.iter().all(|s| s.is_finite() && *s > 0.0);
             if d.shares.len() != d.train.len() || !positive || (total - 1.0).abs() > 1e-6 {
-                fail!(Config;
+                fail!(Config["data.shares"];
                     "data.shares = {:?}: one positive share per [[data.train]] source ({} of them), summing to 1",
                     d.shares,
                     d.train.len()
@@ -1103,14 +1108,14 @@ impl Config {
             }
         }
         if let Err(message) = d.max_skipped.validate() {
-            fail!(Config; "{message}");
+            fail!(Config["data.max_skipped"]; "{message}");
         }
         if d.synthesize.as_ref().is_some_and(|s| s.images == 0) {
-            fail!(Config; "data.synthesize.images must be at least 1");
+            fail!(Config["data.synthesize.images"]; "data.synthesize.images must be at least 1");
         }
         let replicas = self.train.devices.len();
         if replicas > 1 && !d.batch_size.is_multiple_of(replicas) {
-            fail!(Config;
+            fail!(Config["data.batch_size"];
                 "data.batch_size = {} does not split evenly over the {replicas} devices of train.devices",
                 d.batch_size
             );
@@ -1119,7 +1124,7 @@ impl Config {
             .iter()
             .any(|v| !v.is_finite() || *v < 0.0)
         {
-            fail!(Config; "data.augment values must be >= 0");
+            fail!(Config["data.augment"]; "data.augment values must be >= 0");
         }
         let o = &self.optim;
         let positive = [
@@ -1130,25 +1135,25 @@ impl Config {
         ];
         for (key, v) in positive {
             if !(v > 0.0 && v.is_finite()) {
-                fail!(Config; "{key} = {v} must be a positive number");
+                fail!(Config[key]; "{key} = {v} must be a positive number");
             }
         }
         if !(o.lr_floor.is_finite() && o.lr_floor >= 0.0)
             || o.betas.iter().any(|b| !(0.0..1.0).contains(b))
         {
-            fail!(Config; "optim.lr_floor must be >= 0 and optim.betas in [0, 1)");
+            fail!(Config["optim"]; "optim.lr_floor must be >= 0 and optim.betas in [0, 1)");
         }
         if !(o.warmup_factor.is_finite() && (0.0..=1.0).contains(&o.warmup_factor)) {
-            fail!(Config; "optim.warmup_factor = {} must be in [0, 1]", o.warmup_factor);
+            fail!(Config["optim.warmup_factor"]; "optim.warmup_factor = {} must be in [0, 1]", o.warmup_factor);
         }
         if !(o.lambda_implicit.is_finite() && o.lambda_implicit >= 0.0) {
-            fail!(Config; "optim.lambda_implicit must be >= 0");
+            fail!(Config["optim.lambda_implicit"]; "optim.lambda_implicit must be >= 0");
         }
         if self.checkpoint.every == 0 || self.checkpoint.keep == 0 {
-            fail!(Config; "checkpoint.every and checkpoint.keep must be at least 1");
+            fail!(Config["checkpoint"]; "checkpoint.every and checkpoint.keep must be at least 1");
         }
         if self.log.every == 0 {
-            fail!(Config; "log.every must be at least 1");
+            fail!(Config["log.every"]; "log.every must be at least 1");
         }
         self.validate_vinet()?;
         self.validate_iterative()
@@ -1158,7 +1163,7 @@ impl Config {
     fn validate_vinet(&self) -> Result<()> {
         let v = &self.vinet;
         if v.points == 0 {
-            fail!(Config; "vinet.points must be at least 1");
+            fail!(Config["vinet.points"]; "vinet.points must be at least 1");
         }
         let [low, high] = v.scale_noise;
         let non_negative = |x: f64| x.is_finite() && x >= 0.0;
@@ -1170,20 +1175,20 @@ impl Config {
             && 0.0 < low
             && low <= high;
         if !valid {
-            fail!(Config;
+            fail!(Config["vinet"];
                 "[vinet]: viewpoint_weight and translation_noise must be >= 0, rotation_degrees in [0, 180], scale_noise = [low, high] with 0 < low <= high"
             );
         }
         if let ModelConfig::VINet(_) = self.model {
             let first = v.ts.network.centres.first().copied().unwrap_or(0);
             if v.ts.enabled && v.points < first {
-                fail!(Config;
+                fail!(Config["vinet.points"];
                     "vinet.points = {} is fewer than the {first} centres of the translation-and-size network's first level (vinet.ts.centres)",
                     v.points
                 );
             }
             if self.iterative.enabled {
-                fail!(Config; "[iterative] is DualPoseNet's second stage: disable it for [model] kind = \"vinet\"");
+                fail!(Config["iterative.enabled"]; "[iterative] is DualPoseNet's second stage: disable it for [model] kind = \"vinet\"");
             }
             if self
                 .data
@@ -1191,7 +1196,7 @@ impl Config {
                 .iter()
                 .any(|s| !matches!(s, SourceSection::Nocs(_)))
             {
-                fail!(Config; "[model] kind = \"vinet\" trains on NOCS sources (category level) only");
+                fail!(Config["model.kind"]; "[model] kind = \"vinet\" trains on NOCS sources (category level) only");
             }
         }
         Ok(())
@@ -1204,7 +1209,7 @@ impl Config {
             return Ok(());
         }
         if it.start == 0 || it.start >= self.optim.max_steps {
-            fail!(Config;
+            fail!(Config["iterative.start"];
                 "iterative.start = {} must be a first-stage step between 1 and optim.max_steps - 1 ({}): the first stage trains steps 0..start, the second start..max_steps",
                 it.start,
                 self.optim.max_steps.saturating_sub(1)
@@ -1215,20 +1220,20 @@ impl Config {
             ("perturb_translation", it.perturb_translation, 1.0),
         ] {
             if !(0.0..=most).contains(&value) {
-                fail!(Config; "iterative.{key} = {value} must be between 0 and {most}");
+                fail!(Config[format!("iterative.{key}")]; "iterative.{key} = {value} must be between 0 and {most}");
             }
         }
         if !(it.start_margin >= 0.0 && it.start_margin.is_finite()) {
-            fail!(Config; "iterative.start_margin = {} must be a distance in metres, 0 or more", it.start_margin);
+            fail!(Config["iterative.start_margin"]; "iterative.start_margin = {} must be a distance in metres, 0 or more", it.start_margin);
         }
         if it.start_margin > 0.0 && self.data.val.is_none() {
-            fail!(Config; "iterative.start_margin = {} starts the second stage by the validation ADD, and the configuration has no [data.val]", it.start_margin);
+            fail!(Config["iterative.start_margin"]; "iterative.start_margin = {} starts the second stage by the validation ADD, and the configuration has no [data.val]", it.start_margin);
         }
         if it.iterations == 0 || it.loss_points == 0 || it.test_iterations == Some(0) {
-            fail!(Config; "iterative.iterations, iterative.test_iterations and iterative.loss_points must be at least 1");
+            fail!(Config["iterative"]; "iterative.iterations, iterative.test_iterations and iterative.loss_points must be at least 1");
         }
         if !(it.lr > 0.0 && it.lr.is_finite()) {
-            fail!(Config; "iterative.lr = {} must be a positive number", it.lr);
+            fail!(Config["iterative.lr"]; "iterative.lr = {} must be a positive number", it.lr);
         }
         self.iterative_config()?;
         Ok(())
@@ -1253,7 +1258,7 @@ impl Config {
         };
         config
             .check()
-            .map_err(|e| TrainError::Config(format!("[iterative]: {e}")))?;
+            .map_err(|e| TrainError::config("iterative", format!("[iterative]: {e}")))?;
         Ok(config)
     }
 
@@ -1265,7 +1270,7 @@ impl Config {
     pub fn model_config(&self) -> Result<DualPoseNetConfig> {
         match &self.model {
             ModelConfig::DualPoseNet(config) => Ok(config.clone()),
-            other => fail!(Config;
+            other => fail!(Config["model.kind"];
                 "[model] kind = \"{}\": this handles DualPoseNet (kind = \"dualposenet\") only",
                 other.kind()
             ),
@@ -1284,7 +1289,7 @@ impl Config {
     /// The resolved configuration as TOML (the model section expanded to every field).
     pub fn resolved_toml(&self) -> Result<String> {
         toml::to_string_pretty(self)
-            .map_err(|e| TrainError::Config(format!("writing the resolved configuration: {e}")))
+            .map_err(|e| TrainError::config("", format!("writing the resolved configuration: {e}")))
     }
 
     /// Threads for preparation.

@@ -34,9 +34,15 @@ pub enum TrainError {
     /// JSON encoding or decoding.
     #[error(transparent)]
     Json(#[from] serde_json::Error),
-    /// A configuration key or value is unknown or invalid (the message names the key).
-    #[error("{0}")]
-    Config(String),
+    /// A configuration key or value is unknown or invalid.
+    #[error("{message}")]
+    Config {
+        /// The key (`data.batch_size`, `model.kind`, a section as `vinet.ts`; `--set` for a
+        /// malformed assignment; empty for the file as a whole).
+        key: String,
+        /// What is wrong, naming the key.
+        message: String,
+    },
     /// Another process is training in the run folder.
     #[error("{message}")]
     RunFolderInUse {
@@ -90,6 +96,14 @@ pub enum TrainError {
 pub type Result<T, E = TrainError> = std::result::Result<T, E>;
 
 impl TrainError {
+    /// A [`TrainError::Config`] error about `key`.
+    pub fn config(key: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Config {
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+
     /// An [`TrainError::Invalid`] error with `message`.
     pub fn invalid(message: impl Into<String>) -> Self {
         Self::Invalid(message.into())
@@ -138,9 +152,13 @@ impl<T> Context<T> for Option<T> {
     }
 }
 
-/// Returns early with a [`TrainError::Invalid`] built by `format!`, or with the variant named
-/// before a `;` (`fail!(NonFinite; "...", ...)`).
+/// Returns early with a [`TrainError::Invalid`] built by `format!`, with a configuration error
+/// about a key (`fail!(Config["data.batch_size"]; "...", ...)`), or with the variant named before
+/// a `;`.
 macro_rules! fail {
+    (Config[$key:expr]; $($arg:tt)*) => {
+        return Err($crate::error::TrainError::config($key, format!($($arg)*)))
+    };
     ($variant:ident; $($arg:tt)*) => {
         return Err($crate::error::TrainError::$variant(format!($($arg)*)))
     };

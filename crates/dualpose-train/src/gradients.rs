@@ -132,7 +132,7 @@ pub fn term_gradients(
     progress: &dyn Progress,
 ) -> Result<GradientReport> {
     if batches == 0 {
-        fail!(Config; "--batches must be at least 1");
+        fail!(Config["--batches"]; "--batches must be at least 1");
     }
     let dir = checkpoint::resolve(checkpoint_path)?;
     let training = device.clone().autodiff();

@@ -66,7 +66,7 @@ fn generate(
     _workers: usize,
     _progress: &dyn Progress,
 ) -> Result<()> {
-    fail!(Config;
+    fail!(Config["data.synthesize"];
         "{} has no synth.json and this build of dualpose-train has no dataset generator (enable its `synth` feature, or generate it with `dualpose synth`)",
         s.root.display()
     )

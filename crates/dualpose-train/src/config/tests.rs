@@ -25,7 +25,7 @@ fn err(text: &str, sets: &[&str]) -> String {
     match Config::parse(text, &sets) {
         Ok(_) => panic!("accepted {sets:?}"),
         Err(e) => {
-            assert!(matches!(e.root(), TrainError::Config(_)), "{e:?}");
+            assert!(matches!(e.root(), TrainError::Config { .. }), "{e:?}");
             e.to_string()
         }
     }
@@ -367,4 +367,26 @@ fn data_synthesize_takes_every_setting_of_dualpose_synth() {
         &[],
     );
     assert!(e.contains("shadows"), "{e}");
+}
+
+/// The key a refused configuration's error names, as its field.
+fn refused_key(text: &str, sets: &[&str]) -> String {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    match Config::parse(text, &sets) {
+        Ok(_) => panic!("accepted {sets:?}"),
+        Err(e) => match e.root() {
+            TrainError::Config { key, .. } => key.clone(),
+            other => panic!("not a configuration error: {other:?}"),
+        },
+    }
+}
+
+#[test]
+fn configuration_errors_carry_their_key() {
+    let text = "[data]\nroot = \"d\"\n[[data.train]]\nstyle = \"camera\"\nlist = \"l\"\n";
+    assert_eq!(refused_key(text, &["data.batch_size=0"]), "data.batch_size");
+    assert_eq!(refused_key(text, &["optim.lr=-1"]), "optim.lr");
+    assert_eq!(refused_key(text, &["model.kind=\"posenet\""]), "model.kind");
+    assert_eq!(refused_key(text, &["log.every=0"]), "log.every");
+    assert_eq!(refused_key(text, &["nonsense"]), "--set");
 }

@@ -132,7 +132,7 @@ impl<'a> VINetStage<'a> {
         synthetic: SyntheticRecords,
     ) -> Result<Self> {
         let ModelConfig::VINet(model_config) = &config.model else {
-            fail!(Config; "the VI-Net stage needs [model] kind = \"vinet\"");
+            fail!(Config["model.kind"]; "the VI-Net stage needs [model] kind = \"vinet\"");
         };
         Ok(Self {
             config,
