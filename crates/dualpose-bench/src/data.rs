@@ -15,8 +15,8 @@ use dualpose_data::prepare::{DatasetKind, PipelineSettings, PoseSource, PrepareJ
 use dualpose_synth::SynthConfig;
 use serde::Serialize;
 
-use dualpose_train::batch::{CacheDataset, PoseBatcher};
-use dualpose_train::error::Context;
+use dualpose_train::Context;
+use dualpose_train::{CacheDataset, PoseBatcher};
 
 use crate::{Result, TrainError};
 

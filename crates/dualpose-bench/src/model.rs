@@ -13,7 +13,7 @@ use dualpose_model::refine::{RefineConfig, refine_instance};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig, PoseInput};
 use serde::Serialize;
 
-use dualpose_train::error::Context;
+use dualpose_train::Context;
 
 use crate::{Result, TrainError, bail, median_seconds};
 

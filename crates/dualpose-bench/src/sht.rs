@@ -5,7 +5,7 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use dualpose_model::ModelError;
 use dualpose_sphere::{SphereTransform, SphericalConvConfig, TransformKind};
-use dualpose_train::error::Context;
+use dualpose_train::Context;
 use serde::Serialize;
 
 use crate::{Result, median_seconds, sync};

@@ -17,7 +17,7 @@ use dualpose_model::vinet::target::RotationTarget;
 use dualpose_model::vinet::{VINet, VINetConfig, VINetInput, ViewpointBins};
 use serde::Serialize;
 
-use dualpose_train::error::Context;
+use dualpose_train::Context;
 
 use crate::vinet_layers::ConvShape;
 use crate::vinet_ts::TsRecord;

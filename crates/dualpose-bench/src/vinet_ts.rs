@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use dualpose_train::error::Context;
+use dualpose_train::Context;
 
 use crate::{Result, median_seconds, sync};
 

@@ -10,7 +10,7 @@ use std::io::ErrorKind;
 use dualpose_data::DataError;
 use dualpose_eval::EvalError;
 use dualpose_synth::SynthError;
-use dualpose_train::error::TrainError;
+use dualpose_train::TrainError;
 use pyo3::PyErr;
 use pyo3::exceptions::{
     PyBlockingIOError, PyFileExistsError, PyFileNotFoundError, PyFloatingPointError, PyOSError,

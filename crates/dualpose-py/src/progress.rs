@@ -1,7 +1,7 @@
 //! Progress of long calls as Python asks for it: nothing (the default), the command line's bars
 //! on stderr, or a Python callable `callback(label, done, total, message)` called with the GIL.
 
-use dualpose_train::progress::bars::Bars;
+use dualpose_train::progress::Bars;
 use dualpose_train::progress::{Progress, Quiet, Task};
 use pyo3::prelude::*;
 use pyo3::types::PyBool;

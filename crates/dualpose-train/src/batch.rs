@@ -133,7 +133,7 @@ impl TrainingBatch {
     }
 }
 
-/// Stacks records into a [`TrainingBatch`].
+/// Stacks records into a `TrainingBatch`.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct PoseBatcher;
 

@@ -5,7 +5,7 @@
 //! DualPoseNet's [`Predictor`]: an object's masked pixels → the network's points → the 3-pass
 //! outlier-filtered inference → the explicit pose, and on request the implicit decoder's pose
 //! (Umeyama), the refined pose (pose consistency), the second stage's, and VI-Net's rotation on
-//! its translation and size. VI-Net's: [`crate::vinet::estimate::VINetEstimator`].
+//! its translation and size. VI-Net's: `VINetEstimator`, behind [`VINetPredictor`].
 
 use std::path::Path;
 use std::time::Instant;
@@ -340,7 +340,7 @@ impl Predictor {
         Ok(())
     }
 
-    /// Loads the VI-Net checkpoint `path` (see [`VINetRotation::load`]): each prediction then
+    /// Loads the VI-Net checkpoint `path` (see `VINetRotation::load`): each prediction then
     /// also has [`Prediction::vinet`], VI-Net's rotation on the explicit translation and size.
     pub fn load_vinet(&mut self, path: &Path) -> Result<()> {
         self.vinet = Some(VINetRotation::load(path, &self.device)?);

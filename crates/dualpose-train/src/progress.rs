@@ -32,4 +32,6 @@ impl Progress for Quiet {
 }
 
 #[cfg(feature = "bars")]
-pub mod bars;
+mod bars;
+#[cfg(feature = "bars")]
+pub use bars::Bars;

@@ -51,13 +51,13 @@ impl TrainSummary {
 
 /// Trains `config` in `run_dir` on `devices` (plain devices; their autodiff versions are used).
 /// One device trains alone; several train the first stage data-parallel (see
-/// [`crate::parallel`]), the first holding the network, the optimiser and the data; a device
+/// `parallel`), the first holding the network, the optimiser and the data; a device
 /// may repeat.
 ///
 /// With `[iterative]` enabled the first stage stops at `iterative.start` and the second stage
 /// trains on the first device from there to `optim.max_steps`. With
 /// [`TrainOptions::second_stage_only`] only the second stage trains, on the run folder's
-/// newest first-stage checkpoint (see [`second_stage_config`]).
+/// newest first-stage checkpoint (see `second_stage_config`).
 pub fn train(
     config: &Config,
     run_dir: &Path,

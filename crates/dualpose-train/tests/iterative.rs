@@ -47,7 +47,7 @@ fn refiner_output(run: &Path, step: usize) -> Vec<f32> {
     use burn::tensor::{Tensor, TensorData};
     let device = burn::tensor::Device::flex();
     let dir = run.join(format!("iterative/checkpoints/step-{step:08}"));
-    let (refiner, state) = dualpose_train::iterative::load_refiner(&dir, &device).unwrap();
+    let (refiner, state) = dualpose_train::load_refiner(&dir, &device).unwrap();
     let points: Vec<f32> = (0..30).map(|k| (k as f32 * 0.37).sin() * 0.4).collect();
     let feature: Vec<f32> = (0..state.refiner.feature_dim)
         .map(|k| (k as f32 * 0.11).cos())
@@ -308,7 +308,8 @@ fn the_real_data_configs_train_a_second_stage_in_a_short_run() {
 
 #[test]
 fn the_margin_starts_the_second_stage_early_and_its_best_checkpoint_is_evaluated() {
-    use dualpose_train::iterative::{SecondStage, StageCheckpoint, StageOverrides};
+    use dualpose_train::SecondStage;
+    use dualpose_train::config::{StageCheckpoint, StageOverrides};
     let _ = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build_global();

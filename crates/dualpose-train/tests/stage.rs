@@ -12,9 +12,9 @@ use dualpose_data::cache::{CacheWriter, Manifest, Record, Skipped};
 use dualpose_data::instance::{Observed, Targets};
 use dualpose_data::loader::{SamplerState, TrainingSet};
 use dualpose_model::optim::{AdamSettings, Placement};
+use dualpose_train::Schedule;
 use dualpose_train::checkpoint;
-use dualpose_train::schedule::Schedule;
-use dualpose_train::stage::{
+use dualpose_train::{
     CheckpointHeader, Fresh, Logged, MakeBatch, Stage, StageBatch, StageFacts, StepLoss,
 };
 use dualpose_train::{Quiet, Run, RunFolder, RunSettings, StageSummary, TrainOptions};
@@ -347,7 +347,7 @@ fn a_toy_stage_resumes_exactly() {
         let dir = run.join("toy/checkpoints/step-00000050");
         let state = checkpoint::read_state_as(&dir).expect("state.json");
         let module = stage.module_for(&dir, state).expect("the module");
-        let header: dualpose_train::stage::CheckpointHeader =
+        let header: dualpose_train::CheckpointHeader =
             checkpoint::read_state_as(&dir).expect("its header");
         let linear = checkpoint::load_weights(&dir, &header.checksums, module).expect("checkpoint");
         linear

@@ -12,7 +12,9 @@ use dualpose_model::infer::InferConfig;
 use dualpose_model::refine::RefineConfig;
 use dualpose_model::{DualPoseNetConfig, PoseInput};
 use dualpose_train::config::{LinemodSplit, LinemodTest, TestSection, YcbTest};
-use dualpose_train::evaluate::{Baseline, EvalRequest, Variant, evaluate, instance};
+use dualpose_train::evaluate::{
+    Baseline, EvalRequest, InstanceEval, Variant, evaluate, refuse_nocs_options,
+};
 use dualpose_train::export::{export, safetensors_index};
 use dualpose_train::infer::{FrameInput, infer_frame};
 use dualpose_train::predict::Predictor;
@@ -229,7 +231,7 @@ fn the_loss_terms_gradients_are_measured_at_a_checkpoint() {
 /// `dualpose gradients`: every term's loss and gradient norms, consistent with each other, under
 /// Huber and under L2.
 fn term_gradients_of(base: &Config, run_a: &Path) {
-    use dualpose_train::gradients::term_gradients;
+    use dualpose_train::term_gradients;
     let device = Device::flex();
     let report = term_gradients(base, run_a, 2, &device, &Quiet).expect("gradients");
     assert_eq!((report.step, report.batches), (12, 2));
@@ -794,8 +796,8 @@ fn linemod_split(dir: &Path) -> LinemodTest {
 }
 
 /// The explicit pose of every frame, stopping at the first unreadable one.
-fn explicit_only(predictor: &Predictor) -> instance::InstanceEval<'_> {
-    instance::InstanceEval {
+fn explicit_only(predictor: &Predictor) -> InstanceEval<'_> {
+    InstanceEval {
         predictor,
         variants: &[Variant::Explicit],
         limit: None,
@@ -858,7 +860,7 @@ fn ycb_and_linemod_splits_give_reports() {
         .unwrap_or_default();
     assert!(err.contains("000000.mat"), "{err}");
     // Skipping it instead scores the keyframe's objects as misses and lists it.
-    let skipping = instance::InstanceEval {
+    let skipping = InstanceEval {
         policy: dualpose_data::check::FramePolicy {
             on_error: dualpose_data::check::OnError::Skip,
             max_skipped: dualpose_data::check::SkipLimit::Count(1),
@@ -950,12 +952,10 @@ fn options_of_nocs_splits_are_refused_on_instance_splits() {
             "--overwrite",
         ),
     ] {
-        let err = instance::refuse_nocs_options(&request)
-            .unwrap_err()
-            .to_string();
+        let err = refuse_nocs_options(&request).unwrap_err().to_string();
         assert!(err.contains(flag) && err.contains("NOCS"), "{err}");
     }
-    instance::refuse_nocs_options(&EvalRequest {
+    refuse_nocs_options(&EvalRequest {
         refine: true,
         ..base
     })

@@ -8,10 +8,10 @@ use std::path::Path;
 
 use burn::prelude::*;
 use dualpose_eval::results::{read_results_file, result_files};
+use dualpose_train::TsState;
 use dualpose_train::evaluate::{EvalRequest, evaluate};
-use dualpose_train::vinet::ts::TsState;
-use dualpose_train::vinet::{VINetState, load_vinet};
 use dualpose_train::{Config, Quiet, TrainOptions, TrainSummary, train};
+use dualpose_train::{VINetState, load_vinet};
 
 /// One rayon thread, so that a run and its resumed copy reduce in the same order.
 fn single_threaded() {

@@ -7,7 +7,7 @@ use clap::{Args, ValueEnum};
 use dualpose_train::{SplitSelection, check_data};
 
 use crate::config::ConfigArgs;
-use dualpose_train::progress::bars::Bars;
+use dualpose_train::progress::Bars;
 
 /// A split of the configuration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -8,7 +8,7 @@ use dualpose_train::evaluate::{Baseline, EvalRequest, evaluate};
 
 use crate::backend::BackendArg;
 use crate::config::{CheckpointArg, ConfigArgs};
-use dualpose_train::progress::bars::Bars;
+use dualpose_train::progress::Bars;
 
 /// A non-learned baseline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -4,11 +4,11 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use dualpose_train::gradients::term_gradients;
+use dualpose_train::term_gradients;
 
 use crate::backend::BackendArg;
 use crate::config::{CheckpointArg, ConfigArgs};
-use dualpose_train::progress::bars::Bars;
+use dualpose_train::progress::Bars;
 
 /// Options of `dualpose gradients`.
 #[derive(Debug, Args)]

@@ -15,7 +15,7 @@ use dualpose_train::predict::LoadedModel;
 
 use crate::backend::BackendArg;
 use crate::config::{CheckpointArg, OptionalConfigArgs};
-use dualpose_train::progress::bars::Bars;
+use dualpose_train::progress::Bars;
 
 /// Options of `dualpose infer`.
 #[derive(Debug, Args)]

@@ -4,10 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use dualpose_train::prepare::{prepare_all, verify_caches};
+use dualpose_train::{prepare_all, verify_caches};
 
 use crate::config::ConfigArgs;
-use dualpose_train::progress::bars::Bars;
+use dualpose_train::progress::Bars;
 
 /// Options of `dualpose prepare`.
 #[derive(Debug, Args)]

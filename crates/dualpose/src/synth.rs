@@ -9,7 +9,7 @@ use dualpose_synth::{Generated, SynthSettings, SynthStyle, generate_style};
 
 use dualpose_train::progress::Progress;
 
-use dualpose_train::progress::bars::Bars;
+use dualpose_train::progress::Bars;
 
 /// Options of `dualpose synth`.
 #[derive(Debug, Args)]

@@ -4,12 +4,12 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Args;
-use dualpose_train::log::plot_run;
+use dualpose_train::plot_run;
 use dualpose_train::{TrainOptions, train};
 
 use crate::backend::BackendArg;
 use crate::config::ConfigArgs;
-use dualpose_train::progress::bars::Bars;
+use dualpose_train::progress::Bars;
 
 /// Options of `dualpose train`.
 #[derive(Debug, Args)]

@@ -1,14 +1,16 @@
 //! Evaluators: a checkpoint over the configuration's `[data.test]` split, writing results,
 //! reports and a summary into an output folder.
 //!
-//! - [`nocs`]: NOCS-format splits (CAMERA25, REAL275, generated): one results pickle per image
+//! - `nocs`: NOCS-format splits (CAMERA25, REAL275, generated): one results pickle per image
 //!   and variant, NOCS mAP and the combined metric.
-//! - [`instance`]: YCB-Video and LineMOD: ADD-S AUC, ADD(-S) AUC, < 2 cm, ADD(-S) < 10 % d.
+//! - `instance`: YCB-Video and LineMOD: ADD-S AUC, ADD(-S) AUC, < 2 cm, ADD(-S) < 10 % d.
 //!
 //! A frame that cannot be read stops the evaluation (`data.on_error = "stop"`) or, with
 //! `"skip"`, is listed in `unreadable.json` with its ground-truth objects scored as misses.
 
-pub mod instance;
+pub(crate) mod instance;
+
+pub use instance::{InstanceEval, refuse_nocs_options};
 pub(crate) mod nocs;
 mod unreadable;
 

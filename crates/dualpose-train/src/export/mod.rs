@@ -8,11 +8,11 @@
 //! layout (transpose them for `torch.nn.Linear`). The network configuration is written next to
 //! the file (`<out>.json`).
 //!
-//! [`onnx`] writes the network itself as an ONNX graph instead.
+//! [`export_onnx`] writes the network itself as an ONNX graph instead.
 
-pub mod onnx;
+mod onnx;
 
-pub use onnx::{OnnxSample, OnnxSource, OnnxSummary, export_onnx};
+pub use onnx::{ITERATIVE_KIND, KINDS, OnnxSample, OnnxSource, OnnxSummary, export_onnx};
 
 use std::path::{Path, PathBuf};
 

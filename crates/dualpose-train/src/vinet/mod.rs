@@ -40,7 +40,7 @@ pub struct NetworkState<C> {
     /// Step, data order and checksums.
     #[serde(flatten)]
     pub header: CheckpointHeader,
-    /// The network's kind ([`KIND`], [`ts::KIND`]).
+    /// The network's kind (`"vinet"` or `"vinet-ts"`).
     pub kind: String,
     /// The network.
     pub model: C,
