@@ -32,7 +32,9 @@ pub struct TrainOptions {
     /// Train only the second stage, on the newest first-stage checkpoint of the run folder
     /// (`dualpose train --second-stage`).
     pub second_stage_only: bool,
-    /// Testing aid: make the loss of this (1-based) step NaN.
+    /// Testing aid, not part of the documented face: make the loss of this (1-based) step NaN
+    /// (the NaN-stop tests of `tests/trainer.rs`).
+    #[doc(hidden)]
     pub inject_nan_at: Option<usize>,
 }
 
