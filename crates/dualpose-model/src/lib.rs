@@ -32,7 +32,7 @@ pub mod rotation;
 pub mod vinet;
 
 pub use config::{DualPoseNetConfig, EncoderVariant, FusionReduce};
-pub use model::{DualPoseNet, PoseInput, PoseOutput};
+pub use model::{DualPoseNet, PoseInput, PoseOutput, init_for_loading};
 pub use vinet::{VINet, VINetConfig};
 
 /// Errors of the model crate.

@@ -120,11 +120,7 @@ pub fn init_on_host<M: Module>(
     device: &Device,
     build: impl FnOnce(&Device) -> Result<M, ModelError>,
 ) -> Result<M, ModelError> {
-    static SEEDED_DRAWS: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    // A panic elsewhere while holding the lock leaves no state behind it to protect.
-    let _draws = SEEDED_DRAWS
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let _draws = draws();
     let Some(host) = host_device() else {
         device.seed(seed);
         return build(device);
@@ -140,6 +136,27 @@ pub fn init_on_host<M: Module>(
     // values there: draw them all here first.
     module.visit(&mut Materialise);
     Ok(module.fork(device))
+}
+
+/// The lock every draw from the backends' process-wide generator holds: seeded initialisation
+/// ([`init_on_host`]) and the throwaway draws of a module built to load a checkpoint into
+/// ([`init_for_loading`]).
+fn draws() -> std::sync::MutexGuard<'static, ()> {
+    static SEEDED_DRAWS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    // A panic elsewhere while holding the lock leaves no state behind it to protect.
+    SEEDED_DRAWS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Builds a module whose weights a checkpoint is about to replace, holding the lock of
+/// [`init_on_host`]: the weights its constructor draws (some eagerly, from the backend's
+/// process-wide generator) then never fall between another thread's seeding and its draws, so
+/// loading a checkpoint while another thread initialises a seeded network leaves that network
+/// the weights of its seed.
+pub fn init_for_loading<M>(build: impl FnOnce() -> Result<M, ModelError>) -> Result<M, ModelError> {
+    let _draws = draws();
+    build()
 }
 
 /// The CPU device initial weights are drawn on.

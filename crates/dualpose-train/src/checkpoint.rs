@@ -368,9 +368,7 @@ pub fn training_loss(dir: &Path, fallback: Loss) -> Result<Loss> {
 /// Loads the weights of a checkpoint onto `device`, after verifying them.
 pub fn load_model(dir: &Path, device: &Device) -> Result<(DualPoseNet, TrainerState)> {
     let state = read_state(dir)?;
-    let model = state
-        .model
-        .init(device)
+    let model = dualpose_model::init_for_loading(|| state.model.init(device))
         .context("building the network of the checkpoint")?;
     let model = load_weights(dir, &state.checksums, model)?;
     Ok((model, state))

@@ -94,8 +94,8 @@ impl Stage for PoseStage<'_> {
                 dir.display()
             );
         }
-        self.model_config
-            .init(&self.device.clone().autodiff())
+        let device = self.device.clone().autodiff();
+        dualpose_model::init_for_loading(|| self.model_config.init(&device))
             .context("building the network of the checkpoint")
     }
 

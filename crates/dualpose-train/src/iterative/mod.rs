@@ -101,9 +101,7 @@ pub fn load_refiner(dir: &Path, device: &Device) -> Result<(ResidualRefiner, Ite
     let state = read_state(dir)?;
     checkpoint::verify_file(dir, &state.checksums, MODEL_FILE)?;
     let path = dir.join(MODEL_FILE);
-    let refiner = state
-        .refiner
-        .init(device)
+    let refiner = dualpose_model::init_for_loading(|| state.refiner.init(device))
         .map_err(|e| TrainError::invalid(format!("{}: {e}", dir.display())))?
         .try_load_file(path.clone())
         .map_err(|e| TrainError::invalid(format!("loading {}: {e}", path.display())))?;

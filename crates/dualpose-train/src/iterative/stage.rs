@@ -139,8 +139,7 @@ impl Stage for IterativeStage<'_> {
                 dir.display()
             );
         }
-        self.refiner_config
-            .init(&self.autodiff)
+        dualpose_model::init_for_loading(|| self.refiner_config.init(&self.autodiff))
             .map_err(|e| TrainError::invalid(format!("{}: {e}", dir.display())))
     }
 

@@ -103,7 +103,8 @@ where
             state.kind
         );
     }
-    let model = build(&state.model).context("building the network of the checkpoint")?;
+    let model = dualpose_model::init_for_loading(|| build(&state.model))
+        .context("building the network of the checkpoint")?;
     let model = checkpoint::load_weights(dir, &state.header.checksums, model)?;
     Ok((model, state))
 }
@@ -201,8 +202,8 @@ impl Stage for VINetStage<'_> {
 
     fn module_for(&self, dir: &Path, state: serde_json::Value) -> Result<VINet> {
         VINetState::check(dir, state, KIND, &self.model_config, "[model]")?;
-        self.model_config
-            .init(&self.device.clone().autodiff())
+        let device = self.device.clone().autodiff();
+        dualpose_model::init_for_loading(|| self.model_config.init(&device))
             .context("building VI-Net")
     }
 

@@ -388,8 +388,8 @@ impl Stage for TsStage<'_> {
 
     fn module_for(&self, dir: &Path, state: serde_json::Value) -> Result<TsNet> {
         TsState::check(dir, state, KIND, &self.model_config, "[vinet.ts]")?;
-        self.model_config
-            .init(&self.device.clone().autodiff())
+        let device = self.device.clone().autodiff();
+        dualpose_model::init_for_loading(|| self.model_config.init(&device))
             .context("building VI-Net's translation-and-size network")
     }
 
