@@ -22,6 +22,33 @@ pub struct Intrinsics {
     pub cy: f64,
 }
 
+impl std::str::FromStr for Intrinsics {
+    type Err = String;
+
+    /// `fx,fy,cx,cy` in pixels (finite, positive focal lengths), as `dualpose infer
+    /// --intrinsics` takes them.
+    fn from_str(text: &str) -> Result<Self, String> {
+        let v: Vec<f64> = text
+            .split(',')
+            .map(|t| {
+                t.trim()
+                    .parse::<f64>()
+                    .map_err(|_| format!("`{t}` is not a number"))
+            })
+            .collect::<Result<_, _>>()?;
+        let [fx, fy, cx, cy] = v[..] else {
+            return Err(format!("expected fx,fy,cx,cy (4 numbers), got {}", v.len()));
+        };
+        let k = Intrinsics { fx, fy, cx, cy };
+        if !k.is_valid() {
+            return Err(format!(
+                "invalid intrinsics {text} (finite, positive focal lengths)"
+            ));
+        }
+        Ok(k)
+    }
+}
+
 impl Intrinsics {
     /// NOCS CAMERA (synthetic) intrinsics.
     pub const CAMERA: Self = Self {

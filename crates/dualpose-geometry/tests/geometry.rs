@@ -295,3 +295,17 @@ fn pose_matrices_are_homogeneous_with_the_scaled_rotation_and_the_translation() 
     assert!((back.rotation - rotation).norm() < 1e-12);
     assert!((back.translation - pose.translation).norm() < 1e-12);
 }
+
+#[test]
+fn intrinsics_parse_from_four_numbers_and_refuse_the_rest() {
+    use dualpose_geometry::camera::Intrinsics;
+    let k: Intrinsics = "591.0125, 590.16775,322.525,244.11084".parse().unwrap();
+    assert_eq!(
+        (k.fx, k.fy, k.cx, k.cy),
+        (591.0125, 590.16775, 322.525, 244.11084)
+    );
+    let err = |text: &str| text.parse::<Intrinsics>().unwrap_err();
+    assert!(err("1,2,3").contains("(4 numbers), got 3"));
+    assert!(err("1,x,3,4").contains("`x` is not a number"));
+    assert!(err("0,1,3,4").contains("positive focal lengths"));
+}

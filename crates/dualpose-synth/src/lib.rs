@@ -17,6 +17,7 @@ pub mod preview;
 pub mod render;
 pub mod scene;
 pub mod shapes;
+mod summary;
 
 use std::path::PathBuf;
 

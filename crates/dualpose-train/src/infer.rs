@@ -190,6 +190,21 @@ pub fn infer_frame(
     Ok(FrameInference { objects, overlay })
 }
 
+/// Reads a frame's colour PNG, depth PNG (16-bit in units of `depth_scale` millimetres, or
+/// CAMERA's 3-channel encoding, its no-depth value as 0) and instance mask PNG.
+pub fn read_frame(
+    color: &Path,
+    depth: &Path,
+    depth_scale: f64,
+    mask: &Path,
+) -> Result<(RgbImage, DepthMap, InstanceMask)> {
+    Ok((
+        dualpose_data::nocs::read_color(color)?,
+        dualpose_data::nocs::read_depth(depth, true)?.rescaled(depth_scale),
+        dualpose_data::nocs::read_mask(mask)?,
+    ))
+}
+
 /// The `(instance id, class id)` pairs of a NOCS `*_meta.txt`.
 pub fn classes_of_meta(path: &Path) -> Result<Vec<(u8, u8)>> {
     Ok(read_meta(path)?

@@ -40,6 +40,36 @@ pub struct TrainSummary {
 }
 
 impl TrainSummary {
+    /// The lines `dualpose train` prints when it ends: the first stage's steps and checkpoint
+    /// (left out when only the second stage was asked for), then each later stage's.
+    pub fn describe(&self, config: &Config, second_stage_only: bool) -> String {
+        let mut lines = Vec::new();
+        match &self.checkpoint {
+            Some(_) if second_stage_only => {}
+            Some(dir) => lines.push(format!(
+                "done: {} steps; checkpoint {}",
+                self.steps,
+                dir.display()
+            )),
+            None => lines.push(format!(
+                "nothing to do: the run already has {} of {} steps",
+                self.steps,
+                config.first_stage_steps()
+            )),
+        }
+        for (folder, stage) in &self.later {
+            lines.push(match &stage.checkpoint {
+                Some(dir) => format!(
+                    "{folder} stage done: {} steps; checkpoint {}",
+                    stage.steps,
+                    dir.display()
+                ),
+                None => format!("{folder} stage: nothing to do at step {}", stage.steps),
+            });
+        }
+        lines.join("\n")
+    }
+
     /// The later stage in `folder` (`"iterative"`, `"ts"`), when the run trained one.
     pub fn stage(&self, folder: &str) -> Option<&StageSummary> {
         self.later

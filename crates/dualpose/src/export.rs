@@ -87,16 +87,7 @@ pub fn run(args: ExportArgs) -> Result<()> {
 fn run_onnx(args: &ExportArgs, device: &burn::tensor::Device) -> Result<()> {
     let source = match (&args.checkpoint, &args.untrained) {
         (Some(path), _) => OnnxSource::Checkpoint(path),
-        (None, Some(spec)) => {
-            let (kind, preset) = spec
-                .split_once(':')
-                .with_context(|| format!("--untrained {spec}: expected KIND:PRESET"))?;
-            OnnxSource::Untrained {
-                kind,
-                preset,
-                seed: args.seed,
-            }
-        }
+        (None, Some(spec)) => OnnxSource::untrained(spec, args.seed)?,
         (None, None) => bail!("--checkpoint or --untrained is required"),
     };
     let sample = args.sample.as_deref().map(|path| OnnxSample {
@@ -105,18 +96,7 @@ fn run_onnx(args: &ExportArgs, device: &burn::tensor::Device) -> Result<()> {
         seed: args.seed,
     });
     let summary = export_onnx(source, &args.out, sample, device)?;
-    let opset = summary
-        .metadata
-        .iter()
-        .find(|(k, _)| k == "opset")
-        .map_or("?", |(_, v)| v.as_str());
-    println!(
-        "wrote the {} network ({}) to {} ({:.1} MB, opset {opset})",
-        summary.kind,
-        summary.preset,
-        args.out.display(),
-        summary.bytes as f64 / 1e6,
-    );
+    println!("{}", summary.describe(&args.out));
     if let Some(path) = &args.sample {
         println!(
             "wrote a sample of {} to {}",

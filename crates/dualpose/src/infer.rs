@@ -5,11 +5,11 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::Args;
-use dualpose_data::nocs::{read_color, read_depth, read_mask};
 use dualpose_geometry::camera::Intrinsics;
 use dualpose_train::checkpoint;
 use dualpose_train::infer::{
     FrameInput, FrameSettings, SettingsSource, classes_of_meta, frame_settings, infer_frame,
+    read_frame,
 };
 use dualpose_train::predict::LoadedModel;
 
@@ -41,7 +41,7 @@ pub struct InferArgs {
     #[arg(long)]
     meta: Option<PathBuf>,
     /// Camera intrinsics `fx,fy,cx,cy` (pixels).
-    #[arg(long, value_parser = parse_intrinsics)]
+    #[arg(long)]
     intrinsics: Intrinsics,
     /// Refine each instance, with the `[refine]` settings of the configuration (`--config`,
     /// else the run folder's `config.toml`, else their defaults) and the training loss of the
@@ -61,27 +61,6 @@ pub struct InferArgs {
     backend: BackendArg,
 }
 
-fn parse_intrinsics(text: &str) -> Result<Intrinsics, String> {
-    let v: Vec<f64> = text
-        .split(',')
-        .map(|t| {
-            t.trim()
-                .parse::<f64>()
-                .map_err(|_| format!("`{t}` is not a number"))
-        })
-        .collect::<Result<_, _>>()?;
-    let [fx, fy, cx, cy] = v[..] else {
-        return Err(format!("expected fx,fy,cx,cy (4 numbers), got {}", v.len()));
-    };
-    let k = Intrinsics { fx, fy, cx, cy };
-    if !k.is_valid() {
-        return Err(format!(
-            "invalid intrinsics {text} (finite, positive focal lengths)"
-        ));
-    }
-    Ok(k)
-}
-
 fn parse_depth_scale(text: &str) -> Result<f64, String> {
     match text.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
@@ -93,9 +72,7 @@ fn parse_depth_scale(text: &str) -> Result<f64, String> {
 
 /// Runs `dualpose infer`.
 pub fn run(args: InferArgs) -> Result<()> {
-    let color = read_color(&args.color)?;
-    let depth = read_depth(&args.depth, true)?.rescaled(args.depth_scale);
-    let mask = read_mask(&args.mask)?;
+    let (color, depth, mask) = read_frame(&args.color, &args.depth, args.depth_scale, &args.mask)?;
     let dir = checkpoint::resolve(&args.checkpoint.checkpoint)?;
     let config = args.config.load()?;
     let FrameSettings {

@@ -42,36 +42,11 @@ pub fn run(args: SynthArgs) -> Result<()> {
     let generated = generate_style(s.style, &config, &s.root, &progress)
         .with_context(|| format!("generating a {} dataset in {}", s.style, s.root.display()))?;
     drop(task);
-    let summary = match generated {
-        Generated::Nocs(summary) => summary,
-        Generated::Instance(summary) => {
-            print_instance_summary(&args, &summary, config.threads);
-            return Ok(());
-        }
+    println!("{}", generated.describe(&s.root, config.threads));
+    let Generated::Nocs(summary) = generated else {
+        return Ok(());
     };
     let style = s.style.nocs();
-    let images: usize = summary.images.iter().sum();
-    println!(
-        "wrote {images} images to {} (train {}, holdout {}, test {}) in {:.1} s: {:.2} images/s on {} threads",
-        s.root.display(),
-        summary.images[0],
-        summary.images[1],
-        summary.images[2],
-        summary.seconds,
-        images as f64 / summary.seconds.max(1e-9),
-        config.threads
-    );
-    let names = dualpose_data::nocs::CLASS_NAMES;
-    let counts: Vec<String> = (0..7)
-        .map(|c| {
-            format!(
-                "{} {}",
-                if c == 0 { "distractor" } else { names[c] },
-                summary.instances[c]
-            )
-        })
-        .collect();
-    println!("visible instances: {}", counts.join(", "));
     if let Some(sheet) = args.preview {
         let prefix = summary.first_frame(&s.root, style);
         dualpose_synth::preview::contact_sheet(&prefix, &sheet, args.preview_step)
@@ -83,40 +58,4 @@ pub fn run(args: SynthArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-/// Prints what an instance-level generation wrote.
-fn print_instance_summary(
-    args: &SynthArgs,
-    summary: &dualpose_synth::InstanceSummary,
-    threads: usize,
-) {
-    let images: usize = summary.frames.iter().sum();
-    let [train, val, test] = dualpose_synth::instance_level::split_lists(summary.style);
-    println!(
-        "wrote {images} frames to {} (train {} in {train}, validation {} in {val}, test {} in {test}) in {:.1} s: {:.2} frames/s on {threads} threads",
-        args.settings.root.display(),
-        summary.frames[0],
-        summary.frames[1],
-        summary.frames[2],
-        summary.seconds,
-        images as f64 / summary.seconds.max(1e-9),
-    );
-    let objects: Vec<String> = summary
-        .objects
-        .iter()
-        .map(|o| {
-            format!(
-                "{} {}{}",
-                o.label,
-                o.name,
-                if o.symmetric { " (symmetric)" } else { "" }
-            )
-        })
-        .collect();
-    println!(
-        "{} annotated objects; instances: {}",
-        summary.annotations,
-        objects.join(", ")
-    );
 }

@@ -68,28 +68,9 @@ pub fn run(mut args: TrainArgs) -> Result<()> {
         }
     );
     let summary = train(&config, &run_dir, &devices, options, &bars)?;
-    match &summary.checkpoint {
-        Some(_) if args.second_stage => {}
-        Some(dir) => println!(
-            "done: {} steps; checkpoint {}",
-            summary.steps,
-            dir.display()
-        ),
-        None => println!(
-            "nothing to do: the run already has {} of {} steps",
-            summary.steps,
-            config.first_stage_steps()
-        ),
-    }
-    for (folder, stage) in &summary.later {
-        match &stage.checkpoint {
-            Some(dir) => println!(
-                "{folder} stage done: {} steps; checkpoint {}",
-                stage.steps,
-                dir.display()
-            ),
-            None => println!("{folder} stage: nothing to do at step {}", stage.steps),
-        }
+    let text = summary.describe(&config, args.second_stage);
+    if !text.is_empty() {
+        println!("{text}");
     }
     Ok(())
 }

@@ -48,6 +48,16 @@ pub enum OnnxSource<'a> {
     },
 }
 
+impl<'a> OnnxSource<'a> {
+    /// The untrained source of `spec`, `KIND:PRESET` (`dualposenet:paper`), with `seed`.
+    pub fn untrained(spec: &'a str, seed: u64) -> Result<Self> {
+        let (kind, preset) = spec.split_once(':').ok_or_else(|| {
+            TrainError::invalid(format!("--untrained {spec}: expected KIND:PRESET"))
+        })?;
+        Ok(OnnxSource::Untrained { kind, preset, seed })
+    }
+}
+
 /// A sample to write beside the graph: `batch` instances of inputs drawn from `seed`, as
 /// safetensors `input/<name>` (the graph's input names) and `output/<name>` (the Burn forward's
 /// values of the graph's outputs).
@@ -72,6 +82,24 @@ pub struct OnnxSummary {
     pub bytes: usize,
     /// The metadata written into the model.
     pub metadata: Vec<(String, String)>,
+}
+
+impl OnnxSummary {
+    /// The line `dualpose export` prints about the model written to `out`.
+    pub fn describe(&self, out: &Path) -> String {
+        let opset = self
+            .metadata
+            .iter()
+            .find(|(k, _)| k == "opset")
+            .map_or("?", |(_, v)| v.as_str());
+        format!(
+            "wrote the {} network ({}) to {} ({:.1} MB, opset {opset})",
+            self.kind,
+            self.preset,
+            out.display(),
+            self.bytes as f64 / 1e6
+        )
+    }
 }
 
 /// A loaded network with its configuration.
