@@ -6,8 +6,9 @@ use std::path::PathBuf;
 
 use dualpose_data::instance::masked_pixels;
 use dualpose_train::export::{OnnxSample, OnnxSource, export_onnx as export};
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
 use crate::errors;
 use crate::predictor::Arrays;
@@ -17,6 +18,7 @@ pub fn register(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_function(wrap_pyfunction!(observed_points, module)?)?;
     module.add_function(wrap_pyfunction!(spherical_maps, module)?)?;
     module.add_function(wrap_pyfunction!(export_onnx, module)?)?;
+    module.add_function(wrap_pyfunction!(ts_inputs, module)?)?;
     Ok(())
 }
 
@@ -124,4 +126,63 @@ fn export_onnx(
         .detach(|| export(source, &out, sample, &device))
         .map_err(errors::train)?;
     Ok(summary.metadata)
+}
+
+/// The inputs of VI-Net's translation-and-size graph (`export --format onnx` of a run's `ts`
+/// checkpoint) for instances `points [B, N, 3]` (centred, flipped frame, metres) with
+/// `colours [B, N, 3]` (`rgb / 255`) of 0-based `classes`: a dict of arrays by input name,
+/// the neighbourhoods computed as the library computes them.
+#[pyfunction]
+fn ts_inputs<'py>(
+    py: Python<'py>,
+    checkpoint: PathBuf,
+    points: PyReadonlyArray3<'py, f32>,
+    colours: PyReadonlyArray3<'py, f32>,
+    classes: Vec<usize>,
+    backend: &str,
+) -> PyResult<Bound<'py, PyDict>> {
+    use dualpose_train::export::{GraphValues, ts_graph_inputs};
+    let (_, device) = crate::predictor::backend_device(backend)?;
+    let dir = dualpose_train::checkpoint::resolve(&checkpoint).map_err(errors::train)?;
+    let kind = dualpose_train::checkpoint::model_kind(&dir).map_err(errors::train)?;
+    if kind != "vinet-ts" {
+        return Err(errors::value(format!(
+            "{}: a {kind} checkpoint, not VI-Net's translation-and-size network (the run's ts folder)",
+            dir.display()
+        )));
+    }
+    let state: dualpose_train::TsState =
+        dualpose_train::checkpoint::read_state_as(&dir).map_err(errors::train)?;
+    let instances =
+        |array: &PyReadonlyArray3<'py, f32>, name: &str| -> PyResult<Vec<Vec<[f32; 3]>>> {
+            let shape = array.shape().to_vec();
+            let values = array
+                .as_slice()
+                .map_err(|_| errors::value(format!("{name}: expected a C-contiguous array")))?;
+            Ok(values
+                .chunks_exact(shape[1] * 3)
+                .map(|instance| {
+                    instance
+                        .chunks_exact(3)
+                        .map(|c| [c[0], c[1], c[2]])
+                        .collect()
+                })
+                .collect())
+        };
+    let (points, colours) = (
+        instances(&points, "points")?,
+        instances(&colours, "colours")?,
+    );
+    let inputs = py
+        .detach(|| ts_graph_inputs(&state.model, &points, &colours, &classes, &device))
+        .map_err(errors::train)?;
+    let dict = PyDict::new(py);
+    for input in inputs {
+        let array = match input.values {
+            GraphValues::F32(v) => PyArray1::from_vec(py, v).reshape(input.shape)?.into_any(),
+            GraphValues::I64(v) => PyArray1::from_vec(py, v).reshape(input.shape)?.into_any(),
+        };
+        dict.set_item(input.name, array)?;
+    }
+    Ok(dict)
 }

@@ -112,6 +112,22 @@ def test_a_trained_vinet_exports_both_networks(tiny_vinet_run, tmp_path):
         _check_export(model, sample, kind)
 
 
+def test_ts_inputs_are_the_neighbourhoods_the_graph_was_checked_on(tiny_vinet_run, tmp_path):
+    folder = tiny_vinet_run / "ts"
+    model, sample = tmp_path / "ts.onnx", tmp_path / "ts.safetensors"
+    dualpose.export_onnx(model, folder, sample=sample, sample_batch=2)
+    inputs, expected = _sample(sample)
+    features = inputs["features"].reshape(2, -1, 6)
+    made = dualpose.ts_inputs(folder, features[..., :3], features[..., 3:], inputs["classes"])
+    assert made.keys() == inputs.keys()
+    for name, value in inputs.items():
+        np.testing.assert_array_equal(made[name], value, err_msg=name)
+    got = _session(model, True).run(["translation", "size"], made)
+    _assert_close(dict(zip(["translation", "size"], got)), expected)
+    with pytest.raises(ValueError, match="not VI-Net's translation-and-size network"):
+        dualpose.ts_inputs(tiny_vinet_run, features[..., :3], features[..., 3:], [0, 0])
+
+
 def test_the_second_stage_exports_one_iteration(tiny_iterative_run, tmp_path):
     model, sample = tmp_path / "refiner.onnx", tmp_path / "refiner.safetensors"
     meta = dualpose.export_onnx(model, tiny_iterative_run / "iterative", sample=sample)

@@ -10,7 +10,8 @@
   :func:`read_mask`, :func:`read_meta`.
 - A trained model: :class:`Predictor` (``Predictor.load(run).predict(color, depth, mask, K)``).
 - Deployment: :func:`export_onnx` (the network as an ONNX graph), :func:`observed_points` and
-  :func:`spherical_maps` (what a runtime computes before the graph, ``docs/deployment.md``).
+  :func:`spherical_maps` (what a runtime computes before the graph, ``docs/deployment.md``),
+  :func:`ts_inputs` (VI-Net's translation-and-size graph's neighbourhood inputs).
 
 Bad arguments raise ``ValueError``, file problems ``OSError`` (``FileNotFoundError`` for a
 missing file, ``FileExistsError`` for an output that exists, :class:`CorruptedError` for a
@@ -19,7 +20,7 @@ Long calls release the GIL.
 """
 
 from . import _native
-from ._deploy import export_onnx, observed_points, spherical_maps
+from ._deploy import export_onnx, observed_points, spherical_maps, ts_inputs
 from ._frames import read_color, read_depth, read_mask, read_meta
 from ._metrics import (
     accuracy_below,
@@ -74,6 +75,7 @@ __all__ = [
     "score_results",
     "spherical_maps",
     "synth",
+    "ts_inputs",
     "write_detections",
     "write_pickle",
     "write_results",

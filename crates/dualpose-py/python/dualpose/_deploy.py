@@ -96,3 +96,33 @@ def export_onnx(
         backend or _native.DEFAULT_BACKEND,
     )
     return dict(pairs)
+
+
+def ts_inputs(
+    checkpoint: Path,
+    points: Any,
+    colours: Any,
+    classes: Any,
+    *,
+    backend: Optional[str] = None,
+) -> Dict[str, np.ndarray]:
+    """The inputs of VI-Net's exported translation-and-size graph (the run's ``ts``
+    checkpoint) for ``B`` instances: ``points`` ``(B, N, 3)`` centred by their mean (flipped
+    camera frame, metres), ``colours`` ``(B, N, 3)`` as ``rgb / 255``, ``classes`` their
+    0-based categories. Returns a dict of arrays by the graph's input names, with the
+    neighbourhoods (farthest points, ball query, three nearest) the graph cannot compute,
+    computed as the library does (``docs/deployment.md``)."""
+    p = np.ascontiguousarray(points, dtype=np.float32)
+    c = np.ascontiguousarray(colours, dtype=np.float32)
+    check_shape(p, "points", (None, None, 3))
+    check_shape(c, "colours", p.shape)
+    ids = [int(k) for k in np.asarray(classes).reshape(-1)]
+    if len(ids) != p.shape[0]:
+        raise ValueError(f"classes: {len(ids)} for {p.shape[0]} instances")
+    if p.shape[0] == 0:
+        raise ValueError("points: no instances")
+    return dict(
+        _native.ts_inputs(
+            os.fspath(checkpoint), p, c, ids, backend or _native.DEFAULT_BACKEND
+        )
+    )

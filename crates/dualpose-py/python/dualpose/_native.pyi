@@ -61,6 +61,13 @@ def observed_points(
 def spherical_maps(
     points: npt.NDArray[np.float32], colours: npt.NDArray[np.float32], grid: int
 ) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], Tuple[float, float, float]]: ...
+def ts_inputs(
+    checkpoint: str,
+    points: npt.NDArray[np.float32],
+    colours: npt.NDArray[np.float32],
+    classes: List[int],
+    backend: str,
+) -> Dict[str, npt.NDArray[Any]]: ...
 def export_onnx(
     out: str,
     checkpoint: Optional[str],

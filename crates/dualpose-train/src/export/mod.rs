@@ -12,7 +12,10 @@
 
 mod onnx;
 
-pub use onnx::{ITERATIVE_KIND, KINDS, OnnxSample, OnnxSource, OnnxSummary, export_onnx};
+pub use onnx::{
+    GraphInput, GraphValues, ITERATIVE_KIND, KINDS, OnnxSample, OnnxSource, OnnxSummary,
+    export_onnx, ts_graph_inputs,
+};
 
 use std::path::{Path, PathBuf};
 

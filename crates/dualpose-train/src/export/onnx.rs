@@ -333,12 +333,101 @@ fn metadata(network: &Network, origin: Origin) -> Result<Metadata> {
     })
 }
 
+/// One input of a graph, on the host: its name in the graph, its shape and values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GraphInput {
+    /// The graph input's name (`points`, `grouping.0.1.rows`, ...).
+    pub name: String,
+    /// Its shape.
+    pub shape: Vec<usize>,
+    /// Its values, row-major.
+    pub values: GraphValues,
+}
+
+/// The values of a [`GraphInput`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum GraphValues {
+    /// float32.
+    F32(Vec<f32>),
+    /// int64 (rows, classes).
+    I64(Vec<i64>),
+}
+
+/// The inputs of VI-Net's translation-and-size graph for instances `points[i]` (centred by
+/// their mean, flipped frame, metres) with `colours[i]` (`rgb / 255`) of 0-based category
+/// `classes[i]`: the neighbourhoods `TsInput::new` computes on the host (farthest points, ball
+/// query, three nearest), which the graph takes as inputs (`docs/deployment.md`).
+pub fn ts_graph_inputs(
+    config: &TsNetConfig,
+    points: &[Vec<[f32; 3]>],
+    colours: &[Vec<[f32; 3]>],
+    classes: &[usize],
+    device: &Device,
+) -> Result<Vec<GraphInput>> {
+    let input = TsInput::new(config, points, colours, classes, device)?;
+    input_tensors(&input)?
+        .into_iter()
+        .map(|t| {
+            let values = match t.dtype {
+                Dtype::I64 => GraphValues::I64(
+                    t.bytes
+                        .chunks_exact(8)
+                        .map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+                        .collect(),
+                ),
+                _ => GraphValues::F32(
+                    t.bytes
+                        .chunks_exact(4)
+                        .map(|c| f32::from_le_bytes(c.try_into().unwrap_or([0; 4])))
+                        .collect(),
+                ),
+            };
+            Ok(GraphInput {
+                name: t.name,
+                shape: t.shape,
+                values,
+            })
+        })
+        .collect()
+}
+
+/// The fields of `input` as tensors named as the graph's inputs.
+fn input_tensors(input: &TsInput) -> Result<Vec<Named>> {
+    let mut named = vec![
+        float_tensor("points", input.points.clone())?,
+        float_tensor("features", input.features.clone())?,
+        int_tensor("classes", input.classes.clone())?,
+    ];
+    for (l, pair) in input.groupings.iter().enumerate() {
+        for (s, grouping) in pair.iter().enumerate() {
+            let (rows, offsets) = dualpose_onnx::ts::grouping_names(l, s);
+            named.push(int_tensor(&rows, grouping.rows.clone())?);
+            named.push(float_tensor(&offsets, grouping.offsets.clone())?);
+        }
+    }
+    for (l, p) in input.propagations.iter().enumerate() {
+        let (rows, weights) = dualpose_onnx::ts::propagation_names(l);
+        named.push(int_tensor(&rows, p.rows.clone())?);
+        named.push(float_tensor(&weights, p.weights.clone())?);
+    }
+    Ok(named)
+}
+
 /// One named host tensor of a sample.
 struct Named {
     name: String,
     dtype: Dtype,
     shape: Vec<usize>,
     bytes: Vec<u8>,
+}
+
+impl Named {
+    fn prefixed(self, prefix: &str) -> Self {
+        Self {
+            name: format!("{prefix}{}", self.name),
+            ..self
+        }
+    }
 }
 
 fn named(name: &str, dtype: Dtype, shape: Vec<usize>, bytes: Vec<u8>) -> Named {
@@ -511,29 +600,10 @@ fn ts_sample(
     }
     let classes: Vec<usize> = (0..b).map(|_| rng.random_range(0..c.classes)).collect();
     let input = TsInput::new(c, &points, &colours, &classes, device)?;
-    let mut named = vec![
-        float_tensor("input/points", input.points.clone())?,
-        float_tensor("input/features", input.features.clone())?,
-        int_tensor("input/classes", input.classes.clone())?,
-    ];
-    for (l, pair) in input.groupings.iter().enumerate() {
-        for (s, grouping) in pair.iter().enumerate() {
-            let (rows, offsets) = dualpose_onnx::ts::grouping_names(l, s);
-            named.push(int_tensor(&format!("input/{rows}"), grouping.rows.clone())?);
-            named.push(float_tensor(
-                &format!("input/{offsets}"),
-                grouping.offsets.clone(),
-            )?);
-        }
-    }
-    for (l, p) in input.propagations.iter().enumerate() {
-        let (rows, weights) = dualpose_onnx::ts::propagation_names(l);
-        named.push(int_tensor(&format!("input/{rows}"), p.rows.clone())?);
-        named.push(float_tensor(
-            &format!("input/{weights}"),
-            p.weights.clone(),
-        )?);
-    }
+    let mut named: Vec<Named> = input_tensors(&input)?
+        .into_iter()
+        .map(|t| t.prefixed("input/"))
+        .collect();
     let out = model.forward(&input);
     named.push(float_tensor("output/translation", out.translation)?);
     named.push(float_tensor("output/size", out.size)?);
