@@ -27,26 +27,9 @@ pub fn build(
 ) -> Result<(), OnnxError> {
     let n = config.grid;
     let batch = || Dim::named("batch");
-    let dis = g.input(
-        "dis",
-        Elem::F32,
-        &[
-            batch(),
-            Dim::Fixed(n),
-            Dim::Fixed(n),
-            Dim::Fixed(config.p_channels),
-        ],
-    );
-    let rgb = g.input(
-        "rgb",
-        Elem::F32,
-        &[
-            batch(),
-            Dim::Fixed(n),
-            Dim::Fixed(n),
-            Dim::Fixed(config.x_channels),
-        ],
-    );
+    let maps = |c: usize| [batch(), Dim::Fixed(n), Dim::Fixed(n), Dim::Fixed(c)];
+    let dis = g.input("dis", Elem::F32, &maps(config.p_channels));
+    let rgb = g.input("rgb", Elem::F32, &maps(config.x_channels));
     g.scope("spherical");
     let taps = encoder_taps(g, model, config, dis, rgb)?;
     g.scope("aggregation");
@@ -212,9 +195,10 @@ fn spherical_conv(
     conv: &SphericalConv,
     x: &Value,
 ) -> Result<Value, OnnxError> {
+    let kernel = conv.degree_kernels(); // [L, C_in, C_out]
     let y = match conv.transform().kind() {
-        TransformKind::Dense => dense_linear(g, name, conv, x)?,
-        _ => separated_linear(g, name, conv, x)?,
+        TransformKind::Dense => dense_linear(g, name, conv.grid(), kernel, x)?,
+        _ => separated_linear(g, name, conv.grid(), kernel, x)?,
     };
     let bias = g.weight(&format!("{name}.bias"), conv.bias.val())?;
     let y = g.add(&y, &bias);
@@ -231,16 +215,16 @@ fn table_error(e: dualpose_sphere::SphereError) -> OnnxError {
     OnnxError::Model(e.to_string())
 }
 
-/// The linear part with the dense transform: `S^T (K_l (A^T x))`, the kernel of each
+/// The linear part with the dense transform on grid `n`, `kernel` the per-degree kernels
+/// `[L, C_in, C_out]`: `S^T (K_l (A^T x))`, the kernel of each
 /// coefficient's degree expanded to one `[C_in, C_out]` matrix per coefficient.
 fn dense_linear(
     g: &mut Graph,
     name: &str,
-    conv: &SphericalConv,
+    n: usize,
+    kernel: burn::tensor::Tensor<3>,
     x: &Value,
 ) -> Result<Value, OnnxError> {
-    let n = conv.grid();
-    let kernel = conv.degree_kernels(); // [L, C_in, C_out]
     let [bandwidth, c_in, c_out] = kernel.dims();
     let t = DenseTables::new(n).map_err(table_error)?;
     let k_count = bandwidth * bandwidth;
@@ -275,16 +259,15 @@ fn dense_linear(
     Ok(g.reshape(&maps, &[0, n_i, n_i, c_out_i]))
 }
 
-/// The linear part with the separated transform: the longitude DFT and the per-order Legendre
+/// The linear part with the separated transform on grid `n` (`kernel` as [`dense_linear`]'s): the longitude DFT and the per-order Legendre
 /// products each way, the coefficients regrouped by degree for the mixing.
 fn separated_linear(
     g: &mut Graph,
     name: &str,
-    conv: &SphericalConv,
+    n: usize,
+    kernel: burn::tensor::Tensor<3>,
     x: &Value,
 ) -> Result<Value, OnnxError> {
-    let n = conv.grid();
-    let kernel = conv.degree_kernels(); // [L, C_in, C_out]
     let [bandwidth, c_in, c_out] = kernel.dims();
     let t = SeparatedTables::new(n).map_err(table_error)?;
     let modes = t.modes();

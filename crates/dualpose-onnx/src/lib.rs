@@ -147,15 +147,26 @@ pub fn check_wiring(model: &ModelProto) -> Result<(), OnnxError> {
     Ok(())
 }
 
+/// The model of the graph `build` makes, called `name`, with `metadata`.
+fn built(
+    name: &str,
+    metadata: &Metadata,
+    build: impl FnOnce(&mut graph::Graph) -> Result<(), OnnxError>,
+) -> Result<ModelProto, OnnxError> {
+    let mut g = graph::Graph::default();
+    build(&mut g)?;
+    Ok(model(g, name, metadata))
+}
+
 /// DualPoseNet's model ([`dualposenet::build`]).
 pub fn dualposenet_model(
     model: &dualpose_model::DualPoseNet,
     config: &dualpose_model::DualPoseNetConfig,
     metadata: &Metadata,
 ) -> Result<ModelProto, OnnxError> {
-    let mut g = graph::Graph::default();
-    dualposenet::build(&mut g, model, config)?;
-    Ok(self::model(g, "dualposenet", metadata))
+    built("dualposenet", metadata, |g| {
+        dualposenet::build(g, model, config)
+    })
 }
 
 /// VI-Net's rotation network's model ([`vinet::build`]).
@@ -164,9 +175,7 @@ pub fn vinet_model(
     config: &dualpose_model::vinet::VINetConfig,
     metadata: &Metadata,
 ) -> Result<ModelProto, OnnxError> {
-    let mut g = graph::Graph::default();
-    vinet::build(&mut g, model, config)?;
-    Ok(self::model(g, "vinet", metadata))
+    built("vinet", metadata, |g| vinet::build(g, model, config))
 }
 
 /// VI-Net's translation-and-size network's model ([`ts::build`]).
@@ -175,9 +184,7 @@ pub fn ts_model(
     config: &dualpose_model::vinet::pointnet::TsNetConfig,
     metadata: &Metadata,
 ) -> Result<ModelProto, OnnxError> {
-    let mut g = graph::Graph::default();
-    ts::build(&mut g, model, config)?;
-    Ok(self::model(g, "vinet_ts", metadata))
+    built("vinet_ts", metadata, |g| ts::build(g, model, config))
 }
 
 /// DualPoseNet (Iterative)'s refiner's model ([`iterative::build`]).
@@ -185,7 +192,7 @@ pub fn iterative_model(
     refiner: &dualpose_model::iterative::ResidualRefiner,
     metadata: &Metadata,
 ) -> Result<ModelProto, OnnxError> {
-    let mut g = graph::Graph::default();
-    iterative::build(&mut g, refiner)?;
-    Ok(self::model(g, "dualposenet_iterative", metadata))
+    built("dualposenet_iterative", metadata, |g| {
+        iterative::build(g, refiner)
+    })
 }
