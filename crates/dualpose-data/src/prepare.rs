@@ -749,9 +749,19 @@ pub fn prepare(
     out: &Path,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Prepared, DataError> {
-    if let Freshness::UpToDate(existing) = freshness(job, out)? {
-        return Ok(Prepared::UpToDate(*existing));
+    match freshness(job, out)? {
+        Freshness::UpToDate(existing) => Ok(Prepared::UpToDate(*existing)),
+        Freshness::Stale(_) => build(job, out, progress),
     }
+}
+
+/// Builds the cache of `job` in `out` whatever is there (what [`prepare`] does once
+/// [`freshness`] found it stale), replacing it.
+pub fn build(
+    job: &PrepareJob,
+    out: &Path,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Prepared, DataError> {
     let extents = Extents {
         models: job.root.join("obj_models"),
         known: Mutex::new(HashMap::new()),

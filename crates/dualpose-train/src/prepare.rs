@@ -9,7 +9,7 @@ use dualpose_data::cache::Cache;
 use dualpose_data::check::{OnError, tally};
 use dualpose_data::nocs::{CLASS_NAMES, read_image_list};
 use dualpose_data::prepare::{
-    DatasetKind, Freshness, PipelineSettings, PrepareJob, Prepared, Stale, freshness, prepare,
+    DatasetKind, Freshness, PipelineSettings, PrepareJob, Prepared, Stale, build, freshness,
 };
 
 use crate::config::{Config, LinemodSplit, SourceSection};
@@ -191,14 +191,19 @@ pub fn prepare_all(config: &Config, out: &Path, progress: &dyn Progress) -> Resu
     }
     for (source, dir) in work {
         let job = job(config, source)?;
-        if let Freshness::Stale(why) = freshness(&job, dir)?
+        let fresh = freshness(&job, dir)?;
+        if let Freshness::Stale(why) = &fresh
             && !matches!(why, Stale::Missing)
         {
             progress.note(&format!("{}: rebuilding the cache: {why}", dir.display()));
         }
         let start = Instant::now();
         let task = progress.task(&format!("prepare {}", dir.display()), "images");
-        let result = prepare(&job, dir, &|d, t| task.update(d, t, "")).with_context(|| {
+        let result = match fresh {
+            Freshness::UpToDate(existing) => Ok(Prepared::UpToDate(*existing)),
+            Freshness::Stale(_) => build(&job, dir, &|d, t| task.update(d, t, "")),
+        };
+        let result = result.with_context(|| {
             format!(
                 "preparing {} into {}{}",
                 source.root().join(source.list_name()).display(),
