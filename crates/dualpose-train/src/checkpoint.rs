@@ -176,7 +176,7 @@ pub fn model_kind(dir: &Path) -> Result<String> {
 }
 
 /// The `kind` of a parsed `state.json` ([`model_kind`]).
-fn kind_of(state: &serde_json::Value) -> &str {
+pub(crate) fn kind_of(state: &serde_json::Value) -> &str {
     state
         .get("kind")
         .and_then(|k| k.as_str())

@@ -159,11 +159,11 @@ fn load(source: OnnxSource<'_>, device: &Device) -> Result<(Network, Origin)> {
             let dir = checkpoint::resolve(path)?;
             let state: serde_json::Value = checkpoint::read_state_as(&dir)?;
             let kind = if state.get("refiner").is_some() {
-                ITERATIVE_KIND.to_string()
+                ITERATIVE_KIND
             } else {
-                checkpoint::model_kind(&dir)?
+                checkpoint::kind_of(&state)
             };
-            let (network, step, checksums) = match kind.as_str() {
+            let (network, step, checksums) = match kind {
                 ITERATIVE_KIND => {
                     let (m, s) = crate::iterative::load_refiner(&dir, device)?;
                     let (step, checksums) = (s.step, s.checksums.clone());
@@ -333,7 +333,8 @@ fn metadata(network: &Network, origin: Origin) -> Result<Metadata> {
     })
 }
 
-/// One input of a graph, on the host: its name in the graph, its shape and values.
+/// One tensor of a graph on the host (an input, or in a sample an output too): its name in the
+/// graph, its shape and values.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GraphInput {
     /// The graph input's name (`points`, `grouping.0.1.rows`, ...).
@@ -365,34 +366,11 @@ pub fn ts_graph_inputs(
     device: &Device,
 ) -> Result<Vec<GraphInput>> {
     let input = TsInput::new(config, points, colours, classes, device)?;
-    input_tensors(&input)?
-        .into_iter()
-        .map(|t| {
-            let values = match t.dtype {
-                Dtype::I64 => GraphValues::I64(
-                    t.bytes
-                        .chunks_exact(8)
-                        .map(|c| i64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
-                        .collect(),
-                ),
-                _ => GraphValues::F32(
-                    t.bytes
-                        .chunks_exact(4)
-                        .map(|c| f32::from_le_bytes(c.try_into().unwrap_or([0; 4])))
-                        .collect(),
-                ),
-            };
-            Ok(GraphInput {
-                name: t.name,
-                shape: t.shape,
-                values,
-            })
-        })
-        .collect()
+    input_tensors(&input)
 }
 
 /// The fields of `input` as tensors named as the graph's inputs.
-fn input_tensors(input: &TsInput) -> Result<Vec<Named>> {
+fn input_tensors(input: &TsInput) -> Result<Vec<GraphInput>> {
     let mut named = vec![
         float_tensor("points", input.points.clone())?,
         float_tensor("features", input.features.clone())?,
@@ -413,50 +391,47 @@ fn input_tensors(input: &TsInput) -> Result<Vec<Named>> {
     Ok(named)
 }
 
-/// One named host tensor of a sample.
-struct Named {
-    name: String,
-    dtype: Dtype,
-    shape: Vec<usize>,
-    bytes: Vec<u8>,
-}
-
-impl Named {
+impl GraphInput {
     fn prefixed(self, prefix: &str) -> Self {
         Self {
             name: format!("{prefix}{}", self.name),
             ..self
         }
     }
-}
 
-fn named(name: &str, dtype: Dtype, shape: Vec<usize>, bytes: Vec<u8>) -> Named {
-    Named {
-        name: name.to_string(),
-        dtype,
-        shape,
-        bytes,
+    /// Its values as little-endian bytes with their safetensors type.
+    fn bytes(&self) -> (Dtype, Vec<u8>) {
+        match &self.values {
+            GraphValues::F32(v) => (Dtype::F32, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+            GraphValues::I64(v) => (Dtype::I64, v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+        }
     }
 }
 
-fn float_tensor<const D: usize>(name: &str, t: Tensor<D>) -> Result<Named> {
+fn float_tensor<const D: usize>(name: &str, t: Tensor<D>) -> Result<GraphInput> {
     let shape = t.dims().to_vec();
     let values = t
         .into_data()
         .try_to_vec_as::<f32>()
         .map_err(|e| TrainError::invalid(format!("reading {name}: {e:?}")))?;
-    let bytes = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-    Ok(named(name, Dtype::F32, shape, bytes))
+    Ok(GraphInput {
+        name: name.to_string(),
+        shape,
+        values: GraphValues::F32(values),
+    })
 }
 
-fn int_tensor<const D: usize>(name: &str, t: Tensor<D, Int>) -> Result<Named> {
+fn int_tensor<const D: usize>(name: &str, t: Tensor<D, Int>) -> Result<GraphInput> {
     let shape = t.dims().to_vec();
     let values = t
         .into_data()
         .try_to_vec_as::<i64>()
         .map_err(|e| TrainError::invalid(format!("reading {name}: {e:?}")))?;
-    let bytes = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-    Ok(named(name, Dtype::I64, shape, bytes))
+    Ok(GraphInput {
+        name: name.to_string(),
+        shape,
+        values: GraphValues::I64(values),
+    })
 }
 
 fn uniform(rng: &mut ChaCha8Rng, count: usize, low: f32, high: f32) -> Vec<f32> {
@@ -475,10 +450,12 @@ fn write_sample(network: &Network, sample: OnnxSample<'_>, device: &Device) -> R
         Network::Ts(m, c) => ts_sample(m, c, sample.batch, &mut rng, device)?,
         Network::Iterative(m, s) => iterative_sample(m, s, sample.batch, &mut rng, device)?,
     };
+    let encoded: Vec<(Dtype, Vec<u8>)> = tensors.iter().map(GraphInput::bytes).collect();
     let views = tensors
         .iter()
-        .map(|t| {
-            TensorView::new(t.dtype, t.shape.clone(), &t.bytes)
+        .zip(&encoded)
+        .map(|(t, (dtype, bytes))| {
+            TensorView::new(*dtype, t.shape.clone(), bytes)
                 .map(|v| (t.name.clone(), v))
                 .map_err(|e| TrainError::invalid(format!("sample tensor {}: {e}", t.name)))
         })
@@ -495,7 +472,7 @@ fn dualposenet_sample(
     b: usize,
     rng: &mut ChaCha8Rng,
     device: &Device,
-) -> Result<Vec<Named>> {
+) -> Result<Vec<GraphInput>> {
     let n = c.grid;
     let tensor = |values: Vec<f32>, shape: [usize; 4]| -> Tensor<4> {
         Tensor::from_data(TensorData::new(values, shape), device)
@@ -539,7 +516,7 @@ fn vinet_sample(
     b: usize,
     rng: &mut ChaCha8Rng,
     device: &Device,
-) -> Result<Vec<Named>> {
+) -> Result<Vec<GraphInput>> {
     let n = c.grid;
     let map = |rng: &mut ChaCha8Rng, channels: usize| -> Tensor<4> {
         let values = uniform(rng, b * channels * n * n, 0.0, 1.0);
@@ -576,7 +553,7 @@ fn ts_sample(
     b: usize,
     rng: &mut ChaCha8Rng,
     device: &Device,
-) -> Result<Vec<Named>> {
+) -> Result<Vec<GraphInput>> {
     // Twice the first level's centres, as many as the official 1,024 for the paper network.
     let n = 2 * c.centres.first().copied().unwrap_or(1);
     let mut points = Vec::with_capacity(b);
@@ -600,7 +577,7 @@ fn ts_sample(
     }
     let classes: Vec<usize> = (0..b).map(|_| rng.random_range(0..c.classes)).collect();
     let input = TsInput::new(c, &points, &colours, &classes, device)?;
-    let mut named: Vec<Named> = input_tensors(&input)?
+    let mut named: Vec<GraphInput> = input_tensors(&input)?
         .into_iter()
         .map(|t| t.prefixed("input/"))
         .collect();
@@ -616,7 +593,7 @@ fn iterative_sample(
     b: usize,
     rng: &mut ChaCha8Rng,
     device: &Device,
-) -> Result<Vec<Named>> {
+) -> Result<Vec<GraphInput>> {
     let n = state.input_points.unwrap_or(500);
     let d = state.refiner.feature_dim;
     let points: Tensor<3> = Tensor::from_data(
