@@ -35,13 +35,24 @@ pub fn score_results_dir(
     skip_bad: bool,
 ) -> Result<ScoredFolder, EvalError> {
     let (frames, bad) = load_results_dir(dir, skip_bad)?;
+    score_loaded(dir, &frames, bad, options)
+}
+
+/// [`score_results_dir`] on the frames already read from `dir` (with the files that could not
+/// be read, `bad`): to score one folder several ways without reading it again.
+pub fn score_loaded(
+    dir: &Path,
+    frames: &[FrameResult],
+    bad: Vec<EvalError>,
+    options: EvalOptions,
+) -> Result<ScoredFolder, EvalError> {
     if frames.is_empty() {
         return Err(EvalError::Content {
             path: dir.display().to_string(),
             message: "no readable result files".into(),
         });
     }
-    let (metrics, report) = score_frames(&frames, options);
+    let (metrics, report) = score_frames(frames, options);
     Ok(ScoredFolder {
         frames: frames.len(),
         bad,

@@ -11,8 +11,8 @@ use dualpose_data::nocs::{
     read_detections,
 };
 use dualpose_eval::nocs::EvalOptions;
-use dualpose_eval::report::score_results_dir;
-use dualpose_eval::results::{FrameResult, PredictedObject, write_results_file};
+use dualpose_eval::report::{score_frames, score_loaded};
+use dualpose_eval::results::{FrameResult, PredictedObject, load_results_dir, write_results_file};
 use dualpose_geometry::iou::IouMode;
 use dualpose_geometry::nalgebra::{Matrix4, Vector3};
 use dualpose_geometry::pca::pca_pose;
@@ -276,7 +276,10 @@ impl NocsEval<'_> {
                 iou_mode: self.iou_mode,
                 ..EvalOptions::default()
             };
-            let scored = score_results_dir(&dir.join("results"), options, false)?;
+            // Read once, scored with both 3D IoUs.
+            let results = dir.join("results");
+            let (frames, bad) = load_results_dir(&results, false)?;
+            let scored = score_loaded(&results, &frames, bad, options)?;
             scored.write(
                 Some(&dir.join("report.json")),
                 Some(&dir.join("curves.png")),
@@ -303,9 +306,7 @@ impl NocsEval<'_> {
                 iou_mode: other_mode,
                 ..EvalOptions::default()
             };
-            let other = score_results_dir(&dir.join("results"), other, false)?
-                .report
-                .nocs;
+            let other = score_frames(&frames, other).1.nocs;
             let this = &report.nocs;
             let (legacy, fixed) = match self.iou_mode {
                 IouMode::Legacy => (this, &other),
