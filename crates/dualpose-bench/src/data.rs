@@ -247,7 +247,9 @@ fn measure_form(
     let _ = loader.next_batch();
     let start = Instant::now();
     for _ in 0..args.batches {
-        let (b, _) = loader.next_batch().context("loader stopped")?;
+        let (b, _) = loader
+            .next_batch()
+            .ok_or_else(|| TrainError::invalid("loader stopped"))?;
         b?;
     }
     let loader_seconds = start.elapsed().as_secs_f64();
@@ -267,7 +269,9 @@ fn measure_form(
     let _ = loader.next_batch();
     let start = Instant::now();
     for _ in 0..args.batches {
-        let (b, _) = loader.next_batch().context("loader stopped")?;
+        let (b, _) = loader
+            .next_batch()
+            .ok_or_else(|| TrainError::invalid("loader stopped"))?;
         // Wait for the copy to finish.
         let _ = b?.input.points.sum().into_scalar::<f32>();
     }

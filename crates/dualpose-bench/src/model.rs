@@ -207,7 +207,9 @@ fn timed_training_steps(
     let mut slot = Some(model);
     let mut step_times = Vec::new();
     let seconds = median_seconds(iters, || {
-        let model = slot.take().context("the model")?;
+        let model = slot
+            .take()
+            .ok_or_else(|| TrainError::invalid("the model"))?;
         let out = model.forward(input.clone());
         let loss = training_loss(&out, targets, input.points.clone(), Loss::OFFICIAL, 10.0);
         let grads = GradientsParams::from_grads(loss.total.backward(), &model);
@@ -228,7 +230,11 @@ fn timed_training_steps(
     let mut timed = step_times.split_off(1.min(step_times.len()));
     timed.sort_by(f64::total_cmp);
     let step_only = timed.get(timed.len() / 2).copied().unwrap_or(f64::NAN);
-    Ok((seconds, step_only, slot.context("the model")?))
+    Ok((
+        seconds,
+        step_only,
+        slot.ok_or_else(|| TrainError::invalid("the model"))?,
+    ))
 }
 
 /// The adapter's name where the backend reports one (cubecl backends), else `fallback`.

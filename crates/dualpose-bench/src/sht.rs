@@ -8,7 +8,7 @@ use dualpose_sphere::{SphereTransform, SphericalConvConfig, TransformKind};
 use dualpose_train::Context;
 use serde::Serialize;
 
-use crate::{Result, median_seconds, sync};
+use crate::{Result, TrainError, median_seconds, sync};
 
 /// What `dualpose bench sht` measures on each backend.
 #[derive(Debug, Clone, PartialEq)]
@@ -137,7 +137,7 @@ fn measure_one(
             .weight
             .val()
             .grad(&grads)
-            .context("no gradient reached the weights")?;
+            .ok_or_else(|| TrainError::invalid("no gradient reached the weights"))?;
         sync(grad)?;
         Ok(())
     })?;

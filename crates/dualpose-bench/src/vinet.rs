@@ -17,11 +17,9 @@ use dualpose_model::vinet::target::RotationTarget;
 use dualpose_model::vinet::{VINet, VINetConfig, VINetInput, ViewpointBins};
 use serde::Serialize;
 
-use dualpose_train::Context;
-
 use crate::vinet_layers::ConvShape;
 use crate::vinet_ts::TsRecord;
-use crate::{Result, bail, median_seconds, peak_rss_mib, sync};
+use crate::{Result, TrainError, bail, median_seconds, peak_rss_mib, sync};
 use dualpose_model::vinet::layers::profile;
 
 /// What `dualpose bench vinet` measures.
@@ -165,7 +163,9 @@ pub(crate) fn timed_training_steps<M: Module>(
     let mut adam = Adam::new(settings, Placement::Auto, &device);
     let mut slot = Some(model);
     let seconds = median_seconds(iters, || {
-        let model = slot.take().context("the model")?;
+        let model = slot
+            .take()
+            .ok_or_else(|| TrainError::invalid("the model"))?;
         let grads = GradientsParams::from_grads(loss(&model).backward(), &model);
         let stepped = adam.step(1e-3, model, grads)?;
         base.sync()
@@ -173,7 +173,10 @@ pub(crate) fn timed_training_steps<M: Module>(
         slot = Some(stepped);
         Ok(())
     })?;
-    Ok((seconds, slot.context("the model")?))
+    Ok((
+        seconds,
+        slot.ok_or_else(|| TrainError::invalid("the model"))?,
+    ))
 }
 
 /// Measures VI-Net of `settings` on `base` (a plain device, named `backend`).

@@ -8,9 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use dualpose_train::Context;
-
-use crate::{Result, median_seconds, sync};
+use crate::{Result, TrainError, median_seconds, sync};
 
 /// The translation-and-size network's figures.
 #[derive(Debug, Clone, Serialize)]
@@ -80,7 +78,9 @@ pub fn measure(
     points: usize,
     iters: usize,
 ) -> Result<TsRecord> {
-    let config = TsNetConfig::preset(name).context("a translation-and-size preset")?;
+    let config = TsNetConfig::preset(name).ok_or_else(|| {
+        TrainError::invalid(format!("unknown translation-and-size preset `{name}`"))
+    })?;
     let device = base.clone().autodiff();
     let model: TsNet = config.init_seeded(0, &device)?;
     let params = crate::vinet::trainable_params(&model);

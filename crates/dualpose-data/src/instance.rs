@@ -222,15 +222,10 @@ pub struct Targets {
     pub quaternion: [f32; 4],
 }
 
-/// Whether a NOCS class is symmetric about its y axis in training (bottle, bowl, can).
-pub fn is_symmetric_class(class_id: u8) -> bool {
-    dualpose_geometry::datasets::nocs::is_symmetric_class(i64::from(class_id))
-}
-
 /// The targets for an instance from its pose (NOCS coordinates minus 0.5 to the OpenCV camera
 /// frame in metres; from the labels or [`pose_from_coord`]), the model's unit-diagonal extents,
 /// the model's symmetry, by which the rotation is canonicalised (NOCS bottle, bowl, can:
-/// [`Symmetry::ABOUT_Y`], see [`is_symmetric_class`]; instance-level objects: the symmetry
+/// [`Symmetry::ABOUT_Y`], see [`dualpose_geometry::datasets::Dataset::is_symmetric`]; instance-level objects: the symmetry
 /// found in their model), and the centroid of [`Observed`]. `None` for a symmetric instance
 /// whose canonicalisation is undefined
 /// ([`dualpose_geometry::rotation::symmetric_canonicaliser`]).

@@ -12,10 +12,6 @@ use crate::nocs::{DepthMap, RgbImage, read_color};
 use crate::png_io::{Samples, read_png};
 use crate::{DataError, read_text};
 
-pub use dualpose_geometry::datasets::linemod::{
-    CAMERA as INTRINSICS, OBJECTS, SYMMETRIC, is_symmetric,
-};
-
 /// One annotation of `gt.yml`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinemodPose {
@@ -194,7 +190,8 @@ pub struct LinemodFrame {
 
 /// The model of object `obj_id`: `<root>/models/obj_XX.ply` (vertices in millimetres).
 pub fn model_path(root: &Path, obj_id: u32) -> PathBuf {
-    root.join("models").join(format!("obj_{obj_id:02}.ply"))
+    let name = dualpose_geometry::datasets::linemod::object_name(obj_id);
+    root.join("models").join(format!("{name}.ply"))
 }
 
 /// The files of frame `frame` of object `obj_id`: colour, depth and mask (the SegNet mask

@@ -15,14 +15,8 @@ use crate::{DataError, read_file, read_text};
 pub const BACKGROUND_ID: u8 = 255;
 /// CAMERA depth value meaning "no depth".
 pub const CAMERA_DEPTH_SENTINEL: u16 = 32001;
-/// NOCS class names, index = class id (0 = background / distractor).
-pub use dualpose_geometry::datasets::nocs::CLASS_NAMES;
 
 pub mod pickles;
-/// ShapeNet synsets of the six classes, index = class id (0 is a distractor synset).
-pub const CLASS_SYNSETS: [&str; 7] = [
-    "00000000", "02876657", "02880940", "02942699", "02946921", "03642806", "03797390",
-];
 
 /// Which NOCS dataset a frame belongs to (sets the depth encoding, the meta columns and the
 /// intrinsics).
@@ -58,8 +52,8 @@ impl Style {
     /// The dataset's intrinsics.
     pub fn intrinsics(self) -> dualpose_geometry::camera::Intrinsics {
         match self {
-            Self::Camera => dualpose_geometry::camera::Intrinsics::CAMERA,
-            Self::Real => dualpose_geometry::camera::Intrinsics::REAL,
+            Self::Camera => dualpose_geometry::datasets::nocs::CAMERA,
+            Self::Real => dualpose_geometry::datasets::nocs::REAL,
         }
     }
 }
@@ -317,6 +311,17 @@ pub struct MetaEntry {
     pub class_id: u8,
     /// The model.
     pub model: ModelRef,
+}
+
+impl MetaEntry {
+    /// Whether the official preparation trains on this instance in a `style` frame: not a
+    /// distractor (class 0) and not one of the catalogue's improper models
+    /// ([`dualpose_geometry::datasets::Dataset::improper_models`]).
+    pub fn is_trained_on(&self, style: Style) -> bool {
+        let improper = dualpose_geometry::datasets::Dataset::Nocs
+            .is_improper(&style.to_string(), self.model.name());
+        self.class_id != 0 && !improper
+    }
 }
 
 /// Parses `*_meta.txt`: 3 columns (REAL) or 4 columns (CAMERA) per line; blank lines ignored.

@@ -6,6 +6,7 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
+use dualpose_geometry::datasets::Dataset;
 use dualpose_geometry::nalgebra::Vector3;
 use dualpose_geometry::similarity::Similarity;
 use dualpose_geometry::symmetry::Symmetry;
@@ -19,16 +20,11 @@ use crate::cache::{
     CacheWriter, Manifest, Record, RecordForm, Skipped, fingerprint, read_manifest,
 };
 use crate::check::{FrameChecker, FramePolicy, OnError, Problem, ProblemKind, Skips, SplitCheck};
-use crate::instance::{
-    PipelineConfig, instance_pixels, is_symmetric_class, observe, pose_from_coord, targets,
-};
+use crate::instance::{PipelineConfig, instance_pixels, observe, pose_from_coord, targets};
 use crate::models::{CacheModel, CacheModels, write_models};
 use crate::nocs::{
     BACKGROUND_ID, Frame, FramePaths, ModelRef, Style, read_label, read_model_extents,
 };
-
-/// The CAMERA training mug the official preparation skips (an improper model).
-pub const IMPROPER_MUG: &str = "b9be7cfe653740eb7633a2dd89cec754";
 
 /// Where the ground-truth pose of an instance comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -53,7 +49,8 @@ impl std::str::FromStr for PoseSource {
     }
 }
 
-/// Which dataset family a job reads.
+/// Which dataset a job reads, with the files a YCB-Video job reads its objects from (the
+/// dataset's facts are the catalogue's, [`DatasetKind::dataset`]).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase")]
 pub enum DatasetKind {
@@ -70,6 +67,17 @@ pub enum DatasetKind {
     },
     /// LineMOD (DenseFusion layout): images are `<object>/<frame>` (`01/0004`).
     Linemod,
+}
+
+impl DatasetKind {
+    /// The dataset of the catalogue it reads.
+    pub fn dataset(&self) -> Dataset {
+        match self {
+            Self::Nocs => Dataset::Nocs,
+            Self::Ycb { .. } => Dataset::Ycb,
+            Self::Linemod => Dataset::Linemod,
+        }
+    }
 }
 
 /// What to prepare.
@@ -412,7 +420,7 @@ fn prepare_ycb_image(
         let key = ObjectKey {
             class_id: class,
             name,
-            symmetric: crate::ycb::is_symmetric(class),
+            symmetric: Dataset::Ycb.is_symmetric(u32::from(class)),
         };
         let Some(model) = boxes.lookup(&key, || crate::ycb::read_points_xyz(&points_path))? else {
             skipped.missing_model += 1;
@@ -476,7 +484,7 @@ fn prepare_linemod_image(
     let key = ObjectKey {
         class_id: obj_id,
         name: &name,
-        symmetric: crate::linemod::is_symmetric(obj),
+        symmetric: Dataset::Linemod.is_symmetric(obj),
     };
     // Model points are in millimetres.
     let Some(model) = boxes.lookup(&key, || {
@@ -494,7 +502,7 @@ fn prepare_linemod_image(
         &frame.depth,
         |i| frame.mask[i],
         None,
-        &crate::linemod::INTRINSICS,
+        &dualpose_geometry::datasets::linemod::CAMERA,
     );
     let records: Vec<Record> = instance_record(
         &pixels,
@@ -553,8 +561,7 @@ fn prepare_nocs_image(
     let mut records = Vec::new();
     let mut oversized = false;
     for entry in &frame.meta {
-        if entry.class_id == 0 || (job.style == Style::Camera && entry.model.name() == IMPROPER_MUG)
-        {
+        if !entry.is_trained_on(job.style) {
             skipped.excluded += 1;
             continue;
         }
@@ -598,7 +605,7 @@ fn prepare_nocs_image(
         let Some(t) = targets(
             &pose,
             &unit,
-            &Symmetry::nocs(is_symmetric_class(entry.class_id)),
+            &Symmetry::nocs(Dataset::Nocs.is_symmetric(u32::from(entry.class_id))),
             &observed.centroid,
         ) else {
             skipped.degenerate_symmetry += 1;

@@ -7,33 +7,26 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::nocs::Style;
+use dualpose_geometry::datasets::Dataset;
 
-/// Which instance-level layout to write.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum InstanceStyle {
-    /// YCB-Video.
-    Ycb,
-    /// LineMOD (DenseFusion's preprocessing).
-    Linemod,
-}
+use crate::nocs::Style;
 
 /// Every layout `dualpose synth` writes: the NOCS styles and the instance-level ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SynthStyle {
     /// NOCS CAMERA or REAL.
     Nocs(Style),
-    /// YCB-Video or LineMOD.
-    Instance(InstanceStyle),
+    /// An instance-level dataset's layout: YCB-Video or LineMOD (never
+    /// [`Dataset::Nocs`], which the parser refuses).
+    Instance(Dataset),
 }
 
 impl std::str::FromStr for SynthStyle {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
-            "ycb" => Ok(Self::Instance(InstanceStyle::Ycb)),
-            "linemod" => Ok(Self::Instance(InstanceStyle::Linemod)),
+            "ycb" => Ok(Self::Instance(Dataset::Ycb)),
+            "linemod" => Ok(Self::Instance(Dataset::Linemod)),
             other => other.parse().map(Self::Nocs).map_err(|_| {
                 format!("unknown style `{other}` (expected camera, real, ycb or linemod)")
             }),
@@ -45,13 +38,20 @@ impl std::fmt::Display for SynthStyle {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Nocs(style) => write!(f, "{style}"),
-            Self::Instance(InstanceStyle::Ycb) => f.write_str("ycb"),
-            Self::Instance(InstanceStyle::Linemod) => f.write_str("linemod"),
+            Self::Instance(dataset) => f.write_str(dataset.name()),
         }
     }
 }
 
 impl SynthStyle {
+    /// The dataset whose layout it writes.
+    pub fn dataset(self) -> Dataset {
+        match self {
+            Self::Nocs(_) => Dataset::Nocs,
+            Self::Instance(dataset) => dataset,
+        }
+    }
+
     /// The NOCS style of the generator's settings (instance-level layouts keep CAMERA's
     /// defaults, which they do not read).
     pub fn nocs(self) -> Style {
@@ -162,7 +162,7 @@ mod tests {
             r#"{"style": "ycb", "images": 12, "depth_noise_mm": 3.0, "detection_noise": true}"#,
         )
         .expect("settings");
-        assert_eq!(parsed.style, SynthStyle::Instance(InstanceStyle::Ycb));
+        assert_eq!(parsed.style, SynthStyle::Instance(Dataset::Ycb));
         assert_eq!((parsed.images, parsed.depth_noise_mm), (12, 3.0));
         assert!(parsed.detection_noise && parsed.threads.is_none());
         assert_eq!(

@@ -12,12 +12,7 @@ use crate::nocs::{DepthMap, RgbImage, read_color};
 use crate::png_io::{Samples, read_png};
 use crate::{DataError, read_text};
 
-pub use dualpose_geometry::datasets::ycb::{CAMERA_1, CAMERA_2, CLASSES, SYMMETRIC, is_symmetric};
-
-/// The camera of a video id (`0048` → camera 1).
-pub fn camera_of_video(video: u32) -> Intrinsics {
-    if video < 60 { CAMERA_1 } else { CAMERA_2 }
-}
+use dualpose_geometry::datasets::ycb::camera_of_video;
 
 /// The intrinsics of the frame `entry` (a list entry such as `data/0048/000001`): the meta's
 /// `intrinsic_matrix` when present, else the camera of the video the entry names. An entry that

@@ -95,9 +95,9 @@ fn scipy_mat_files_compressed_and_plain() {
     // that names none is an error naming the frame, never a silent camera 1.
     let prefix = Path::new("/ycb/data_syn/000001");
     let k = frame_intrinsics(&plain, "data/0048/000001", prefix).unwrap();
-    assert_eq!(k, dualpose_data::ycb::CAMERA_1);
+    assert_eq!(k, dualpose_geometry::datasets::ycb::CAMERA_1);
     let k = frame_intrinsics(&plain, "0072/000001", prefix).unwrap();
-    assert_eq!(k, dualpose_data::ycb::CAMERA_2);
+    assert_eq!(k, dualpose_geometry::datasets::ycb::CAMERA_2);
     let err = frame_intrinsics(&plain, "data_syn/000001", prefix)
         .unwrap_err()
         .to_string();
@@ -188,12 +188,18 @@ fn ycb_frames_classes_and_points() {
         &frame.depth,
         |i| frame.label[i] == 5,
         None,
-        &ycb::CAMERA_1,
+        &dualpose_geometry::datasets::ycb::CAMERA_1,
     );
     assert_eq!(pixels.pixels, vec![(1, 0), (1, 1)]);
     assert!((pixels.points[1].z - 1.235).abs() < 1e-12);
-    assert_eq!(ycb::camera_of_video(48), ycb::CAMERA_1);
-    assert_eq!(ycb::camera_of_video(60), ycb::CAMERA_2);
+    assert_eq!(
+        dualpose_geometry::datasets::ycb::camera_of_video(48),
+        dualpose_geometry::datasets::ycb::CAMERA_1
+    );
+    assert_eq!(
+        dualpose_geometry::datasets::ycb::camera_of_video(60),
+        dualpose_geometry::datasets::ycb::CAMERA_2
+    );
     write_png_u8(&depth, 2, 2, 1, &[0; 4]).unwrap();
     assert!(
         ycb::read_frame(&prefix)

@@ -177,7 +177,7 @@ fn frames_must_have_one_size_and_all_files() {
     let pixels = dualpose_data::instance::instance_pixels(
         &frame,
         1,
-        &dualpose_geometry::camera::Intrinsics::REAL,
+        &dualpose_geometry::datasets::nocs::REAL,
     );
     // Pixel (0, 1) has no depth and (1, 0) is background.
     assert_eq!(pixels.pixels, vec![(0, 0), (1, 1)]);

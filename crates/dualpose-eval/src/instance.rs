@@ -96,8 +96,6 @@ pub fn accuracy_below(distances: &[f64], threshold: f64) -> f64 {
     distances.iter().filter(|&&d| d < threshold).count() as f64 / distances.len() as f64
 }
 
-pub use dualpose_geometry::datasets::linemod::SYMMETRIC as LINEMOD_SYMMETRIC_IDS;
-
 /// The LineMOD distance of one frame: ADD, or ADD-S for eggbox and glue.
 pub fn linemod_distance(
     object_id: u32,
@@ -105,7 +103,7 @@ pub fn linemod_distance(
     gt: &RigidPose,
     estimate: &RigidPose,
 ) -> f64 {
-    if LINEMOD_SYMMETRIC_IDS.contains(&object_id) {
+    if dualpose_geometry::datasets::Dataset::Linemod.is_symmetric(object_id) {
         add_s(model, gt, estimate)
     } else {
         add(model, gt, estimate)

@@ -1,6 +1,6 @@
 //! Evaluation for category- and instance-level pose estimation, with no Burn dependency.
 //!
-//! - [`classes`]: the NOCS categories and which of them are symmetric.
+//! - [`classes`]: the evaluated NOCS categories and which of them the evaluators treat as symmetric.
 //! - [`generated`]: REAL275-like result frames for benchmarks and tests.
 //! - [`pose_error`]: symmetry-aware rotation error and translation error.
 //! - [`ap`]: VOC all-point average precision over score-ranked matches.

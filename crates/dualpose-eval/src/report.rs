@@ -9,9 +9,9 @@ use dualpose_plot::{Chart, Figure, Series};
 use serde::Serialize;
 
 use crate::EvalError;
-use crate::classes::class_name;
 use crate::nocs::{ClassAps, EvalOptions, NocsEvaluator, NocsMetrics};
 use crate::results::{FrameResult, load_results_dir};
+use dualpose_geometry::datasets::nocs::class_name;
 
 /// A folder of result pickles, scored.
 #[derive(Debug)]
@@ -296,16 +296,15 @@ impl Report {
         }
     }
 
+    /// The classes' rows, named by the catalogue (class ids 1 to 6 in order).
     fn rows(&self) -> Vec<(&'static str, &ClassSummary)> {
         let p = &self.per_class;
-        vec![
-            ("bottle", &p.bottle),
-            ("bowl", &p.bowl),
-            ("camera", &p.camera),
-            ("can", &p.can),
-            ("laptop", &p.laptop),
-            ("mug", &p.mug),
-        ]
+        let summaries = [&p.bottle, &p.bowl, &p.camera, &p.can, &p.laptop, &p.mug];
+        dualpose_geometry::datasets::nocs::CLASS_NAMES[1..]
+            .iter()
+            .copied()
+            .zip(summaries)
+            .collect()
     }
 
     /// The human-readable tables (percent, `nan` where undefined).

@@ -50,28 +50,6 @@ impl std::str::FromStr for Intrinsics {
 }
 
 impl Intrinsics {
-    /// NOCS CAMERA (synthetic) intrinsics.
-    pub const CAMERA: Self = Self {
-        fx: 577.5,
-        fy: 577.5,
-        cx: 319.5,
-        cy: 239.5,
-    };
-    /// NOCS REAL intrinsics.
-    pub const REAL: Self = Self {
-        fx: 591.0125,
-        fy: 590.16775,
-        cx: 322.525,
-        cy: 244.11084,
-    };
-    /// LineMOD intrinsics.
-    pub const LINEMOD: Self = Self {
-        fx: 572.4114,
-        fy: 573.57043,
-        cx: 325.2611,
-        cy: 242.04899,
-    };
-
     /// Back-projects pixel (column `u`, row `v`) at depth `z` into the OpenCV camera frame
     /// (x right, y down, z forward), in the unit of `z`.
     pub fn backproject(&self, u: f64, v: f64, z: f64) -> Vector3<f64> {

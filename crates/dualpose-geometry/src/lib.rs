@@ -1,5 +1,7 @@
 //! Geometry for DualPoseNet, with no Burn dependency.
 //!
+//! - [`datasets`]: the dataset catalogue ([`datasets::Dataset`]): the one home of the NOCS,
+//!   YCB-Video and LineMOD facts (labels and names, symmetric ones, cameras, improper models).
 //! - [`rotation`]: rotation matrices, the (w, x, y, z) quaternion convention of the official training
 //!   targets, and the symmetric canonicalisation about the object y axis.
 //! - [`similarity`]: similarity transforms `sRT` (NOCS 4x4 poses) and the x/y flip between the

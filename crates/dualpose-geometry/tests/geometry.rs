@@ -1,7 +1,6 @@
 //! Tests of rotations, similarity transforms, back-projection and alignment.
 
 use dualpose_geometry::GeometryError;
-use dualpose_geometry::camera::Intrinsics;
 use dualpose_geometry::nalgebra::{Matrix3, Matrix4, Vector3};
 use dualpose_geometry::rotation::{
     canonicalise_symmetric, geodesic_angle, matrix_to_quat_wxyz, quat_wxyz_to_matrix, rot_x, rot_y,
@@ -127,7 +126,7 @@ fn similarity_matrix_round_trip_and_validation() {
 
 #[test]
 fn backprojection_inverts_projection_in_both_frames() {
-    let k = Intrinsics::REAL;
+    let k = dualpose_geometry::datasets::nocs::REAL;
     let p = k.backproject(400.0, 100.0, 0.75);
     let (u, v) = k.project(&p).expect("in front");
     assert!((u - 400.0).abs() < 1e-12 && (v - 100.0).abs() < 1e-12);
@@ -135,7 +134,7 @@ fn backprojection_inverts_projection_in_both_frames() {
     assert_eq!(flipped, z180() * p);
     // The principal point back-projects onto the optical axis.
     assert_eq!(
-        Intrinsics::CAMERA.backproject(319.5, 239.5, 2.0),
+        dualpose_geometry::datasets::nocs::CAMERA.backproject(319.5, 239.5, 2.0),
         Vector3::new(0.0, 0.0, 2.0)
     );
     assert!(k.project(&Vector3::new(0.0, 0.0, -1.0)).is_none());

@@ -67,6 +67,7 @@ fn train_kind(error: &TrainError) -> Kind {
         TrainError::Io(e) => io_kind(e),
         TrainError::Synth(e) => synth_kind(e),
         TrainError::Corrupted { .. } => Kind::Corrupted,
+        TrainError::NotFound { .. } => Kind::Missing,
         TrainError::WouldOverwrite { .. } => Kind::Exists,
         TrainError::RunFolderInUse { .. } => Kind::InUse,
         TrainError::NonFinite { .. } => Kind::NonFinite,

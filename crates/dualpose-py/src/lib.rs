@@ -26,11 +26,56 @@ mod predictor;
 mod progress;
 mod synth;
 
+/// The dataset catalogue ([`dualpose_geometry::datasets::Dataset`]) as JSON values: for each
+/// family its title, level, labels (`[label, name]` pairs), symmetric labels and cameras.
+fn dataset_catalogue() -> serde_json::Value {
+    use dualpose_geometry::datasets::{Dataset, Level};
+    let entry = |d: Dataset| {
+        let labels = d.labels();
+        let symmetric: Vec<u8> = labels
+            .iter()
+            .map(|&(label, _)| label)
+            .filter(|&label| d.is_symmetric(u32::from(label)))
+            .collect();
+        let cameras: serde_json::Map<String, serde_json::Value> = d
+            .cameras()
+            .iter()
+            .map(|c| {
+                let k = c.intrinsics;
+                (
+                    c.name.to_string(),
+                    serde_json::json!([k.fx, k.fy, k.cx, k.cy]),
+                )
+            })
+            .collect();
+        let level = match d.level() {
+            Level::Category => "category",
+            Level::Instance => "instance",
+        };
+        serde_json::json!({
+            "title": d.title(),
+            "level": level,
+            "labels": labels,
+            "symmetric": symmetric,
+            "cameras": cameras,
+        })
+    };
+    Dataset::ALL
+        .into_iter()
+        .map(|d| (d.name().to_string(), entry(d)))
+        .collect::<serde_json::Map<_, _>>()
+        .into()
+}
+
 /// The native module behind the `dualpose` package.
 #[pymodule(name = "_native")]
 fn native(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add("__version__", env!("CARGO_PKG_VERSION"))?;
-    module.add("CLASS_NAMES", dualpose_data::nocs::CLASS_NAMES.to_vec())?;
+    module.add(
+        "CLASS_NAMES",
+        dualpose_geometry::datasets::nocs::CLASS_NAMES.to_vec(),
+    )?;
+    module.add("DATASETS_JSON", dataset_catalogue().to_string())?;
     module.add(
         "BACKENDS",
         dualpose_train::backend::COMPILED

@@ -87,7 +87,12 @@ fn ap_arrays<'py>(py: Python<'py>, metrics: &NocsMetrics) -> PyResult<Bound<'py,
     let rows: Vec<(&str, &ClassAps)> = metrics
         .per_class
         .iter()
-        .map(|(id, aps)| (dualpose_eval::classes::class_name(*id).unwrap_or("?"), aps))
+        .map(|(id, aps)| {
+            (
+                dualpose_geometry::datasets::nocs::class_name(*id).unwrap_or("?"),
+                aps,
+            )
+        })
         .chain(std::iter::once(("mean", &metrics.mean)))
         .collect();
     let percent = |values: Vec<f64>| values.into_iter().map(|v| 100.0 * v).collect::<Vec<_>>();

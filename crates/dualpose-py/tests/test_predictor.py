@@ -158,12 +158,15 @@ def test_bad_inputs_raise_the_right_exception(frame, tmp_path):
         predictor.predict(color, depth, mask, INTRINSICS, classes={1: "cup"})
     with pytest.raises(ValueError, match="no instance"):
         predictor.predict(color, depth, np.zeros_like(mask), INTRINSICS)
-    with pytest.raises(ValueError, match="iterative"):
+    with pytest.raises(FileNotFoundError, match="no second stage"):
         predictor.predict(color, depth, mask, INTRINSICS, iterative=True)
     with pytest.raises(ValueError, match="backend"):
         dualpose.Predictor.load(run, backend="cuda")
     with pytest.raises(FileNotFoundError, match="nowhere"):
         dualpose.Predictor.load(tmp_path / "nowhere")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="not a checkpoint"):
+        dualpose.Predictor.load(tmp_path / "empty")
     # The predictor still works after refused calls.
     assert predictor.predict(color, depth, mask, INTRINSICS)
 

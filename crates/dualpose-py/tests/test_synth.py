@@ -72,6 +72,26 @@ def test_instance_styles_and_progress(tmp_path):
     )
     assert sum(summary["frames"]) == 6 and len(summary["objects"]) >= 2
     assert calls and calls[-1][1] == calls[-1][2] == 6 and calls[0][0] == "synth"
+    # The generated objects are named and flagged by the dataset catalogue.
+    catalogue = dualpose.DATASETS["ycb"]
+    for o in summary["objects"]:
+        assert catalogue["labels"][o["label"]] == o["name"]
+        assert (o["label"] in catalogue["symmetric"]) == o["symmetric"]
+
+
+def test_the_dataset_catalogue_names_every_family():
+    catalogue = dualpose.DATASETS
+    assert sorted(catalogue) == ["linemod", "nocs", "ycb"]
+    assert list(catalogue["nocs"]["labels"].values()) == list(dualpose.CLASS_NAMES[1:])
+    assert [catalogue["nocs"]["labels"][i] for i in catalogue["nocs"]["symmetric"]] == [
+        "bottle",
+        "bowl",
+        "can",
+    ]
+    assert catalogue["nocs"]["level"] == "category" and catalogue["ycb"]["level"] == "instance"
+    assert catalogue["linemod"]["symmetric"] == [10, 11]
+    assert catalogue["nocs"]["cameras"]["real"] == [591.0125, 590.16775, 322.525, 244.11084]
+    assert len(catalogue["ycb"]["labels"]) == 21
 
 
 def test_bad_settings_are_refused_by_name(tmp_path):

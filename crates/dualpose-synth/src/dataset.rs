@@ -25,11 +25,12 @@ use dualpose_data::nocs::pickles::{
     AnnotatedObject, DetectedObject, label_value, segmentation_value, write_pickle,
 };
 use dualpose_data::nocs::{
-    CAMERA_DEPTH_SENTINEL, CLASS_NAMES, CLASS_SYNSETS, MetaEntry, ModelRef, Style,
-    encode_camera_depth, encode_coord, format_meta,
+    CAMERA_DEPTH_SENTINEL, MetaEntry, ModelRef, Style, encode_camera_depth, encode_coord,
+    format_meta,
 };
 use dualpose_data::png_io::{write_png_u8, write_png_u16};
 use dualpose_data::{DataError, write_atomically};
+use dualpose_geometry::datasets::nocs::{CLASS_NAMES, CLASS_SYNSETS};
 use dualpose_geometry::similarity::Similarity;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

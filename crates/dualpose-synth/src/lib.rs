@@ -22,7 +22,7 @@ mod summary;
 use std::path::PathBuf;
 
 pub use dataset::{SynthConfig, SynthSummary, generate};
-pub use dualpose_data::synthesize::{InstanceStyle, SynthSettings, SynthStyle};
+pub use dualpose_data::synthesize::{SynthSettings, SynthStyle};
 pub use instance_level::{InstanceSummary, generate_instance_level};
 
 /// Errors of the generator.

@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use dualpose_data::nocs::CLASS_NAMES;
+use dualpose_geometry::datasets::nocs::CLASS_NAMES;
 
 use crate::{Generated, InstanceSummary, SynthSummary, instance_level};
 

@@ -8,8 +8,9 @@ use std::path::{Path, PathBuf};
 
 use dualpose_data::instance::masked_pixels;
 use dualpose_data::{linemod, ycb};
+use dualpose_geometry::datasets::Dataset;
 use dualpose_geometry::nalgebra::{Matrix3, Vector3};
-use dualpose_synth::{InstanceStyle, SynthConfig, generate_instance_level};
+use dualpose_synth::{SynthConfig, generate_instance_level};
 use serde_json::Value;
 
 fn expected() -> Value {
@@ -64,8 +65,8 @@ fn median_fit(
 fn ycb_frames_decode_as_scipy_decodes_them_and_the_poses_fit_the_depth() {
     let dir = tempfile::tempdir().expect("temp");
     let root = dir.path().join("ycb");
-    let summary = generate_instance_level(InstanceStyle::Ycb, &config(4, 2), &root, &|_, _| {})
-        .expect("synth");
+    let summary =
+        generate_instance_level(Dataset::Ycb, &config(4, 2), &root, &|_, _| {}).expect("synth");
     let expected = &expected()["ycb"];
     let classes = ycb::read_classes(&root.join("image_sets/classes.txt")).expect("classes");
     assert_eq!(
@@ -74,7 +75,12 @@ fn ycb_frames_decode_as_scipy_decodes_them_and_the_poses_fit_the_depth() {
         "classes.txt"
     );
     for o in &summary.objects {
-        assert_eq!(ycb::is_symmetric(o.label), o.symmetric, "{}", o.name);
+        assert_eq!(
+            Dataset::Ycb.is_symmetric(u32::from(o.label)),
+            o.symmetric,
+            "{}",
+            o.name
+        );
         assert_eq!(classes[usize::from(o.label) - 1], o.name);
     }
     let frames = expected["frames"].as_object().expect("frames");
@@ -106,7 +112,8 @@ fn ycb_frames_decode_as_scipy_decodes_them_and_the_poses_fit_the_depth() {
                 rows.push(object.translation[r]);
             }
             assert!(close(&rows, &numbers(pose), 1e-12), "{entry}: {rows:?}");
-            let name = &ycb::CLASSES[usize::from(object.class_index) - 1];
+            let name =
+                &dualpose_geometry::datasets::ycb::CLASSES[usize::from(object.class_index) - 1];
             let model = ycb::read_points_xyz(&root.join("models").join(name).join("points.xyz"))
                 .expect("points");
             let pixels = masked_pixels(
@@ -136,15 +143,14 @@ fn ycb_frames_decode_as_scipy_decodes_them_and_the_poses_fit_the_depth() {
 fn linemod_files_decode_as_pyyaml_decodes_them_and_the_poses_fit_the_depth() {
     let dir = tempfile::tempdir().expect("temp");
     let root: PathBuf = dir.path().join("linemod");
-    let summary =
-        generate_instance_level(InstanceStyle::Linemod, &config(10, 10), &root, &|_, _| {})
-            .expect("synth");
+    let summary = generate_instance_level(Dataset::Linemod, &config(10, 10), &root, &|_, _| {})
+        .expect("synth");
     let expected = expected()["linemod"].clone();
     let info = linemod::read_models_info(&root.join("models/models_info.yml")).expect("info");
     assert_eq!(info.len(), summary.objects.len());
     for o in &summary.objects {
         assert_eq!(
-            linemod::is_symmetric(u32::from(o.label)),
+            Dataset::Linemod.is_symmetric(u32::from(o.label)),
             o.symmetric,
             "{}",
             o.name
@@ -220,4 +226,17 @@ fn linemod_files_decode_as_pyyaml_decodes_them_and_the_poses_fit_the_depth() {
         }
     }
     assert!(fitted >= 8, "only {fitted} frames had enough pixels");
+}
+
+#[test]
+fn a_category_level_dataset_is_refused_before_anything_is_written() {
+    let dir = tempfile::tempdir().expect("temp");
+    let root: PathBuf = dir.path().join("nocs");
+    let err = generate_instance_level(Dataset::Nocs, &config(2, 1), &root, &|_, _| {})
+        .expect_err("NOCS is category level");
+    assert!(
+        matches!(&err, dualpose_synth::SynthError::Config(m) if m.contains("category level")),
+        "{err}"
+    );
+    assert!(!root.exists(), "nothing written");
 }

@@ -120,7 +120,7 @@ fn check_poses(root: &Path, style: Style) -> usize {
                 translation: label.translation,
             };
             let symmetric = dualpose_geometry::symmetry::Symmetry::nocs(
-                dualpose_data::instance::is_symmetric_class(class),
+                dualpose_geometry::datasets::Dataset::Nocs.is_symmetric(u32::from(class)),
             );
             let from_label = targets(&label_pose, &extents, &symmetric, &observed.centroid)
                 .expect("label targets");

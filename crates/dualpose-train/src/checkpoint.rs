@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::tensor::Device;
 use dualpose_data::loader::SamplerState;
+use dualpose_geometry::datasets::Dataset;
 use dualpose_model::loss::{Loss, LossKind};
 use dualpose_model::optim::{Adam, FusedAdam};
 use dualpose_model::{DualPoseNet, DualPoseNetConfig};
@@ -103,7 +104,7 @@ pub(crate) fn write_module<M: Module>(
 ) -> Result<()> {
     let parent = target
         .parent()
-        .with_context(|| format!("{}: no parent folder", target.display()))?;
+        .ok_or_else(|| TrainError::invalid(format!("{}: no parent folder", target.display())))?;
     std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
     let name = target
         .file_name()
@@ -151,7 +152,7 @@ pub fn read_state(dir: &Path) -> Result<TrainerState> {
 pub(crate) fn dualposenet_state(dir: &Path, state: serde_json::Value) -> Result<TrainerState> {
     let kind = kind_of(&state);
     if kind != "dualposenet" {
-        fail!(
+        fail!(Incompatible[dir];
             "{} is a {kind} checkpoint, and this needs DualPoseNet's (VI-Net's rotation is evaluated with `dualpose eval --vinet RUN` on a DualPoseNet run)",
             dir.display()
         );
@@ -189,20 +190,11 @@ pub(crate) fn run_config(dir: &Path) -> Result<Option<(PathBuf, toml::Table)>> {
     run_config_at(&run_folder(dir).join("config.toml"))
 }
 
-/// The classes of NOCS (its categories), as `(class id, name)` from 1.
-pub fn nocs_classes() -> Vec<(u8, String)> {
-    let names = &dualpose_data::nocs::CLASS_NAMES;
-    (1..names.len())
-        .map(|id| (id as u8, names[id].to_string()))
-        .collect()
-}
-
 /// The classes of the dataset the run of the checkpoint or run folder `dir` trained on, as
-/// `(class id, name)`: NOCS's categories, YCB-Video's objects (label value = `classes.txt`
-/// index + 1) or LineMOD's (object id, named `obj_01`, ...), by the `kind` of the first
-/// `[[data.train]]` source of the run folder's `config.toml` (NOCS's without one).
+/// `(class id, name)` ([`Dataset::labels`]): NOCS's categories, YCB-Video's objects or
+/// LineMOD's, by the `kind` of the first `[[data.train]]` source of the run folder's
+/// `config.toml` (NOCS's without one).
 pub fn run_classes(dir: &Path) -> Result<Vec<(u8, String)>> {
-    use dualpose_geometry::datasets::{linemod, ycb};
     let config = if dir.join("config.toml").is_file() {
         dir.join("config.toml")
     } else {
@@ -214,7 +206,7 @@ pub fn run_classes(dir: &Path) -> Result<Vec<(u8, String)>> {
         }
     };
     let Some((path, table)) = run_config_at(&config)? else {
-        return Ok(nocs_classes());
+        return Ok(Dataset::Nocs.labels());
     };
     let kind = table
         .get("data")
@@ -224,21 +216,13 @@ pub fn run_classes(dir: &Path) -> Result<Vec<(u8, String)>> {
         .and_then(|s| s.get("kind"))
         .and_then(|k| k.as_str())
         .unwrap_or("nocs");
-    Ok(match kind {
-        "ycb" => (1..)
-            .zip(ycb::CLASSES)
-            .map(|(id, name)| (id, name.to_string()))
-            .collect(),
-        "linemod" => linemod::OBJECTS
-            .iter()
-            .map(|&o| (o as u8, format!("obj_{o:02}")))
-            .collect(),
-        "nocs" => nocs_classes(),
-        other => fail!(
-            "{}: data.train kind {other:?} is not nocs, ycb or linemod",
+    match kind.parse::<Dataset>() {
+        Ok(dataset) => Ok(dataset.labels()),
+        Err(_) => fail!(
+            "{}: data.train kind {kind:?} is not nocs, ycb or linemod",
             path.display()
         ),
-    })
+    }
 }
 
 /// Reads `config.toml` at `path`, parsed; `None` when there is none.
@@ -302,14 +286,15 @@ pub fn resolve(path: &Path) -> Result<PathBuf> {
     };
     match list(&path.join("checkpoints"))?.pop() {
         Some((_, dir)) => Ok(dir),
-        // A path that does not exist is an I/O error (not found) under the same message, so
-        // callers can tell a missing path from a folder that holds no checkpoint.
-        None if !path.exists() => Err(std::io::Error::new(
-            std::io::ErrorKind::NotFound,
-            "no such file or folder",
-        ))
-        .with_context(not_one),
-        None => Err(TrainError::invalid(not_one())),
+        // A path that does not exist is not found, a folder without checkpoints is not one.
+        None if !path.exists() => Err(TrainError::NotFound {
+            path: path.to_path_buf(),
+            message: format!("{}: no such file or folder", not_one()),
+        }),
+        None => Err(TrainError::NotFound {
+            path: path.join("checkpoints"),
+            message: not_one(),
+        }),
     }
 }
 
@@ -403,6 +388,26 @@ pub(crate) fn read_optimizer(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_missing_path_and_a_folder_without_checkpoints_are_not_found_with_their_paths() {
+        let dir = tempfile::tempdir().expect("temp");
+        let nowhere = dir.path().join("nowhere");
+        let err = resolve(&nowhere).expect_err("missing");
+        assert!(
+            matches!(&err, TrainError::NotFound { path, message }
+                if path == &nowhere && message.ends_with("no such file or folder")),
+            "{err:?}"
+        );
+        let empty = dir.path().join("empty");
+        std::fs::create_dir(&empty).expect("mkdir");
+        let err = resolve(&empty).expect_err("no checkpoints");
+        assert!(
+            matches!(&err, TrainError::NotFound { path, message }
+                if path == &empty.join("checkpoints") && message.contains("not a checkpoint")),
+            "{err:?}"
+        );
+    }
 
     /// Writes a checkpoint atomically (with the checksums of its files in `state.json`) and keeps
     /// only the newest `keep`. `state.checksums` is filled in here.

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use dualpose_data::loader::Augment;
 use dualpose_data::nocs::Style;
 use dualpose_data::prepare::PoseSource;
+use dualpose_geometry::datasets::Level;
 use dualpose_geometry::iou::IouMode;
 use dualpose_model::infer::InferConfig;
 use dualpose_model::iterative::ResidualRefinerConfig;
@@ -204,7 +205,7 @@ impl Config {
                 .data
                 .train
                 .iter()
-                .any(|s| !matches!(s, SourceSection::Nocs(_)))
+                .any(|s| s.dataset().level() != Level::Category)
             {
                 fail!(Config["model.kind"]; "[model] kind = \"vinet\" trains on NOCS sources (category level) only");
             }

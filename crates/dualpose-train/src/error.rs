@@ -79,6 +79,24 @@ pub enum TrainError {
         /// What differs.
         message: String,
     },
+    /// A file or folder the request needs is not there (a checkpoint, a run's second stage,
+    /// the detections of a split).
+    #[error("{message}")]
+    NotFound {
+        /// What is missing.
+        path: PathBuf,
+        /// The message.
+        message: String,
+    },
+    /// A checkpoint or cache that exists but does not fit the request (another network, another
+    /// first stage, another grid).
+    #[error("{message}")]
+    Incompatible {
+        /// The checkpoint or cache.
+        path: PathBuf,
+        /// The message.
+        message: String,
+    },
     /// An invalid argument or state, described in full.
     #[error("{0}")]
     Invalid(String),
@@ -109,6 +127,14 @@ impl TrainError {
         Self::Invalid(message.into())
     }
 
+    /// A [`TrainError::NotFound`] error about `path`.
+    pub fn not_found(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
+        Self::NotFound {
+            path: path.into(),
+            message: message.into(),
+        }
+    }
+
     /// The error under any [`TrainError::Context`] layers: what to match on.
     pub fn root(&self) -> &TrainError {
         match self {
@@ -118,7 +144,8 @@ impl TrainError {
     }
 }
 
-/// Adds context to errors, as `anyhow::Context` does, keeping [`TrainError`] as the type.
+/// Adds context to errors, as `anyhow::Context` does, keeping [`TrainError`] as the type (for
+/// `Result`s only: a missing `Option` value names its own error kind with `ok_or_else`).
 pub trait Context<T> {
     /// Wraps the error with `context`.
     fn context(self, context: impl Into<String>) -> Result<T>;
@@ -142,22 +169,24 @@ impl<T, E: Into<TrainError>> Context<T> for std::result::Result<T, E> {
     }
 }
 
-impl<T> Context<T> for Option<T> {
-    fn context(self, context: impl Into<String>) -> Result<T> {
-        self.ok_or_else(|| TrainError::Invalid(context.into()))
-    }
-
-    fn with_context<S: Into<String>>(self, f: impl FnOnce() -> S) -> Result<T> {
-        self.ok_or_else(|| TrainError::Invalid(f().into()))
-    }
-}
-
 /// Returns early with a [`TrainError::Invalid`] built by `format!`, with a configuration error
 /// about a key (`fail!(Config["data.batch_size"]; "...", ...)`), or with the variant named before
 /// a `;`.
 macro_rules! fail {
     (Config[$key:expr]; $($arg:tt)*) => {
         return Err($crate::error::TrainError::config($key, format!($($arg)*)))
+    };
+    (NotFound[$path:expr]; $($arg:tt)*) => {
+        return Err($crate::error::TrainError::NotFound {
+            path: std::path::PathBuf::from($path),
+            message: format!($($arg)*),
+        })
+    };
+    (Incompatible[$path:expr]; $($arg:tt)*) => {
+        return Err($crate::error::TrainError::Incompatible {
+            path: std::path::PathBuf::from($path),
+            message: format!($($arg)*),
+        })
     };
     ($variant:ident; $($arg:tt)*) => {
         return Err($crate::error::TrainError::$variant(format!($($arg)*)))

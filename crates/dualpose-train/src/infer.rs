@@ -16,7 +16,7 @@ use dualpose_model::refine::RefineConfig;
 
 use crate::checkpoint;
 use crate::config::Config;
-use crate::error::{Context, Result, fail};
+use crate::error::{Result, TrainError, fail};
 use crate::predict::{PoseEstimate, PoseEstimator, object_rng};
 use crate::progress::Progress;
 
@@ -141,7 +141,7 @@ pub fn infer_frame(
     let ids = instance_ids(frame.mask, frame.mask_path)?;
     let mut objects = Vec::new();
     let mut overlay = Image::from_rgb(size.0, size.1, frame.color.data.clone())
-        .context("the colour image has an unexpected size")?;
+        .ok_or_else(|| TrainError::invalid("the colour image has an unexpected size"))?;
     let (kept, pixels_kept) = usable_instances(frame, &ids, predictor.min_points(), progress);
     let class_of = |id: u8| {
         frame

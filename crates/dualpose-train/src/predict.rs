@@ -12,6 +12,7 @@ use std::time::Instant;
 
 use burn::tensor::Device;
 use dualpose_data::instance::InstancePixels;
+use dualpose_geometry::camera::flip;
 use dualpose_geometry::nalgebra::Vector3;
 use dualpose_geometry::similarity::Similarity;
 use dualpose_model::infer::{
@@ -521,13 +522,7 @@ fn last_pass_points(first: &InstancePrediction) -> Option<Vec<Vector3<f64>>> {
     Some(
         points
             .iter()
-            .map(|q| {
-                Vector3::new(
-                    -(f64::from(q[0]) + c[0]),
-                    -(f64::from(q[1]) + c[1]),
-                    f64::from(q[2]) + c[2],
-                )
-            })
+            .map(|q| flip(&(Vector3::from(q.map(f64::from)) + Vector3::from(c))))
             .collect(),
     )
 }

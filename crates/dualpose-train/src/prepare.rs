@@ -7,10 +7,11 @@ use std::time::Instant;
 
 use dualpose_data::cache::Cache;
 use dualpose_data::check::{OnError, tally};
-use dualpose_data::nocs::{CLASS_NAMES, read_image_list};
+use dualpose_data::nocs::read_image_list;
 use dualpose_data::prepare::{
     DatasetKind, Freshness, PipelineSettings, PrepareJob, Prepared, Stale, build, freshness,
 };
+use dualpose_geometry::datasets::{Dataset, nocs::class_name};
 
 use crate::config::{Config, LinemodSplit, SourceSection};
 use crate::error::{Context, Result, fail};
@@ -119,7 +120,7 @@ pub(crate) fn linemod_frames(
     list: LinemodSplit,
 ) -> Result<Vec<String>> {
     let objects = if objects.is_empty() {
-        dualpose_data::linemod::OBJECTS.to_vec()
+        dualpose_geometry::datasets::linemod::OBJECTS.to_vec()
     } else {
         objects.to_vec()
     };
@@ -216,7 +217,7 @@ pub fn prepare_all(config: &Config, out: &Path, progress: &dyn Progress) -> Resu
             )
         })?;
         drop(task);
-        let nocs = matches!(source, SourceSection::Nocs(_));
+        let nocs = source.dataset() == Dataset::Nocs;
         progress.note(&summary(dir, &result, start.elapsed().as_secs_f64(), nocs));
     }
     Ok(PreparedCaches {
@@ -233,7 +234,7 @@ fn summary(dir: &Path, result: &Prepared, seconds: f64, nocs: bool) -> String {
         .iter()
         .enumerate()
         .filter(|(_, n)| **n > 0)
-        .map(|(c, n)| match (nocs, CLASS_NAMES.get(c)) {
+        .map(|(c, n)| match (nocs, class_name(c as i64)) {
             (true, Some(name)) => format!("{name} {n}"),
             _ => format!("class {c}: {n}"),
         })

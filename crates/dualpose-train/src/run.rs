@@ -304,7 +304,7 @@ impl<'r, S: Stage> StageLoop<'r, S> {
     fn module(&self) -> Result<&S::Module> {
         self.module
             .as_ref()
-            .context("the module was lost in a failed optimizer step")
+            .ok_or_else(|| TrainError::invalid("the module was lost in a failed optimizer step"))
     }
 
     /// Trains to the stage's last step, then plots the losses.
@@ -376,7 +376,7 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         let (loaded, state_after) = self
             .loader
             .next_batch()
-            .context("the data loader stopped")?;
+            .ok_or_else(|| TrainError::invalid("the data loader stopped"))?;
         let batch = loaded?;
         let main = self.stage.device();
         let (mut values, grads) = gradients(
@@ -395,7 +395,10 @@ impl<'r, S: Stage> StageLoop<'r, S> {
         }
         let lr = self.facts.schedule.at(self.step - self.facts.first_step);
         drop(batch);
-        let module = self.module.take().context("the module is missing")?;
+        let module = self
+            .module
+            .take()
+            .ok_or_else(|| TrainError::invalid("the module is missing"))?;
         self.module = Some(self.optimizer.step(lr, module, grads)?);
         self.step += 1;
         self.sampler = state_after;

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::batch::CacheDataset;
 use crate::checkpoint;
 use crate::config::{Config, ModelConfig};
-use crate::error::{Context, Result, fail};
+use crate::error::{Context, Result, TrainError, fail};
 use crate::iterative::stage::IterativeStage;
 use crate::log::{LogLine, read_log};
 use crate::pose_stage::PoseStage;
@@ -97,7 +97,7 @@ pub fn train(
 ) -> Result<TrainSummary> {
     let device = devices
         .first()
-        .context("training needs at least one device")?;
+        .ok_or_else(|| TrainError::invalid("training needs at least one device"))?;
     let settings = RunSettings::of(config);
     settings.check_devices(devices.len())?;
     let mut config = match options.second_stage_only {
@@ -174,7 +174,7 @@ pub fn second_stage_config(config: &Config, run_dir: &Path) -> Result<Config> {
         );
     }
     let Some((step, _)) = checkpoint::list(&run_dir.join("checkpoints"))?.pop() else {
-        fail!(
+        fail!(NotFound[run_dir.join("checkpoints")];
             "{} has no first-stage checkpoint to train a second stage on",
             run_dir.display()
         );
@@ -240,7 +240,7 @@ fn open_caches(
     let set = Arc::new(TrainingSet::open(&caches.train)?);
     let (grid, n_points) = config.cache_shape();
     if (set.grid(), set.n_points()) != (grid, n_points) {
-        fail!(
+        fail!(Incompatible[&config.data.cache_dir];
             "the caches hold {} x {} maps with {} points but the model wants grid {grid} and {n_points} points; run `dualpose prepare` again",
             set.grid(),
             set.grid(),

@@ -667,7 +667,7 @@ fn frame_inference(dir: &Path, run_a: &Path) {
         depth_path: &file("_depth.png"),
         mask_path: &mask_path,
         classes: dualpose_train::infer::classes_of_meta(&file("_meta.txt")).unwrap(),
-        class_names: &dualpose_train::checkpoint::nocs_classes(),
+        class_names: &dualpose_geometry::datasets::Dataset::Nocs.labels(),
         intrinsics: dualpose_data::nocs::Style::Real.intrinsics(),
     };
     let inference = infer_frame(&frame, &predictor, &Quiet).unwrap();

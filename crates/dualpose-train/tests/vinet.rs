@@ -314,11 +314,11 @@ fn vinet_rotation_is_evaluated_on_dualposenet_translation_and_size() {
         &wrong,
         &Quiet,
     )
-    .unwrap_err()
-    .to_string();
+    .unwrap_err();
     assert!(
-        error.contains("state.json") || error.contains("VI-Net"),
-        "{error}"
+        matches!(error.root(), dualpose_train::TrainError::Incompatible { path, message }
+            if path.starts_with(dir.join("dualposenet")) && message.contains("VI-Net")),
+        "{error:?}"
     );
 
     // The VI-Net run on its own: its translation and size, its rotation, the vinet variant.

@@ -9,7 +9,6 @@ use crate::DataError;
 use crate::linemod::LinemodPose;
 use crate::nocs::{FramePaths, ModelRef, Style};
 use crate::png_io::{PngDefect, PngHeader, inspect_png};
-use crate::prepare::IMPROPER_MUG;
 
 /// What checking one frame found.
 #[derive(Debug, Default)]
@@ -138,10 +137,7 @@ impl<'a> FrameChecker<'a> {
             frame.check.files += 1;
             match crate::nocs::read_meta(&paths.meta) {
                 Ok(meta) => {
-                    for entry in meta.iter().filter(|e| {
-                        e.class_id != 0
-                            && !(style == Style::Camera && e.model.name() == IMPROPER_MUG)
-                    }) {
+                    for entry in meta.iter().filter(|e| e.is_trained_on(style)) {
                         self.nocs_model(frame, &entry.model);
                     }
                 }

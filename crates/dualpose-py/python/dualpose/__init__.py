@@ -19,6 +19,8 @@ checkpoint file that fails its checksum), each with a message naming the argumen
 Long calls release the GIL.
 """
 
+import json
+
 from . import _native
 from ._deploy import export_onnx, observed_points, spherical_maps, ts_inputs
 from ._frames import read_color, read_depth, read_mask, read_meta
@@ -48,6 +50,13 @@ __version__: str = _native.__version__
 CorruptedError = _native.CorruptedError
 #: The NOCS class names by id (0: background / distractor).
 CLASS_NAMES: tuple = tuple(_native.CLASS_NAMES)
+#: The dataset catalogue: for ``nocs``, ``ycb`` and ``linemod`` its ``title``, ``level``
+#: (``category`` or ``instance``), ``labels`` (label → name, as ``Predictor.class_names``),
+#: ``symmetric`` labels and ``cameras`` (name → ``[fx, fy, cx, cy]``).
+DATASETS: dict = {
+    name: {**entry, "labels": {label: text for label, text in entry["labels"]}}
+    for name, entry in json.loads(_native.DATASETS_JSON).items()
+}
 #: The Burn backends compiled into this build, default first.
 BACKENDS: tuple = tuple(_native.BACKENDS)
 
@@ -55,6 +64,7 @@ __all__ = [
     "BACKENDS",
     "CLASS_NAMES",
     "CorruptedError",
+    "DATASETS",
     "Predictor",
     "accuracy_below",
     "add",

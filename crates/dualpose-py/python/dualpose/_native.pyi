@@ -11,6 +11,7 @@ Progress = Union[bool, Callable[[str, int, int, str], Any], None]
 
 __version__: str
 CLASS_NAMES: List[str]
+DATASETS_JSON: str
 BACKENDS: List[str]
 DEFAULT_BACKEND: str
 

@@ -15,8 +15,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use dualpose_data::linemod::{
-    INTRINSICS, LinemodPose, ModelInfo, format_frame_list, format_gt, format_info,
-    format_models_info, object_dir,
+    LinemodPose, ModelInfo, format_frame_list, format_gt, format_info, format_models_info,
+    object_dir,
 };
 use dualpose_data::png_io::{write_png_u8, write_png_u16};
 use dualpose_data::write_atomically;
@@ -24,8 +24,8 @@ use dualpose_geometry::nalgebra::Vector3;
 use rand::Rng;
 
 use super::{
-    Context, InstanceObject, InstanceStyle, InstanceSummary, apply_looks, choose_models,
-    noisy_depth, object_bbox, object_summaries, run_parallel,
+    Context, InstanceObject, InstanceSummary, apply_looks, choose_models, noisy_depth, object_bbox,
+    object_summaries, run_parallel,
 };
 use crate::SynthError;
 use crate::dataset::{SynthConfig, create_dir, rng_for};
@@ -80,7 +80,7 @@ fn write_frame(
         &ctx.models,
         &scene,
         &camera,
-        &INTRINSICS,
+        &dualpose_geometry::datasets::linemod::CAMERA,
         (WIDTH, HEIGHT),
         2.0,
         &mut rng,
@@ -127,7 +127,7 @@ fn write_models(out: &Path, objects: &[InstanceObject]) -> Result<(), SynthError
     for o in objects {
         let mm: Vec<Vector3<f64>> = o.points.iter().map(|p| p * 1000.0).collect();
         write_atomically(
-            &dir.join(format!("obj_{:02}.ply", o.label)),
+            &dualpose_data::linemod::model_path(out, u32::from(o.label)),
             dualpose_data::ply::format_ply_vertices(&mm).as_bytes(),
         )?;
         let (lo, hi) = mm.iter().fold(
@@ -202,7 +202,7 @@ pub(super) fn generate(
         write_atomically(&dir.join("gt.yml"), format_gt(&gt).as_bytes())?;
         write_atomically(
             &dir.join("info.yml"),
-            format_info(&ids, &INTRINSICS, 1.0).as_bytes(),
+            format_info(&ids, &dualpose_geometry::datasets::linemod::CAMERA, 1.0).as_bytes(),
         )?;
         write_atomically(&dir.join("train.txt"), format_frame_list(&train).as_bytes())?;
         write_atomically(&dir.join("test.txt"), format_frame_list(&test).as_bytes())?;
@@ -210,7 +210,7 @@ pub(super) fn generate(
         frames[2] += test.len();
     }
     Ok(InstanceSummary {
-        style: InstanceStyle::Linemod,
+        style: dualpose_geometry::datasets::Dataset::Linemod,
         frames,
         annotations,
         objects: object_summaries(objects),

@@ -20,7 +20,9 @@ use crate::mesh::{Mesh, Part, cuboid};
 use crate::render::{NO_OBJECT, Rendered, gaussian};
 use crate::scene::{Appearance, Layout, Model, appearance};
 use crate::shapes::{ShapeClass, generate as generate_shape};
-use crate::{InstanceStyle, SynthError};
+use dualpose_geometry::datasets::Dataset;
+
+use crate::SynthError;
 
 /// One object instance of the dataset.
 #[derive(Debug, Clone)]
@@ -55,39 +57,44 @@ enum Shape {
     Block([f64; 3]),
 }
 
-/// `(label, name, shape, symmetric, diagonal in metres)` of each style's objects. The symmetric
-/// ones are symmetric in shape and uniformly coloured, as the datasets' flagged objects are.
-fn specs(style: InstanceStyle) -> Vec<(u8, &'static str, Shape, bool, f64)> {
+/// `(label, shape, diagonal in metres)` of the objects generated for each instance-level
+/// dataset (none for a category-level one); their names and which are symmetric are the
+/// catalogue's ([`object_name`], [`Dataset::is_symmetric`]). The symmetric ones are symmetric in
+/// shape and uniformly coloured, as the datasets' flagged objects are.
+fn specs(style: Dataset) -> Vec<(u8, Shape, f64)> {
     use ShapeClass::*;
     match style {
-        InstanceStyle::Ycb => vec![
-            (1, "002_master_chef_can", Shape::Category(Can), false, 0.16),
-            (
-                5,
-                "006_mustard_bottle",
-                Shape::Category(Bottle),
-                false,
-                0.21,
-            ),
-            (14, "025_mug", Shape::Category(Mug), false, 0.14),
-            (15, "035_power_drill", Shape::Category(Camera), false, 0.19),
-            (13, "024_bowl", Shape::Category(Bowl), true, 0.17),
-            (
-                21,
-                "061_foam_brick",
-                Shape::Block([1.0, 0.75, 0.62]),
-                true,
-                0.09,
-            ),
+        Dataset::Ycb => vec![
+            (1, Shape::Category(Can), 0.16),
+            (5, Shape::Category(Bottle), 0.21),
+            (14, Shape::Category(Mug), 0.14),
+            (15, Shape::Category(Camera), 0.19),
+            (13, Shape::Category(Bowl), 0.17),
+            (21, Shape::Block([1.0, 0.75, 0.62]), 0.09),
         ],
-        InstanceStyle::Linemod => vec![
-            (1, "ape", Shape::Category(Mug), false, 0.12),
-            (2, "benchvise", Shape::Category(Camera), false, 0.22),
-            (5, "can", Shape::Category(Can), false, 0.19),
-            (10, "eggbox", Shape::Block([1.0, 0.45, 0.7]), true, 0.16),
-            (11, "glue", Shape::Category(Bottle), true, 0.17),
+        Dataset::Linemod => vec![
+            (1, Shape::Category(Mug), 0.12),
+            (2, Shape::Category(Camera), 0.22),
+            (5, Shape::Category(Can), 0.19),
+            (10, Shape::Block([1.0, 0.45, 0.7]), 0.16),
+            (11, Shape::Category(Bottle), 0.17),
         ],
+        Dataset::Nocs => Vec::new(),
     }
+}
+
+/// The catalogue's name of object `label` of `style` (YCB-Video: its `classes.txt` name,
+/// LineMOD: `ape`, ...).
+fn object_name(style: Dataset, label: u8) -> &'static str {
+    use dualpose_geometry::datasets::{linemod, ycb};
+    let name = match style {
+        Dataset::Ycb => usize::from(label)
+            .checked_sub(1)
+            .and_then(|i| ycb::CLASSES.get(i).copied()),
+        Dataset::Linemod => linemod::object_title(u32::from(label)),
+        Dataset::Nocs => None,
+    };
+    name.unwrap_or("object")
 }
 
 /// Surface points drawn uniformly by area (`count` of them), scaled to metres.
@@ -128,11 +135,15 @@ fn surface_points<R: Rng + ?Sized>(
 const MODEL_POINTS: usize = 2000;
 
 /// The objects of a style, drawn from `seed`: the same seed gives the same instances.
-pub fn object_library(style: InstanceStyle, seed: u64) -> Vec<InstanceObject> {
+pub fn object_library(style: Dataset, seed: u64) -> Vec<InstanceObject> {
     let mut rng = rng_for(seed, 10, 0);
     specs(style)
         .into_iter()
-        .map(|(label, name, shape, symmetric, diagonal)| {
+        .map(|(label, shape, diagonal)| {
+            let (name, symmetric) = (
+                object_name(style, label),
+                style.is_symmetric(u32::from(label)),
+            );
             let (class, mesh) = match shape {
                 Shape::Category(class) => (class, generate_shape(class, &mut rng)),
                 Shape::Block(h) => (
@@ -343,8 +354,8 @@ pub struct ObjectSummary {
 /// What an instance-level generation wrote.
 #[derive(Debug, Clone, Serialize)]
 pub struct InstanceSummary {
-    /// The layout.
-    pub style: InstanceStyle,
+    /// The layout: the dataset it imitates.
+    pub style: Dataset,
     /// Frames per split: train, validation (YCB only), test.
     pub frames: [usize; 3],
     /// Annotated visible objects over all frames.
@@ -357,35 +368,52 @@ pub struct InstanceSummary {
 
 /// Where the generator writes the lists of the train, validation and test splits of `style`
 /// (`-` for none).
-pub fn split_lists(style: InstanceStyle) -> [&'static str; 3] {
+pub fn split_lists(style: Dataset) -> [&'static str; 3] {
     match style {
-        InstanceStyle::Ycb => [
+        Dataset::Nocs => ["train_list.txt", "holdout_list.txt", "test_list.txt"],
+        Dataset::Ycb => [
             "image_sets/train.txt",
             "image_sets/val.txt",
             "image_sets/keyframe.txt",
         ],
-        InstanceStyle::Linemod => ["data/*/train.txt", "-", "data/*/test.txt"],
+        Dataset::Linemod => ["data/*/train.txt", "-", "data/*/test.txt"],
     }
 }
 
-/// Generates an instance-level dataset of `style` into `out` (missing or empty). Of
+/// The writer of one instance-level layout's frames ([`ycb::generate`], [`linemod::generate`]).
+type WriteFrames = fn(
+    &SynthConfig,
+    &[InstanceObject],
+    &Path,
+    &(dyn Fn(usize, usize) + Sync),
+) -> Result<InstanceSummary, SynthError>;
+
+/// Generates an instance-level dataset of `style` into `out` (missing or empty); a
+/// category-level `style` is refused. Of
 /// `config`, `images`, `seed`, `views_per_scene` (YCB frames per video), `test_fraction`,
 /// `holdout_fraction` (YCB validation videos), `objects`, `distractors`, the depth noise and
 /// `threads` apply.
 pub fn generate_instance_level(
-    style: InstanceStyle,
+    style: Dataset,
     config: &SynthConfig,
     out: &Path,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<InstanceSummary, SynthError> {
+    let write_frames: WriteFrames = match style {
+        Dataset::Ycb => ycb::generate,
+        Dataset::Linemod => linemod::generate,
+        Dataset::Nocs => {
+            return Err(SynthError::Config(format!(
+                "style {style}: {} is category level; generate it with style camera or real",
+                style.title()
+            )));
+        }
+    };
     config.check()?;
     crate::dataset::check_output(out)?;
     let start = std::time::Instant::now();
     let objects = object_library(style, config.seed);
-    let mut summary = match style {
-        InstanceStyle::Ycb => ycb::generate(config, &objects, out, progress)?,
-        InstanceStyle::Linemod => linemod::generate(config, &objects, out, progress)?,
-    };
+    let mut summary = write_frames(config, &objects, out, progress)?;
     summary.seconds = start.elapsed().as_secs_f64();
     let manifest = serde_json::json!({
         "generator": concat!("dualpose-synth ", env!("CARGO_PKG_VERSION")),

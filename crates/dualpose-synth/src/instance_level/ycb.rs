@@ -15,12 +15,13 @@ use std::path::Path;
 
 use dualpose_data::png_io::{write_png_u8, write_png_u16};
 use dualpose_data::write_atomically;
-use dualpose_data::ycb::{CAMERA_1, CLASSES, YcbMeta, YcbObject, format_points_xyz, write_meta};
+use dualpose_data::ycb::{YcbMeta, YcbObject, format_points_xyz, write_meta};
+use dualpose_geometry::datasets::ycb::{CAMERA_1, CLASSES};
 use rand::Rng;
 
 use super::{
-    Context, InstanceObject, InstanceStyle, InstanceSummary, apply_looks, choose_models,
-    noisy_depth, object_summaries, run_parallel, visible_pixels,
+    Context, InstanceObject, InstanceSummary, apply_looks, choose_models, noisy_depth,
+    object_summaries, run_parallel, visible_pixels,
 };
 use crate::SynthError;
 use crate::dataset::{SynthConfig, create_dir, rng_for};
@@ -241,7 +242,7 @@ pub(super) fn generate(
     })?;
     let frames = write_lists(out, &videos)?;
     Ok(InstanceSummary {
-        style: InstanceStyle::Ycb,
+        style: dualpose_geometry::datasets::Dataset::Ycb,
         frames,
         annotations: annotations.iter().sum(),
         objects: object_summaries(objects),

@@ -2,6 +2,7 @@
 //! tagged by `kind` and taking exactly its own keys.
 
 use super::*;
+use dualpose_geometry::datasets::Dataset;
 
 /// Serde for the types that read and write themselves as text (`Style`, `IouMode`).
 pub(super) mod as_text {
@@ -125,6 +126,15 @@ pub enum SourceSection {
 }
 
 impl SourceSection {
+    /// The dataset the split belongs to.
+    pub fn dataset(&self) -> Dataset {
+        match self {
+            Self::Nocs(_) => Dataset::Nocs,
+            Self::Ycb(_) => Dataset::Ycb,
+            Self::Linemod(_) => Dataset::Linemod,
+        }
+    }
+
     /// The data root.
     pub fn root(&self) -> &Path {
         match self {
@@ -223,6 +233,15 @@ pub enum TestSection {
 }
 
 impl TestSection {
+    /// The dataset the split belongs to.
+    pub fn dataset(&self) -> Dataset {
+        match self {
+            Self::Nocs(_) => Dataset::Nocs,
+            Self::Ycb(_) => Dataset::Ycb,
+            Self::Linemod(_) => Dataset::Linemod,
+        }
+    }
+
     fn root_mut(&mut self) -> &mut PathBuf {
         match self {
             Self::Nocs(s) => &mut s.root,

@@ -15,7 +15,7 @@ use dualpose_geometry::similarity::Similarity;
 use super::unreadable::Unreadable;
 use super::{EvalRequest, EvalSummary, Variant};
 use crate::config::{LinemodTest, TestSection, YcbTest};
-use crate::error::{Context, Result, fail};
+use crate::error::{Context, Result, TrainError, fail};
 use crate::predict::{PoseEstimator, Prediction, object_rng};
 use crate::progress::Progress;
 
@@ -181,7 +181,7 @@ impl LinemodObjects {
                 .map(|p| p / 1000.0)
                 .collect();
             let model = ObjectModel::new(points)
-                .with_context(|| format!("{}: no vertices", ply.display()))?;
+                .ok_or_else(|| TrainError::invalid(format!("{}: no vertices", ply.display())))?;
             loaded.models.insert(obj, model);
             let gt = dualpose_data::linemod::object_dir(&split.root, obj).join("gt.yml");
             loaded
@@ -200,7 +200,7 @@ impl InstanceEval<'_> {
         progress: &dyn Progress,
     ) -> Result<Unreadable> {
         let objects = if split.objects.is_empty() {
-            dualpose_data::linemod::OBJECTS.to_vec()
+            dualpose_geometry::datasets::linemod::OBJECTS.to_vec()
         } else {
             split.objects.clone()
         };
@@ -254,16 +254,18 @@ impl InstanceEval<'_> {
         frame_id: u32,
         collector: &mut Collector,
     ) -> Result<()> {
-        let truth = known
-            .truth(obj, frame_id)
-            .with_context(|| format!("object {obj} frame {frame_id}: no annotation in gt.yml"))?;
+        let truth = known.truth(obj, frame_id).ok_or_else(|| {
+            TrainError::invalid(format!(
+                "object {obj} frame {frame_id}: no annotation in gt.yml"
+            ))
+        })?;
         let frame = dualpose_data::linemod::read_frame(&split.root, obj, frame_id, split.segnet)?;
         let pixels = masked_pixels(
             &frame.color,
             &frame.depth,
             |i| frame.mask[i],
             None,
-            &dualpose_data::linemod::INTRINSICS,
+            &dualpose_geometry::datasets::linemod::CAMERA,
         );
         if pixels.points.is_empty() {
             collector.record_lost(&truth.truth(known));
@@ -291,7 +293,7 @@ impl LinemodTruth {
             name: &self.name,
             model: &known.models[&self.obj],
             gt: self.gt,
-            symmetric: dualpose_data::linemod::is_symmetric(self.obj),
+            symmetric: dualpose_geometry::datasets::Dataset::Linemod.is_symmetric(self.obj),
             diameter: Some(known.diameters[&self.obj]),
         }
     }
@@ -351,7 +353,7 @@ fn frame_models<'c>(
             let points = dualpose_data::ycb::read_points_xyz(&path)?;
             slot.insert(
                 ObjectModel::new(points)
-                    .with_context(|| format!("{}: no points", path.display()))?,
+                    .ok_or_else(|| TrainError::invalid(format!("{}: no points", path.display())))?,
             );
         }
         names.push(name);
@@ -406,8 +408,12 @@ impl InstanceEval<'_> {
         known: &mut YcbModels,
         collector: &mut Collector,
     ) -> Result<()> {
-        let prefix = find_prefix(&split.root, entry)
-            .with_context(|| format!("frame `{entry}` not found under {}", split.root.display()))?;
+        let prefix = find_prefix(&split.root, entry).ok_or_else(|| {
+            TrainError::not_found(
+                split.root.join(entry),
+                format!("frame `{entry}` not found under {}", split.root.display()),
+            )
+        })?;
         let frame = dualpose_data::ycb::read_frame(&prefix)?;
         let segmentation = posecnn_segmentation(split, k, &frame)?;
         let intrinsics = dualpose_data::ycb::frame_intrinsics(&frame.meta, entry, &prefix)?;
@@ -484,7 +490,7 @@ fn ycb_truth<'m>(
             rotation: object.rotation,
             translation: object.translation,
         },
-        symmetric: dualpose_data::ycb::is_symmetric(c),
+        symmetric: dualpose_geometry::datasets::Dataset::Ycb.is_symmetric(u32::from(c)),
         diameter: None,
     }
 }

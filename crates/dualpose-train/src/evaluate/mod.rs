@@ -18,6 +18,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use burn::tensor::Device;
+use dualpose_geometry::datasets::Level;
 
 use crate::checkpoint;
 use crate::config::{Config, TestSection};
@@ -99,34 +100,16 @@ pub struct EvalRequest {
     pub out: Option<PathBuf>,
 }
 
-/// The two kinds of test split, which report different variants.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SplitKind {
-    /// NOCS-format (CAMERA25, REAL275, generated): category level.
-    Nocs,
-    /// YCB-Video or LineMOD: instance level.
-    Instance,
-}
-
-impl SplitKind {
-    /// The kind of `test`.
-    pub fn of(test: &TestSection) -> Self {
-        match test {
-            TestSection::Nocs(_) => Self::Nocs,
-            TestSection::Ycb(_) | TestSection::Linemod(_) => Self::Instance,
-        }
-    }
-}
-
 impl EvalRequest {
-    /// The variants evaluated, in report order. On NOCS splits: the explicit pose (left out
+    /// The variants evaluated on a split of `level`, in report order. On category-level
+    /// (NOCS) splits: the explicit pose (left out
     /// when only `refine` is asked), the implicit one with `variants` (and an implicit
     /// decoder), the refined one with `refine`, VI-Net's rotation with `vinet`, and the PCA
     /// baseline. On instance-level splits:
     /// the explicit pose, the refined one with `refine`, the second stage's with `iterative`, and
     /// `refined+iterative` with both.
-    pub fn variants(&self, kind: SplitKind, has_implicit: bool) -> Vec<Variant> {
-        if kind == SplitKind::Instance {
+    pub fn variants(&self, level: Level, has_implicit: bool) -> Vec<Variant> {
+        if level == Level::Instance {
             let mut variants = vec![Variant::Explicit];
             if self.refine {
                 variants.push(Variant::Refined);
@@ -207,7 +190,7 @@ pub fn evaluate(
         .transpose()?;
     let mut loaded = LoadedModel::load(&dir, device, config.infer_config(), refine)?;
     if request.iterative {
-        if matches!(test, TestSection::Nocs(_)) {
+        if test.dataset().level() == Level::Category {
             fail!(
                 "--iterative applies to YCB-Video and LineMOD splits (the instance-level path of DualPoseNet (Iterative))"
             );
@@ -218,7 +201,7 @@ pub fn evaluate(
             .load_second_stage(&dir, overrides)?;
     }
     if let Some(vinet) = &request.vinet {
-        if !matches!(test, TestSection::Nocs(_)) {
+        if test.dataset().level() != Level::Category {
             fail!("--vinet applies to NOCS splits (VI-Net estimates category-level rotations)");
         }
         loaded
@@ -234,12 +217,12 @@ pub fn evaluate(
     let seed = config.optim.seed;
     let variants = match &mut loaded {
         LoadedModel::DualPoseNet(predictor, state) => {
-            let variants = request.variants(SplitKind::of(test), state.model.implicit);
+            let variants = request.variants(test.dataset().level(), state.model.implicit);
             predictor.implicit = variants.contains(&Variant::Implicit);
             variants
         }
         LoadedModel::VINet(_) => {
-            if !matches!(test, TestSection::Nocs(_)) {
+            if test.dataset().level() != Level::Category {
                 fail!("a VI-Net checkpoint evaluates on NOCS splits (category level) only");
             }
             request.vinet_variants()
@@ -294,7 +277,7 @@ mod tests {
             limit: None,
             out: None,
         };
-        let nocs = SplitKind::Nocs;
+        let nocs = Level::Category;
         assert_eq!(request.variants(nocs, true), [Variant::Explicit]);
         let all = EvalRequest {
             refine: true,
@@ -314,7 +297,7 @@ mod tests {
             ]
         );
         assert_eq!(all.variants(nocs, false).len(), 4, "no implicit decoder");
-        let instance = SplitKind::Instance;
+        let instance = Level::Instance;
         assert_eq!(request.variants(instance, true), [Variant::Explicit]);
         let both = EvalRequest {
             refine: true,

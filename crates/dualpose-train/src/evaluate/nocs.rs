@@ -93,7 +93,7 @@ impl NocsEval<'_> {
         let mut files: Vec<PathBuf> = dualpose_eval::results::result_files(&detections_dir)
             .with_context(|| format!("listing the detections in {}", detections_dir.display()))?;
         if files.is_empty() {
-            fail!(
+            fail!(NotFound[&detections_dir];
                 "no detection pickles (*.pkl) under {}",
                 detections_dir.display()
             );
@@ -146,11 +146,14 @@ impl NocsEval<'_> {
         let (image_path, gt) = FrameResult::ground_truth(&detections.dict)
             .map_err(|m| TrainError::invalid(format!("{}: {m}", file.display())))?;
         let path_text = detections.image_path.clone().unwrap_or(image_path);
-        let prefix = find_frame(&self.split.root, &path_text).with_context(|| {
-            format!(
-                "{}: image_path `{path_text}` not found under {}",
-                file.display(),
-                self.split.root.display()
+        let prefix = find_frame(&self.split.root, &path_text).ok_or_else(|| {
+            TrainError::not_found(
+                self.split.root.join(&path_text),
+                format!(
+                    "{}: image_path `{path_text}` not found under {}",
+                    file.display(),
+                    self.split.root.display()
+                ),
             )
         })?;
         let paths = FramePaths::new(&prefix);

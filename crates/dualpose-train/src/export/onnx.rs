@@ -284,7 +284,7 @@ fn metadata(network: &Network, origin: Origin) -> Result<Metadata> {
         .with("opset", dualpose_onnx::OPSET.to_string());
     let classes = match &origin {
         Origin::Checkpoint { dir, .. } => checkpoint::run_classes(dir)?,
-        Origin::Seed(_) => checkpoint::nocs_classes(),
+        Origin::Seed(_) => dualpose_geometry::datasets::Dataset::Nocs.labels(),
     };
     m = match origin {
         Origin::Checkpoint {

@@ -22,6 +22,7 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use dualpose_data::loader::SamplerState;
+use dualpose_geometry::datasets::{Dataset, Level};
 use dualpose_model::DualPoseNet;
 use dualpose_model::iterative::{
     ResidualRefiner, ResidualRefinerConfig, compose, residual_loss, to_object_frame,
@@ -143,7 +144,7 @@ impl SecondStage {
             _ => newest(&run)?,
         };
         let Some(dir) = chosen else {
-            fail!(
+            fail!(NotFound[stage_dir(&run).join("checkpoints")];
                 "{} has no second stage ({} holds no checkpoint): train it with [iterative] enabled = true",
                 run.display(),
                 stage_dir(&run).join("checkpoints").display()
@@ -152,7 +153,7 @@ impl SecondStage {
         let (refiner, state) = load_refiner(&dir, device)?;
         let wanted = FirstStageRef::of(first)?;
         if state.first_stage != wanted {
-            fail!(
+            fail!(Incompatible[&dir];
                 "{} refines the first-stage checkpoint of step {} ({}), not {} (step {}, {})",
                 dir.display(),
                 state.first_stage.step,
@@ -415,41 +416,23 @@ pub(crate) fn stage_loss(
     (total, values)
 }
 
-/// Whether the instances of a batch are scored with ADD-S: the datasets' symmetric objects
-/// (YCB-Video class indices, LineMOD object ids); NOCS sources have none (their symmetric
-/// classes are canonicalised in the targets).
-pub(crate) fn symmetric_of(classes: &[u8], dataset: DatasetFamily) -> Vec<bool> {
+/// Whether the instances of a batch are scored with ADD-S: the instance-level datasets'
+/// symmetric objects ([`Dataset::is_symmetric`] of YCB-Video labels, LineMOD object ids);
+/// category-level sources have none (their symmetric classes are canonicalised in the targets).
+pub(crate) fn symmetric_of(classes: &[u8], dataset: Dataset) -> Vec<bool> {
+    let instance_level = dataset.level() == Level::Instance;
     classes
         .iter()
-        .map(|&c| match dataset {
-            DatasetFamily::Ycb => dualpose_data::ycb::is_symmetric(c),
-            DatasetFamily::Linemod => dualpose_data::linemod::is_symmetric(u32::from(c)),
-            DatasetFamily::Nocs => false,
-        })
+        .map(|&c| instance_level && dataset.is_symmetric(u32::from(c)))
         .collect()
 }
 
-/// The dataset family of the training sources (the symmetric objects differ).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum DatasetFamily {
-    /// NOCS-format.
-    Nocs,
-    /// YCB-Video.
-    Ycb,
-    /// LineMOD.
-    Linemod,
-}
-
-/// The family of `config`'s training sources; mixing instance-level families is refused.
-pub(crate) fn family_of(config: &crate::config::Config) -> Result<DatasetFamily> {
-    use crate::config::SourceSection;
+/// The dataset of `config`'s training sources (the symmetric objects differ); mixing
+/// datasets is refused.
+pub(crate) fn family_of(config: &crate::config::Config) -> Result<Dataset> {
     let mut family = None;
     for source in &config.data.train {
-        let f = match source {
-            SourceSection::Nocs(_) => DatasetFamily::Nocs,
-            SourceSection::Ycb(_) => DatasetFamily::Ycb,
-            SourceSection::Linemod(_) => DatasetFamily::Linemod,
-        };
+        let f = source.dataset();
         if family.is_some_and(|g| g != f) {
             fail!(
                 "the second stage scores symmetric objects by dataset, and data.train mixes dataset kinds"
@@ -457,7 +440,7 @@ pub(crate) fn family_of(config: &crate::config::Config) -> Result<DatasetFamily>
         }
         family = Some(f);
     }
-    Ok(family.unwrap_or(DatasetFamily::Nocs))
+    Ok(family.unwrap_or(Dataset::Nocs))
 }
 
 /// Refines a first-stage pose of one object with the loaded stage: `points` are the observed

@@ -11,8 +11,8 @@ use dualpose_model::iterative::{ResidualRefiner, ResidualRefinerConfig};
 
 use super::validate::ValidationSet;
 use super::{
-    DatasetFamily, FOLDER, FirstStageRef, IterativeState, LossPoints, ModelPoints, Perturbation,
-    family_of, first_stage, stage_loss, symmetric_of,
+    FOLDER, FirstStageRef, IterativeState, LossPoints, ModelPoints, Perturbation, family_of,
+    first_stage, stage_loss, symmetric_of,
 };
 use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
 use crate::checkpoint;
@@ -30,7 +30,7 @@ pub struct IterativeStage<'a> {
     first_dir: PathBuf,
     first_ref: FirstStageRef,
     refiner_config: ResidualRefinerConfig,
-    family: DatasetFamily,
+    family: dualpose_geometry::datasets::Dataset,
     /// The training caches' model points, for `loss_on = "model"`.
     models: Option<std::sync::Arc<ModelPoints>>,
     /// The validation records and models, for the best checkpoint.
@@ -51,7 +51,7 @@ impl<'a> IterativeStage<'a> {
         let start = config.iterative.start;
         let first_dir = checkpoint::step_dir(&run_dir.join("checkpoints"), start);
         if !first_dir.join(checkpoint::STATE_FILE).is_file() {
-            fail!(
+            fail!(NotFound[&first_dir];
                 "the second stage starts from the first stage's checkpoint of step {start}, and {} is missing",
                 first_dir.display()
             );
@@ -61,7 +61,7 @@ impl<'a> IterativeStage<'a> {
         let models = ModelPoints::of_config(config)?;
         let (first, state) = checkpoint::load_model(&first_dir, device)?;
         if state.model != config.model_config()? {
-            fail!(
+            fail!(Incompatible[&first_dir];
                 "the [model] section differs from the first-stage checkpoint {} that the second stage refines",
                 first_dir.display()
             );
@@ -134,7 +134,7 @@ impl Stage for IterativeStage<'_> {
     fn module_for(&self, dir: &Path, state: serde_json::Value) -> Result<ResidualRefiner> {
         let state: IterativeState = checkpoint::state_from(dir, state)?;
         if state.refiner != self.refiner_config || state.first_stage != self.first_ref {
-            fail!(
+            fail!(Incompatible[dir];
                 "{} was trained with another [iterative] network or first stage (a resumed run keeps both)",
                 dir.display()
             );

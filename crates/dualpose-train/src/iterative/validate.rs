@@ -10,7 +10,7 @@ use burn::tensor::{Device, Tensor};
 use dualpose_model::DualPoseNet;
 use dualpose_model::iterative::{ResidualRefiner, residual_distances, to_object_frame};
 
-use super::{DatasetFamily, ModelPoints, family_of, first_stage, stage_loss, symmetric_of};
+use super::{ModelPoints, family_of, first_stage, stage_loss, symmetric_of};
 use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
 use crate::config::Config;
 use crate::error::Result;
@@ -23,7 +23,7 @@ pub(crate) struct ValidationSet {
     /// The models of the training and validation caches.
     pub models: Arc<ModelPoints>,
     /// The dataset family of the sources.
-    pub family: DatasetFamily,
+    pub family: dualpose_geometry::datasets::Dataset,
     /// Records per batch.
     pub batch_size: usize,
 }

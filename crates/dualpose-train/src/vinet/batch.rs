@@ -8,7 +8,7 @@ use dualpose_data::DataError;
 use dualpose_data::cache::Record;
 use dualpose_data::instance::RGB_MEAN;
 use dualpose_data::loader::BatchRng;
-use dualpose_geometry::datasets::nocs;
+use dualpose_geometry::datasets::Dataset;
 use dualpose_geometry::nalgebra::{Matrix3, Vector3};
 use dualpose_geometry::rotation::{quat_wxyz_to_matrix, rot_x, rot_y, rot_z};
 use dualpose_model::vinet::loss::VINetTargets;
@@ -162,7 +162,7 @@ impl VINetBatcher {
         let synthetic = self.synthetic.contains(index);
         let colours = record_colours(record, s.colour_augment, synthetic, rng);
         let (dis, rgb) = input_maps(&points, &colours, self.grid);
-        let symmetric = nocs::is_symmetric_class(i64::from(record.class_id));
+        let symmetric = Dataset::Nocs.is_symmetric(u32::from(record.class_id));
         let m = self.grid / 2;
         let target = rotation_target(&to_rows(&turned), symmetric, m)?;
         let bins = jitter_bins(target.bins, m, rng);

@@ -238,6 +238,5 @@ fn network_rotation_to_camera(v: &[f32]) -> Matrix3<f64> {
     let r: [[f64; 3]; 3] =
         std::array::from_fn(|a| std::array::from_fn(|c| f64::from(v[3 * a + c])));
     let r = from_network_axes(&r);
-    let flip = Matrix3::from_diagonal(&Vector3::new(-1.0, -1.0, 1.0));
-    flip * Matrix3::from_fn(|a, c| r[a][c])
+    dualpose_geometry::similarity::z180() * Matrix3::from_fn(|a, c| r[a][c])
 }

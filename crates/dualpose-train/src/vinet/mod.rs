@@ -62,7 +62,7 @@ impl<C: serde::de::DeserializeOwned + PartialEq> NetworkState<C> {
     ) -> Result<Self> {
         let state: Self = checkpoint::state_from(dir, state)?;
         if state.kind != kind || &state.model != expected {
-            fail!(
+            fail!(Incompatible[dir];
                 "the checkpoint {} holds another network than {section} (a resumed run keeps its network)",
                 dir.display()
             );
@@ -95,14 +95,16 @@ where
     C: serde::de::DeserializeOwned,
     M: Module,
 {
-    let state: NetworkState<C> = checkpoint::read_state_as(dir)?;
-    if state.kind != kind {
-        fail!(
-            "{} holds a {} checkpoint, not {what}",
-            dir.display(),
-            state.kind
+    // The kind is checked before the rest is parsed: another network's state has other fields.
+    let value: serde_json::Value = checkpoint::read_state_as(dir)?;
+    let found = checkpoint::kind_of(&value);
+    if found != kind {
+        fail!(Incompatible[dir];
+            "{} holds a {found} checkpoint, not {what}",
+            dir.display()
         );
     }
+    let state: NetworkState<C> = checkpoint::state_from(dir, value)?;
     let model = dualpose_model::init_for_loading(|| build(&state.model))
         .context("building the network of the checkpoint")?;
     let model = checkpoint::load_weights(dir, &state.header.checksums, model)?;
