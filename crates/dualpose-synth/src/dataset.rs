@@ -21,9 +21,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use dualpose_data::nocs::pickles::{
-    AnnotatedObject, DetectedObject, label_value, segmentation_value, write_pickle,
-};
+use dualpose_data::nocs::pickles::{label_value, segmentation_value, write_pickle};
 use dualpose_data::nocs::{
     CAMERA_DEPTH_SENTINEL, MetaEntry, ModelRef, Style, encode_camera_depth, encode_coord,
     format_meta,
@@ -36,138 +34,12 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::SynthConfig;
 use crate::SynthError;
-use crate::mesh::Part;
 use crate::render::{NO_OBJECT, Rendered, gaussian, render};
 use crate::scene::{Layout, Model, layout, view};
+use crate::segmentation::{Visible, annotated, detections, visible_instances};
 use crate::shapes::{ShapeClass, generate as generate_shape};
-use crate::{SynthSettings, SynthStyle};
-
-/// Settings of a synthetic dataset.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct SynthConfig {
-    /// File conventions and intrinsics: CAMERA or REAL.
-    #[serde(serialize_with = "display")]
-    pub style: Style,
-    /// Number of images over all splits.
-    pub images: usize,
-    /// Seed of every random choice.
-    pub seed: u64,
-    /// Camera views per scene (CAMERA folders hold 10).
-    pub views_per_scene: usize,
-    /// Shape instances per class seen in training.
-    pub train_models: usize,
-    /// Unseen shape instances per class, used only by the test split.
-    pub test_models: usize,
-    /// Fraction of scenes in the test split.
-    pub test_fraction: f64,
-    /// Fraction of scenes in the holdout (validation) split.
-    pub holdout_fraction: f64,
-    /// Objects of the six classes per scene, inclusive range.
-    pub objects: (usize, usize),
-    /// Distractor objects per scene, inclusive range.
-    pub distractors: (usize, usize),
-    /// Depth noise standard deviation at 1 m, millimetres (grows with depth squared); 0 = exact.
-    pub depth_noise_mm: f64,
-    /// Fraction of depth pixels dropped at random, plus half of the pixels at depth edges.
-    pub depth_holes: f64,
-    /// Perturb the segmentation results: jittered masks, dropped and false detections, scores.
-    pub detection_noise: bool,
-    /// Worker threads.
-    pub threads: usize,
-}
-
-fn display<S: serde::Serializer, T: std::fmt::Display>(v: &T, s: S) -> Result<S::Ok, S::Error> {
-    s.serialize_str(&v.to_string())
-}
-
-impl SynthConfig {
-    /// Defaults for a style: 3 to 6 objects and up to 2 distractors per scene, 10 views per
-    /// scene, 6 training and 2 test instances per class, 20 % test and 10 % holdout scenes, exact
-    /// depth, ground-truth detections.
-    pub fn new(style: Style, images: usize, seed: u64) -> Self {
-        let settings = SynthSettings {
-            style: SynthStyle::Nocs(style),
-            images,
-            seed,
-            ..SynthSettings::default()
-        };
-        Self::from_settings(
-            &settings,
-            std::thread::available_parallelism().map_or(1, |n| n.get()),
-        )
-    }
-
-    /// The generator's configuration of `settings` (one default each, [`SynthSettings`]'s;
-    /// threads: `settings.threads`, else `default_threads`).
-    pub fn from_settings(settings: &SynthSettings, default_threads: usize) -> Self {
-        Self {
-            style: settings.style.nocs(),
-            images: settings.images,
-            seed: settings.seed,
-            views_per_scene: settings.views_per_scene,
-            train_models: settings.train_models,
-            test_models: settings.test_models,
-            test_fraction: settings.test_fraction,
-            holdout_fraction: settings.holdout_fraction,
-            objects: (3, 6),
-            distractors: (0, 2),
-            depth_noise_mm: settings.depth_noise_mm,
-            depth_holes: settings.depth_holes,
-            detection_noise: settings.detection_noise,
-            threads: settings.threads.unwrap_or(default_threads),
-        }
-    }
-
-    pub(crate) fn check(&self) -> Result<(), SynthError> {
-        let fail = |m: String| Err(SynthError::Config(m));
-        if self.images == 0 {
-            return fail("images must be at least 1".into());
-        }
-        if self.views_per_scene == 0 || self.views_per_scene > 10_000 {
-            return fail(format!(
-                "views_per_scene {} is not in 1..=10000",
-                self.views_per_scene
-            ));
-        }
-        if self.train_models == 0 || self.test_models == 0 {
-            return fail("train_models and test_models must be at least 1".into());
-        }
-        for (name, f) in [
-            ("test_fraction", self.test_fraction),
-            ("holdout_fraction", self.holdout_fraction),
-        ] {
-            if !(0.0..1.0).contains(&f) {
-                return fail(format!("{name} {f} is not in [0, 1)"));
-            }
-        }
-        if self.objects.0 == 0 || self.objects.0 > self.objects.1 || self.objects.1 > 20 {
-            return fail(format!(
-                "objects {:?} must be a range within 1..=20",
-                self.objects
-            ));
-        }
-        if self.distractors.0 > self.distractors.1 || self.distractors.1 > 10 {
-            return fail(format!(
-                "distractors {:?} must be a range within 0..=10",
-                self.distractors
-            ));
-        }
-        if !(self.depth_noise_mm >= 0.0 && self.depth_noise_mm.is_finite()) {
-            return fail(format!(
-                "depth_noise_mm {} must be >= 0",
-                self.depth_noise_mm
-            ));
-        }
-        if !(0.0..1.0).contains(&self.depth_holes) {
-            return fail(format!("depth_holes {} is not in [0, 1)", self.depth_holes));
-        }
-        if self.threads == 0 {
-            return fail("threads must be at least 1".into());
-        }
-        Ok(())
-    }
-}
 
 /// The three splits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -223,8 +95,8 @@ fn hex_id<R: Rng + ?Sized>(rng: &mut R) -> String {
         .collect()
 }
 
-struct Library {
-    models: Vec<Model>,
+pub(crate) struct Library {
+    pub(crate) models: Vec<Model>,
     /// Per class id 1..=6: indices of training and of test instances; index 0: distractors.
     train: [Vec<usize>; 7],
     test: [Vec<usize>; 7],
@@ -440,168 +312,6 @@ fn write_models(out: &Path, style: Style, library: &Library) -> Result<(), Synth
 
 pub(crate) fn create_dir(dir: &Path) -> Result<(), SynthError> {
     std::fs::create_dir_all(dir).map_err(|e| SynthError::Data(DataError::io(dir, e)))
-}
-
-/// One visible instance of a rendered frame.
-struct Visible {
-    index: usize,
-    class_id: u8,
-    pixels: usize,
-    bbox: [i32; 4],
-    handle_visible: bool,
-}
-
-fn visible_instances(library: &Library, layout: &Layout, frame: &Rendered) -> Vec<Visible> {
-    let n = layout.objects.len();
-    let mut count = vec![0usize; n];
-    let mut handle = vec![0usize; n];
-    let mut bbox = vec![[i32::MAX, i32::MAX, i32::MIN, i32::MIN]; n];
-    for (index, &o) in frame.object.iter().enumerate() {
-        if o == NO_OBJECT {
-            continue;
-        }
-        let o = o as usize;
-        count[o] += 1;
-        if frame.part[index] == Part::Handle {
-            handle[o] += 1;
-        }
-        let (y, x) = ((index / frame.width) as i32, (index % frame.width) as i32);
-        let b = &mut bbox[o];
-        *b = [b[0].min(y), b[1].min(x), b[2].max(y + 1), b[3].max(x + 1)];
-    }
-    (0..n)
-        .filter(|&o| count[o] > 0)
-        .map(|o| {
-            let class = library.models[layout.objects[o].model].class;
-            Visible {
-                index: o,
-                class_id: class.id(),
-                pixels: count[o],
-                bbox: bbox[o],
-                handle_visible: class != ShapeClass::Mug || handle[o] >= 10.max(count[o] / 50),
-            }
-        })
-        .collect()
-}
-
-/// The pickles' view of the visible objects of classes 1 to 6.
-fn annotated(
-    library: &Library,
-    layout: &Layout,
-    poses: &[Similarity],
-    visible: &[&Visible],
-) -> Vec<AnnotatedObject> {
-    visible
-        .iter()
-        .map(|v| {
-            let model = &library.models[layout.objects[v.index].model];
-            let extents = model.mesh.extents();
-            AnnotatedObject {
-                class_id: v.class_id,
-                instance_id: v.index as i64 + 1,
-                model: model.name.clone(),
-                bbox: v.bbox,
-                pose: poses[v.index],
-                extents: [extents[0], extents[1], extents[2]],
-                handle_visible: v.handle_visible,
-            }
-        })
-        .collect()
-}
-
-/// A mask grown (`radius > 0`) or shrunk (`radius < 0`) by a square structuring element.
-fn morph(mask: &[bool], width: usize, height: usize, radius: i32) -> Vec<bool> {
-    let grow = radius > 0;
-    let r = radius.unsigned_abs() as i64;
-    let mut out = mask.to_vec();
-    for y in 0..height as i64 {
-        for x in 0..width as i64 {
-            let mut any = false;
-            let mut all = true;
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let (yy, xx) = (y + dy, x + dx);
-                    let inside = yy >= 0 && xx >= 0 && yy < height as i64 && xx < width as i64;
-                    let value = inside && mask[(yy as usize) * width + xx as usize];
-                    any |= value;
-                    all &= value;
-                }
-            }
-            out[(y as usize) * width + x as usize] = if grow { any } else { all };
-        }
-    }
-    out
-}
-
-/// The detections of a test image: the ground-truth masks with score 1, or perturbed ones
-/// with `noise` (jittered masks, misses, swapped classes, a false detection, by score).
-fn detections<R: Rng + ?Sized>(
-    visible: &[&Visible],
-    frame: &Rendered,
-    noise: bool,
-    rng: &mut R,
-) -> Vec<DetectedObject> {
-    let (w, h) = (frame.width, frame.height);
-    let mut detections: Vec<DetectedObject> = Vec::new();
-    for v in visible {
-        let mask: Vec<bool> = frame
-            .object
-            .iter()
-            .map(|&o| o as usize == v.index)
-            .collect();
-        if !noise {
-            detections.push(DetectedObject {
-                class_id: i32::from(v.class_id),
-                score: 1.0,
-                mask,
-            });
-            continue;
-        }
-        if rng.random::<f64>() < 0.1 {
-            continue;
-        }
-        let radius = rng.random_range(-2..=2);
-        let mask = if radius == 0 {
-            mask
-        } else {
-            morph(&mask, w, h, radius)
-        };
-        let class_id = if rng.random::<f64>() < 0.03 {
-            rng.random_range(1..=6)
-        } else {
-            i32::from(v.class_id)
-        };
-        let score = rng.random_range(0.7..1.0);
-        detections.push(DetectedObject {
-            class_id,
-            score,
-            mask,
-        });
-    }
-    if noise && rng.random::<f64>() < 0.3 {
-        let (cy, cx) = (
-            rng.random_range(0.2..0.8) * h as f64,
-            rng.random_range(0.2..0.8) * w as f64,
-        );
-        let (ry, rx) = (rng.random_range(10.0..50.0), rng.random_range(10.0..50.0));
-        let mask = (0..w * h)
-            .map(|i| {
-                let (y, x) = ((i / w) as f64, (i % w) as f64);
-                ((y - cy) / ry).powi(2) + ((x - cx) / rx).powi(2) <= 1.0
-            })
-            .collect();
-        let class_id = rng.random_range(1..=6);
-        let score = rng.random_range(0.3..0.7);
-        detections.push(DetectedObject {
-            class_id,
-            score,
-            mask,
-        });
-    }
-    if noise {
-        detections.sort_by(|a, b| b.score.total_cmp(&a.score));
-    }
-    detections
 }
 
 /// Depth in millimetres per pixel for the style: REAL sees the table, CAMERA only objects
@@ -973,6 +683,7 @@ fn write_manifest(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::segmentation::morph;
 
     #[test]
     fn scene_plan_covers_every_image_and_keeps_a_test_split() {

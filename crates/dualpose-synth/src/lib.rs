@@ -4,24 +4,29 @@
 //! - [`shapes`]: procedural meshes of the six NOCS categories and distractors ([`mesh`]).
 //! - [`scene`]: objects resting on a table and camera views of them.
 //! - [`render`]: a CPU z-buffer renderer giving colour, exact depth, instance ids and NOCS maps.
+//! - [`SynthConfig`]: the generator's settings of a NOCS-format dataset, from [`SynthSettings`].
 //! - [`dataset`]: the whole dataset on disk (frames, model files, SPD labels, segmentation
 //!   results, image lists, manifest), generated in parallel and deterministic from a seed.
+//!   What a frame shows for its label and segmentation pickles is `segmentation`'s.
 //! - [`preview`]: a contact sheet of one frame's maps.
 //! - [`instance_level`]: YCB-Video and LineMOD layouts of fixed object instances in cluttered
 //!   scenes (the instance-level path).
 
+mod config;
 pub mod dataset;
 pub mod instance_level;
 pub mod mesh;
 pub mod preview;
 pub mod render;
 pub mod scene;
+mod segmentation;
 pub mod shapes;
 mod summary;
 
 use std::path::PathBuf;
 
-pub use dataset::{SynthConfig, SynthSummary, generate};
+pub use config::SynthConfig;
+pub use dataset::{SynthSummary, generate};
 pub use dualpose_data::synthesize::{SynthSettings, SynthStyle};
 pub use instance_level::{InstanceSummary, generate_instance_level};
 

@@ -27,8 +27,9 @@ use super::{
     Context, InstanceObject, InstanceSummary, apply_looks, choose_models, noisy_depth, object_bbox,
     object_summaries, run_parallel,
 };
+use crate::SynthConfig;
 use crate::SynthError;
-use crate::dataset::{SynthConfig, create_dir, rng_for};
+use crate::dataset::{create_dir, rng_for};
 use crate::render::render;
 use crate::scene::{layout, view_towards};
 

@@ -15,7 +15,8 @@ use rand::Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::dataset::{SynthConfig, rng_for};
+use crate::SynthConfig;
+use crate::dataset::rng_for;
 use crate::mesh::{Mesh, Part, cuboid};
 use crate::render::{NO_OBJECT, Rendered, gaussian};
 use crate::scene::{Appearance, Layout, Model, appearance};

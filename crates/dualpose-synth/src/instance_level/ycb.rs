@@ -23,8 +23,9 @@ use super::{
     Context, InstanceObject, InstanceSummary, apply_looks, choose_models, noisy_depth,
     object_summaries, run_parallel, visible_pixels,
 };
+use crate::SynthConfig;
 use crate::SynthError;
-use crate::dataset::{SynthConfig, create_dir, rng_for};
+use crate::dataset::{create_dir, rng_for};
 use crate::render::{NO_OBJECT, render};
 use crate::scene::{Layout, Model, layout, view};
 
