@@ -73,55 +73,7 @@ fn parse_ply(bytes: &[u8]) -> Result<Vec<Vector3<f64>>, String> {
         .position(|w| w == b"end_header")
         .ok_or("no end_header")?;
     let header = std::str::from_utf8(&bytes[..end]).map_err(|_| "header is not text")?;
-    let mut lines = header.lines();
-    if lines.next().map(str::trim) != Some("ply") {
-        return Err("not a PLY file (first line is not `ply`)".into());
-    }
-    let mut format = None;
-    let mut vertices = None;
-    let mut first_element: Option<String> = None;
-    let mut properties: Vec<(String, String)> = Vec::new();
-    let mut in_vertex = false;
-    for line in lines {
-        let f: Vec<&str> = line.split_whitespace().collect();
-        match f.as_slice() {
-            ["format", kind, _] => {
-                format = Some(match *kind {
-                    "ascii" => Format::Ascii,
-                    "binary_little_endian" => Format::Little,
-                    "binary_big_endian" => Format::Big,
-                    other => return Err(format!("unknown format `{other}`")),
-                })
-            }
-            ["element", name, count] => {
-                first_element.get_or_insert_with(|| (*name).to_string());
-                in_vertex = *name == "vertex";
-                if in_vertex {
-                    vertices = Some(
-                        count
-                            .parse::<usize>()
-                            .map_err(|_| format!("vertex count `{count}`"))?,
-                    );
-                }
-            }
-            ["property", "list", ..] if in_vertex => {
-                return Err("list property in the vertex element".into());
-            }
-            ["property", kind, name] if in_vertex => {
-                properties.push(((*kind).to_string(), (*name).to_string()))
-            }
-            _ => {}
-        }
-    }
-    let format = format.ok_or("no format line")?;
-    let count = vertices.ok_or("no vertex element")?;
-    let index = |axis: &str| {
-        properties
-            .iter()
-            .position(|(_, n)| n == axis)
-            .ok_or_else(|| format!("vertex property `{axis}` missing"))
-    };
-    let (ix, iy, iz) = (index("x")?, index("y")?, index("z")?);
+    let header = PlyHeader::parse(header)?;
     let mut body = &bytes[end + 10..];
     if body.first() == Some(&b'\r') {
         body = &body[1..];
@@ -129,8 +81,91 @@ fn parse_ply(bytes: &[u8]) -> Result<Vec<Vector3<f64>>, String> {
     if body.first() == Some(&b'\n') {
         body = &body[1..];
     }
-    let mut out = Vec::with_capacity(count.min(10_000_000));
-    if format == Format::Ascii {
+    if header.format == Format::Ascii {
+        header.ascii_vertices(body)
+    } else {
+        header.binary_vertices(body)
+    }
+}
+
+/// What the header says about the vertices.
+struct PlyHeader {
+    format: Format,
+    /// Vertices declared.
+    count: usize,
+    /// The first element's name (binary files must list the vertex element first).
+    first_element: Option<String>,
+    /// The vertex element's `(type, name)` properties, in order.
+    properties: Vec<(String, String)>,
+}
+
+impl PlyHeader {
+    /// Parses the header text before `end_header`.
+    fn parse(header: &str) -> Result<Self, String> {
+        let mut lines = header.lines();
+        if lines.next().map(str::trim) != Some("ply") {
+            return Err("not a PLY file (first line is not `ply`)".into());
+        }
+        let mut format = None;
+        let mut vertices = None;
+        let mut first_element: Option<String> = None;
+        let mut properties: Vec<(String, String)> = Vec::new();
+        let mut in_vertex = false;
+        for line in lines {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            match f.as_slice() {
+                ["format", kind, _] => {
+                    format = Some(match *kind {
+                        "ascii" => Format::Ascii,
+                        "binary_little_endian" => Format::Little,
+                        "binary_big_endian" => Format::Big,
+                        other => return Err(format!("unknown format `{other}`")),
+                    })
+                }
+                ["element", name, count] => {
+                    first_element.get_or_insert_with(|| (*name).to_string());
+                    in_vertex = *name == "vertex";
+                    if in_vertex {
+                        vertices = Some(
+                            count
+                                .parse::<usize>()
+                                .map_err(|_| format!("vertex count `{count}`"))?,
+                        );
+                    }
+                }
+                ["property", "list", ..] if in_vertex => {
+                    return Err("list property in the vertex element".into());
+                }
+                ["property", kind, name] if in_vertex => {
+                    properties.push(((*kind).to_string(), (*name).to_string()))
+                }
+                _ => {}
+            }
+        }
+        Ok(Self {
+            format: format.ok_or("no format line")?,
+            count: vertices.ok_or("no vertex element")?,
+            first_element,
+            properties,
+        })
+    }
+
+    /// The indices of the `x`, `y` and `z` properties.
+    fn axes(&self) -> Result<(usize, usize, usize), String> {
+        let index = |axis: &str| {
+            self.properties
+                .iter()
+                .position(|(_, n)| n == axis)
+                .ok_or_else(|| format!("vertex property `{axis}` missing"))
+        };
+        Ok((index("x")?, index("y")?, index("z")?))
+    }
+
+    /// The vertices of an ASCII body.
+    fn ascii_vertices(&self, body: &[u8]) -> Result<Vec<Vector3<f64>>, String> {
+        let (ix, iy, iz) = self.axes()?;
+        let count = self.count;
+        let mut out = Vec::with_capacity(count.min(10_000_000));
         let text = std::str::from_utf8(body).map_err(|_| "vertex data is not text")?;
         let mut rows = text.lines().filter(|l| !l.trim().is_empty());
         for k in 0..count {
@@ -142,20 +177,27 @@ fn parse_ply(bytes: &[u8]) -> Result<Vec<Vector3<f64>>, String> {
                 .map(str::parse)
                 .collect::<Result<_, _>>()
                 .map_err(|_| format!("vertex {k}: not numbers"))?;
-            if v.len() < properties.len() {
+            if v.len() < self.properties.len() {
                 return Err(format!(
                     "vertex {k}: {} values for {} properties",
                     v.len(),
-                    properties.len()
+                    self.properties.len()
                 ));
             }
             out.push(Vector3::new(v[ix], v[iy], v[iz]));
         }
-    } else {
-        if first_element.as_deref() != Some("vertex") {
+        Ok(out)
+    }
+
+    /// The vertices of a binary body (the vertex element first).
+    fn binary_vertices(&self, body: &[u8]) -> Result<Vec<Vector3<f64>>, String> {
+        let (ix, iy, iz) = self.axes()?;
+        let count = self.count;
+        if self.first_element.as_deref() != Some("vertex") {
             return Err("binary files must list the vertex element first".into());
         }
-        let sizes: Vec<usize> = properties
+        let sizes: Vec<usize> = self
+            .properties
             .iter()
             .map(|(k, _)| type_size(k).ok_or_else(|| format!("property type `{k}`")))
             .collect::<Result<_, _>>()?;
@@ -173,13 +215,15 @@ fn parse_ply(bytes: &[u8]) -> Result<Vec<Vector3<f64>>, String> {
                 "{count} vertices of {stride} bytes do not fit the file"
             ));
         }
+        let mut out = Vec::with_capacity(count.min(10_000_000));
         for k in 0..count {
             let row = &body[k * stride..(k + 1) * stride];
-            let get = |i: usize| read_scalar(&row[offsets[i]..], &properties[i].0, format);
+            let get =
+                |i: usize| read_scalar(&row[offsets[i]..], &self.properties[i].0, self.format);
             out.push(Vector3::new(get(ix), get(iy), get(iz)));
         }
+        Ok(out)
     }
-    Ok(out)
 }
 
 #[cfg(test)]

@@ -155,158 +155,14 @@ impl NocsEvaluator {
     pub fn add(&mut self, frame: &FrameResult) {
         self.num_images += 1;
         for (slot, &class_id) in EVALUATED_CLASS_IDS.iter().enumerate() {
-            let gts: Vec<_> = frame.gt.iter().filter(|g| g.class_id == class_id).collect();
-            let mut preds: Vec<_> = frame
-                .predictions
-                .iter()
-                .filter(|p| p.class_id == class_id)
-                .collect();
-            if gts.is_empty() && preds.is_empty() {
+            let Some(class) = ClassFrame::new(frame, class_id, &self.options) else {
                 continue;
-            }
-            let scores: Vec<f64> = preds.iter().map(|p| p.score).collect();
-            preds = argsort_descending(&scores)
-                .into_iter()
-                .map(|i| preds[i])
-                .collect();
-            let pred_classes: Vec<i64> = preds.iter().map(|p| p.class_id).collect();
-            let gt_classes: Vec<i64> = gts.iter().map(|g| g.class_id).collect();
-            let symmetric: Vec<bool> = gts
-                .iter()
-                .map(|g| treated_as_symmetric(class_id, g.handle_visible))
-                .collect();
-
-            // IoU matrix, stored as float32 as the reference does; -1 where a pose is missing.
-            let iou: Vec<Vec<f64>> = preds
-                .iter()
-                .map(|p| {
-                    gts.iter()
-                        .zip(&symmetric)
-                        .map(|(g, &sym)| match (&p.pose, &g.pose) {
-                            (Some(pp), Some(gp)) => f64::from(iou_3d(
-                                pp,
-                                gp,
-                                &p.scales,
-                                &g.scales,
-                                sym,
-                                self.options.iou_mode,
-                            ) as f32),
-                            _ => -1.0,
-                        })
-                        .collect()
-                })
-                .collect();
-            // Pose errors (degrees, centimetres) and (degrees, relative shift), -1 if missing.
-            let missing = PoseError {
-                degrees: -1.0,
-                distance: -1.0,
             };
-            let errors: Vec<Vec<PoseError>> = preds
-                .iter()
-                .map(|p| {
-                    gts.iter()
-                        .zip(&symmetric)
-                        .map(|(g, &sym)| match (&p.pose, &g.pose) {
-                            (Some(pp), Some(gp)) => pose_error(pp, gp, sym, self.options.clip),
-                            _ => missing,
-                        })
-                        .collect()
-                })
-                .collect();
-
             let thresholds = &self.options.thresholds;
             let acc = &mut self.classes[slot];
-
-            // IoU mAP over all predictions and GTs of the class.
-            for (t, &tau) in thresholds.iou.iter().enumerate() {
-                let m = iou_matches(&iou, &pred_classes, &gt_classes, tau);
-                acc.iou.matched[t].extend(m.pred.iter().map(Option::is_some));
-            }
-            acc.iou.scores.extend(preds.iter().map(|p| p.score));
-            acc.iou.num_gt += gts.len();
-
-            // Pose mAP over the predictions and GTs matched at IoU 0.1.
-            let prefilter = iou_matches(&iou, &pred_classes, &gt_classes, POSE_IOU_THRESHOLD);
-            let kept_pred: Vec<usize> = (0..preds.len())
-                .filter(|&i| prefilter.pred[i].is_some())
-                .collect();
-            let kept_gt: Vec<usize> = (0..gts.len())
-                .filter(|&j| prefilter.gt[j].is_some())
-                .collect();
-            let pose_errors: Vec<Vec<PoseError>> = kept_pred
-                .iter()
-                .map(|&i| {
-                    kept_gt
-                        .iter()
-                        .map(|&j| PoseError {
-                            degrees: errors[i][j].degrees,
-                            distance: errors[i][j].distance * 100.0,
-                        })
-                        .collect()
-                })
-                .collect();
-            let kept_pred_classes: Vec<i64> = kept_pred.iter().map(|&i| pred_classes[i]).collect();
-            let kept_gt_classes: Vec<i64> = kept_gt.iter().map(|&j| gt_classes[j]).collect();
-            let shifts = thresholds.shifts_cm.len();
-            for (d, &degrees) in thresholds.degrees.iter().enumerate() {
-                for (s, &cm) in thresholds.shifts_cm.iter().enumerate() {
-                    let m = pose_matches(
-                        &pose_errors,
-                        &kept_pred_classes,
-                        &kept_gt_classes,
-                        degrees,
-                        cm,
-                    );
-                    acc.pose.matched[d * shifts + s].extend(m.pred.iter().map(Option::is_some));
-                }
-            }
-            acc.pose
-                .scores
-                .extend(kept_pred.iter().map(|&i| preds[i].score));
-            acc.pose.num_gt += kept_gt.len();
-
-            // Combined metric: translation relative to the GT scale, no pre-filter.
-            let relative: Vec<Vec<PoseError>> = errors
-                .iter()
-                .map(|row| {
-                    row.iter()
-                        .zip(&gts)
-                        .map(|(e, g)| {
-                            let scale = g
-                                .pose
-                                .map_or(f64::NAN, |p| rotation_of(&p).determinant().cbrt());
-                            // DualPoseNet stores these errors as float32 before comparing.
-                            PoseError {
-                                degrees: f64::from(e.degrees as f32),
-                                distance: f64::from((e.distance / scale) as f32),
-                            }
-                        })
-                        .collect()
-                })
-                .collect();
-            let (nd, ns) = (
-                thresholds.combined_degrees.len(),
-                thresholds.combined_shifts.len(),
-            );
-            for (a, &tau) in thresholds.combined_iou.iter().enumerate() {
-                for (d, &degrees) in thresholds.combined_degrees.iter().enumerate() {
-                    for (s, &shift) in thresholds.combined_shifts.iter().enumerate() {
-                        let m = combined_matches(
-                            &iou,
-                            &relative,
-                            &pred_classes,
-                            &gt_classes,
-                            tau,
-                            degrees,
-                            shift,
-                        );
-                        acc.combined.matched[(a * nd + d) * ns + s]
-                            .extend(m.pred.iter().map(Option::is_some));
-                    }
-                }
-            }
-            acc.combined.scores.extend(preds.iter().map(|p| p.score));
-            acc.combined.num_gt += gts.len();
+            class.add_iou(thresholds, acc);
+            class.add_pose(thresholds, acc);
+            class.add_combined(thresholds, acc);
         }
     }
 
@@ -385,5 +241,188 @@ impl NocsMetrics {
             aps.combined[index_of(&t.combined_iou, iou)?][index_of(&t.combined_degrees, degrees)?]
                 [index_of(&t.combined_shifts, shift)?],
         )
+    }
+}
+
+/// One class of one image: its predictions by descending score, its ground truths, and the
+/// IoU and pose-error matrices between them (-1 where a pose is missing).
+struct ClassFrame<'a> {
+    preds: Vec<&'a crate::results::PredictedObject>,
+    gts: Vec<&'a crate::results::GtObject>,
+    pred_classes: Vec<i64>,
+    gt_classes: Vec<i64>,
+    /// IoU per (prediction, ground truth), stored as float32 as the reference does.
+    iou: Vec<Vec<f64>>,
+    /// Pose errors per (prediction, ground truth): degrees and metres.
+    errors: Vec<Vec<PoseError>>,
+}
+
+impl<'a> ClassFrame<'a> {
+    /// The class `class_id` of `frame`; `None` when the image has neither a prediction nor a
+    /// ground truth of it.
+    fn new(frame: &'a FrameResult, class_id: i64, options: &EvalOptions) -> Option<Self> {
+        let gts: Vec<_> = frame.gt.iter().filter(|g| g.class_id == class_id).collect();
+        let preds: Vec<_> = frame
+            .predictions
+            .iter()
+            .filter(|p| p.class_id == class_id)
+            .collect();
+        if gts.is_empty() && preds.is_empty() {
+            return None;
+        }
+        let scores: Vec<f64> = preds.iter().map(|p| p.score).collect();
+        let preds: Vec<_> = argsort_descending(&scores)
+            .into_iter()
+            .map(|i| preds[i])
+            .collect();
+        let symmetric: Vec<bool> = gts
+            .iter()
+            .map(|g| treated_as_symmetric(class_id, g.handle_visible))
+            .collect();
+        let iou = preds
+            .iter()
+            .map(|p| {
+                gts.iter()
+                    .zip(&symmetric)
+                    .map(|(g, &sym)| match (&p.pose, &g.pose) {
+                        (Some(pp), Some(gp)) => {
+                            f64::from(
+                                iou_3d(pp, gp, &p.scales, &g.scales, sym, options.iou_mode) as f32
+                            )
+                        }
+                        _ => -1.0,
+                    })
+                    .collect()
+            })
+            .collect();
+        let missing = PoseError {
+            degrees: -1.0,
+            distance: -1.0,
+        };
+        let errors = preds
+            .iter()
+            .map(|p| {
+                gts.iter()
+                    .zip(&symmetric)
+                    .map(|(g, &sym)| match (&p.pose, &g.pose) {
+                        (Some(pp), Some(gp)) => pose_error(pp, gp, sym, options.clip),
+                        _ => missing,
+                    })
+                    .collect()
+            })
+            .collect();
+        Some(Self {
+            pred_classes: preds.iter().map(|p| p.class_id).collect(),
+            gt_classes: gts.iter().map(|g| g.class_id).collect(),
+            preds,
+            gts,
+            iou,
+            errors,
+        })
+    }
+
+    /// IoU mAP over all predictions and ground truths of the class.
+    fn add_iou(&self, thresholds: &Thresholds, acc: &mut ClassAccumulator) {
+        for (t, &tau) in thresholds.iou.iter().enumerate() {
+            let m = iou_matches(&self.iou, &self.pred_classes, &self.gt_classes, tau);
+            acc.iou.matched[t].extend(m.pred.iter().map(Option::is_some));
+        }
+        acc.iou.scores.extend(self.preds.iter().map(|p| p.score));
+        acc.iou.num_gt += self.gts.len();
+    }
+
+    /// Pose mAP over the predictions and ground truths matched at IoU 0.1 (centimetres).
+    fn add_pose(&self, thresholds: &Thresholds, acc: &mut ClassAccumulator) {
+        let prefilter = iou_matches(
+            &self.iou,
+            &self.pred_classes,
+            &self.gt_classes,
+            POSE_IOU_THRESHOLD,
+        );
+        let kept_pred: Vec<usize> = (0..self.preds.len())
+            .filter(|&i| prefilter.pred[i].is_some())
+            .collect();
+        let kept_gt: Vec<usize> = (0..self.gts.len())
+            .filter(|&j| prefilter.gt[j].is_some())
+            .collect();
+        let pose_errors: Vec<Vec<PoseError>> = kept_pred
+            .iter()
+            .map(|&i| {
+                kept_gt
+                    .iter()
+                    .map(|&j| PoseError {
+                        degrees: self.errors[i][j].degrees,
+                        distance: self.errors[i][j].distance * 100.0,
+                    })
+                    .collect()
+            })
+            .collect();
+        let kept_pred_classes: Vec<i64> = kept_pred.iter().map(|&i| self.pred_classes[i]).collect();
+        let kept_gt_classes: Vec<i64> = kept_gt.iter().map(|&j| self.gt_classes[j]).collect();
+        let shifts = thresholds.shifts_cm.len();
+        for (d, &degrees) in thresholds.degrees.iter().enumerate() {
+            for (s, &cm) in thresholds.shifts_cm.iter().enumerate() {
+                let m = pose_matches(
+                    &pose_errors,
+                    &kept_pred_classes,
+                    &kept_gt_classes,
+                    degrees,
+                    cm,
+                );
+                acc.pose.matched[d * shifts + s].extend(m.pred.iter().map(Option::is_some));
+            }
+        }
+        acc.pose
+            .scores
+            .extend(kept_pred.iter().map(|&i| self.preds[i].score));
+        acc.pose.num_gt += kept_gt.len();
+    }
+
+    /// The combined metric: translation relative to the ground truth's scale, no pre-filter.
+    fn add_combined(&self, thresholds: &Thresholds, acc: &mut ClassAccumulator) {
+        let relative: Vec<Vec<PoseError>> = self
+            .errors
+            .iter()
+            .map(|row| {
+                row.iter()
+                    .zip(&self.gts)
+                    .map(|(e, g)| {
+                        let scale = g
+                            .pose
+                            .map_or(f64::NAN, |p| rotation_of(&p).determinant().cbrt());
+                        // DualPoseNet stores these errors as float32 before comparing.
+                        PoseError {
+                            degrees: f64::from(e.degrees as f32),
+                            distance: f64::from((e.distance / scale) as f32),
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let (nd, ns) = (
+            thresholds.combined_degrees.len(),
+            thresholds.combined_shifts.len(),
+        );
+        for (a, &tau) in thresholds.combined_iou.iter().enumerate() {
+            for (d, &degrees) in thresholds.combined_degrees.iter().enumerate() {
+                for (s, &shift) in thresholds.combined_shifts.iter().enumerate() {
+                    let m = combined_matches(
+                        &self.iou,
+                        &relative,
+                        &self.pred_classes,
+                        &self.gt_classes,
+                        tau,
+                        degrees,
+                        shift,
+                    );
+                    acc.combined.matched[(a * nd + d) * ns + s]
+                        .extend(m.pred.iter().map(Option::is_some));
+                }
+            }
+        }
+        acc.combined
+            .scores
+            .extend(self.preds.iter().map(|p| p.score));
+        acc.combined.num_gt += self.gts.len();
     }
 }

@@ -324,155 +324,200 @@ impl Machine<'_> {
                     let value = self.pop_value("the result")?;
                     return Ok(value);
                 }
-                b'(' => self.push(Object::Mark),
-                b'0' => {
-                    self.pop()?;
-                }
-                b'1' => {
-                    self.pop_to_mark()?;
-                }
-                b'}' => self.push_value(Value::Dict(Vec::new())),
-                b']' => self.push_value(Value::List(Vec::new())),
-                b')' => self.push_value(Value::Tuple(Vec::new())),
-                b't' => {
-                    let items = self.pop_to_mark()?;
-                    self.push_tuple(items);
-                }
-                0x85..=0x87 => {
-                    let n = usize::from(opcode - 0x84);
-                    let mut items = Vec::with_capacity(n);
-                    for _ in 0..n {
-                        items.push(self.pop()?);
-                    }
-                    items.reverse();
-                    self.push_tuple(items);
-                }
-                b's' => {
-                    let value = self.pop_value("a dict value")?;
-                    let key = self.pop_value("a dict key")?;
-                    self.set_items(vec![key, value])?;
-                }
-                b'u' => {
-                    let items = self.values_to_mark("a dict item")?;
-                    self.set_items(items)?;
-                }
-                b'a' => {
-                    let item = self.pop_value("a list item")?;
-                    self.append(vec![item])?;
-                }
-                b'e' => {
-                    let items = self.values_to_mark("a list item")?;
-                    self.append(items)?;
-                }
-                b'J' => {
-                    let v = i32::from_le_bytes(self.array()?);
-                    self.push_value(Value::Int(i64::from(v)));
-                }
-                b'K' => {
-                    let v = self.u8()?;
-                    self.push_value(Value::Int(i64::from(v)));
-                }
-                b'M' => {
-                    let v = u16::from_le_bytes(self.array()?);
-                    self.push_value(Value::Int(i64::from(v)));
-                }
-                0x8a | 0x8b => {
-                    let n = if opcode == 0x8a {
-                        usize::from(self.u8()?)
-                    } else {
-                        self.length_u32()?
-                    };
-                    let bytes = self.take(n)?.to_vec();
-                    let value = self.long(&bytes)?;
-                    self.push_value(Value::Int(value));
-                }
-                b'G' => {
-                    let v = f64::from_be_bytes(self.array()?);
-                    self.push_value(Value::Float(v));
-                }
-                b'N' => self.push_value(Value::None),
-                0x88 => self.push_value(Value::Bool(true)),
-                0x89 => self.push_value(Value::Bool(false)),
-                0x8c => {
-                    let n = usize::from(self.u8()?);
-                    let v = self.utf8(n)?;
-                    self.push_value(v);
-                }
-                b'X' => {
-                    let n = self.length_u32()?;
-                    let v = self.utf8(n)?;
-                    self.push_value(v);
-                }
-                0x8d => {
-                    let n = self.length_u64()?;
-                    let v = self.utf8(n)?;
-                    self.push_value(v);
-                }
-                b'U' | b'T' => {
-                    let n = if opcode == b'U' {
-                        usize::from(self.u8()?)
-                    } else {
-                        let n = i32::from_le_bytes(self.array()?);
-                        usize::try_from(n).map_err(|_| self.err("negative BINSTRING length"))?
-                    };
-                    let bytes = self.take(n)?.to_vec();
-                    self.push_value(Value::Bytes(bytes));
-                }
-                b'C' | b'B' | 0x8e | 0x96 => {
-                    let n = match opcode {
-                        b'C' => usize::from(self.u8()?),
-                        b'B' => self.length_u32()?,
-                        _ => self.length_u64()?,
-                    };
-                    let bytes = self.take(n)?.to_vec();
-                    self.push_value(Value::Bytes(bytes));
-                }
-                b'q' => {
-                    let i = self.u8()?;
-                    self.memo_put(u32::from(i))?;
-                }
-                b'r' => {
-                    let i = u32::from_le_bytes(self.array()?);
-                    self.memo_put(i)?;
-                }
-                0x94 => {
-                    let i =
-                        u32::try_from(self.memo.len()).map_err(|_| self.err("memo overflow"))?;
-                    self.memo_put(i)?;
-                }
-                b'h' => {
-                    let i = self.u8()?;
-                    self.memo_get(u32::from(i))?;
-                }
-                b'j' => {
-                    let i = u32::from_le_bytes(self.array()?);
-                    self.memo_get(i)?;
-                }
-                b'c' => {
-                    let module = self.line()?;
-                    let name = self.line()?;
-                    self.global(module, name)?;
-                }
-                0x93 => {
-                    let name = self.pop_value("a global name")?;
-                    let module = self.pop_value("a global module")?;
-                    match (module, name) {
-                        (Value::Str(module), Value::Str(name)) => self.global(module, name)?,
-                        _ => return Err(self.err("STACK_GLOBAL needs two strings")),
-                    }
-                }
-                b'R' => self.reduce()?,
-                b'b' => self.build()?,
                 other => {
-                    return Err(PickleError::UnknownOpcode {
-                        opcode: other,
-                        offset: self.op_offset,
-                    });
+                    let handled = self.container_op(other)?
+                        || self.scalar_op(other)?
+                        || self.text_op(other)?
+                        || self.memo_op(other)?
+                        || self.object_op(other)?;
+                    if !handled {
+                        return Err(PickleError::UnknownOpcode {
+                            opcode: other,
+                            offset: self.op_offset,
+                        });
+                    }
                 }
             }
         }
     }
 
+    /// Marks, tuples, lists and dicts (their building opcodes). Whether `opcode` is one of them.
+    fn container_op(&mut self, opcode: u8) -> Result<bool, PickleError> {
+        match opcode {
+            b'(' => self.push(Object::Mark),
+            b'0' => {
+                self.pop()?;
+            }
+            b'1' => {
+                self.pop_to_mark()?;
+            }
+            b'}' => self.push_value(Value::Dict(Vec::new())),
+            b']' => self.push_value(Value::List(Vec::new())),
+            b')' => self.push_value(Value::Tuple(Vec::new())),
+            b't' => {
+                let items = self.pop_to_mark()?;
+                self.push_tuple(items);
+            }
+            0x85..=0x87 => {
+                let n = usize::from(opcode - 0x84);
+                let mut items = Vec::with_capacity(n);
+                for _ in 0..n {
+                    items.push(self.pop()?);
+                }
+                items.reverse();
+                self.push_tuple(items);
+            }
+            b's' => {
+                let value = self.pop_value("a dict value")?;
+                let key = self.pop_value("a dict key")?;
+                self.set_items(vec![key, value])?;
+            }
+            b'u' => {
+                let items = self.values_to_mark("a dict item")?;
+                self.set_items(items)?;
+            }
+            b'a' => {
+                let item = self.pop_value("a list item")?;
+                self.append(vec![item])?;
+            }
+            b'e' => {
+                let items = self.values_to_mark("a list item")?;
+                self.append(items)?;
+            }
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
+
+    /// Integers, floats, `None` and booleans. Whether `opcode` is one of them.
+    fn scalar_op(&mut self, opcode: u8) -> Result<bool, PickleError> {
+        match opcode {
+            b'J' => {
+                let v = i32::from_le_bytes(self.array()?);
+                self.push_value(Value::Int(i64::from(v)));
+            }
+            b'K' => {
+                let v = self.u8()?;
+                self.push_value(Value::Int(i64::from(v)));
+            }
+            b'M' => {
+                let v = u16::from_le_bytes(self.array()?);
+                self.push_value(Value::Int(i64::from(v)));
+            }
+            0x8a | 0x8b => {
+                let n = if opcode == 0x8a {
+                    usize::from(self.u8()?)
+                } else {
+                    self.length_u32()?
+                };
+                let bytes = self.take(n)?.to_vec();
+                let value = self.long(&bytes)?;
+                self.push_value(Value::Int(value));
+            }
+            b'G' => {
+                let v = f64::from_be_bytes(self.array()?);
+                self.push_value(Value::Float(v));
+            }
+            b'N' => self.push_value(Value::None),
+            0x88 => self.push_value(Value::Bool(true)),
+            0x89 => self.push_value(Value::Bool(false)),
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
+
+    /// Strings and byte strings. Whether `opcode` is one of them.
+    fn text_op(&mut self, opcode: u8) -> Result<bool, PickleError> {
+        match opcode {
+            0x8c => {
+                let n = usize::from(self.u8()?);
+                let v = self.utf8(n)?;
+                self.push_value(v);
+            }
+            b'X' => {
+                let n = self.length_u32()?;
+                let v = self.utf8(n)?;
+                self.push_value(v);
+            }
+            0x8d => {
+                let n = self.length_u64()?;
+                let v = self.utf8(n)?;
+                self.push_value(v);
+            }
+            b'U' | b'T' => {
+                let n = if opcode == b'U' {
+                    usize::from(self.u8()?)
+                } else {
+                    let n = i32::from_le_bytes(self.array()?);
+                    usize::try_from(n).map_err(|_| self.err("negative BINSTRING length"))?
+                };
+                let bytes = self.take(n)?.to_vec();
+                self.push_value(Value::Bytes(bytes));
+            }
+            b'C' | b'B' | 0x8e | 0x96 => {
+                let n = match opcode {
+                    b'C' => usize::from(self.u8()?),
+                    b'B' => self.length_u32()?,
+                    _ => self.length_u64()?,
+                };
+                let bytes = self.take(n)?.to_vec();
+                self.push_value(Value::Bytes(bytes));
+            }
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
+
+    /// The memo: `PUT`, `MEMOIZE` and `GET`. Whether `opcode` is one of them.
+    fn memo_op(&mut self, opcode: u8) -> Result<bool, PickleError> {
+        match opcode {
+            b'q' => {
+                let i = self.u8()?;
+                self.memo_put(u32::from(i))?;
+            }
+            b'r' => {
+                let i = u32::from_le_bytes(self.array()?);
+                self.memo_put(i)?;
+            }
+            0x94 => {
+                let i = u32::try_from(self.memo.len()).map_err(|_| self.err("memo overflow"))?;
+                self.memo_put(i)?;
+            }
+            b'h' => {
+                let i = self.u8()?;
+                self.memo_get(u32::from(i))?;
+            }
+            b'j' => {
+                let i = u32::from_le_bytes(self.array()?);
+                self.memo_get(i)?;
+            }
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
+
+    /// Globals, `REDUCE` and `BUILD`. Whether `opcode` is one of them.
+    fn object_op(&mut self, opcode: u8) -> Result<bool, PickleError> {
+        match opcode {
+            b'c' => {
+                let module = self.line()?;
+                let name = self.line()?;
+                self.global(module, name)?;
+            }
+            0x93 => {
+                let name = self.pop_value("a global name")?;
+                let module = self.pop_value("a global module")?;
+                match (module, name) {
+                    (Value::Str(module), Value::Str(name)) => self.global(module, name)?,
+                    _ => return Err(self.err("STACK_GLOBAL needs two strings")),
+                }
+            }
+            b'R' => self.reduce()?,
+            b'b' => self.build()?,
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
     fn long(&self, bytes: &[u8]) -> Result<i64, PickleError> {
         if bytes.is_empty() {
             return Ok(0);

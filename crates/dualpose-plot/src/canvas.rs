@@ -198,18 +198,51 @@ pub(crate) fn draw_chart(
     width: i64,
     height: i64,
 ) {
-    let transform = |y: f64| {
-        if chart.log_y {
+    let points: Vec<Vec<(f64, f64)>> = chart
+        .series
+        .iter()
+        .map(|s| {
+            s.points
+                .iter()
+                .map(|&(x, y)| (x, chart.scale_y(y)))
+                .collect()
+        })
+        .collect();
+    let legend_width = 8
+        + GLYPH
+            * chart
+                .series
+                .iter()
+                .map(|s| s.label.chars().count() as i64)
+                .max()
+                .unwrap_or(0)
+                .min(16)
+        + 28;
+    let area = PlotArea {
+        left: x0 + 64,
+        right: x0 + width - 12 - legend_width,
+        top: y0 + 28,
+        bottom: y0 + height - 44,
+        ranges: axis_ranges(chart, &points),
+    };
+    draw_axes(image, chart, &area, x0, y0);
+    draw_series(image, chart, &points, &area);
+}
+
+impl Chart {
+    /// A value as the y axis plots it: its log10 on a log axis (NaN for values ≤ 0).
+    fn scale_y(&self, y: f64) -> f64 {
+        if self.log_y {
             if y > 0.0 { y.log10() } else { f64::NAN }
         } else {
             y
         }
-    };
-    let points: Vec<Vec<(f64, f64)>> = chart
-        .series
-        .iter()
-        .map(|s| s.points.iter().map(|&(x, y)| (x, transform(y))).collect())
-        .collect();
+    }
+}
+
+/// The plotted `(x_low, x_high, y_low, y_high)`: the finite points' extent (or the chart's y
+/// range), never empty.
+fn axis_ranges(chart: &Chart, points: &[Vec<(f64, f64)>]) -> (f64, f64, f64, f64) {
     let finite = || {
         points
             .iter()
@@ -221,7 +254,7 @@ pub(crate) fn draw_chart(
             (a.min(x), b.max(x))
         });
     let (mut y_low, mut y_high) = match chart.y_range {
-        Some((a, b)) => (transform(a), transform(b)),
+        Some((a, b)) => (chart.scale_y(a), chart.scale_y(b)),
         None => finite().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &(_, y)| {
             (a.min(y), b.max(y))
         }),
@@ -239,34 +272,38 @@ pub(crate) fn draw_chart(
         let pad = if y_low == 0.0 { 1.0 } else { y_low.abs() * 0.1 };
         (y_low, y_high) = (y_low - pad, y_high + pad);
     }
+    (x_low, x_high, y_low, y_high)
+}
 
-    let legend_width = 8
-        + GLYPH
-            * chart
-                .series
-                .iter()
-                .map(|s| s.label.chars().count() as i64)
-                .max()
-                .unwrap_or(0)
-                .min(16)
-        + 28;
-    let (left, right, top, bottom) = (
-        x0 + 64,
-        x0 + width - 12 - legend_width,
-        y0 + 28,
-        y0 + height - 44,
-    );
-    let to_px = |x: f64, y: f64| {
+/// The plot's pixel box and the value ranges it shows.
+struct PlotArea {
+    left: i64,
+    right: i64,
+    top: i64,
+    bottom: i64,
+    /// `(x_low, x_high, y_low, y_high)`.
+    ranges: (f64, f64, f64, f64),
+}
+
+impl PlotArea {
+    /// The pixel of a plotted value.
+    fn to_px(&self, x: f64, y: f64) -> (i64, i64) {
+        let (x_low, x_high, y_low, y_high) = self.ranges;
+        let (left, right, top, bottom) = (self.left, self.right, self.top, self.bottom);
         let px = left as f64 + (x - x_low) / (x_high - x_low) * (right - left) as f64;
         let py = bottom as f64 - (y - y_low) / (y_high - y_low) * (bottom - top) as f64;
         (px.round() as i64, py.round() as i64)
-    };
+    }
+}
 
-    // Grid, ticks and labels.
+/// The grid, ticks, tick labels, axes, title and axis labels.
+fn draw_axes(image: &mut Image, chart: &Chart, area: &PlotArea, x0: i64, y0: i64) {
+    let (x_low, x_high, y_low, y_high) = area.ranges;
+    let (left, right, top, bottom) = (area.left, area.right, area.top, area.bottom);
     let x_ticks = ticks(x_low, x_high);
     let x_step = x_ticks.get(1).map_or(1.0, |b| b - x_ticks[0]);
     for &t in &x_ticks {
-        let (px, _) = to_px(t, y_low);
+        let (px, _) = area.to_px(t, y_low);
         image.line((px, top), (px, bottom), GRID, 1);
         let label = format_tick(t, x_step);
         image.text(
@@ -279,7 +316,7 @@ pub(crate) fn draw_chart(
     let y_ticks = ticks(y_low, y_high);
     let y_step = y_ticks.get(1).map_or(1.0, |b| b - y_ticks[0]);
     for &t in &y_ticks {
-        let (_, py) = to_px(x_low, t);
+        let (_, py) = area.to_px(x_low, t);
         image.line((left, py), (right, py), GRID, 1);
         let label = if chart.log_y {
             log_tick_label(t)
@@ -304,9 +341,12 @@ pub(crate) fn draw_chart(
         (top + bottom) / 2 + GLYPH * chart.y_label.len() as i64 / 2,
         AXIS,
     );
+}
 
-    // Series, clipped to the plot area.
-    for (k, (series, pts)) in chart.series.iter().zip(&points).enumerate() {
+/// The series, clipped to the plot area, and their legend.
+fn draw_series(image: &mut Image, chart: &Chart, points: &[Vec<(f64, f64)>], area: &PlotArea) {
+    let (left, right, top, bottom) = (area.left, area.right, area.top, area.bottom);
+    for (k, (series, pts)) in chart.series.iter().zip(points).enumerate() {
         let colour = series.colour.unwrap_or(PALETTE[k % PALETTE.len()]);
         let mut previous: Option<(i64, i64)> = None;
         for &(x, y) in pts {
@@ -314,7 +354,7 @@ pub(crate) fn draw_chart(
                 previous = None;
                 continue;
             }
-            let (px, py) = to_px(x, y);
+            let (px, py) = area.to_px(x, y);
             let p = (px.clamp(left, right), py.clamp(top, bottom));
             if let Some(q) = previous {
                 image.line(q, p, colour, series.width);

@@ -21,12 +21,10 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use dualpose_data::nocs::pickles::{label_value, segmentation_value, write_pickle};
-use dualpose_data::nocs::{
-    CAMERA_DEPTH_SENTINEL, MetaEntry, ModelRef, Style, encode_camera_depth, encode_coord,
-    format_meta,
+use dualpose_data::nocs::pickles::{
+    AnnotatedObject, DetectedObject, label_value, segmentation_value, write_pickle,
 };
-use dualpose_data::png_io::{write_png_u8, write_png_u16};
+use dualpose_data::nocs::{MetaEntry, ModelRef, Style, format_meta};
 use dualpose_data::{DataError, write_atomically};
 use dualpose_geometry::datasets::nocs::{CLASS_NAMES, CLASS_SYNSETS};
 use dualpose_geometry::similarity::Similarity;
@@ -36,8 +34,9 @@ use serde::Serialize;
 
 use crate::SynthConfig;
 use crate::SynthError;
-use crate::render::{NO_OBJECT, Rendered, gaussian, render};
-use crate::scene::{Layout, Model, layout, view};
+use crate::frame_maps::write_frame_maps;
+use crate::render::{Rendered, render};
+use crate::scene::{Layout, Model, View, layout, view};
 use crate::segmentation::{Visible, annotated, detections, visible_instances};
 use crate::shapes::{ShapeClass, generate as generate_shape};
 
@@ -78,8 +77,8 @@ impl SynthSummary {
     }
 }
 
-const WIDTH: usize = 640;
-const HEIGHT: usize = 480;
+pub(crate) const WIDTH: usize = 640;
+pub(crate) const HEIGHT: usize = 480;
 
 /// A seeded generator for one purpose (`stream`) and item (`index`), independent of thread
 /// scheduling.
@@ -314,54 +313,6 @@ pub(crate) fn create_dir(dir: &Path) -> Result<(), SynthError> {
     std::fs::create_dir_all(dir).map_err(|e| SynthError::Data(DataError::io(dir, e)))
 }
 
-/// Depth in millimetres per pixel for the style: REAL sees the table, CAMERA only objects
-/// (elsewhere the 32001 sentinel); optional noise and holes.
-fn depth_millimetres<R: Rng + ?Sized>(
-    config: &SynthConfig,
-    frame: &Rendered,
-    rng: &mut R,
-) -> Vec<u16> {
-    let (w, h) = (frame.width, frame.height);
-    let mut mm: Vec<u16> = (0..w * h)
-        .map(|i| {
-            let z = frame.depth[i];
-            let on_object = frame.object[i] != NO_OBJECT;
-            if z <= 0.0 || (config.style == Style::Camera && !on_object) {
-                return if config.style == Style::Camera {
-                    CAMERA_DEPTH_SENTINEL
-                } else {
-                    0
-                };
-            }
-            let noise = if config.depth_noise_mm > 0.0 {
-                config.depth_noise_mm * z * z * gaussian(rng)
-            } else {
-                0.0
-            };
-            (z * 1000.0 + noise).round().clamp(1.0, 65535.0) as u16
-        })
-        .collect();
-    if config.depth_holes > 0.0 {
-        let hole = if config.style == Style::Camera {
-            CAMERA_DEPTH_SENTINEL
-        } else {
-            0
-        };
-        let original = mm.clone();
-        for y in 0..h {
-            for x in 0..w {
-                let i = y * w + x;
-                let edge = (x + 1 < w && original[i].abs_diff(original[i + 1]) > 30)
-                    || (y + 1 < h && original[i].abs_diff(original[i + w]) > 30);
-                if rng.random::<f64>() < config.depth_holes || (edge && rng.random::<f64>() < 0.5) {
-                    mm[i] = hole;
-                }
-            }
-        }
-    }
-    mm
-}
-
 /// One image to generate.
 struct ImageJob {
     scene: usize,
@@ -393,35 +344,15 @@ fn frame_prefix(ctx: &Context, scene: &ScenePlan, view: usize) -> (PathBuf, Stri
     (ctx.out.join(root).join(&relative), relative)
 }
 
+/// Generates one image: its view, render, frame files, label pickle and (test split) the
+/// segmentation result.
 fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthError> {
     let config = ctx.config;
     let plan = &ctx.scenes[job.scene];
     let layout = scene_layout(config, ctx.library, job.scene, plan.split);
     let mut rng = rng_for(config.seed, 2, job.global as u64);
     let intrinsics = config.style.intrinsics();
-    let (elevation, distance) = match config.style {
-        Style::Camera => ((20f64.to_radians(), 70f64.to_radians()), (0.6, 1.2)),
-        Style::Real => ((25f64.to_radians(), 65f64.to_radians()), (0.55, 1.0)),
-    };
-    // Views whose objects would be wider than 560 or taller than 420 pixels are redrawn (the
-    // official pipeline drops images with boxes beyond 600 x 440) ...
-    let mut camera = view(&layout, elevation, distance, &mut rng);
-    for _ in 0..20 {
-        // ... and so are views that leave an object's centre outside the image.
-        let fits = layout.objects.iter().all(|o| {
-            let pose = camera.object_pose(o);
-            let z = pose.translation.z.max(1e-3);
-            let radius = 0.5 * pose.scale / z;
-            let inside = intrinsics.project(&pose.translation).is_some_and(|(u, v)| {
-                (0.0..WIDTH as f64).contains(&u) && (0.0..HEIGHT as f64).contains(&v)
-            });
-            inside && 2.0 * radius * intrinsics.fx < 560.0 && 2.0 * radius * intrinsics.fy < 420.0
-        });
-        if fits {
-            break;
-        }
-        camera = view(&layout, elevation, distance, &mut rng);
-    }
+    let camera = choose_view(config.style, &layout, &mut rng);
     let frame = render(
         &ctx.library.models,
         &layout,
@@ -442,57 +373,9 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
     if let Some(parent) = prefix.parent() {
         create_dir(parent)?;
     }
+    write_frame_maps(&prefix, config, &frame, &mut rng)?;
     let with = |suffix: &str| dualpose_data::with_suffix(&prefix, suffix);
-    let (w, h) = (WIDTH as u32, HEIGHT as u32);
-    write_png_u8(&with("_color.png"), w, h, 3, &frame.color)?;
-    let depth = depth_millimetres(config, &frame, &mut rng);
-    match config.style {
-        Style::Real => write_png_u16(&with("_depth.png"), w, h, &depth)?,
-        Style::Camera => {
-            let encoded: Vec<u8> = depth.iter().flat_map(|&d| encode_camera_depth(d)).collect();
-            write_png_u8(&with("_depth.png"), w, h, 3, &encoded)?;
-        }
-    }
-    let mask: Vec<u8> = frame
-        .object
-        .iter()
-        .map(|&o| if o == NO_OBJECT { 255 } else { (o + 1) as u8 })
-        .collect();
-    write_png_u8(&with("_mask.png"), w, h, 1, &mask)?;
-    let coord: Vec<u8> = frame
-        .object
-        .iter()
-        .zip(&frame.nocs)
-        .flat_map(|(&o, c)| {
-            if o == NO_OBJECT {
-                [0; 3]
-            } else {
-                encode_coord(*c)
-            }
-        })
-        .collect();
-    write_png_u8(&with("_coord.png"), w, h, 3, &coord)?;
-    let meta: Vec<MetaEntry> = layout
-        .objects
-        .iter()
-        .enumerate()
-        .map(|(i, o)| {
-            let model = &ctx.library.models[o.model];
-            MetaEntry {
-                instance_id: (i + 1) as u8,
-                class_id: model.class.id(),
-                model: match config.style {
-                    Style::Camera => ModelRef::Camera {
-                        synset: model.synset.clone(),
-                        model_id: model.name.clone(),
-                    },
-                    Style::Real => ModelRef::Real {
-                        name: model.name.clone(),
-                    },
-                },
-            }
-        })
-        .collect();
+    let meta = frame_meta(ctx, &layout);
     write_atomically(&with("_meta.txt"), format_meta(&meta).as_bytes())?;
 
     let objects: Vec<&Visible> = visible.iter().filter(|v| v.class_id > 0).collect();
@@ -500,28 +383,8 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
     write_pickle(&with("_label.pkl"), &label_value(&annotated))?;
 
     if plan.split == Split::Test {
-        let (root, _, test) = style_folders(config.style);
-        let (set, split_name) = match config.style {
-            Style::Camera => ("CAMERA25", "val"),
-            Style::Real => ("REAL275", "test"),
-        };
-        let dir = ctx.out.join("segmentation_results").join(set);
-        create_dir(&dir)?;
-        let file = dir.join(format!(
-            "results_{split_name}_{}_{:04}.pkl",
-            plan.folder, job.view
-        ));
-        let image_path = format!("data/{root}/{test}/{}/{:04}", plan.folder, job.view);
         let detected = detections(&objects, &frame, config.detection_noise, &mut rng);
-        let value = segmentation_value(
-            image_path,
-            job.global as i64,
-            &annotated,
-            &detected,
-            frame.width,
-            frame.height,
-        );
-        write_pickle(&file, &value)?;
+        write_segmentation(ctx, plan, job, &annotated, &detected, &frame)?;
     }
     let mut instances = [0usize; 7];
     for v in &visible {
@@ -533,6 +396,93 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
         split: plan.split,
         instances,
     })
+}
+
+/// A view of `layout` for `style`'s elevations and distances. Views whose objects would be
+/// wider than 560 or taller than 420 pixels are redrawn (the official pipeline drops images
+/// with boxes beyond 600 x 440), and so are views that leave an object's centre outside the
+/// image, up to 20 times.
+fn choose_view<R: Rng + ?Sized>(style: Style, layout: &Layout, rng: &mut R) -> View {
+    let intrinsics = style.intrinsics();
+    let (elevation, distance) = match style {
+        Style::Camera => ((20f64.to_radians(), 70f64.to_radians()), (0.6, 1.2)),
+        Style::Real => ((25f64.to_radians(), 65f64.to_radians()), (0.55, 1.0)),
+    };
+    let mut camera = view(layout, elevation, distance, rng);
+    for _ in 0..20 {
+        let fits = layout.objects.iter().all(|o| {
+            let pose = camera.object_pose(o);
+            let z = pose.translation.z.max(1e-3);
+            let radius = 0.5 * pose.scale / z;
+            let inside = intrinsics.project(&pose.translation).is_some_and(|(u, v)| {
+                (0.0..WIDTH as f64).contains(&u) && (0.0..HEIGHT as f64).contains(&v)
+            });
+            inside && 2.0 * radius * intrinsics.fx < 560.0 && 2.0 * radius * intrinsics.fy < 420.0
+        });
+        if fits {
+            break;
+        }
+        camera = view(layout, elevation, distance, rng);
+    }
+    camera
+}
+
+/// The meta lines of `layout`'s objects (instance id = index + 1).
+fn frame_meta(ctx: &Context, layout: &Layout) -> Vec<MetaEntry> {
+    layout
+        .objects
+        .iter()
+        .enumerate()
+        .map(|(i, o)| {
+            let model = &ctx.library.models[o.model];
+            MetaEntry {
+                instance_id: (i + 1) as u8,
+                class_id: model.class.id(),
+                model: match ctx.config.style {
+                    Style::Camera => ModelRef::Camera {
+                        synset: model.synset.clone(),
+                        model_id: model.name.clone(),
+                    },
+                    Style::Real => ModelRef::Real {
+                        name: model.name.clone(),
+                    },
+                },
+            }
+        })
+        .collect()
+}
+
+/// Writes the segmentation-result pickle of a test image (`segmentation_results/<set>/`).
+fn write_segmentation(
+    ctx: &Context,
+    plan: &ScenePlan,
+    job: &ImageJob,
+    annotated: &[AnnotatedObject],
+    detected: &[DetectedObject],
+    frame: &Rendered,
+) -> Result<(), SynthError> {
+    let (root, _, test) = style_folders(ctx.config.style);
+    let (set, split_name) = match ctx.config.style {
+        Style::Camera => ("CAMERA25", "val"),
+        Style::Real => ("REAL275", "test"),
+    };
+    let dir = ctx.out.join("segmentation_results").join(set);
+    create_dir(&dir)?;
+    let file = dir.join(format!(
+        "results_{split_name}_{}_{:04}.pkl",
+        plan.folder, job.view
+    ));
+    let image_path = format!("data/{root}/{test}/{}/{:04}", plan.folder, job.view);
+    let value = segmentation_value(
+        image_path,
+        job.global as i64,
+        annotated,
+        detected,
+        frame.width,
+        frame.height,
+    );
+    write_pickle(&file, &value)?;
+    Ok(())
 }
 
 pub(crate) fn check_output(out: &Path) -> Result<(), SynthError> {

@@ -14,6 +14,7 @@
 
 mod config;
 pub mod dataset;
+mod frame_maps;
 pub mod instance_level;
 pub mod mesh;
 pub mod preview;

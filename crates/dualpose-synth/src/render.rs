@@ -7,6 +7,7 @@
 
 use dualpose_geometry::camera::Intrinsics;
 use dualpose_geometry::nalgebra::Vector3;
+use dualpose_geometry::similarity::Similarity;
 use rand::Rng;
 
 use crate::mesh::Part;
@@ -189,6 +190,50 @@ pub fn render<R: Rng + ?Sized>(
                 .collect()
         })
         .collect();
+    draw_objects(&mut target, library, layout, &posed);
+    draw_table(&mut target, view);
+    let scene = Shading {
+        library,
+        layout,
+        view,
+        intrinsics,
+        posed: &posed,
+        inverse: layout
+            .objects
+            .iter()
+            .map(|o| view.object_pose(o).inverse())
+            .collect(),
+    };
+    let mut out = Rendered {
+        width,
+        height,
+        color: vec![0u8; width * height * 3],
+        depth: vec![0.0; width * height],
+        object: vec![NO_OBJECT; width * height],
+        part: vec![Part::Body; width * height],
+        nocs: vec![[0.0; 3]; width * height],
+    };
+    for index in 0..width * height {
+        let rgb = scene.pixel(&target, index, &mut out);
+        for c in 0..3 {
+            let noise = if colour_noise > 0.0 {
+                colour_noise * gaussian(rng)
+            } else {
+                0.0
+            };
+            out.color[3 * index + c] = (rgb[c] * 255.0 + noise).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    out
+}
+
+/// Rasterises every object's triangles (`posed`: their vertices in the camera frame).
+fn draw_objects(
+    target: &mut Target,
+    library: &[Model],
+    layout: &Layout,
+    posed: &[Vec<Vector3<f64>>],
+) {
     for (index, o) in layout.objects.iter().enumerate() {
         let vertices = &posed[index];
         for (t, tri) in library[o.model].mesh.triangles.iter().enumerate() {
@@ -202,7 +247,10 @@ pub fn render<R: Rng + ?Sized>(
             );
         }
     }
-    // The table: a 4 m square of 10 cm tiles around the scene.
+}
+
+/// Rasterises the table: a 4 m square of 10 cm tiles around the scene.
+fn draw_table(target: &mut Target, view: &View) {
     let tile = 0.1;
     let half = 20;
     for i in -half..half {
@@ -220,91 +268,90 @@ pub fn render<R: Rng + ?Sized>(
             target.triangle([a, c, d], Hit::Table);
         }
     }
+}
 
-    let mut color = vec![0u8; width * height * 3];
-    let mut depth = vec![0.0; width * height];
-    let mut object = vec![NO_OBJECT; width * height];
-    let mut part = vec![Part::Body; width * height];
-    let mut nocs = vec![[0.0; 3]; width * height];
-    let poses: Vec<_> = layout.objects.iter().map(|o| view.object_pose(o)).collect();
-    let inverse: Vec<_> = poses.iter().map(|p| p.inverse()).collect();
-    let table_normal = view.rotation * Vector3::y();
-    let world_from_camera = view.rotation.transpose();
-    let shade = |base: [f64; 3], normal: Vector3<f64>, point: &Vector3<f64>, gloss: f64| {
+/// What the shading of a rasterised frame needs.
+struct Shading<'a> {
+    library: &'a [Model],
+    layout: &'a Layout,
+    view: &'a View,
+    intrinsics: &'a Intrinsics,
+    /// The objects' vertices in the camera frame.
+    posed: &'a [Vec<Vector3<f64>>],
+    /// Camera to object (model) frame, per object.
+    inverse: Vec<Similarity>,
+}
+
+impl Shading<'_> {
+    /// Diffuse and specular shading of `base` at `point` (camera frame) with `normal`.
+    fn shade(
+        &self,
+        base: [f64; 3],
+        normal: Vector3<f64>,
+        point: &Vector3<f64>,
+        gloss: f64,
+    ) -> [f64; 3] {
+        let light = self.view.light;
         let eye = -point.normalize();
         let n = if normal.dot(&eye) < 0.0 {
             -normal
         } else {
             normal
         };
-        let diffuse = n.dot(&view.light).max(0.0);
-        let half_vector = (view.light + eye).normalize();
+        let diffuse = n.dot(&light).max(0.0);
+        let half_vector = (light + eye).normalize();
         let specular = gloss * n.dot(&half_vector).max(0.0).powi(24);
         base.map(|c| 0.3 * c + 0.75 * c * diffuse + specular)
-    };
-    for index in 0..width * height {
+    }
+
+    /// The colour of pixel `index`, writing its depth, object, part and coordinate into `out`.
+    fn pixel(&self, target: &Target, index: usize, out: &mut Rendered) -> [f64; 3] {
+        let (width, height) = (out.width, out.height);
         let (v, u) = ((index / width) as f64, (index % width) as f64);
-        let rgb = match target.hit[index] {
+        match target.hit[index] {
             Hit::None => {
                 let t = v / height as f64;
-                mix(layout.wall, layout.wall.map(|c| c * 0.6), t)
+                mix(self.layout.wall, self.layout.wall.map(|c| c * 0.6), t)
             }
             Hit::Table => {
                 let z = target.depth[index];
-                depth[index] = z;
-                let p = intrinsics.backproject(u, v, z);
-                let w = world_from_camera * p + view.position;
-                let (a, b, plank) = layout.table;
+                out.depth[index] = z;
+                let p = self.intrinsics.backproject(u, v, z);
+                let w = self.view.rotation.transpose() * p + self.view.position;
+                let (a, b, plank) = self.layout.table;
                 let stripe = ((w.x / plank).floor() as i64).rem_euclid(2) as f64;
                 let grain = 0.5 + 0.5 * (w.z * 60.0 + 3.0 * (w.x * 7.0).sin()).sin();
                 let base = mix(mix(a, b, stripe), a, 0.25 * grain);
-                shade(base, table_normal, &p, 0.1)
+                self.shade(base, self.view.rotation * Vector3::y(), &p, 0.1)
             }
             Hit::Object {
                 object: o,
                 triangle,
             } => {
-                let placement = &layout.objects[o as usize];
-                let model = &library[placement.model];
+                let placement = &self.layout.objects[o as usize];
+                let model = &self.library[placement.model];
                 let tri = model.mesh.triangles[triangle as usize];
-                let vertices = &posed[o as usize];
+                let vertices = &self.posed[o as usize];
                 let p3 = tri.map(|i| vertices[i as usize]);
-                let z = ray_plane_depth(intrinsics, u, v, &p3).unwrap_or(target.depth[index]);
-                depth[index] = z;
-                let p = intrinsics.backproject(u, v, z);
-                let m = inverse[o as usize].apply(&p);
+                let z = ray_plane_depth(self.intrinsics, u, v, &p3).unwrap_or(target.depth[index]);
+                out.depth[index] = z;
+                let p = self.intrinsics.backproject(u, v, z);
+                let m = self.inverse[o as usize].apply(&p);
                 let coordinate = [m.x + 0.5, m.y + 0.5, m.z + 0.5];
-                object[index] = o;
+                out.object[index] = o;
                 let surface = model.mesh.parts[triangle as usize];
-                part[index] = surface;
-                nocs[index] = coordinate;
+                out.part[index] = surface;
+                out.nocs[index] = coordinate;
                 let normal = (p3[1] - p3[0]).cross(&(p3[2] - p3[0])).normalize();
                 let look = &placement.appearance;
-                shade(
+                self.shade(
                     material(model.class, surface, look, &coordinate),
                     normal,
                     &p,
                     look.gloss,
                 )
             }
-        };
-        for c in 0..3 {
-            let noise = if colour_noise > 0.0 {
-                colour_noise * gaussian(rng)
-            } else {
-                0.0
-            };
-            color[3 * index + c] = (rgb[c] * 255.0 + noise).round().clamp(0.0, 255.0) as u8;
         }
-    }
-    Rendered {
-        width,
-        height,
-        color,
-        depth,
-        object,
-        part,
-        nocs,
     }
 }
 
