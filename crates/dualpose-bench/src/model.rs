@@ -247,33 +247,44 @@ fn device_name(device: &Device, fallback: &str) -> String {
     fallback.to_string()
 }
 
-/// Measures the network of `settings` on `base` (a plain device, named `backend`).
-pub fn measure(backend: &str, base: &Device, settings: &ModelSettings) -> Result<ModelRecord> {
-    let args = settings;
-    if args.batch == 0 {
-        bail!("--batch must be at least 1");
-    }
-    let config = load_config(&args.config)?;
-    let base = base.clone();
+/// The training measurements of [`measure`].
+struct TrainingTimes {
+    forward_s: f64,
+    forward_parts_ms: ForwardParts,
+    forward_backward_s: f64,
+    burn_step_s: f64,
+    burn_adam_step_s: f64,
+    host_step_s: f64,
+    fused_adam_step_s: f64,
+    device_step_s: f64,
+    device_adam_step_s: f64,
+}
+
+/// Times training on random inputs and targets of `batch`: forward with the loss, backward,
+/// and whole steps with Burn's Adam and with the project's on the host and on the device.
+/// Returns the model after its steps.
+fn measure_training(
+    config: &DualPoseNetConfig,
+    base: &Device,
+    batch: usize,
+    iters: usize,
+) -> Result<(TrainingTimes, DualPoseNet)> {
     let device = base.clone().autodiff();
     let model = config.init_seeded(0, &device)?;
-    let params = model.num_params();
-
-    // Training: forward, loss, backward, Adam step.
-    let input = random_input(&config, args.batch, &device);
+    let input = random_input(config, batch, &device);
     let targets = PoseTargets {
-        quaternion: Tensor::random([args.batch, 4], Distribution::Normal(0.0, 0.5), &device),
-        translation: Tensor::random([args.batch, 3], Distribution::Uniform(-0.02, 0.02), &device),
-        size: Tensor::random([args.batch, 3], Distribution::Uniform(0.05, 0.2), &device),
+        quaternion: Tensor::random([batch, 4], Distribution::Normal(0.0, 0.5), &device),
+        translation: Tensor::random([batch, 3], Distribution::Uniform(-0.02, 0.02), &device),
+        size: Tensor::random([batch, 3], Distribution::Uniform(0.05, 0.2), &device),
     };
-    let train_forward_s = median_seconds(args.iters, || {
+    let forward_s = median_seconds(iters, || {
         let out = model.forward(input.clone());
         let loss = training_loss(&out, &targets, input.points.clone(), Loss::OFFICIAL, 10.0);
         let _ = loss.total.into_data();
         Ok(())
     })?;
-    let train_forward_parts_ms = forward_parts(&model, &input, args.iters)?;
-    let train_forward_backward_s = median_seconds(args.iters, || {
+    let forward_parts_ms = forward_parts(&model, &input, iters)?;
+    let forward_backward_s = median_seconds(iters, || {
         let out = model.forward(input.clone());
         let loss = training_loss(&out, &targets, input.points.clone(), Loss::OFFICIAL, 10.0);
         let grads = GradientsParams::from_grads(loss.total.backward(), &model);
@@ -282,38 +293,97 @@ pub fn measure(backend: &str, base: &Device, settings: &ModelSettings) -> Result
     })?;
     let mut burn_adam = AdamConfig::new().with_epsilon(1e-8).init();
     let (burn_step_s, burn_adam_step_s, model) =
-        timed_training_steps(args.iters, &base, model, &input, &targets, |m, grads| {
+        timed_training_steps(iters, base, model, &input, &targets, |m, grads| {
             Ok(burn_adam.step(1e-4, m, grads))
         })?;
     let step_with = |placement: Placement, model: DualPoseNet| {
         let mut adam = Adam::new(AdamSettings::default(), placement, &device);
-        timed_training_steps(args.iters, &base, model, &input, &targets, |m, grads| {
+        timed_training_steps(iters, base, model, &input, &targets, |m, grads| {
             Ok(adam.step(1e-4, m, grads)?)
         })
     };
     let (host_step_s, fused_adam_step_s, model) = step_with(Placement::Host, model)?;
     let (device_step_s, device_adam_step_s, model) = step_with(Placement::Device, model)?;
-    let optimizer = Adam::new(AdamSettings::default(), Placement::Auto, &device).kind();
-    let train_step_s = if optimizer == "device" {
-        device_step_s
-    } else {
-        host_step_s
+    let times = TrainingTimes {
+        forward_s,
+        forward_parts_ms,
+        forward_backward_s,
+        burn_step_s,
+        burn_adam_step_s,
+        host_step_s,
+        fused_adam_step_s,
+        device_step_s,
+        device_adam_step_s,
     };
+    Ok((times, model))
+}
 
-    // Inference: batch 1 forward without autodiff.
-    let inference = model.valid();
-    let single = random_input(&config, 1, &base);
-    let infer_s = median_seconds(args.iters, || {
+/// Times one instance's inference without autodiff: `(explicit decoder only, both decoders,
+/// the forward's parts)`.
+fn measure_inference(
+    config: &DualPoseNetConfig,
+    inference: &DualPoseNet,
+    base: &Device,
+    iters: usize,
+) -> Result<(f64, f64, ForwardParts)> {
+    let single = random_input(config, 1, base);
+    let infer_s = median_seconds(iters, || {
         let out = inference.forward_explicit(single.clone());
         let _ = out.quaternion.into_data();
         Ok(())
     })?;
-    let infer_full_s = median_seconds(args.iters, || {
+    let infer_full_s = median_seconds(iters, || {
         let out = inference.forward(single.clone());
         let _ = out.quaternion.into_data();
         Ok(())
     })?;
-    let forward_parts_ms = forward_parts(&inference, &single, args.iters)?;
+    Ok((
+        infer_s,
+        infer_full_s,
+        forward_parts(inference, &single, iters)?,
+    ))
+}
+
+/// Times the refinement of one random instance at `max_iters`: `(seconds, iterations run)`,
+/// `(NaN, 0)` without an implicit decoder.
+fn measure_refine(
+    config: &DualPoseNetConfig,
+    model: &DualPoseNet,
+    device: &Device,
+    max_iters: usize,
+) -> Result<(f64, usize)> {
+    if !config.implicit {
+        return Ok((f64::NAN, 0));
+    }
+    let settings = RefineConfig {
+        max_iters,
+        ..RefineConfig::default()
+    };
+    let instance = random_input(config, 1, device);
+    let start = Instant::now();
+    let refined = refine_instance(model, &instance, &settings)?;
+    Ok((start.elapsed().as_secs_f64(), refined.steps))
+}
+
+/// Measures the network of `settings` on `base` (a plain device, named `backend`).
+pub fn measure(backend: &str, base: &Device, settings: &ModelSettings) -> Result<ModelRecord> {
+    let args = settings;
+    if args.batch == 0 {
+        bail!("--batch must be at least 1");
+    }
+    let config = load_config(&args.config)?;
+    let device = base.clone().autodiff();
+    let (train, model) = measure_training(&config, base, args.batch, args.iters)?;
+    let params = model.num_params();
+    let optimizer = Adam::new(AdamSettings::default(), Placement::Auto, &device).kind();
+    let train_step_s = if optimizer == "device" {
+        train.device_step_s
+    } else {
+        train.host_step_s
+    };
+    let inference = model.valid();
+    let (infer_s, infer_full_s, forward_parts_ms) =
+        measure_inference(&config, &inference, base, args.iters)?;
     let aggregation_weights: usize = inference
         .encoder
         .aggregation
@@ -322,39 +392,25 @@ pub fn measure(backend: &str, base: &Device, settings: &ModelSettings) -> Result
         .sum();
     let memory_read_gb_s = crate::memory::read_bandwidth_gb_s();
     let aggregation_weights_mb = (aggregation_weights * 4) as f64 / 1e6;
-
-    // Refinement of one instance at the paper's settings.
-    let (refine_s, refine_iters) = if config.implicit {
-        let settings = RefineConfig {
-            max_iters: args.refine_iters,
-            ..RefineConfig::default()
-        };
-        let instance = random_input(&config, 1, &device);
-        let start = Instant::now();
-        let refined = refine_instance(&model, &instance, &settings)?;
-        (start.elapsed().as_secs_f64(), refined.steps)
-    } else {
-        (f64::NAN, 0)
-    };
-
+    let (refine_s, refine_iters) = measure_refine(&config, &model, &device, args.refine_iters)?;
     Ok(ModelRecord {
         config: args.config.clone(),
         backend: backend.to_string(),
-        device_name: device_name(&base, backend),
+        device_name: device_name(base, backend),
         threads: crate::cores(),
         params,
         batch: args.batch,
         train_samples_per_s: args.batch as f64 / train_step_s,
         train_step_s,
-        train_samples_per_s_burn_adam: args.batch as f64 / burn_step_s,
-        burn_train_step_s: burn_step_s,
-        train_forward_s,
-        train_forward_parts_ms,
-        train_forward_backward_s,
+        train_samples_per_s_burn_adam: args.batch as f64 / train.burn_step_s,
+        burn_train_step_s: train.burn_step_s,
+        train_forward_s: train.forward_s,
+        train_forward_parts_ms: train.forward_parts_ms,
+        train_forward_backward_s: train.forward_backward_s,
         optimizer: optimizer.to_string(),
-        fused_adam_step_s,
-        device_adam_step_s,
-        burn_adam_step_s,
+        fused_adam_step_s: train.fused_adam_step_s,
+        device_adam_step_s: train.device_adam_step_s,
+        burn_adam_step_s: train.burn_adam_step_s,
         infer_ms_per_instance: infer_s * 1e3,
         infer_full_ms_per_instance: infer_full_s * 1e3,
         forward_parts_ms,

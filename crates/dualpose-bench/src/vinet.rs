@@ -179,6 +179,51 @@ pub(crate) fn timed_training_steps<M: Module>(
     ))
 }
 
+/// The inference's parts on one instance, in milliseconds: backbone, viewpoint heads, in-plane
+/// head (at one probe viewpoint).
+fn infer_parts(model: &VINet, single: &VINetInput, iters: usize) -> Result<InferParts> {
+    let ms = |f: &mut dyn FnMut() -> Result<()>| median_seconds(iters, f).map(|s| s * 1e3);
+    let features = model
+        .backbone
+        .forward(single.dis.clone(), single.rgb.clone());
+    let backbone = ms(&mut || {
+        sync(
+            model
+                .backbone
+                .forward(single.dis.clone(), single.rgb.clone()),
+        )
+        .map(|_| ())
+    })?;
+    let viewpoint = ms(&mut || {
+        let (a, c) = model.viewpoint.forward(features.clone());
+        sync(a + c).map(|_| ())
+    })?;
+    let probe = [ViewpointBins {
+        azimuth: 1,
+        colatitude: 2,
+    }];
+    let in_plane = ms(&mut || sync(model.in_plane.forward(features.clone(), &probe)).map(|_| ()))?;
+    Ok(InferParts {
+        backbone,
+        viewpoint,
+        in_plane,
+    })
+}
+
+/// Milliseconds to build one viewpoint's resampling table on `m` bins (the mean of four).
+fn resample_table_ms(m: usize) -> f64 {
+    let start = Instant::now();
+    let tables = 4;
+    for k in 0..tables {
+        let bins = ViewpointBins {
+            azimuth: k,
+            colatitude: m - 1 - k,
+        };
+        std::hint::black_box(ResampleTable::new(&bins.rotation(m), m));
+    }
+    start.elapsed().as_secs_f64() * 1e3 / tables as f64
+}
+
 /// Measures VI-Net of `settings` on `base` (a plain device, named `backend`).
 pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result<VINetRecord> {
     if settings.batch == 0 {
@@ -215,38 +260,8 @@ pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result
     })?;
     let (_, timings) = profile::convolutions(|| sync(model.forward(single.clone(), None).rotation));
     let infer_convolutions = crate::vinet_layers::group(&timings, infer_s * 1e3);
-    let ms = |f: &mut dyn FnMut() -> Result<()>| median_seconds(settings.iters, f).map(|s| s * 1e3);
-    let features = model
-        .backbone
-        .forward(single.dis.clone(), single.rgb.clone());
-    let backbone = ms(&mut || {
-        sync(
-            model
-                .backbone
-                .forward(single.dis.clone(), single.rgb.clone()),
-        )
-        .map(|_| ())
-    })?;
-    let viewpoint = ms(&mut || {
-        let (a, c) = model.viewpoint.forward(features.clone());
-        sync(a + c).map(|_| ())
-    })?;
-    let probe = [ViewpointBins {
-        azimuth: 1,
-        colatitude: 2,
-    }];
-    let in_plane = ms(&mut || sync(model.in_plane.forward(features.clone(), &probe)).map(|_| ()))?;
-    let m = config.bins();
-    let start = Instant::now();
-    let tables = 4;
-    for k in 0..tables {
-        let bins = ViewpointBins {
-            azimuth: k,
-            colatitude: m - 1 - k,
-        };
-        std::hint::black_box(ResampleTable::new(&bins.rotation(m), m));
-    }
-    let resample_table_ms = start.elapsed().as_secs_f64() * 1e3 / tables as f64;
+    let infer_parts_ms = infer_parts(&model, &single, settings.iters)?;
+    let resample_table_ms = resample_table_ms(config.bins());
     let translation_size = crate::vinet_ts::measure(
         &settings.config,
         base,
@@ -265,11 +280,7 @@ pub fn measure(backend: &str, base: &Device, settings: &VINetSettings) -> Result
         train_forward_s,
         train_forward_backward_s,
         infer_ms_per_instance: infer_s * 1e3,
-        infer_parts_ms: InferParts {
-            backbone,
-            viewpoint,
-            in_plane,
-        },
+        infer_parts_ms,
         infer_convolutions,
         resample_table_ms,
         translation_size,

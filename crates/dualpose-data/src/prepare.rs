@@ -249,28 +249,22 @@ fn prepare_nocs_image(
         });
     }
     let frame = Frame::read(&paths)?;
-    let labels = match job.pose_source {
-        PoseSource::Labels => Some(read_label(&paths.label)?),
-        PoseSource::Coord => None,
+    let image = NocsImage {
+        labels: match job.pose_source {
+            PoseSource::Labels => Some(read_label(&paths.label)?),
+            PoseSource::Coord => None,
+        },
+        intrinsics: job.style.intrinsics(),
+        config: PipelineConfig::from(job.pipeline),
+        index,
+        frame,
     };
-    let intrinsics = job.style.intrinsics();
-    let config = PipelineConfig::from(job.pipeline);
     let mut rng = ChaCha8Rng::seed_from_u64(job.seed);
     rng.set_stream(index as u64);
-    let w = frame.width();
-    // Boxes of every instance id in the mask; an oversized one drops the image.
-    let mut boxes: HashMap<u8, [usize; 4]> = HashMap::new();
-    for (i, &id) in frame.mask.ids.iter().enumerate() {
-        if id == BACKGROUND_ID {
-            continue;
-        }
-        let (y, x) = (i / w, i % w);
-        let b = boxes.entry(id).or_insert([y, x, y, x]);
-        *b = [b[0].min(y), b[1].min(x), b[2].max(y), b[3].max(x)];
-    }
+    let boxes = instance_boxes(&image.frame);
     let mut records = Vec::new();
     let mut oversized = false;
-    for entry in &frame.meta {
+    for entry in &image.frame.meta {
         if !entry.is_trained_on(job.style) {
             skipped.excluded += 1;
             continue;
@@ -287,47 +281,7 @@ fn prepare_nocs_image(
             skipped.missing_model += 1;
             continue;
         };
-        let pixels = instance_pixels(&frame, entry.instance_id, &intrinsics);
-        let observed = match observe(&pixels, &config, &mut rng) {
-            Ok(o) => o,
-            Err(_) => {
-                skipped.too_few_points += 1;
-                continue;
-            }
-        };
-        let pose = match &labels {
-            Some(labels) => labels
-                .iter()
-                .find(|l| l.instance_id == i64::from(entry.instance_id))
-                .map(|l| Similarity {
-                    scale: l.scale,
-                    rotation: l.rotation,
-                    translation: l.translation,
-                }),
-            None => pose_from_coord(&pixels, &mut rng)
-                .ok()
-                .map(|a| a.similarity),
-        };
-        let Some(pose) = pose else {
-            skipped.no_alignment += 1;
-            continue;
-        };
-        let Some(t) = targets(
-            &pose,
-            &unit,
-            &Symmetry::nocs(Dataset::Nocs.is_symmetric(u32::from(entry.class_id))),
-            &observed.centroid,
-        ) else {
-            skipped.degenerate_symmetry += 1;
-            continue;
-        };
-        records.push(Record {
-            class_id: entry.class_id,
-            instance_id: entry.instance_id,
-            image: index as u32,
-            observed,
-            targets: Some(t),
-        });
+        records.extend(image.record(entry, &unit, &mut skipped, &mut rng));
     }
     if oversized {
         skipped = Skipped {
@@ -339,6 +293,77 @@ fn prepare_nocs_image(
         skipped.empty_images = 1;
     }
     Ok(ImageOutcome { records, skipped })
+}
+
+/// The box `[top, left, bottom, right]` of every instance id in the mask.
+fn instance_boxes(frame: &Frame) -> HashMap<u8, [usize; 4]> {
+    let w = frame.width();
+    let mut boxes: HashMap<u8, [usize; 4]> = HashMap::new();
+    for (i, &id) in frame.mask.ids.iter().enumerate() {
+        if id == BACKGROUND_ID {
+            continue;
+        }
+        let (y, x) = (i / w, i % w);
+        let b = boxes.entry(id).or_insert([y, x, y, x]);
+        *b = [b[0].min(y), b[1].min(x), b[2].max(y), b[3].max(x)];
+    }
+    boxes
+}
+
+/// One NOCS image being prepared.
+struct NocsImage {
+    frame: Frame,
+    /// The SPD labels, when the poses come from them.
+    labels: Option<Vec<crate::nocs::LabelInstance>>,
+    intrinsics: dualpose_geometry::camera::Intrinsics,
+    config: PipelineConfig,
+    /// The image's index in the job.
+    index: usize,
+}
+
+impl NocsImage {
+    /// The record of the instance of `entry` (model extents `unit`), or `None` with the reason
+    /// counted in `skipped`.
+    fn record(
+        &self,
+        entry: &crate::nocs::MetaEntry,
+        unit: &Vector3<f64>,
+        skipped: &mut Skipped,
+        rng: &mut ChaCha8Rng,
+    ) -> Option<Record> {
+        let pixels = instance_pixels(&self.frame, entry.instance_id, &self.intrinsics);
+        let Ok(observed) = observe(&pixels, &self.config, rng) else {
+            skipped.too_few_points += 1;
+            return None;
+        };
+        let pose = match &self.labels {
+            Some(labels) => labels
+                .iter()
+                .find(|l| l.instance_id == i64::from(entry.instance_id))
+                .map(|l| Similarity {
+                    scale: l.scale,
+                    rotation: l.rotation,
+                    translation: l.translation,
+                }),
+            None => pose_from_coord(&pixels, rng).ok().map(|a| a.similarity),
+        };
+        let Some(pose) = pose else {
+            skipped.no_alignment += 1;
+            return None;
+        };
+        let symmetry = Symmetry::nocs(Dataset::Nocs.is_symmetric(u32::from(entry.class_id)));
+        let Some(t) = targets(&pose, unit, &symmetry, &observed.centroid) else {
+            skipped.degenerate_symmetry += 1;
+            return None;
+        };
+        Some(Record {
+            class_id: entry.class_id,
+            instance_id: entry.instance_id,
+            image: self.index as u32,
+            observed,
+            targets: Some(t),
+        })
+    }
 }
 
 /// The missing files of the incomplete frame `index` (one missing entry when it has none).
@@ -531,20 +556,30 @@ pub fn build(
         }
         Ok::<(), DataError>(())
     };
-    pool.install(|| {
-        let mut current = compute(0..window.min(total));
-        let mut start = 0;
-        while start < total {
-            let next = (start + window).min(total);
-            let upcoming = next..(next + window).min(total);
-            let (computed, written) = rayon::join(|| compute(upcoming), || write(start, current));
-            written?;
-            current = computed;
-            start = next;
-        }
-        Ok::<(), DataError>(())
-    })?;
+    pool.install(|| in_windows(total, window, compute, &mut write))?;
+    // Threads looking up the same new model at once may each note it: keep one of each.
+    let warnings = [extents.warnings, boxes.warnings]
+        .into_iter()
+        .flat_map(|w| w.into_inner().unwrap_or_default())
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
     let manifest = Manifest {
+        skipped,
+        incomplete,
+        unreadable: skips.into_left_out(),
+        warnings,
+        ..job_manifest(job)
+    };
+    // The models go before the manifest, which marks the cache complete.
+    write_models(out, &boxes.models.into_inner().unwrap_or_default())?;
+    writer.finish(manifest).map(Prepared::Built)
+}
+
+/// The manifest of `job` before its counts: what it read and how (the writer fills in the
+/// shards and the record layout).
+fn job_manifest(job: &PrepareJob) -> Manifest {
+    Manifest {
         format: 0,
         config_hash: job.fingerprint(),
         grid: 0,
@@ -554,26 +589,38 @@ pub fn build(
         shards: Vec::new(),
         images: job.images.clone(),
         classes: Vec::new(),
-        skipped,
-        incomplete,
-        unreadable: skips.into_left_out(),
-        // Threads looking up the same new model at once may each note it: keep one of each.
-        warnings: [extents.warnings, boxes.warnings]
-            .into_iter()
-            .flat_map(|w| w.into_inner().unwrap_or_default())
-            .collect::<std::collections::BTreeSet<_>>()
-            .into_iter()
-            .collect(),
+        skipped: Skipped::default(),
+        incomplete: Vec::new(),
+        unreadable: Vec::new(),
+        warnings: Vec::new(),
         source: serde_json::json!({
             "root": job.root.display().to_string(),
             "style": job.style.to_string(),
             "pose_source": job.pose_source,
             "seed": job.seed,
         }),
-    };
-    // The models go before the manifest, which marks the cache complete.
-    write_models(out, &boxes.models.into_inner().unwrap_or_default())?;
-    writer.finish(manifest).map(Prepared::Built)
+    }
+}
+
+/// Runs `compute` over `0..total` in windows of `window` and hands each window to `write` in
+/// order, computing the next window while the previous one is written.
+fn in_windows<T: Send>(
+    total: usize,
+    window: usize,
+    compute: impl Fn(std::ops::Range<usize>) -> Vec<T> + Sync,
+    write: &mut (impl FnMut(usize, Vec<T>) -> Result<(), DataError> + Send),
+) -> Result<(), DataError> {
+    let mut current = compute(0..window.min(total));
+    let mut start = 0;
+    while start < total {
+        let next = (start + window).min(total);
+        let upcoming = next..(next + window).min(total);
+        let (computed, written) = rayon::join(|| compute(upcoming), || write(start, current));
+        written?;
+        current = computed;
+        start = next;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -193,43 +193,6 @@ impl FrameResult {
     /// poses, scales and scores, int64 handle visibility). Poses that are `None` make that key a
     /// list of 4x4 arrays and `None`s, which every reference evaluator reads.
     pub fn to_value(&self) -> Value {
-        fn pose_value(poses: Vec<Option<Matrix4<f64>>>) -> Value {
-            if poses.iter().all(Option::is_some) {
-                let flat: Vec<f64> = poses
-                    .iter()
-                    .flatten()
-                    .flat_map(|m| m.transpose().iter().copied().collect::<Vec<_>>())
-                    .collect();
-                Value::Array(NdArray::from_f64(vec![poses.len(), 4, 4], &flat))
-            } else {
-                Value::List(
-                    poses
-                        .iter()
-                        .map(|p| match p {
-                            Some(m) => Value::Array(NdArray::from_f64(
-                                vec![4, 4],
-                                m.transpose().as_slice(),
-                            )),
-                            None => Value::None,
-                        })
-                        .collect(),
-                )
-            }
-        }
-        let ints = |v: Vec<i64>| {
-            Value::Array(NdArray::from_i32(
-                vec![v.len()],
-                &v.iter().map(|&x| x as i32).collect::<Vec<_>>(),
-            ))
-        };
-        let boxes = |b: Vec<[i64; 4]>| {
-            let flat: Vec<i32> = b.iter().flatten().map(|&x| x as i32).collect();
-            Value::Array(NdArray::from_i32(vec![b.len(), 4], &flat))
-        };
-        let scales = |s: Vec<Vector3<f64>>| {
-            let flat: Vec<f64> = s.iter().flat_map(|v| [v.x, v.y, v.z]).collect();
-            Value::Array(NdArray::from_f64(vec![s.len(), 3], &flat))
-        };
         let handles: Vec<i64> = self
             .gt
             .iter()
@@ -277,6 +240,51 @@ impl FrameResult {
             ),
         ])
     }
+}
+
+/// Poses as the results dicts store them: one `[n, 4, 4]` float64 array, or a list of 4x4
+/// arrays and `None`s when a pose is missing.
+fn pose_value(poses: Vec<Option<Matrix4<f64>>>) -> Value {
+    if poses.iter().all(Option::is_some) {
+        let flat: Vec<f64> = poses
+            .iter()
+            .flatten()
+            .flat_map(|m| m.transpose().iter().copied().collect::<Vec<_>>())
+            .collect();
+        Value::Array(NdArray::from_f64(vec![poses.len(), 4, 4], &flat))
+    } else {
+        Value::List(
+            poses
+                .iter()
+                .map(|p| match p {
+                    Some(m) => {
+                        Value::Array(NdArray::from_f64(vec![4, 4], m.transpose().as_slice()))
+                    }
+                    None => Value::None,
+                })
+                .collect(),
+        )
+    }
+}
+
+/// Class ids as an int32 array.
+fn ints(v: Vec<i64>) -> Value {
+    Value::Array(NdArray::from_i32(
+        vec![v.len()],
+        &v.iter().map(|&x| x as i32).collect::<Vec<_>>(),
+    ))
+}
+
+/// Boxes as an `[n, 4]` int32 array.
+fn boxes(b: Vec<[i64; 4]>) -> Value {
+    let flat: Vec<i32> = b.iter().flatten().map(|&x| x as i32).collect();
+    Value::Array(NdArray::from_i32(vec![b.len(), 4], &flat))
+}
+
+/// Scales as an `[n, 3]` float64 array.
+fn scales(s: Vec<Vector3<f64>>) -> Value {
+    let flat: Vec<f64> = s.iter().flat_map(|v| [v.x, v.y, v.z]).collect();
+    Value::Array(NdArray::from_f64(vec![s.len(), 3], &flat))
 }
 
 /// Reads a results pickle holding one dict or a list of dicts.

@@ -146,8 +146,8 @@ impl DualPoseNetConfig {
         }
     }
 
-    /// Checks the rules of network-spec section 9.7 and returns the layer plan.
-    pub fn plan(&self) -> Result<Vec<LayerPlan>, ModelError> {
+    /// The layer lists: channels, pooling and fusion indices, input channels.
+    fn check_layers(&self) -> Result<(), ModelError> {
         if self.channels.is_empty() {
             return Err(Self::invalid("channels", "must not be empty"));
         }
@@ -184,6 +184,11 @@ impl DualPoseNetConfig {
                 "input channels must be positive",
             ));
         }
+        Ok(())
+    }
+
+    /// The widths of the fully connected parts, the points and the anchors.
+    fn check_widths(&self) -> Result<(), ModelError> {
         for (field, widths) in [
             ("enc_fc", &self.enc_fc),
             ("head_hidden", &self.head_hidden),
@@ -211,6 +216,13 @@ impl DualPoseNetConfig {
         if self.anchors < 2 {
             return Err(Self::invalid("anchors", "needs at least 2"));
         }
+        Ok(())
+    }
+
+    /// Checks the rules of network-spec section 9.7 and returns the layer plan.
+    pub fn plan(&self) -> Result<Vec<LayerPlan>, ModelError> {
+        self.check_layers()?;
+        self.check_widths()?;
         let two_stream = self.encoder == EncoderVariant::TwoStream;
         let mut grid = self.grid;
         let mut plan = Vec::with_capacity(self.channels.len());

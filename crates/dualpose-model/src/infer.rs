@@ -214,35 +214,10 @@ pub fn predict_instances<R: Rng>(
     canonical: bool,
     device: &Device,
 ) -> Result<Vec<InstancePrediction>, ModelError> {
-    if rngs.len() != observations.len() {
-        return Err(ModelError::Shape(format!(
-            "{} instances but {} random generators",
-            observations.len(),
-            rngs.len()
-        )));
-    }
-    for o in observations {
-        if o.points.len() != o.colours.len() {
-            return Err(ModelError::Shape(format!(
-                "{} points but {} colours",
-                o.points.len(),
-                o.colours.len()
-            )));
-        }
-    }
+    check_observations(observations, rngs.len())?;
     let mut predictions: Vec<InstancePrediction> = observations
         .iter()
-        .map(|o| InstancePrediction {
-            pose: Similarity::identity(),
-            scales: [1.0; 3],
-            passes: 0,
-            complete: false,
-            points_used: o.points.len(),
-            prepared: None,
-            canonical: None,
-            refinement: None,
-            feature: None,
-        })
+        .map(|o| InstancePrediction::before_passes(o.points.len()))
         .collect();
     let mut keep: Vec<Vec<usize>> = observations
         .iter()
@@ -273,17 +248,19 @@ pub fn predict_instances<R: Rng>(
             features[i] = Some(outputs.feature.clone().narrow(0, j, 1));
             let (q, t, s) = outputs.pose(j);
             let (pose, scales) = decode(q, t, s, centroid);
-            let prediction = &mut predictions[i];
-            prediction.pose = pose;
-            prediction.scales = scales;
-            prediction.passes = pass;
-            prediction.complete = pass == passes;
-            prediction.points_used = keep[i].len();
-            prediction.prepared = Some(PreparedInstance {
-                input,
-                centroid,
-                points: keep[i].len(),
-            });
+            predictions[i] = InstancePrediction {
+                pose,
+                scales,
+                passes: pass,
+                complete: pass == passes,
+                points_used: keep[i].len(),
+                prepared: Some(PreparedInstance {
+                    input,
+                    centroid,
+                    points: keep[i].len(),
+                }),
+                ..InstancePrediction::before_passes(keep[i].len())
+            };
             keep[i] = inliers(
                 observations[i].points,
                 q,
@@ -301,6 +278,43 @@ pub fn predict_instances<R: Rng>(
         last_pass_canonical(model, &mut predictions, features)?;
     }
     Ok(predictions)
+}
+
+/// Checks that there is one generator per observation and one colour per point.
+fn check_observations(observations: &[Observation<'_>], rngs: usize) -> Result<(), ModelError> {
+    if rngs != observations.len() {
+        return Err(ModelError::Shape(format!(
+            "{} instances but {rngs} random generators",
+            observations.len(),
+        )));
+    }
+    for o in observations {
+        if o.points.len() != o.colours.len() {
+            return Err(ModelError::Shape(format!(
+                "{} points but {} colours",
+                o.points.len(),
+                o.colours.len()
+            )));
+        }
+    }
+    Ok(())
+}
+
+impl InstancePrediction {
+    /// An instance of `points` points before any pass: the identity pose, unit scales.
+    fn before_passes(points: usize) -> Self {
+        Self {
+            pose: Similarity::identity(),
+            scales: [1.0; 3],
+            passes: 0,
+            complete: false,
+            points_used: points,
+            prepared: None,
+            canonical: None,
+            refinement: None,
+            feature: None,
+        }
+    }
 }
 
 /// Runs the implicit decoder on the last pass of every instance that had one (one batched

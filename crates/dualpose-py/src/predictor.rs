@@ -7,10 +7,7 @@ use std::sync::Mutex;
 
 use dualpose_geometry::camera::Intrinsics;
 use dualpose_train::backend::Backend;
-use dualpose_train::checkpoint;
-use dualpose_train::infer::{
-    FrameInput, FrameSettings, SettingsSource, frame_settings, infer_frame,
-};
+use dualpose_train::infer::{FrameInput, FramePredictor, SettingsSource, infer_frame};
 use dualpose_train::{Config, predict};
 use numpy::{PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
@@ -18,14 +15,10 @@ use pyo3::prelude::*;
 use crate::progress::Shown;
 use crate::{errors, frames};
 
-/// A loaded checkpoint and the settings inference applies with it.
+/// A loaded checkpoint ([`FramePredictor`]) and its backend.
 struct Loaded {
-    dir: PathBuf,
-    /// The run's `(class id, name)` pairs.
-    classes: Vec<(u8, String)>,
+    predictor: FramePredictor,
     backend: Backend,
-    settings: FrameSettings,
-    model: predict::LoadedModel,
 }
 
 /// A trained model (DualPoseNet or VI-Net, as its checkpoint records), ready to predict the
@@ -63,49 +56,23 @@ impl Loaded {
         sets: &[String],
     ) -> PyResult<Self> {
         let (backend, device) = backend_device(backend)?;
-        let dir = checkpoint::resolve(checkpoint).map_err(errors::train)?;
         let config = config
             .map(|path| Config::load(path, sets))
             .transpose()
             .map_err(errors::train)?;
-        let settings = frame_settings(&dir, config.as_ref()).map_err(errors::train)?;
-        let model = predict::LoadedModel::load(&dir, &device, settings.infer, None)
-            .map_err(errors::train)?;
-        let classes = checkpoint::run_classes(&dir).map_err(errors::train)?;
-        Ok(Self {
-            dir,
-            classes,
-            backend,
-            settings,
-            model,
-        })
+        let predictor =
+            FramePredictor::open(checkpoint, config.as_ref(), &device).map_err(errors::train)?;
+        Ok(Self { predictor, backend })
     }
 
     /// Loads what `refine` and `iterative` need and have not been loaded yet.
     fn prepare(&mut self, refine: bool, iterative: bool) -> PyResult<()> {
-        if refine {
-            let predictor = self
-                .model
-                .dualposenet("refine=True (the refined learning of pose consistency)")
-                .map_err(errors::train)?;
-            if predictor.refiner.is_none() {
-                predictor
-                    .load_refiner(&self.dir, self.settings.refine)
-                    .map_err(errors::train)?;
-            }
-        }
-        if iterative {
-            let predictor = self
-                .model
-                .dualposenet("iterative=True (the second stage)")
-                .map_err(errors::train)?;
-            if predictor.second.is_none() {
-                predictor
-                    .load_second_stage(&self.dir, self.settings.second_stage)
-                    .map_err(errors::train)?;
-            }
-        }
-        Ok(())
+        self.predictor
+            .prepare(
+                refine.then_some("refine=True (the refined learning of pose consistency)"),
+                iterative.then_some("iterative=True (the second stage)"),
+            )
+            .map_err(errors::train)
     }
 }
 
@@ -153,7 +120,7 @@ impl Loaded {
     ) -> PyResult<String> {
         self.prepare(refine, iterative)?;
         // What this call does not ask for stays loaded but out of the predictor's way.
-        let (refiner, second) = match &mut self.model {
+        let (refiner, second) = match &mut self.predictor.model {
             predict::LoadedModel::DualPoseNet(p, _) => (
                 p.refiner.take_if(|_| !refine),
                 p.second.take_if(|_| !iterative),
@@ -167,11 +134,11 @@ impl Loaded {
             depth_path: Path::new("`depth`"),
             mask_path: Path::new("`mask`"),
             classes,
-            class_names: &self.classes,
+            class_names: &self.predictor.class_names,
             intrinsics: frame.intrinsics,
         };
-        let inference = infer_frame(&input, self.model.estimator(), shown.progress());
-        if let predict::LoadedModel::DualPoseNet(p, _) = &mut self.model {
+        let inference = infer_frame(&input, self.predictor.model.estimator(), shown.progress());
+        if let predict::LoadedModel::DualPoseNet(p, _) = &mut self.predictor.model {
             if refiner.is_some() {
                 p.refiner = refiner;
             }
@@ -246,13 +213,13 @@ impl Predictor {
     /// LineMOD objects.
     #[getter]
     fn class_names(&self) -> PyResult<Vec<(u8, String)>> {
-        Ok(lock(self)?.classes.clone())
+        Ok(lock(self)?.predictor.class_names.clone())
     }
 
     /// The checkpoint folder loaded.
     #[getter]
     fn checkpoint(&self) -> PyResult<PathBuf> {
-        Ok(lock(self)?.dir.clone())
+        Ok(lock(self)?.predictor.dir.clone())
     }
 
     /// The backend it runs on.
@@ -265,7 +232,7 @@ impl Predictor {
     /// `config.toml` (its path) or the defaults.
     #[getter]
     fn settings_source(&self) -> PyResult<String> {
-        Ok(match &lock(self)?.settings.source {
+        Ok(match &lock(self)?.predictor.settings.source {
             SettingsSource::Given => "given".to_string(),
             SettingsSource::RunFolder(path) => path.display().to_string(),
             SettingsSource::Defaults => "defaults".to_string(),
@@ -276,7 +243,7 @@ impl Predictor {
         let loaded = lock(self)?;
         Ok(format!(
             "Predictor({:?}, backend={:?})",
-            loaded.dir.display().to_string(),
+            loaded.predictor.dir.display().to_string(),
             loaded.backend.name()
         ))
     }

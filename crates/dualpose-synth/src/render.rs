@@ -215,13 +215,13 @@ pub fn render<R: Rng + ?Sized>(
     };
     for index in 0..width * height {
         let rgb = scene.pixel(&target, index, &mut out);
-        for c in 0..3 {
+        for (value, channel) in out.color[3 * index..3 * index + 3].iter_mut().zip(rgb) {
             let noise = if colour_noise > 0.0 {
                 colour_noise * gaussian(rng)
             } else {
                 0.0
             };
-            out.color[3 * index + c] = (rgb[c] * 255.0 + noise).round().clamp(0.0, 255.0) as u8;
+            *value = (channel * 255.0 + noise).round().clamp(0.0, 255.0) as u8;
         }
     }
     out

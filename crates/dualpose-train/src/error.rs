@@ -196,3 +196,34 @@ macro_rules! fail {
     };
 }
 pub(crate) use fail;
+
+/// An error as one message for a person: the error and each cause once (a cause whose text the
+/// message already holds is not repeated, the libraries' messages ending with their causes),
+/// and a full disk said in words.
+pub fn describe_error(error: &(dyn std::error::Error + 'static)) -> String {
+    let mut message = error.to_string();
+    let mut causes = Vec::new();
+    let mut cause = error.source();
+    while let Some(c) = cause {
+        causes.push(c);
+        cause = c.source();
+    }
+    for cause in &causes {
+        let text = cause.to_string();
+        if !message.contains(&text) {
+            message.push_str(": ");
+            message.push_str(&text);
+        }
+    }
+    // Burn's store errors carry the I/O error as text only.
+    let disk_full = message.contains("No space left on device")
+        || std::iter::once(error).chain(causes).any(|cause| {
+            cause
+                .downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::StorageFull)
+        });
+    if disk_full {
+        message.push_str("\n(the disk is full: free space there, or write elsewhere)");
+    }
+    message
+}

@@ -389,6 +389,61 @@ pub fn frame_settings(dir: &Path, config: Option<&Config>) -> Result<FrameSettin
     })
 }
 
+/// A checkpoint opened for frames, as `dualpose infer` and Python's `Predictor` use it: the
+/// model behind the seam, the settings it predicts with ([`frame_settings`]) and its run's
+/// class names ([`checkpoint::run_classes`]). The refiner and the second stage load when first
+/// asked for ([`FramePredictor::prepare`]).
+pub struct FramePredictor {
+    /// The checkpoint folder.
+    pub dir: PathBuf,
+    /// The settings inference applies.
+    pub settings: FrameSettings,
+    /// The model.
+    pub model: crate::predict::LoadedModel,
+    /// The run's `(class id, name)` pairs.
+    pub class_names: Vec<(u8, String)>,
+}
+
+impl FramePredictor {
+    /// Opens `checkpoint` (a checkpoint folder, its `model.bpk`, or a run folder) on `device`
+    /// with the settings of `config`, else of its run folder.
+    pub fn open(
+        checkpoint: &Path,
+        config: Option<&Config>,
+        device: &burn::tensor::Device,
+    ) -> Result<Self> {
+        let dir = checkpoint::resolve(checkpoint)?;
+        let settings = frame_settings(&dir, config)?;
+        let model = crate::predict::LoadedModel::load(&dir, device, settings.infer, None)?;
+        let class_names = checkpoint::run_classes(&dir)?;
+        Ok(Self {
+            dir,
+            settings,
+            model,
+            class_names,
+        })
+    }
+
+    /// Loads the refiner when `refine` names the option asking for it, and the second stage
+    /// when `iterative` does, unless they are loaded already (both are DualPoseNet's; the
+    /// names appear in the error for a VI-Net checkpoint).
+    pub fn prepare(&mut self, refine: Option<&str>, iterative: Option<&str>) -> Result<()> {
+        if let Some(what) = refine {
+            let predictor = self.model.dualposenet(what)?;
+            if predictor.refiner.is_none() {
+                predictor.load_refiner(&self.dir, self.settings.refine)?;
+            }
+        }
+        if let Some(what) = iterative {
+            let predictor = self.model.dualposenet(what)?;
+            if predictor.second.is_none() {
+                predictor.load_second_stage(&self.dir, self.settings.second_stage)?;
+            }
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -112,7 +112,7 @@ pub(crate) mod vinet;
 pub use batch::{CacheDataset, PoseBatcher, TrainingBatch};
 pub use check::{SplitSelection, check_data};
 pub use config::Config;
-pub use error::{Context, Result, TrainError};
+pub use error::{Context, Result, TrainError, describe_error};
 pub use evaluate::{EvalRequest, EvalSummary, evaluate};
 pub use export::export;
 pub use gradients::{GradientReport, Residuals, TermGradient, term_gradients};

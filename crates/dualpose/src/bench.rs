@@ -72,31 +72,28 @@ pub fn run(target: BenchTarget) -> Result<()> {
             println!("{}", record.summary());
             write(&args.json, &[&record])
         }
-        BenchTarget::Model(args) => {
-            let name = args.backend.backend.name();
-            let record = model::measure(name, &args.backend.device()?, &args.measured.settings)?;
-            print!("{}", record.summary());
-            write(&args.measured.json, &record)
+        BenchTarget::Model(args) => args.run(model::measure, |r| r.summary()),
+        BenchTarget::Forward(args) => args.run(forward::measure, |r| r.summary()),
+        BenchTarget::Vinet(args) => args.run(vinet::measure, |r| r.summary()),
+        BenchTarget::Data(args) => args.run(data::measure, |r| r.summary()),
+    }
+}
+
+impl<S: clap::Args> OnBackend<S> {
+    /// Measures with `measure` on the chosen backend, prints the `summary` and writes the JSON.
+    fn run<R: serde::Serialize>(
+        &self,
+        measure: impl Fn(&str, &burn::tensor::Device, &S) -> dualpose_train::Result<R>,
+        summary: impl Fn(&R) -> String,
+    ) -> Result<()> {
+        let name = self.backend.backend.name();
+        let record = measure(name, &self.backend.device()?, &self.measured.settings)?;
+        let text = summary(&record);
+        match text.ends_with('\n') {
+            true => print!("{text}"),
+            false => println!("{text}"),
         }
-        BenchTarget::Forward(args) => {
-            let name = args.backend.backend.name();
-            let settings = &args.measured.settings;
-            let record = forward::measure(name, &args.backend.device()?, settings)?;
-            print!("{}", record.summary());
-            write(&args.measured.json, &record)
-        }
-        BenchTarget::Vinet(args) => {
-            let name = args.backend.backend.name();
-            let record = vinet::measure(name, &args.backend.device()?, &args.measured.settings)?;
-            println!("{}", record.summary());
-            write(&args.measured.json, &record)
-        }
-        BenchTarget::Data(args) => {
-            let name = args.backend.backend.name();
-            let record = data::measure(name, &args.backend.device()?, &args.measured.settings)?;
-            println!("{}", record.summary());
-            write(&args.measured.json, &record)
-        }
+        write(&self.measured.json, &record)
     }
 }
 

@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use dualpose_train::export::{OnnxSample, OnnxSource, export, export_onnx, safetensors_index};
+use dualpose_train::export::{
+    OnnxSample, OnnxSource, describe_index, export, export_onnx, safetensors_index,
+};
 
 use crate::backend::BackendArg;
 
@@ -67,20 +69,7 @@ pub fn run(args: ExportArgs) -> Result<()> {
         .context("--checkpoint is required")?;
     export(checkpoint, &args.out, &device)?;
     let index = safetensors_index(&args.out)?;
-    let values: usize = index
-        .iter()
-        .map(|t| t.shape.iter().product::<usize>())
-        .sum();
-    println!(
-        "wrote {} tensors ({values} values) to {}",
-        index.len(),
-        args.out.display()
-    );
-    if args.list {
-        for t in index {
-            println!("{}\t{}\t{:?}", t.name, t.dtype, t.shape);
-        }
-    }
+    println!("{}", describe_index(&index, &args.out, args.list));
     Ok(())
 }
 

@@ -6,12 +6,9 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 use dualpose_geometry::camera::Intrinsics;
-use dualpose_train::checkpoint;
 use dualpose_train::infer::{
-    FrameInput, FrameSettings, SettingsSource, classes_of_meta, frame_settings, infer_frame,
-    read_frame,
+    FrameInput, FramePredictor, SettingsSource, classes_of_meta, infer_frame, read_frame,
 };
-use dualpose_train::predict::LoadedModel;
 
 use crate::backend::BackendArg;
 use crate::config::{CheckpointArg, OptionalConfigArgs};
@@ -73,27 +70,20 @@ fn parse_depth_scale(text: &str) -> Result<f64, String> {
 /// Runs `dualpose infer`.
 pub fn run(args: InferArgs) -> Result<()> {
     let (color, depth, mask) = read_frame(&args.color, &args.depth, args.depth_scale, &args.mask)?;
-    let dir = checkpoint::resolve(&args.checkpoint.checkpoint)?;
     let config = args.config.load()?;
-    let FrameSettings {
-        infer,
-        refine,
-        second_stage,
-        source,
-    } = frame_settings(&dir, config.as_ref())?;
-    if let SettingsSource::RunFolder(path) = &source {
+    let device = args.backend.device()?;
+    let mut predictor =
+        FramePredictor::open(&args.checkpoint.checkpoint, config.as_ref(), &device)?;
+    if let SettingsSource::RunFolder(path) = &predictor.settings.source {
         eprintln!("settings: {}", path.display());
     }
-    let refine = args.refine.then_some(refine);
-    let mut loaded = LoadedModel::load(&dir, &args.backend.device()?, infer, refine)?;
-    if args.iterative {
-        // As `dualpose eval --iterative`: the `[iterative]` test settings of the configuration
-        // the other settings came from.
-        loaded
-            .dualposenet("--iterative (the second stage)")?
-            .load_second_stage(&dir, second_stage)?;
-    }
-    let class_names = dualpose_train::checkpoint::run_classes(&dir)?;
+    // As `dualpose eval --iterative`: the `[iterative]` test settings of the configuration the
+    // other settings came from.
+    predictor.prepare(
+        args.refine
+            .then_some("--refine (the refined learning of pose consistency)"),
+        args.iterative.then_some("--iterative (the second stage)"),
+    )?;
     let frame = FrameInput {
         color: &color,
         depth: &depth,
@@ -104,11 +94,11 @@ pub fn run(args: InferArgs) -> Result<()> {
             Some(path) => classes_of_meta(path)?,
             None => Vec::new(),
         },
-        class_names: &class_names,
+        class_names: &predictor.class_names,
         intrinsics: args.intrinsics,
     };
     let bars = Bars::notes_on_stderr();
-    let inference = infer_frame(&frame, loaded.estimator(), &bars)?;
+    let inference = infer_frame(&frame, predictor.model.estimator(), &bars)?;
     inference
         .overlay
         .save_png(&args.overlay)

@@ -65,35 +65,10 @@ fn main() -> std::process::ExitCode {
     match run(cli.command) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {}", describe(&e));
+            eprintln!("error: {}", dualpose_train::describe_error(e.as_ref()));
             std::process::ExitCode::FAILURE
         }
     }
-}
-
-/// An error as one message: each cause once (the libraries' messages already end with their
-/// causes, so a cause whose text is already there is not repeated), and a full disk said in
-/// words.
-fn describe(error: &anyhow::Error) -> String {
-    let mut message = error.to_string();
-    for cause in error.chain().skip(1) {
-        let text = cause.to_string();
-        if !message.contains(&text) {
-            message.push_str(": ");
-            message.push_str(&text);
-        }
-    }
-    // Burn's store errors carry the I/O error as text only.
-    let disk_full = message.contains("No space left on device")
-        || error.chain().any(|cause| {
-            cause
-                .downcast_ref::<std::io::Error>()
-                .is_some_and(|io| io.kind() == std::io::ErrorKind::StorageFull)
-        });
-    if disk_full {
-        message.push_str("\n(the disk is full: free space there, or write elsewhere)");
-    }
-    message
 }
 
 fn run(command: Command) -> Result<()> {
@@ -114,8 +89,11 @@ fn run(command: Command) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
-    use super::describe;
     use anyhow::Context;
+
+    fn describe(error: &anyhow::Error) -> String {
+        dualpose_train::describe_error(error.as_ref())
+    }
 
     #[test]
     fn an_error_names_each_cause_once_and_a_full_disk_in_words() {

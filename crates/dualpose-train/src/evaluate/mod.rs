@@ -69,34 +69,48 @@ impl fmt::Display for Variant {
 
 /// A non-learned baseline evaluated next to the network.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 pub enum Baseline {
     /// Centroid, principal axes and the extents along them.
     Pca,
 }
 
 /// What `dualpose eval` asks for (the default: the explicit pose of every image, into the run
-/// folder's `eval/test`).
+/// folder's `eval/test`); with the `clap` feature, its command-line options.
 #[derive(Debug, Clone, Default, PartialEq)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct EvalRequest {
     /// Refine each instance (the paper's refined learning of pose consistency).
+    #[cfg_attr(feature = "clap", arg(long))]
     pub refine: bool,
-    /// Every variant side by side (explicit, implicit, and refined with `refine`).
+    /// Report every variant side by side: explicit, implicit (Umeyama), and refined with
+    /// `--refine` (NOCS splits).
+    #[cfg_attr(feature = "clap", arg(long))]
     pub variants: bool,
-    /// A baseline to evaluate too.
+    /// Also evaluate a non-learned baseline (NOCS splits).
+    #[cfg_attr(feature = "clap", arg(long, value_enum))]
     pub baseline: Option<Baseline>,
-    /// Recompute images whose result files exist.
+    /// Recompute images whose result files exist (NOCS splits).
+    #[cfg_attr(feature = "clap", arg(long))]
     pub overwrite: bool,
-    /// Use the frames' ground-truth masks instead of the detections.
+    /// Use the frames' ground-truth instance masks (`*_mask.png` with the classes of
+    /// `*_meta.txt`, score 1) instead of the detections of the pickles (NOCS splits).
+    #[cfg_attr(feature = "clap", arg(long))]
     pub gt_masks: bool,
-    /// Apply the run's second stage too (instance-level splits): the `iterative` variant, and
-    /// `refined+iterative` with `refine`.
+    /// Apply the run's second stage (DualPoseNet (Iterative), `[iterative]` iterations): the
+    /// `iterative` variant, and `refined+iterative` with `--refine` (YCB-Video and LineMOD
+    /// splits).
+    #[cfg_attr(feature = "clap", arg(long))]
     pub iterative: bool,
-    /// A VI-Net checkpoint (or run folder) whose rotation is evaluated on the evaluated
-    /// checkpoint's translation and size: the `vinet` variant (NOCS splits).
+    /// A VI-Net run folder or checkpoint: its rotation on this checkpoint's translation and size
+    /// is reported as the `vinet` variant (NOCS splits).
+    #[cfg_attr(feature = "clap", arg(long, value_name = "RUN"))]
     pub vinet: Option<PathBuf>,
-    /// Only the first N images or frames.
+    /// Evaluate only the first N images (frames).
+    #[cfg_attr(feature = "clap", arg(long = "images"))]
     pub limit: Option<usize>,
-    /// Output folder (default: `<run>/eval/test`, see [`default_output`]).
+    /// Output folder (default: `eval/test` in the checkpoint's run folder).
+    #[cfg_attr(feature = "clap", arg(long))]
     pub out: Option<PathBuf>,
 }
 
@@ -170,6 +184,43 @@ pub struct EvalSummary {
     pub summary: String,
 }
 
+/// Loads what the request adds to the evaluated checkpoint `dir`: the second stage with
+/// `--iterative` (instance-level splits), VI-Net's rotation with `--vinet` (NOCS splits); and
+/// refuses `--variants` for a VI-Net checkpoint.
+fn load_companions(
+    loaded: &mut LoadedModel,
+    config: &Config,
+    test: &TestSection,
+    dir: &Path,
+    request: &EvalRequest,
+) -> Result<()> {
+    if request.iterative {
+        if test.dataset().level() == Level::Category {
+            fail!(
+                "--iterative applies to YCB-Video and LineMOD splits (the instance-level path of DualPoseNet (Iterative))"
+            );
+        }
+        let overrides = config.iterative.test_overrides();
+        loaded
+            .dualposenet("--iterative (the second stage)")?
+            .load_second_stage(dir, overrides)?;
+    }
+    if let Some(vinet) = &request.vinet {
+        if test.dataset().level() != Level::Category {
+            fail!("--vinet applies to NOCS splits (VI-Net estimates category-level rotations)");
+        }
+        loaded
+            .dualposenet("--vinet (VI-Net's rotation on the checkpoint's translation and size)")?
+            .load_vinet(vinet)?;
+    }
+    if request.variants && matches!(loaded, LoadedModel::VINet(_)) {
+        fail!(
+            "--variants lists DualPoseNet's decoders; a VI-Net checkpoint has one pose, the vinet variant"
+        );
+    }
+    Ok(())
+}
+
 /// Evaluates the checkpoint at `checkpoint` (a checkpoint folder, its `model.bpk`, or a run
 /// folder) on the configuration's test split.
 pub fn evaluate(
@@ -189,30 +240,7 @@ pub fn evaluate(
         .then(|| config.checkpoint_refine_config(&dir))
         .transpose()?;
     let mut loaded = LoadedModel::load(&dir, device, config.infer_config(), refine)?;
-    if request.iterative {
-        if test.dataset().level() == Level::Category {
-            fail!(
-                "--iterative applies to YCB-Video and LineMOD splits (the instance-level path of DualPoseNet (Iterative))"
-            );
-        }
-        let overrides = config.iterative.test_overrides();
-        loaded
-            .dualposenet("--iterative (the second stage)")?
-            .load_second_stage(&dir, overrides)?;
-    }
-    if let Some(vinet) = &request.vinet {
-        if test.dataset().level() != Level::Category {
-            fail!("--vinet applies to NOCS splits (VI-Net estimates category-level rotations)");
-        }
-        loaded
-            .dualposenet("--vinet (VI-Net's rotation on the checkpoint's translation and size)")?
-            .load_vinet(vinet)?;
-    }
-    if request.variants && matches!(loaded, LoadedModel::VINet(_)) {
-        fail!(
-            "--variants lists DualPoseNet's decoders; a VI-Net checkpoint has one pose, the vinet variant"
-        );
-    }
+    load_companions(&mut loaded, config, test, &dir, request)?;
     // One sampling seed for both kinds of split: the configuration's.
     let seed = config.optim.seed;
     let variants = match &mut loaded {

@@ -264,6 +264,72 @@ impl NocsEval<'_> {
         Ok(())
     }
 
+    /// Scores variant `v`'s results with both 3D IoUs and writes its `report.json`,
+    /// `curves.png` and `report.md`: its table for the console and its summary row.
+    fn report_variant(
+        &self,
+        v: Variant,
+        detections_dir: &Path,
+    ) -> Result<(String, VariantSummary)> {
+        let dir = self.out.join(v.name());
+        let options = EvalOptions {
+            iou_mode: self.iou_mode,
+            ..EvalOptions::default()
+        };
+        // Read once, scored with both 3D IoUs.
+        let results = dir.join("results");
+        let (frames, bad) = load_results_dir(&results, false)?;
+        let scored = score_loaded(&results, &frames, bad, options)?;
+        scored.write(
+            Some(&dir.join("report.json")),
+            Some(&dir.join("curves.png")),
+        )?;
+        let report = &scored.report;
+        let md = format!(
+            "# Evaluation: {v}\n\nCheckpoint step {}, {} images of `{}`, IoU mode `{}`.\n\n```\n{}```\n",
+            self.step,
+            scored.frames,
+            detections_dir.display(),
+            self.iou_mode,
+            report.table()
+        );
+        dualpose_data::write_atomically(&dir.join("report.md"), md.as_bytes())?;
+        let table = format!("== {v} ({} images) ==\n{}", scored.frames, report.table());
+        let other_mode = match self.iou_mode {
+            IouMode::Legacy => IouMode::Fixed,
+            IouMode::Fixed => IouMode::Legacy,
+        };
+        let other = EvalOptions {
+            iou_mode: other_mode,
+            ..EvalOptions::default()
+        };
+        let other = score_frames(&frames, other).1.nocs;
+        let this = &report.nocs;
+        let (legacy, fixed) = match self.iou_mode {
+            IouMode::Legacy => (this, &other),
+            IouMode::Fixed => (&other, this),
+        };
+        let summary = VariantSummary {
+            variant: v.name().to_string(),
+            iou_mode: self.iou_mode.to_string(),
+            iou25: report.nocs.iou25,
+            iou50: report.nocs.iou50,
+            iou75: report.nocs.iou75,
+            legacy_iou25: legacy.iou25,
+            legacy_iou50: legacy.iou50,
+            legacy_iou75: legacy.iou75,
+            fixed_iou25: fixed.iou25,
+            fixed_iou50: fixed.iou50,
+            fixed_iou75: fixed.iou75,
+            deg5_cm2: report.nocs.deg5_cm2,
+            deg5_cm5: report.nocs.deg5_cm5,
+            deg10_cm2: report.nocs.deg10_cm2,
+            deg10_cm5: report.nocs.deg10_cm5,
+            combined_iou50_10deg_20pct: report.combined.iou50_10deg_20pct,
+        };
+        Ok((table, summary))
+    }
+
     /// The report of every variant and the side-by-side summary.
     fn reports(
         &self,
@@ -274,65 +340,9 @@ impl NocsEval<'_> {
         let mut summaries = Vec::new();
         let mut tables = Vec::new();
         for v in self.variants {
-            let dir = self.out.join(v.name());
-            let options = EvalOptions {
-                iou_mode: self.iou_mode,
-                ..EvalOptions::default()
-            };
-            // Read once, scored with both 3D IoUs.
-            let results = dir.join("results");
-            let (frames, bad) = load_results_dir(&results, false)?;
-            let scored = score_loaded(&results, &frames, bad, options)?;
-            scored.write(
-                Some(&dir.join("report.json")),
-                Some(&dir.join("curves.png")),
-            )?;
-            let report = &scored.report;
-            let md = format!(
-                "# Evaluation: {v}\n\nCheckpoint step {}, {} images of `{}`, IoU mode `{}`.\n\n```\n{}```\n",
-                self.step,
-                scored.frames,
-                detections_dir.display(),
-                self.iou_mode,
-                report.table()
-            );
-            dualpose_data::write_atomically(&dir.join("report.md"), md.as_bytes())?;
-            tables.push((
-                *v,
-                format!("== {v} ({} images) ==\n{}", scored.frames, report.table()),
-            ));
-            let other_mode = match self.iou_mode {
-                IouMode::Legacy => IouMode::Fixed,
-                IouMode::Fixed => IouMode::Legacy,
-            };
-            let other = EvalOptions {
-                iou_mode: other_mode,
-                ..EvalOptions::default()
-            };
-            let other = score_frames(&frames, other).1.nocs;
-            let this = &report.nocs;
-            let (legacy, fixed) = match self.iou_mode {
-                IouMode::Legacy => (this, &other),
-                IouMode::Fixed => (&other, this),
-            };
-            summaries.push(VariantSummary {
-                variant: v.name().to_string(),
-                iou_mode: self.iou_mode.to_string(),
-                iou25: report.nocs.iou25,
-                iou50: report.nocs.iou50,
-                iou75: report.nocs.iou75,
-                legacy_iou25: legacy.iou25,
-                legacy_iou50: legacy.iou50,
-                legacy_iou75: legacy.iou75,
-                fixed_iou25: fixed.iou25,
-                fixed_iou50: fixed.iou50,
-                fixed_iou75: fixed.iou75,
-                deg5_cm2: report.nocs.deg5_cm2,
-                deg5_cm5: report.nocs.deg5_cm5,
-                deg10_cm2: report.nocs.deg10_cm2,
-                deg10_cm5: report.nocs.deg10_cm5,
-                combined_iou50_10deg_20pct: report.combined.iou50_10deg_20pct,
-            });
+            let (table, summary) = self.report_variant(*v, detections_dir)?;
+            tables.push((*v, table));
+            summaries.push(summary);
         }
         let summary = summary_table(&summaries, totals) + note;
         dualpose_data::write_atomically(&self.out.join("summary.md"), summary.as_bytes())?;

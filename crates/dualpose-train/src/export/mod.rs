@@ -37,6 +37,26 @@ pub struct TensorEntry {
     pub shape: Vec<usize>,
 }
 
+/// What `dualpose export` prints about the safetensors file `out` of `index`: the tensor and
+/// value counts, and with `list` every tensor's name, dtype and shape.
+pub fn describe_index(index: &[TensorEntry], out: &Path, list: bool) -> String {
+    let values: usize = index
+        .iter()
+        .map(|t| t.shape.iter().product::<usize>())
+        .sum();
+    let mut text = format!(
+        "wrote {} tensors ({values} values) to {}",
+        index.len(),
+        out.display()
+    );
+    if list {
+        for t in index {
+            text.push_str(&format!("\n{}\t{}\t{:?}", t.name, t.dtype, t.shape));
+        }
+    }
+    text
+}
+
 /// Every tensor in a safetensors file's header (read with the `safetensors` crate), sorted by
 /// name.
 pub fn safetensors_index(path: &Path) -> Result<Vec<TensorEntry>> {
