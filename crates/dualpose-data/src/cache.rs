@@ -481,6 +481,11 @@ impl Cache {
         }
     }
 
+    /// Every record in order, each read as [`Cache::get`] reads it.
+    pub fn records(&self) -> impl Iterator<Item = Result<Record, DataError>> + '_ {
+        (0..self.len()).map(|index| self.get(index))
+    }
+
     /// Record `index`.
     pub fn get(&self, index: usize) -> Result<Record, DataError> {
         let layout = self.layout();

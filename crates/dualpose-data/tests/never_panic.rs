@@ -254,8 +254,8 @@ fn read_cache(dir: &Path) -> Result<(), String> {
         Ok(cache) => cache,
         Err(e) => return named(e),
     };
-    for i in 0..cache.len() {
-        if let Err(e) = cache.get(i) {
+    for record in cache.records() {
+        if let Err(e) = record {
             return named(e);
         }
     }

@@ -30,8 +30,8 @@ fn prepare_builds_a_complete_deterministic_cache_and_redoes_an_interrupted_one()
 
     let cache = Cache::open(&out_a).unwrap();
     assert_eq!(cache.len(), manifest.len());
-    for i in 0..cache.len() {
-        let r = cache.get(i).unwrap();
+    for (i, r) in cache.records().enumerate() {
+        let r = r.unwrap();
         assert!((1..=6).contains(&r.class_id));
         assert_eq!(r.observed.dis.len(), 256);
         assert_eq!(r.observed.points.len(), 128);
@@ -58,8 +58,8 @@ fn prepare_builds_a_complete_deterministic_cache_and_redoes_an_interrupted_one()
     prepare(&job(&root, PoseSource::Labels, 2), &out_l, &|_, _| {}).unwrap();
     let labelled = Cache::open(&out_l).unwrap();
     assert_eq!(labelled.len(), cache.len());
-    for i in 0..cache.len() {
-        let (a, b) = (cache.get(i).unwrap(), labelled.get(i).unwrap());
+    for (a, b) in cache.records().zip(labelled.records()) {
+        let (a, b) = (a.unwrap(), b.unwrap());
         let (ta, tb) = (a.targets.unwrap(), b.targets.unwrap());
         for k in 0..3 {
             assert!((ta.translation[k] - tb.translation[k]).abs() < 2e-3);
@@ -289,9 +289,9 @@ fn camera_extents_are_used_as_in_bbox_txt_and_a_non_unit_diagonal_is_noted() {
         Cache::open(&dir.0.join("b")).unwrap(),
     );
     assert_eq!(a.len(), b.len());
-    for k in 0..a.len() {
-        let sa = a.get(k).unwrap().targets.unwrap().size;
-        let sb = b.get(k).unwrap().targets.unwrap().size;
+    for (k, (ra, rb)) in a.records().zip(b.records()).enumerate() {
+        let sa = ra.unwrap().targets.unwrap().size;
+        let sb = rb.unwrap().targets.unwrap().size;
         for i in 0..3 {
             assert!(
                 (sb[i] - 2.0 * sa[i]).abs() <= 1e-5 * sa[i].abs().max(1.0),
@@ -329,8 +329,8 @@ fn the_compact_form_keeps_colours_exact_and_the_rest_to_half_precision() {
     );
     assert_eq!(compact.manifest().record_bytes, 80 + 512 + 768 + 768 + 384);
     let mut farthest = 0;
-    for i in 0..exact.len() {
-        let (x, c) = (exact.get(i).unwrap(), compact.get(i).unwrap());
+    for (x, c) in exact.records().zip(compact.records()) {
+        let (x, c) = (x.unwrap(), c.unwrap());
         assert_eq!(x.targets, c.targets);
         assert_eq!(x.observed.centroid, c.observed.centroid);
         assert_eq!(x.observed.rgb, c.observed.rgb, "colours are exact");

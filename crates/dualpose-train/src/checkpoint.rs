@@ -218,7 +218,7 @@ pub fn run_classes(dir: &Path) -> Result<Vec<(u8, String)>> {
         .unwrap_or("nocs");
     match kind.parse::<Dataset>() {
         Ok(dataset) => Ok(dataset.labels()),
-        Err(_) => fail!(
+        Err(_) => fail!(Config["data.train.kind"];
             "{}: data.train kind {kind:?} is not nocs, ycb or linemod",
             path.display()
         ),
@@ -328,10 +328,13 @@ pub fn training_loss(dir: &Path, fallback: Loss) -> Result<Loss> {
     let kind: LossKind = match optim.and_then(|o| o.get("loss")) {
         None => LossKind::default(),
         Some(loss) => loss.clone().try_into().map_err(|e| {
-            TrainError::invalid(format!(
-                "{}: optim.loss = {loss}: {e} (expected \"huber\" or \"l2\")",
-                path.display()
-            ))
+            TrainError::config(
+                "optim.loss",
+                format!(
+                    "{}: optim.loss = {loss}: {e} (expected \"huber\" or \"l2\")",
+                    path.display()
+                ),
+            )
         })?,
     };
     let huber_delta = match optim.and_then(|o| o.get("huber_delta")) {
@@ -341,10 +344,13 @@ pub fn training_loss(dir: &Path, fallback: Loss) -> Result<Loss> {
             .or_else(|| delta.as_integer().map(|i| i as f64))
             .filter(|d| *d > 0.0 && d.is_finite())
             .ok_or_else(|| {
-                TrainError::invalid(format!(
-                    "{}: optim.huber_delta = {delta} must be a positive number",
-                    path.display()
-                ))
+                TrainError::config(
+                    "optim.huber_delta",
+                    format!(
+                        "{}: optim.huber_delta = {delta} must be a positive number",
+                        path.display()
+                    ),
+                )
             })?,
     };
     Ok(Loss { kind, huber_delta })

@@ -125,7 +125,7 @@ impl Config {
             fail!(Config["data.synthesize.images"]; "data.synthesize.images must be at least 1");
         }
         let replicas = self.train.devices.len();
-        if replicas > 1 && !d.batch_size.is_multiple_of(replicas) {
+        if replicas > 1 && !crate::stage::splits_evenly(d.batch_size, replicas) {
             fail!(Config["data.batch_size"];
                 "data.batch_size = {} does not split evenly over the {replicas} devices of train.devices",
                 d.batch_size

@@ -247,10 +247,10 @@ pub(crate) fn plot_log(lines: &[LogLine], path: &Path) -> Result<()> {
 pub fn plot_run(run: &Path, out: Option<&Path>) -> Result<Vec<(Vec<LogLine>, PathBuf)>> {
     let log_path = run.join("log.jsonl");
     if !log_path.is_file() {
-        return Err(TrainError::invalid(format!(
-            "{}: no log.jsonl (not a run folder?)",
-            run.display()
-        )));
+        return Err(TrainError::not_found(
+            &log_path,
+            format!("{}: no log.jsonl (not a run folder?)", run.display()),
+        ));
     }
     let mut plotted = vec![plot_file(&log_path, out, &run.join("plots"))?];
     for (name, stage) in stage_folders(run)? {
@@ -309,6 +309,17 @@ fn plot_file(log_path: &Path, out: Option<&Path>, plots: &Path) -> Result<(Vec<L
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn plotting_a_folder_without_a_log_names_the_missing_file() {
+        let dir = tempfile::tempdir().expect("temp");
+        let err = plot_run(dir.path(), None).expect_err("no log");
+        assert!(
+            matches!(&err, TrainError::NotFound { path, message }
+                if path == &dir.path().join("log.jsonl") && message.contains("no log.jsonl")),
+            "{err:?}"
+        );
+    }
 
     fn line(step: usize) -> LogLine {
         LogLine {

@@ -38,7 +38,7 @@ impl<'a> PoseStage<'a> {
             Some(records) if it.enabled && it.start_margin > 0.0 => {
                 let models = crate::iterative::ModelPoints::of_config(config)?;
                 let Some(set) = ValidationSet::of(config, records.clone(), models)? else {
-                    fail!(
+                    fail!(Config["iterative.start_margin"];
                         "iterative.start_margin measures the ADD over model points, and the caches hold none (NOCS sources): set it to 0"
                     );
                 };

@@ -145,7 +145,7 @@ impl LoadedModel {
         match checkpoint::model_kind(dir)?.as_str() {
             crate::vinet::KIND => {
                 if refine.is_some() {
-                    fail!(
+                    fail!(Incompatible[dir];
                         "refinement (the refined learning of pose consistency) is DualPoseNet's; {} holds a VI-Net checkpoint",
                         dir.display()
                     );

@@ -14,7 +14,7 @@ use dualpose_data::prepare::{
 use dualpose_geometry::datasets::{Dataset, nocs::class_name};
 
 use crate::config::{Config, LinemodSplit, SourceSection};
-use crate::error::{Context, Result, fail};
+use crate::error::{Context, Result, TrainError, fail};
 use crate::progress::Progress;
 
 /// Generates `[data.synthesize]` when its folder has no `synth.json` yet.
@@ -26,10 +26,13 @@ pub(crate) fn ensure_synthetic(config: &Config, progress: &dyn Progress) -> Resu
         return Ok(());
     }
     if s.root.exists() && std::fs::read_dir(&s.root).is_ok_and(|mut d| d.next().is_some()) {
-        fail!(
-            "{} exists without synth.json (an interrupted generation?); remove it to regenerate",
-            s.root.display()
-        );
+        return Err(TrainError::WouldOverwrite {
+            dir: s.root.clone(),
+            message: format!(
+                "{} exists without synth.json (an interrupted generation?); remove it to regenerate",
+                s.root.display()
+            ),
+        });
     }
     generate(s, config.workers(), progress)
 }
@@ -182,7 +185,7 @@ pub struct PreparedCaches {
 pub fn prepare_all(config: &Config, out: &Path, progress: &dyn Progress) -> Result<PreparedCaches> {
     ensure_synthetic(config, progress)?;
     if config.data.train.is_empty() {
-        fail!("the configuration lists no training source ([[data.train]])");
+        fail!(Config["data.train"];"the configuration lists no training source ([[data.train]])");
     }
     let (train_dirs, val_dir) = cache_dirs(config, out);
     let mut work: Vec<(&SourceSection, &PathBuf)> =

@@ -169,7 +169,7 @@ pub fn train(
 /// (`optim.max_steps - iterative.start`). `[iterative]` must be enabled.
 pub fn second_stage_config(config: &Config, run_dir: &Path) -> Result<Config> {
     if !config.iterative.enabled {
-        fail!(
+        fail!(Config["iterative.enabled"];
             "training only the second stage needs [iterative] enabled = true in the configuration (with its start and optim.max_steps, whose difference is the second stage's length)"
         );
     }

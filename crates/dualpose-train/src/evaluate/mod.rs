@@ -231,7 +231,7 @@ pub fn evaluate(
     progress: &dyn Progress,
 ) -> Result<EvalSummary> {
     let Some(test) = &config.data.test else {
-        fail!("the configuration has no [data.test] section");
+        fail!(Config["data.test"];"the configuration has no [data.test] section");
     };
     let dir = checkpoint::resolve(checkpoint)?;
     let out = request.out.clone().unwrap_or_else(|| default_output(&dir));
@@ -291,6 +291,25 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::error::TrainError;
+
+    #[test]
+    fn a_configuration_without_a_test_split_is_a_config_error_naming_the_key() {
+        let config = Config::parse("", &[]).expect("defaults");
+        let err = evaluate(
+            &config,
+            Path::new("nowhere"),
+            &Device::flex(),
+            &EvalRequest::default(),
+            &crate::progress::Quiet,
+        )
+        .expect_err("no [data.test]");
+        assert!(
+            matches!(&err, TrainError::Config { key, message }
+                if key == "data.test" && message.contains("[data.test]")),
+            "{err:?}"
+        );
+    }
 
     #[test]
     fn variants_follow_the_request_and_the_output_sits_in_the_run() {

@@ -211,7 +211,7 @@ impl ModelPoints {
             Vec::with_capacity(classes.len() * 3 * dualpose_data::models::MODEL_POINTS);
         for class in classes {
             let Some(points) = self.points.get(class) else {
-                fail!(
+                fail!(Config["iterative.loss_on"];
                     "iterative.loss_on = \"model\" needs the model points of class {class}, and no training cache's {} holds them (NOCS sources have none: set iterative.loss_on = \"observed\")",
                     dualpose_data::models::MODELS_FILE
                 );
@@ -434,7 +434,7 @@ pub(crate) fn family_of(config: &crate::config::Config) -> Result<Dataset> {
     for source in &config.data.train {
         let f = source.dataset();
         if family.is_some_and(|g| g != f) {
-            fail!(
+            fail!(Config["data.train"];
                 "the second stage scores symmetric objects by dataset, and data.train mixes dataset kinds"
             );
         }

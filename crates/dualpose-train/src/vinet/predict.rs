@@ -120,10 +120,13 @@ pub(crate) fn trained_points(dir: &Path) -> Result<usize> {
             .and_then(|p| usize::try_from(p).ok())
             .filter(|&p| p > 0)
             .ok_or_else(|| {
-                TrainError::invalid(format!(
-                    "{}: vinet.points = {value} must be a positive integer",
-                    path.display()
-                ))
+                TrainError::config(
+                    "vinet.points",
+                    format!(
+                        "{}: vinet.points = {value} must be a positive integer",
+                        path.display()
+                    ),
+                )
             }),
     }
 }
