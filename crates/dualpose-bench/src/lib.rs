@@ -22,6 +22,7 @@ pub mod model;
 pub mod sht;
 pub mod vinet;
 pub mod vinet_layers;
+mod vinet_training;
 pub mod vinet_ts;
 
 use std::path::Path;

@@ -10,7 +10,6 @@ use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use dualpose_model::optim::{Adam, AdamForm, AdamSettings, Placement};
 use dualpose_model::vinet::inplane::ResampleTable;
 use dualpose_model::vinet::loss::{VIEWPOINT_WEIGHT, VINetTargets, vinet_loss};
 use dualpose_model::vinet::target::RotationTarget;
@@ -18,8 +17,9 @@ use dualpose_model::vinet::{VINet, VINetConfig, VINetInput, ViewpointBins};
 use serde::Serialize;
 
 use crate::vinet_layers::ConvShape;
+use crate::vinet_training::{timed_training_steps, trainable_params};
 use crate::vinet_ts::TsRecord;
-use crate::{Result, TrainError, bail, median_seconds, peak_rss_mib, sync};
+use crate::{Result, bail, median_seconds, peak_rss_mib, sync};
 use dualpose_model::vinet::layers::profile;
 
 /// What `dualpose bench vinet` measures.
@@ -123,60 +123,6 @@ fn targets(
         })
         .collect();
     (bins, VINetTargets::new(&rotations, m, device))
-}
-
-/// The trainable parameters of a module on an autodiff device: `Module::num_params` also counts
-/// the batch norms' running statistics, which are not trained (PyTorch's count of the same
-/// network leaves them out).
-pub(crate) fn trainable_params<M: Module>(module: &M) -> usize {
-    struct Count(usize);
-    impl burn::module::ModuleVisitor for Count {
-        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-            let value = param.val();
-            if value.is_require_grad() {
-                self.0 += value.shape().num_elements();
-            }
-        }
-    }
-    let mut count = Count(0);
-    module.visit(&mut count);
-    count.0
-}
-
-/// The median seconds of a whole training step of `model` (on an autodiff device) under
-/// `loss`: forward, backward and the fused host Adam with VI-Net's official settings (betas
-/// 0.5 and 0.999, epsilon 1e-6, PyTorch's form) at lr 1e-3, `base` synchronised after each;
-/// with the stepped model.
-pub(crate) fn timed_training_steps<M: Module>(
-    model: M,
-    loss: impl Fn(&M) -> Tensor<1>,
-    base: &Device,
-    iters: usize,
-) -> Result<(f64, M)> {
-    let settings = AdamSettings {
-        beta_1: 0.5,
-        beta_2: 0.999,
-        epsilon: 1e-6,
-        form: AdamForm::PyTorch,
-    };
-    let device = base.clone().autodiff();
-    let mut adam = Adam::new(settings, Placement::Auto, &device);
-    let mut slot = Some(model);
-    let seconds = median_seconds(iters, || {
-        let model = slot
-            .take()
-            .ok_or_else(|| TrainError::invalid("the model"))?;
-        let grads = GradientsParams::from_grads(loss(&model).backward(), &model);
-        let stepped = adam.step(1e-3, model, grads)?;
-        base.sync()
-            .map_err(|e| dualpose_train::TrainError::invalid(format!("{e:?}")))?;
-        slot = Some(stepped);
-        Ok(())
-    })?;
-    Ok((
-        seconds,
-        slot.ok_or_else(|| TrainError::invalid("the model"))?,
-    ))
 }
 
 /// The inference's parts on one instance, in milliseconds: backbone, viewpoint heads, in-plane

@@ -83,7 +83,7 @@ pub fn measure(
     })?;
     let device = base.clone().autodiff();
     let model: TsNet = config.init_seeded(0, &device)?;
-    let params = crate::vinet::trainable_params(&model);
+    let params = crate::vinet_training::trainable_params(&model);
     let neighbourhoods_s = median_seconds(iters, || {
         std::hint::black_box(batch_input(&config, batch, points, &device)?);
         Ok(())
@@ -95,7 +95,8 @@ pub fn measure(
         ts_loss(&out, target.clone(), target.clone() + 0.1).total
     };
     let train_forward_s = median_seconds(iters, || sync(loss(&model)).map(|_| ()))?;
-    let (train_step_s, model) = crate::vinet::timed_training_steps(model, loss, base, iters)?;
+    let (train_step_s, model) =
+        crate::vinet_training::timed_training_steps(model, loss, base, iters)?;
     let model = model.valid();
     let infer_s = median_seconds(iters, || {
         let single = batch_input(&config, 1, points, base)?;

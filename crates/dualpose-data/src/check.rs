@@ -18,7 +18,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::DataError;
 use crate::nocs::Style;
-use crate::prepare::{DatasetKind, PoseSource, PrepareJob};
 
 pub use crate::problem::{Problem, ProblemKind};
 pub use frames::FrameChecker;
@@ -221,31 +220,6 @@ pub struct SplitCheck {
     pub frames: Vec<String>,
     /// How the frames are laid out.
     pub layout: Layout,
-}
-
-impl SplitCheck {
-    /// The check of the frames a preparation job reads.
-    pub fn of_job(name: &str, job: &PrepareJob) -> Self {
-        let layout = match &job.dataset {
-            DatasetKind::Nocs => Layout::Nocs {
-                style: job.style,
-                composed_depth: job.composed_depth,
-                labels: job.pose_source == PoseSource::Labels,
-            },
-            DatasetKind::Ycb { classes, models } => Layout::Ycb {
-                classes: classes.clone(),
-                models: models.clone(),
-                posecnn: None,
-            },
-            DatasetKind::Linemod => Layout::Linemod { segnet: false },
-        };
-        Self {
-            name: name.to_string(),
-            root: job.root.clone(),
-            frames: job.images.clone(),
-            layout,
-        }
-    }
 }
 
 /// The problems of one kind in a split: how many, and the first few in frame order.

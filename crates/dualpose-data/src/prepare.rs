@@ -19,7 +19,9 @@ use crate::DataError;
 use crate::cache::{
     CacheWriter, Manifest, Record, RecordForm, Skipped, fingerprint, read_manifest,
 };
-use crate::check::{FrameChecker, FramePolicy, OnError, Problem, ProblemKind, Skips, SplitCheck};
+use crate::check::{
+    FrameChecker, FramePolicy, Layout, OnError, Problem, ProblemKind, Skips, SplitCheck,
+};
 use crate::instance::{PipelineConfig, instance_pixels, observe, pose_from_coord, targets};
 use crate::models::{CacheModel, CacheModels, write_models};
 use crate::nocs::{
@@ -118,6 +120,32 @@ pub struct PrepareJob {
     /// left frames out is rebuilt under `stop`).
     #[serde(skip)]
     pub policy: FramePolicy,
+}
+
+impl SplitCheck {
+    /// The check of the frames a preparation job reads (here, beside the job, so that the
+    /// check does not depend on the preparation).
+    pub fn of_job(name: &str, job: &PrepareJob) -> Self {
+        let layout = match &job.dataset {
+            DatasetKind::Nocs => Layout::Nocs {
+                style: job.style,
+                composed_depth: job.composed_depth,
+                labels: job.pose_source == PoseSource::Labels,
+            },
+            DatasetKind::Ycb { classes, models } => Layout::Ycb {
+                classes: classes.clone(),
+                models: models.clone(),
+                posecnn: None,
+            },
+            DatasetKind::Linemod => Layout::Linemod { segnet: false },
+        };
+        Self {
+            name: name.to_string(),
+            root: job.root.clone(),
+            frames: job.images.clone(),
+            layout,
+        }
+    }
 }
 
 /// The revision of the preparation's semantics, raised whenever the same inputs would give

@@ -77,8 +77,8 @@ impl SynthSummary {
     }
 }
 
-pub(crate) const WIDTH: usize = 640;
-pub(crate) const HEIGHT: usize = 480;
+const WIDTH: usize = 640;
+const HEIGHT: usize = 480;
 
 /// A seeded generator for one purpose (`stream`) and item (`index`), independent of thread
 /// scheduling.
@@ -94,8 +94,8 @@ fn hex_id<R: Rng + ?Sized>(rng: &mut R) -> String {
         .collect()
 }
 
-pub(crate) struct Library {
-    pub(crate) models: Vec<Model>,
+struct Library {
+    models: Vec<Model>,
     /// Per class id 1..=6: indices of training and of test instances; index 0: distractors.
     train: [Vec<usize>; 7],
     test: [Vec<usize>; 7],
@@ -367,7 +367,7 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
         .iter()
         .map(|o| camera.object_pose(o))
         .collect();
-    let visible = visible_instances(ctx.library, &layout, &frame);
+    let visible = visible_instances(&ctx.library.models, &layout, &frame);
 
     let (prefix, _) = frame_prefix(ctx, plan, job.view);
     if let Some(parent) = prefix.parent() {
@@ -379,7 +379,7 @@ fn generate_image(ctx: &Context, job: &ImageJob) -> Result<ImageStats, SynthErro
     write_atomically(&with("_meta.txt"), format_meta(&meta).as_bytes())?;
 
     let objects: Vec<&Visible> = visible.iter().filter(|v| v.class_id > 0).collect();
-    let annotated = annotated(ctx.library, &layout, &poses, &objects);
+    let annotated = annotated(&ctx.library.models, &layout, &poses, &objects);
     write_pickle(&with("_label.pkl"), &label_value(&annotated))?;
 
     if plan.split == Split::Test {
@@ -713,7 +713,7 @@ mod tests {
                 0.0,
                 &mut rng,
             );
-            let visible = visible_instances(&library, &scene, &frame);
+            let visible = visible_instances(&library.models, &scene, &frame);
             assert_eq!(visible.len(), 1);
             visible[0].handle_visible
         };

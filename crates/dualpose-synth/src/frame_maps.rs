@@ -10,7 +10,6 @@ use dualpose_data::png_io::{write_png_u8, write_png_u16};
 
 use crate::SynthConfig;
 use crate::SynthError;
-use crate::dataset::{HEIGHT, WIDTH};
 use crate::render::{NO_OBJECT, Rendered, gaussian};
 
 /// Writes the colour, depth (noised and holed from `rng`), mask and coordinate images of
@@ -22,7 +21,7 @@ pub(crate) fn write_frame_maps<R: Rng + ?Sized>(
     rng: &mut R,
 ) -> Result<(), SynthError> {
     let with = |suffix: &str| dualpose_data::with_suffix(prefix, suffix);
-    let (w, h) = (WIDTH as u32, HEIGHT as u32);
+    let (w, h) = (frame.width as u32, frame.height as u32);
     write_png_u8(&with("_color.png"), w, h, 3, &frame.color)?;
     let depth = depth_millimetres(config, frame, rng);
     match config.style {

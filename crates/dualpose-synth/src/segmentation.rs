@@ -6,10 +6,9 @@ use rand::Rng;
 use dualpose_data::nocs::pickles::{AnnotatedObject, DetectedObject};
 use dualpose_geometry::similarity::Similarity;
 
-use crate::dataset::Library;
 use crate::mesh::Part;
 use crate::render::{NO_OBJECT, Rendered};
-use crate::scene::Layout;
+use crate::scene::{Layout, Model};
 use crate::shapes::ShapeClass;
 
 /// One visible instance of a rendered frame.
@@ -22,7 +21,7 @@ pub(crate) struct Visible {
 }
 
 pub(crate) fn visible_instances(
-    library: &Library,
+    models: &[Model],
     layout: &Layout,
     frame: &Rendered,
 ) -> Vec<Visible> {
@@ -46,7 +45,7 @@ pub(crate) fn visible_instances(
     (0..n)
         .filter(|&o| count[o] > 0)
         .map(|o| {
-            let class = library.models[layout.objects[o].model].class;
+            let class = models[layout.objects[o].model].class;
             Visible {
                 index: o,
                 class_id: class.id(),
@@ -60,7 +59,7 @@ pub(crate) fn visible_instances(
 
 /// The pickles' view of the visible objects of classes 1 to 6.
 pub(crate) fn annotated(
-    library: &Library,
+    models: &[Model],
     layout: &Layout,
     poses: &[Similarity],
     visible: &[&Visible],
@@ -68,7 +67,7 @@ pub(crate) fn annotated(
     visible
         .iter()
         .map(|v| {
-            let model = &library.models[layout.objects[v.index].model];
+            let model = &models[layout.objects[v.index].model];
             let extents = model.mesh.extents();
             AnnotatedObject {
                 class_id: v.class_id,

@@ -125,7 +125,7 @@ impl Config {
             fail!(Config["data.synthesize.images"]; "data.synthesize.images must be at least 1");
         }
         let replicas = self.train.devices.len();
-        if replicas > 1 && !crate::stage::splits_evenly(d.batch_size, replicas) {
+        if replicas > 1 && !splits_evenly(d.batch_size, replicas) {
             fail!(Config["data.batch_size"];
                 "data.batch_size = {} does not split evenly over the {replicas} devices of train.devices",
                 d.batch_size
@@ -332,6 +332,12 @@ impl Config {
             ..self.refine
         }
     }
+}
+
+/// Whether a batch of `len` splits into `parts` equal shares (the one rule for data-parallel
+/// batches: the configuration, the run and the batches check it).
+pub(crate) fn splits_evenly(len: usize, parts: usize) -> bool {
+    parts > 0 && len.is_multiple_of(parts)
 }
 
 #[cfg(test)]

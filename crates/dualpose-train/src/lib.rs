@@ -99,6 +99,7 @@ pub mod infer;
 pub(crate) mod iterative;
 pub(crate) mod log;
 pub(crate) mod parallel;
+pub(crate) mod pose;
 pub(crate) mod pose_stage;
 pub mod predict;
 pub(crate) mod prepare;

@@ -30,6 +30,8 @@ use crate::iterative::{SecondStage, StageOverrides};
 use crate::vinet::estimate::VINetEstimator;
 use crate::vinet::predict::VINetRotation;
 
+pub use crate::pose::PoseEstimate;
+
 /// What every model's predictor does: the poses of masked objects.
 pub trait PoseEstimator {
     /// The model's kind, as `state.json` records it (`dualposenet`, `vinet`).
@@ -187,15 +189,6 @@ impl LoadedModel {
             ),
         }
     }
-}
-
-/// A pose with its unit-diagonal box extents.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PoseEstimate {
-    /// The similarity in the OpenCV camera frame (scale = the box diagonal).
-    pub pose: Similarity,
-    /// Box extents divided by their norm.
-    pub scales: [f64; 3],
 }
 
 /// Everything predicted for one object.

@@ -82,7 +82,7 @@ impl RunSettings {
         if devices == 0 {
             fail!("training needs at least one device");
         }
-        if !crate::stage::splits_evenly(self.batch_size, devices) {
+        if !crate::config::splits_evenly(self.batch_size, devices) {
             fail!(Config["data.batch_size"];
                 "data.batch_size = {} does not split evenly over {devices} devices",
                 self.batch_size

@@ -61,36 +61,6 @@ impl Schedule {
         }
     }
 
-    /// The schedule of `[optim]` (the first stage).
-    pub fn of(optim: &crate::config::OptimSection) -> Self {
-        let shape = match optim.schedule {
-            ScheduleKind::Step => Shape::Step {
-                rate: optim.lr_decay_rate,
-                every: optim.lr_decay_steps,
-            },
-            ScheduleKind::WarmupCosine => Shape::WarmupCosine {
-                warmup: optim.warmup_steps,
-                warmup_factor: optim.warmup_factor,
-                total: if optim.cosine_steps == 0 {
-                    optim.max_steps
-                } else {
-                    optim.cosine_steps
-                },
-            },
-        };
-        Self {
-            lr: optim.lr,
-            shape,
-            floor: optim.lr_floor,
-        }
-    }
-
-    /// The schedule of `[iterative]` (the second stage): halved every `lr_decay_steps` of its
-    /// own steps, with no floor.
-    pub fn of_iterative(iterative: &crate::config::IterativeSection) -> Self {
-        Self::step(iterative.lr, 0.5, iterative.lr_decay_steps, 0.0)
-    }
-
     /// The learning rate of the stage's 0-based step `step`.
     pub fn at(&self, step: usize) -> f64 {
         let factor = match self.shape {

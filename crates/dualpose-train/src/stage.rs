@@ -163,16 +163,10 @@ impl<M> Fresh<M> {
     }
 }
 
-/// Whether a batch of `len` splits into `parts` equal shares (the one rule for data-parallel
-/// batches: the configuration, the run and the batches check it).
-pub(crate) fn splits_evenly(len: usize, parts: usize) -> bool {
-    parts > 0 && len.is_multiple_of(parts)
-}
-
 /// The size of each of `parts` equal shares of a batch of `len`; a batch that does not split
 /// evenly is an error.
 pub fn share_size(len: usize, parts: usize) -> std::result::Result<usize, String> {
-    if !splits_evenly(len, parts) {
+    if !crate::config::splits_evenly(len, parts) {
         return Err(format!(
             "a batch of {len} does not split evenly over {parts} devices"
         ));

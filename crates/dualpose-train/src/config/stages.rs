@@ -2,6 +2,7 @@
 //! and `[iterative]` (DualPoseNet (Iterative)'s second stage).
 
 use super::*;
+use crate::schedule::{Schedule, Shape};
 
 /// `[optim]`: Adam and the step schedule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -285,5 +286,39 @@ impl Default for IterativeSection {
             start_margin: 0.0,
             test_checkpoint: StageCheckpoint::Best,
         }
+    }
+}
+
+/// The stages' learning-rate schedules, made from their sections (here, so that the schedule
+/// does not depend on the configuration).
+impl Schedule {
+    /// The schedule of `[optim]` (the first stage).
+    pub fn of(optim: &OptimSection) -> Self {
+        let shape = match optim.schedule {
+            ScheduleKind::Step => Shape::Step {
+                rate: optim.lr_decay_rate,
+                every: optim.lr_decay_steps,
+            },
+            ScheduleKind::WarmupCosine => Shape::WarmupCosine {
+                warmup: optim.warmup_steps,
+                warmup_factor: optim.warmup_factor,
+                total: if optim.cosine_steps == 0 {
+                    optim.max_steps
+                } else {
+                    optim.cosine_steps
+                },
+            },
+        };
+        Self {
+            lr: optim.lr,
+            shape,
+            floor: optim.lr_floor,
+        }
+    }
+
+    /// The schedule of `[iterative]` (the second stage): halved every `lr_decay_steps` of its
+    /// own steps, with no floor.
+    pub fn of_iterative(iterative: &IterativeSection) -> Self {
+        Self::step(iterative.lr, 0.5, iterative.lr_decay_steps, 0.0)
     }
 }

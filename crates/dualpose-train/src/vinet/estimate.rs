@@ -20,7 +20,7 @@ use super::ts::{FOLDER, load_ts};
 use super::{VINetState, load_vinet};
 use crate::checkpoint;
 use crate::error::{Context, Result, TrainError, fail};
-use crate::predict::PoseEstimate;
+use crate::pose::PoseEstimate;
 
 /// One vector per object.
 type Vectors = Vec<Vector3<f64>>;
