@@ -81,6 +81,13 @@ pub struct SynthSettings {
     /// Seed of every random choice; the same seed gives the same files.
     #[cfg_attr(feature = "clap", arg(long, default_value_t = SynthSettings::default().seed))]
     pub seed: u64,
+    /// Seed of the objects alone (their shapes, colours and textures, and the distractor
+    /// meshes), when it differs from `seed`, which then draws only the scenes, views and noise:
+    /// another scene seed shows the same objects in new scenes, another objects seed the same
+    /// kind of scenes with other objects (reshaped and recoloured).
+    #[cfg_attr(feature = "clap", arg(long, value_name = "N"))]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub objects_seed: Option<u64>,
     /// Camera views per scene (YCB: frames per video; LineMOD frames are all distinct scenes).
     #[cfg_attr(feature = "clap", arg(long, default_value_t = SynthSettings::default().views_per_scene))]
     pub views_per_scene: usize,
@@ -120,6 +127,7 @@ impl Default for SynthSettings {
             style: SynthStyle::Nocs(Style::Camera),
             images: 0,
             seed: 0,
+            objects_seed: None,
             views_per_scene: 10,
             train_models: 6,
             test_models: 2,

@@ -110,3 +110,15 @@ def test_bad_settings_are_refused_by_name(tmp_path):
 
 def test_a_long_call_releases_the_gil(tmp_path):
     assert_releases_gil(dualpose.synth, tmp_path / "gil", style="real", **SMALL)
+
+
+def test_the_objects_seed_keeps_the_objects_in_new_scenes(tmp_path):
+    common = dict(style="ycb", images=4, views_per_scene=2, threads=1)
+    a = dualpose.synth(tmp_path / "a", seed=1, objects_seed=3, **common)
+    b = dualpose.synth(tmp_path / "b", seed=2, objects_seed=3, **common)
+    assert a["objects"] == b["objects"]
+    points = lambda root: sorted(p.read_bytes() for p in (root / "models").rglob("points.xyz"))
+    assert points(tmp_path / "a") == points(tmp_path / "b")
+    manifest = json.loads((tmp_path / "b" / "synth.json").read_text())
+    assert manifest["config"]["seed"] == 2 and manifest["config"]["objects_seed"] == 3
+

@@ -17,6 +17,9 @@ pub struct SynthConfig {
     pub images: usize,
     /// Seed of every random choice.
     pub seed: u64,
+    /// Seed of the objects when it differs from `seed` ([`SynthConfig::objects_seed`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub objects_seed: Option<u64>,
     /// Camera views per scene (CAMERA folders hold 10).
     pub views_per_scene: usize,
     /// Shape instances per class seen in training.
@@ -69,6 +72,7 @@ impl SynthConfig {
             style: settings.style.nocs(),
             images: settings.images,
             seed: settings.seed,
+            objects_seed: settings.objects_seed,
             views_per_scene: settings.views_per_scene,
             train_models: settings.train_models,
             test_models: settings.test_models,
@@ -81,6 +85,11 @@ impl SynthConfig {
             detection_noise: settings.detection_noise,
             threads: settings.threads.unwrap_or(default_threads),
         }
+    }
+
+    /// The seed the objects are drawn from: `objects_seed`, else `seed`.
+    pub fn objects_seed(&self) -> u64 {
+        self.objects_seed.unwrap_or(self.seed)
     }
 
     pub(crate) fn check(&self) -> Result<(), SynthError> {

@@ -105,7 +105,7 @@ const DISTRACTOR_SYNSETS: [&str; 4] = ["02954340", "02992529", "03211117", "0000
 const DISTRACTOR_MODELS: usize = 6;
 
 fn build_library(config: &SynthConfig) -> Library {
-    let mut rng = rng_for(config.seed, 0, 0);
+    let mut rng = rng_for(config.objects_seed(), 0, 0);
     let mut models = Vec::new();
     let mut train: [Vec<usize>; 7] = Default::default();
     let mut test: [Vec<usize>; 7] = Default::default();

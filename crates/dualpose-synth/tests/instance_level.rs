@@ -240,3 +240,77 @@ fn a_category_level_dataset_is_refused_before_anything_is_written() {
     );
     assert!(!root.exists(), "nothing written");
 }
+
+/// Every file under `dir` whose path (relative to `root`) passes `keep`, with its bytes, in
+/// path order.
+fn files_under(root: &std::path::Path, keep: &dyn Fn(&str) -> bool) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).expect("read_dir") {
+            let path = entry.expect("entry").path();
+            if path.is_dir() {
+                stack.push(path);
+                continue;
+            }
+            let rel = path
+                .strip_prefix(root)
+                .expect("under root")
+                .display()
+                .to_string();
+            if keep(&rel) {
+                out.push((rel, std::fs::read(&path).expect("read")));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn the_objects_seed_draws_the_objects_and_the_seed_the_scenes() {
+    let dir = tempfile::tempdir().expect("temp");
+    let generate = |name: &str, seed: u64, objects: Option<u64>| {
+        let root = dir.path().join(name);
+        let mut c = config(4, 2);
+        c.seed = seed;
+        c.objects_seed = objects;
+        generate_instance_level(Dataset::Ycb, &c, &root, &|_, _| {}).expect("synth");
+        root
+    };
+    let models = |root: &PathBuf| files_under(&root.join("models"), &|_| true);
+    let frames = |root: &PathBuf| files_under(&root.join("data"), &|p| p.ends_with("-color.png"));
+    let base = generate("base", 7, None);
+    let same = generate("same", 7, Some(7));
+    let scenes = generate("scenes", 8, Some(7));
+    let objects = generate("objects", 7, Some(8));
+    assert_eq!(
+        files_under(&base, &|p| p != "synth.json"),
+        files_under(&same, &|p| p != "synth.json"),
+        "an objects seed equal to the seed changes nothing"
+    );
+    assert!(!models(&base).is_empty() && !frames(&base).is_empty());
+    assert_eq!(models(&base), models(&scenes), "same objects in new scenes");
+    assert_ne!(frames(&base), frames(&scenes), "new scenes");
+    let (a, b) = (models(&base), models(&objects));
+    assert_eq!(
+        a.iter().map(|(p, _)| p).collect::<Vec<_>>(),
+        b.iter().map(|(p, _)| p).collect::<Vec<_>>(),
+        "the same objects by name"
+    );
+    assert!(
+        a.iter().zip(&b).any(|((_, x), (_, y))| x != y),
+        "other shapes for another objects seed"
+    );
+    let manifest: Value =
+        serde_json::from_slice(&std::fs::read(scenes.join("synth.json")).expect("synth.json"))
+            .expect("json");
+    assert_eq!(manifest["config"]["objects_seed"], 7);
+    let plain: Value =
+        serde_json::from_slice(&std::fs::read(base.join("synth.json")).expect("synth.json"))
+            .expect("json");
+    assert!(
+        plain["config"].get("objects_seed").is_none(),
+        "left out when not given"
+    );
+}

@@ -278,3 +278,48 @@ fn output_does_not_depend_on_threads_and_nothing_is_overwritten() {
     }
     assert_eq!(std::fs::read(one.0.join("synth.json")).unwrap(), before);
 }
+
+#[test]
+fn an_objects_seed_keeps_the_nocs_models_in_new_scenes() {
+    let model_files = |root: &Path| -> Vec<(PathBuf, Vec<u8>)> {
+        let mut out = Vec::new();
+        let mut stack = vec![root.join("obj_models")];
+        while let Some(dir) = stack.pop() {
+            for entry in std::fs::read_dir(&dir).expect("read_dir") {
+                let path = entry.expect("entry").path();
+                if path.is_dir() {
+                    stack.push(path);
+                } else {
+                    let bytes = std::fs::read(&path).expect("read");
+                    out.push((path.strip_prefix(root).expect("under").to_path_buf(), bytes));
+                }
+            }
+        }
+        out.sort();
+        out
+    };
+    let dir = TempDir::new("objects-seed");
+    let run = |name: &str, seed: u64, objects: Option<u64>| {
+        let mut config = small(Style::Real, 3, seed);
+        config.objects_seed = objects;
+        let root = dir.0.join(name);
+        generate(&config, &root, &|_, _| {}).expect("generate");
+        root
+    };
+    let (a, b, c) = (
+        run("a", 1, Some(5)),
+        run("b", 2, Some(5)),
+        run("c", 1, Some(6)),
+    );
+    assert!(!model_files(&a).is_empty());
+    assert_eq!(
+        model_files(&a),
+        model_files(&b),
+        "the objects seed draws the models"
+    );
+    assert_ne!(model_files(&a), model_files(&c));
+    let colour = |root: &Path| {
+        std::fs::read(FramePaths::new(&frames(root, Style::Real)[0]).color).expect("frame")
+    };
+    assert_ne!(colour(&a), colour(&b), "the seed draws the scenes");
+}

@@ -17,6 +17,7 @@ def synth(
     images: int,
     style: str = "camera",
     seed: int = 0,
+    objects_seed: Optional[int] = None,
     views_per_scene: Optional[int] = None,
     train_models: Optional[int] = None,
     test_models: Optional[int] = None,
@@ -34,7 +35,8 @@ def synth(
     ``style`` is ``"camera"`` (CAMERA25-like) or ``"real"`` (REAL275-like) category-level data, or
     ``"ycb"`` (YCB-Video) or ``"linemod"`` (DenseFusion's LineMOD) instance-level data. The other
     settings are those of ``dualpose synth`` and ``[data.synthesize]``; ``None`` keeps the
-    generator's default. The same seed gives the same files. The GIL is released while it runs;
+    generator's default. The same seed gives the same files; ``objects_seed`` draws the objects
+    (shapes, colours) from a seed of their own, so ``seed`` then draws only the scenes. The GIL is released while it runs;
     ``progress=True`` draws a bar on stderr and a callable receives
     ``(label, done, total, message)``.
 
@@ -48,6 +50,7 @@ def synth(
         "seed": seed,
     }
     optional = {
+        "objects_seed": objects_seed,
         "views_per_scene": views_per_scene,
         "train_models": train_models,
         "test_models": test_models,

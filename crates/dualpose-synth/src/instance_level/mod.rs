@@ -212,7 +212,7 @@ impl<'a> Context<'a> {
         Self {
             config,
             objects,
-            models: render_library(objects, config.seed),
+            models: render_library(objects, config.objects_seed()),
             out,
         }
     }
@@ -413,7 +413,7 @@ pub fn generate_instance_level(
     config.check()?;
     crate::dataset::check_output(out)?;
     let start = std::time::Instant::now();
-    let objects = object_library(style, config.seed);
+    let objects = object_library(style, config.objects_seed());
     let mut summary = write_frames(config, &objects, out, progress)?;
     summary.seconds = start.elapsed().as_secs_f64();
     let manifest = serde_json::json!({
