@@ -3,6 +3,7 @@
 //! - [`png_io`]: 8- and 16-bit PNG reading and atomic writing.
 //! - [`nocs`]: the NOCS CAMERA / REAL per-frame files (colour, depth, mask, coordinate map, meta),
 //!   object model files, SPD `_label.pkl` files and detection pickles.
+//! - [`colour`]: torchvision's colour jitter (DenseFusion's and VI-Net's training augmentation).
 //! - [`instance`]: masked pixels to the centred point cloud of one object and its targets.
 //!
 //! Every reader returns a [`DataError`] that names the file and what is wrong; none panics on
@@ -10,6 +11,7 @@
 
 pub mod cache;
 pub mod check;
+pub mod colour;
 pub mod densefusion;
 pub mod instance;
 pub mod linemod;

@@ -118,6 +118,11 @@ pub struct Augment {
     /// Uniform per-instance offset in `[-c, c]` on every occupied colour cell (normalised units).
     #[serde(default)]
     pub colour_jitter: f64,
+    /// DenseFusion's colour jitter, torchvision's `ColorJitter(0.2, 0.2, 0.2, 0.05)`
+    /// ([`crate::colour::ColourJitter::OFFICIAL`]), on the instance's colours (its occupied
+    /// colour cells and its points' colours, with one draw), before `colour_jitter`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub colour_adjust: bool,
 }
 
 /// A batch as flat arrays, batch-major.
@@ -165,6 +170,9 @@ pub fn augment_record<R: Rng + ?Sized>(record: &mut Record, augment: &Augment, r
             *q += (sigma * gaussian(rng)) as f32;
         }
     }
+    if augment.colour_adjust {
+        adjust_colours(o, rng);
+    }
     if augment.colour_jitter > 0.0 {
         let shift: Vec<f32> = (0..3)
             .map(|_| rng.random_range(-augment.colour_jitter..=augment.colour_jitter) as f32)
@@ -176,6 +184,30 @@ pub fn augment_record<R: Rng + ?Sized>(record: &mut Record, augment: &Augment, r
                 }
             }
         }
+    }
+}
+
+/// [`Augment::colour_adjust`] on one instance: its occupied cells' and points' colours, back in
+/// `[0, 1]` from their normalised form, jittered together and normalised again.
+fn adjust_colours<R: Rng + ?Sized>(o: &mut crate::instance::Observed, rng: &mut R) {
+    use crate::instance::RGB_MEAN;
+    let to_unit = |c: &[f32]| -> [f32; 3] {
+        std::array::from_fn(|k| (c[k] + RGB_MEAN[k] / 255.0).clamp(0.0, 1.0))
+    };
+    let occupied: Vec<usize> = (0..o.dis.len()).filter(|&i| o.dis[i] > 0.0).collect();
+    let mut colours: Vec<[f32; 3]> = occupied
+        .iter()
+        .map(|&i| to_unit(&o.rgb[3 * i..3 * i + 3]))
+        .chain(o.colours.iter().map(|c| to_unit(c)))
+        .collect();
+    crate::colour::ColourJitter::OFFICIAL.apply(&mut colours, rng);
+    let normalised =
+        |c: &[f32; 3]| -> [f32; 3] { std::array::from_fn(|k| c[k] - RGB_MEAN[k] / 255.0) };
+    for (&i, c) in occupied.iter().zip(&colours) {
+        o.rgb[3 * i..3 * i + 3].copy_from_slice(&normalised(c));
+    }
+    for (point, c) in o.colours.iter_mut().zip(&colours[occupied.len()..]) {
+        *point = normalised(c);
     }
 }
 

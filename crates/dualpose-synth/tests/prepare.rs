@@ -191,6 +191,7 @@ fn caches_concatenate_into_resumable_batches() {
     let jitter = Augment {
         point_jitter: 0.002,
         colour_jitter: 0.1,
+        ..Augment::default()
     };
     let noisy = gather(&set, &[0, single], &jitter, &mut rng).unwrap();
     assert_ne!(noisy.points, plain.points);
@@ -206,6 +207,32 @@ fn caches_concatenate_into_resumable_batches() {
         .map(|(x, y)| (x - y).abs())
         .fold(0.0f32, f32::max);
     assert!(gap < 0.02, "jitter of 2 mm moved a point by {gap} m");
+
+    // DenseFusion's colour jitter changes the occupied colour cells only, and keeps each colour
+    // a colour (in [0, 1] before the normalisation).
+    let adjust = Augment {
+        colour_adjust: true,
+        ..Augment::default()
+    };
+    let adjusted = gather(&set, &[0, single], &adjust, &mut rng).unwrap();
+    assert_eq!(adjusted.points, plain.points, "the geometry is left alone");
+    assert_eq!(adjusted.dis, plain.dis);
+    assert_ne!(adjusted.rgb, plain.rgb);
+    let mean = dualpose_data::instance::RGB_MEAN;
+    for (cell, d) in plain.dis.iter().enumerate() {
+        let (a, p) = (
+            &adjusted.rgb[3 * cell..3 * cell + 3],
+            &plain.rgb[3 * cell..3 * cell + 3],
+        );
+        if *d > 0.0 {
+            for k in 0..3 {
+                let unit = a[k] + mean[k] / 255.0;
+                assert!((-1e-5..=1.0 + 1e-5).contains(&unit), "{unit}");
+            }
+        } else {
+            assert_eq!(a, p, "an empty cell stays empty");
+        }
+    }
 
     // The loader thread delivers what the sampler and gather give, and a loader restarted from
     // a saved state continues identically.

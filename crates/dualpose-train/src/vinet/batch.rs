@@ -16,7 +16,8 @@ use dualpose_model::vinet::target::{RotationTarget, input_maps, jitter_bins, rot
 use dualpose_model::vinet::{VINetInput, ViewpointBins};
 use rand::Rng;
 
-use super::colour::{colour_jitter, synthetic_noise};
+use super::colour::synthetic_noise;
+use dualpose_data::colour::ColourJitter;
 use std::ops::Range;
 use std::sync::Arc;
 
@@ -226,7 +227,7 @@ pub(crate) fn record_colours(
         .map(|c| std::array::from_fn(|k| (c[k] + RGB_MEAN[k] / 255.0).clamp(0.0, 1.0)))
         .collect();
     if augment {
-        colour_jitter(&mut colours, rng);
+        ColourJitter::OFFICIAL.apply(&mut colours, rng);
         if synthetic {
             synthetic_noise(&mut colours, rng);
         }

@@ -1,5 +1,6 @@
 //! VI-Net's colour handling of a training instance, on its points' colours in `[0, 1]`: the
-//! official torchvision `ColorJitter(0.2, 0.2, 0.2, 0.05)` and the per-pixel parts of
+//! official torchvision `ColorJitter(0.2, 0.2, 0.2, 0.05)`
+//! ([`dualpose_data::colour::ColourJitter::OFFICIAL`]) and the per-pixel parts of
 //! `rgb_add_noise`.
 //!
 //! Differences from the official code, which works on the image crop: the contrast's mean grey
@@ -7,49 +8,8 @@
 //! two blurs of `rgb_add_noise`, which need neighbouring pixels, are left out; values stay in
 //! floating point between the operations (PIL and OpenCV round to 8 bits after each).
 
+use dualpose_data::colour::{from_hsv, to_hsv};
 use rand::Rng;
-use rand::seq::SliceRandom;
-
-/// ITU-R 601 luma, PIL's `convert("L")`.
-fn grey(c: &[f32; 3]) -> f32 {
-    0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2]
-}
-
-fn blend(c: &[f32; 3], other: [f32; 3], factor: f32) -> [f32; 3] {
-    std::array::from_fn(|k| (other[k] + factor * (c[k] - other[k])).clamp(0.0, 1.0))
-}
-
-/// torchvision's `ColorJitter(brightness = 0.2, contrast = 0.2, saturation = 0.2, hue = 0.05)`:
-/// the four adjustments in a random order, each with its factor drawn once per instance.
-pub fn colour_jitter(colours: &mut [[f32; 3]], rng: &mut impl Rng) {
-    let mut order = [0usize, 1, 2, 3];
-    order.shuffle(rng);
-    let brightness = rng.random_range(0.8f32..=1.2);
-    let contrast = rng.random_range(0.8f32..=1.2);
-    let saturation = rng.random_range(0.8f32..=1.2);
-    let hue = rng.random_range(-0.05f32..=0.05);
-    for step in order {
-        match step {
-            0 => colours
-                .iter_mut()
-                .for_each(|c| *c = blend(c, [0.0; 3], brightness)),
-            1 => {
-                let mean = colours.iter().map(grey).sum::<f32>() / colours.len().max(1) as f32;
-                colours
-                    .iter_mut()
-                    .for_each(|c| *c = blend(c, [mean; 3], contrast));
-            }
-            2 => colours.iter_mut().for_each(|c| {
-                let g = grey(c);
-                *c = blend(c, [g; 3], saturation);
-            }),
-            _ => colours.iter_mut().for_each(|c| {
-                let (h, s, v) = to_hsv(c);
-                *c = from_hsv((h + hue).rem_euclid(1.0), s, v);
-            }),
-        }
-    }
-}
 
 /// The per-pixel parts of the official `rgb_add_noise` (applied to synthetic images): saturation
 /// times U(1.25, 1.45) and value times U(1.15, 1.35) in HSV, then Gaussian noise of a standard
@@ -86,62 +46,10 @@ pub(crate) fn standard_normal(rng: &mut impl Rng) -> f32 {
     (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
 }
 
-/// RGB in `[0, 1]` to hue, saturation and value in `[0, 1]`.
-fn to_hsv(c: &[f32; 3]) -> (f32, f32, f32) {
-    let [r, g, b] = *c;
-    let max = r.max(g).max(b);
-    let min = r.min(g).min(b);
-    let delta = max - min;
-    let s = if max > 0.0 { delta / max } else { 0.0 };
-    if delta <= 0.0 {
-        return (0.0, s, max);
-    }
-    let h = if max == r {
-        ((g - b) / delta).rem_euclid(6.0)
-    } else if max == g {
-        (b - r) / delta + 2.0
-    } else {
-        (r - g) / delta + 4.0
-    };
-    (h / 6.0, s, max)
-}
-
-/// Hue, saturation and value in `[0, 1]` to RGB.
-fn from_hsv(h: f32, s: f32, v: f32) -> [f32; 3] {
-    let h6 = (h * 6.0).rem_euclid(6.0);
-    let sector = h6.floor();
-    let f = h6 - sector;
-    let (p, q, t) = (v * (1.0 - s), v * (1.0 - s * f), v * (1.0 - s * (1.0 - f)));
-    match sector as u8 {
-        0 => [v, t, p],
-        1 => [q, v, p],
-        2 => [p, v, t],
-        3 => [p, q, v],
-        4 => [t, p, v],
-        _ => [v, p, q],
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::SeedableRng;
-
-    #[test]
-    fn hsv_round_trips() {
-        for c in [
-            [0.2, 0.5, 0.9],
-            [1.0, 0.0, 0.0],
-            [0.3, 0.3, 0.3],
-            [0.9, 0.8, 0.1],
-        ] {
-            let (h, s, v) = to_hsv(&c);
-            let back = from_hsv(h, s, v);
-            for k in 0..3 {
-                assert!((back[k] - c[k]).abs() < 1e-5, "{c:?} -> {back:?}");
-            }
-        }
-    }
 
     #[test]
     fn the_jitter_stays_in_range_and_changes_colours_within_its_factors() {
@@ -152,7 +60,7 @@ mod tests {
         let mut changed = 0;
         for _ in 0..20 {
             let mut colours = original.clone();
-            colour_jitter(&mut colours, &mut rng);
+            dualpose_data::colour::ColourJitter::OFFICIAL.apply(&mut colours, &mut rng);
             assert!(colours.iter().flatten().all(|v| (0.0..=1.0).contains(v)));
             let moved = colours
                 .iter()
