@@ -1,0 +1,71 @@
+#!/usr/bin/env bash
+# The instance-level defaults on three test splits (docs/evaluation.md, "Instance level on
+# three splits"): their own test split, new scenes of the same objects (another scene seed, the
+# same objects seed) and other objects of the same kinds (another objects seed: reshaped and
+# recoloured, in the training data's scenes), made with `dualpose synth --objects-seed`.
+#
+#   scripts/instance_splits.sh                         every style and seed
+#   STYLES=ycb SEEDS=0 scripts/instance_splits.sh      a subset
+#
+# Environment:
+#   STYLES    ycb linemod (default both)
+#   SEEDS     0 1 (default both): optim.seed of the trained run
+#   SETS      extra `--set` overrides for training, e.g. "data.augment.colour_adjust=true"
+#             (default none: today's defaults)
+#   OUT       folder of the runs and the extra splits (default runs/instance-splits)
+#   DUALPOSE  the dualpose binary (default: built here with `cargo build --release -p dualpose`)
+#
+# Each run folder `<style>-seed<N>` gets `eval/{own,scenes,objects}/summary.{md,json}` (the
+# explicit pose and the second stage's); finished steps are skipped on a rerun. The table:
+#   python3 scripts/instance_table.py "own=runs/instance-splits/{style}-seed*@own" \
+#     "new scenes=runs/instance-splits/{style}-seed*@scenes" \
+#     "other objects=runs/instance-splits/{style}-seed*@objects"
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+out=${OUT:-runs/instance-splits}
+# Absolute: relative roots in a configuration are taken under data.root.
+mkdir -p "$out"
+out=$(cd "$out" && pwd)
+# shellcheck source=scripts/lib.sh
+source scripts/lib.sh
+
+# The generator settings of a style's embedded default (configs/synthetic-<style>.toml).
+synth_args() {
+    case $1 in
+        ycb) echo "--style ycb --images 1200 --views-per-scene 16" ;;
+        linemod) echo "--style linemod --images 2000" ;;
+        *) echo "unknown style $1" >&2; exit 2 ;;
+    esac
+}
+
+sets=()
+for s in ${SETS:-}; do sets+=(--set "$s"); done
+
+for style in ${STYLES:-ycb linemod}; do
+    config=configs/synthetic-$style.toml
+    data=$out/$style-data
+    common=(--config "$config" --set "data.root=$data" --set "data.cache_dir=$out/$style-cache")
+    # The extra splits: new scenes (scene seed 2, objects seed 0 as the default's) and other
+    # objects (the default's scene seed 0, objects seed 1).
+    # shellcheck disable=SC2046
+    timed "$out/$style-scenes/synth.json" "$out/$style-scenes.seconds" \
+        synth --out "$out/$style-scenes" $(synth_args "$style") --seed 2 --objects-seed 0
+    # shellcheck disable=SC2046
+    timed "$out/$style-objects/synth.json" "$out/$style-objects.seconds" \
+        synth --out "$out/$style-objects" $(synth_args "$style") --seed 0 --objects-seed 1
+    for seed in ${SEEDS:-0 1}; do
+        run=$out/$style-seed$seed
+        timed "$run/train.seconds" "$run/train.seconds" \
+            train "${common[@]}" --set "optim.seed=$seed" "${sets[@]}" --out "$run"
+        for split in own scenes objects; do
+            case $split in
+                own) root=$data ;;
+                *) root=$out/$style-$split ;;
+            esac
+            timed "$run/eval/$split/summary.json" "$run/eval/$split.seconds" \
+                eval "${common[@]}" --set "data.test.root=$root" --checkpoint "$run" \
+                --iterative --out "$run/eval/$split"
+        done
+    done
+done
