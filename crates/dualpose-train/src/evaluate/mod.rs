@@ -107,7 +107,7 @@ pub struct EvalRequest {
     #[cfg_attr(feature = "clap", arg(long, value_name = "RUN"))]
     pub vinet: Option<PathBuf>,
     /// Evaluate only the first N images (frames).
-    #[cfg_attr(feature = "clap", arg(long = "images"))]
+    #[cfg_attr(feature = "clap", arg(long = "images", value_name = "IMAGES"))]
     pub limit: Option<usize>,
     /// Output folder (default: `eval/test` in the checkpoint's run folder).
     #[cfg_attr(feature = "clap", arg(long))]
