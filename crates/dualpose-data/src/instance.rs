@@ -49,6 +49,16 @@ pub fn normalise_colour(c: &[u8; 3]) -> [f32; 3] {
     [0, 1, 2].map(|k| (f32::from(c[k]) - RGB_MEAN[k]) / 255.0)
 }
 
+/// A normalised colour ([`normalise_colour`]) back in `[0, 1]` (clamped).
+pub fn unit_colour(c: &[f32]) -> [f32; 3] {
+    std::array::from_fn(|k| (c[k] + RGB_MEAN[k] / 255.0).clamp(0.0, 1.0))
+}
+
+/// A colour in `[0, 1]` normalised as [`normalise_colour`] normalises 8-bit ones.
+pub fn normalise_unit_colour(c: &[f32; 3]) -> [f32; 3] {
+    std::array::from_fn(|k| c[k] - RGB_MEAN[k] / 255.0)
+}
+
 /// The pixels where the mask equals `instance_id` and the depth is positive.
 pub fn instance_pixels(frame: &Frame, instance_id: u8, intrinsics: &Intrinsics) -> InstancePixels {
     masked_pixels(

@@ -190,24 +190,19 @@ pub fn augment_record<R: Rng + ?Sized>(record: &mut Record, augment: &Augment, r
 /// [`Augment::colour_adjust`] on one instance: its occupied cells' and points' colours, back in
 /// `[0, 1]` from their normalised form, jittered together and normalised again.
 fn adjust_colours<R: Rng + ?Sized>(o: &mut crate::instance::Observed, rng: &mut R) {
-    use crate::instance::RGB_MEAN;
-    let to_unit = |c: &[f32]| -> [f32; 3] {
-        std::array::from_fn(|k| (c[k] + RGB_MEAN[k] / 255.0).clamp(0.0, 1.0))
-    };
+    use crate::instance::{normalise_unit_colour, unit_colour};
     let occupied: Vec<usize> = (0..o.dis.len()).filter(|&i| o.dis[i] > 0.0).collect();
     let mut colours: Vec<[f32; 3]> = occupied
         .iter()
-        .map(|&i| to_unit(&o.rgb[3 * i..3 * i + 3]))
-        .chain(o.colours.iter().map(|c| to_unit(c)))
+        .map(|&i| unit_colour(&o.rgb[3 * i..3 * i + 3]))
+        .chain(o.colours.iter().map(|c| unit_colour(c)))
         .collect();
     crate::colour::ColourJitter::OFFICIAL.apply(&mut colours, rng);
-    let normalised =
-        |c: &[f32; 3]| -> [f32; 3] { std::array::from_fn(|k| c[k] - RGB_MEAN[k] / 255.0) };
     for (&i, c) in occupied.iter().zip(&colours) {
-        o.rgb[3 * i..3 * i + 3].copy_from_slice(&normalised(c));
+        o.rgb[3 * i..3 * i + 3].copy_from_slice(&normalise_unit_colour(c));
     }
     for (point, c) in o.colours.iter_mut().zip(&colours[occupied.len()..]) {
-        *point = normalised(c);
+        *point = normalise_unit_colour(c);
     }
 }
 

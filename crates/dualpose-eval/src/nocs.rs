@@ -1,13 +1,13 @@
 //! NOCS-style mAP (3D IoU and n degrees m cm) and DualPoseNet's combined metric.
 
 use dualpose_geometry::iou::{IouMode, iou_3d};
-use dualpose_geometry::nalgebra::Matrix3;
+use dualpose_geometry::nalgebra::{Matrix3, Matrix4};
 
 use crate::ap::average_precision;
 use crate::classes::{EVALUATED_CLASS_IDS, treated_as_symmetric};
 use crate::matching::{combined_matches, iou_matches, pose_matches};
 use crate::pose_error::{ArccosClip, PoseError, pose_error};
-use crate::results::FrameResult;
+use crate::results::{FrameResult, GtObject, PredictedObject};
 use crate::sorting::argsort_descending;
 
 /// The IoU above which predictions and GTs take part in pose matching.
@@ -247,14 +247,37 @@ impl NocsMetrics {
 /// One class of one image: its predictions by descending score, its ground truths, and the
 /// IoU and pose-error matrices between them (-1 where a pose is missing).
 struct ClassFrame<'a> {
-    preds: Vec<&'a crate::results::PredictedObject>,
-    gts: Vec<&'a crate::results::GtObject>,
+    preds: Vec<&'a PredictedObject>,
+    gts: Vec<&'a GtObject>,
     pred_classes: Vec<i64>,
     gt_classes: Vec<i64>,
     /// IoU per (prediction, ground truth), stored as float32 as the reference does.
     iou: Vec<Vec<f64>>,
     /// Pose errors per (prediction, ground truth): degrees and metres.
     errors: Vec<Vec<PoseError>>,
+}
+
+/// `value` for every (prediction, ground truth) pair with their poses and the ground truth's
+/// symmetry, `missing` where either pose is missing.
+fn pairwise<T: Copy>(
+    preds: &[&PredictedObject],
+    gts: &[&GtObject],
+    symmetric: &[bool],
+    missing: T,
+    value: impl Fn(&PredictedObject, &GtObject, &Matrix4<f64>, &Matrix4<f64>, bool) -> T,
+) -> Vec<Vec<T>> {
+    preds
+        .iter()
+        .map(|p| {
+            gts.iter()
+                .zip(symmetric)
+                .map(|(g, &sym)| match (&p.pose, &g.pose) {
+                    (Some(pp), Some(gp)) => value(p, g, pp, gp, sym),
+                    _ => missing,
+                })
+                .collect()
+        })
+        .collect()
 }
 
 impl<'a> ClassFrame<'a> {
@@ -279,38 +302,16 @@ impl<'a> ClassFrame<'a> {
             .iter()
             .map(|g| treated_as_symmetric(class_id, g.handle_visible))
             .collect();
-        let iou = preds
-            .iter()
-            .map(|p| {
-                gts.iter()
-                    .zip(&symmetric)
-                    .map(|(g, &sym)| match (&p.pose, &g.pose) {
-                        (Some(pp), Some(gp)) => {
-                            f64::from(
-                                iou_3d(pp, gp, &p.scales, &g.scales, sym, options.iou_mode) as f32
-                            )
-                        }
-                        _ => -1.0,
-                    })
-                    .collect()
-            })
-            .collect();
+        let iou = pairwise(&preds, &gts, &symmetric, -1.0, |p, g, pp, gp, sym| {
+            f64::from(iou_3d(pp, gp, &p.scales, &g.scales, sym, options.iou_mode) as f32)
+        });
         let missing = PoseError {
             degrees: -1.0,
             distance: -1.0,
         };
-        let errors = preds
-            .iter()
-            .map(|p| {
-                gts.iter()
-                    .zip(&symmetric)
-                    .map(|(g, &sym)| match (&p.pose, &g.pose) {
-                        (Some(pp), Some(gp)) => pose_error(pp, gp, sym, options.clip),
-                        _ => missing,
-                    })
-                    .collect()
-            })
-            .collect();
+        let errors = pairwise(&preds, &gts, &symmetric, missing, |_, _, pp, gp, sym| {
+            pose_error(pp, gp, sym, options.clip)
+        });
         Some(Self {
             pred_classes: preds.iter().map(|p| p.class_id).collect(),
             gt_classes: gts.iter().map(|g| g.class_id).collect(),

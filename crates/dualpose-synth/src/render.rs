@@ -6,7 +6,7 @@
 //! through the inverse object pose.
 
 use dualpose_geometry::camera::Intrinsics;
-use dualpose_geometry::nalgebra::Vector3;
+use dualpose_geometry::nalgebra::{Matrix3, Vector3};
 use dualpose_geometry::similarity::Similarity;
 use rand::Rng;
 
@@ -203,6 +203,8 @@ pub fn render<R: Rng + ?Sized>(
             .iter()
             .map(|o| view.object_pose(o).inverse())
             .collect(),
+        world_from_camera: view.rotation.transpose(),
+        table_normal: view.rotation * Vector3::y(),
     };
     let mut out = Rendered {
         width,
@@ -280,6 +282,10 @@ struct Shading<'a> {
     posed: &'a [Vec<Vector3<f64>>],
     /// Camera to object (model) frame, per object.
     inverse: Vec<Similarity>,
+    /// The camera frame's axes in the world frame (the view's rotation, transposed).
+    world_from_camera: Matrix3<f64>,
+    /// The table's normal in the camera frame.
+    table_normal: Vector3<f64>,
 }
 
 impl Shading<'_> {
@@ -317,12 +323,12 @@ impl Shading<'_> {
                 let z = target.depth[index];
                 out.depth[index] = z;
                 let p = self.intrinsics.backproject(u, v, z);
-                let w = self.view.rotation.transpose() * p + self.view.position;
+                let w = self.world_from_camera * p + self.view.position;
                 let (a, b, plank) = self.layout.table;
                 let stripe = ((w.x / plank).floor() as i64).rem_euclid(2) as f64;
                 let grain = 0.5 + 0.5 * (w.z * 60.0 + 3.0 * (w.x * 7.0).sin()).sin();
                 let base = mix(mix(a, b, stripe), a, 0.25 * grain);
-                self.shade(base, self.view.rotation * Vector3::y(), &p, 0.1)
+                self.shade(base, self.table_normal, &p, 0.1)
             }
             Hit::Object {
                 object: o,

@@ -287,14 +287,11 @@ pub fn resolve(path: &Path) -> Result<PathBuf> {
     match list(&path.join("checkpoints"))?.pop() {
         Some((_, dir)) => Ok(dir),
         // A path that does not exist is not found, a folder without checkpoints is not one.
-        None if !path.exists() => Err(TrainError::NotFound {
-            path: path.to_path_buf(),
-            message: format!("{}: no such file or folder", not_one()),
-        }),
-        None => Err(TrainError::NotFound {
-            path: path.join("checkpoints"),
-            message: not_one(),
-        }),
+        None if !path.exists() => Err(TrainError::not_found(
+            path,
+            format!("{}: no such file or folder", not_one()),
+        )),
+        None => Err(TrainError::not_found(path.join("checkpoints"), not_one())),
     }
 }
 

@@ -177,10 +177,7 @@ macro_rules! fail {
         return Err($crate::error::TrainError::config($key, format!($($arg)*)))
     };
     (NotFound[$path:expr]; $($arg:tt)*) => {
-        return Err($crate::error::TrainError::NotFound {
-            path: std::path::PathBuf::from($path),
-            message: format!($($arg)*),
-        })
+        return Err($crate::error::TrainError::not_found($path, format!($($arg)*)))
     };
     (Incompatible[$path:expr]; $($arg:tt)*) => {
         return Err($crate::error::TrainError::Incompatible {

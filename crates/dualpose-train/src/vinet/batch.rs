@@ -6,7 +6,7 @@
 use burn::tensor::{Device, Tensor, TensorData};
 use dualpose_data::DataError;
 use dualpose_data::cache::Record;
-use dualpose_data::instance::RGB_MEAN;
+use dualpose_data::instance::unit_colour;
 use dualpose_data::loader::BatchRng;
 use dualpose_geometry::datasets::Dataset;
 use dualpose_geometry::nalgebra::{Matrix3, Vector3};
@@ -224,7 +224,7 @@ pub(crate) fn record_colours(
         .observed
         .colours
         .iter()
-        .map(|c| std::array::from_fn(|k| (c[k] + RGB_MEAN[k] / 255.0).clamp(0.0, 1.0)))
+        .map(|c| unit_colour(c))
         .collect();
     if augment {
         ColourJitter::OFFICIAL.apply(&mut colours, rng);
