@@ -10,8 +10,9 @@
 # Environment:
 #   STYLES    ycb linemod (default both)
 #   SEEDS     0 1 (default both): optim.seed of the trained run
-#   SETS      extra `--set` overrides for training, e.g. "data.augment.colour_adjust=true"
-#             (default none: today's defaults)
+#   SETS      extra `--set` overrides for training, e.g. "model.object_input=heads"
+#             (default none: today's defaults); "iterative.enabled=false optim.max_steps=10000"
+#             trains the first stage alone (the same steps as the default's first stage)
 #   OUT       folder of the runs and the extra splits (default runs/instance-splits)
 #   DUALPOSE  the dualpose binary (default: built here with `cargo build --release -p dualpose`)
 #
@@ -63,9 +64,12 @@ for style in ${STYLES:-ycb linemod}; do
                 own) root=$data ;;
                 *) root=$out/$style-$split ;;
             esac
+            # The second stage where the run trained one (SETS may turn it off).
+            second=()
+            [ -d "$run/iterative" ] && second=(--iterative)
             timed "$run/eval/$split/summary.json" "$run/eval/$split.seconds" \
                 eval "${common[@]}" --set "data.test.root=$root" --checkpoint "$run" \
-                --iterative --out "$run/eval/$split"
+                "${second[@]}" --out "$run/eval/$split"
         done
     done
 done

@@ -139,12 +139,12 @@ pub(crate) fn forward_parts(
         Ok(())
     })?;
     let explicit = ms(&mut || {
-        let (q, t, s) = model.explicit.forward(feature.clone());
+        let (q, t, s) = model.explicit.forward(feature.clone(), None);
         let _ = (q.into_data(), t.into_data(), s.into_data());
         Ok(())
     })?;
     let implicit = ms(&mut || {
-        if let Some(c) = model.canonical(input.points.clone(), feature.clone()) {
+        if let Some(c) = model.canonical(input.points.clone(), feature.clone(), None) {
             let _ = c.into_data();
         }
         Ok(())
@@ -163,7 +163,9 @@ pub(crate) fn load_config(name: &str) -> Result<DualPoseNetConfig> {
     }
     let text =
         std::fs::read_to_string(name).with_context(|| format!("reading model config {name}"))?;
-    serde_json::from_str(&text).with_context(|| format!("parsing model config {name}"))
+    let value: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing model config {name}"))?;
+    DualPoseNetConfig::from_saved(value).with_context(|| format!("parsing model config {name}"))
 }
 
 fn wait(device: &Device) -> Result<()> {
@@ -190,6 +192,7 @@ pub(crate) fn random_input(config: &DualPoseNetConfig, batch: usize, device: &De
             Distribution::Uniform(-0.1, 0.1),
             device,
         ),
+        objects: None,
     }
 }
 

@@ -30,7 +30,15 @@ pub struct CacheModel {
     pub symmetry: Symmetry,
     /// [`MODEL_POINTS`] model points: object frame, relative to the box centre, metres.
     pub points: Vec<[f32; 3]>,
+    /// Every model point (at most [`POOL_POINTS`], a seeded sample of larger models), in the
+    /// same frame: what a loss drawing its points anew for every item samples from
+    /// (DenseFusion's 2,600 on YCB-Video). Empty in caches prepared before it existed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub pool: Vec<[f32; 3]>,
 }
+
+/// The most model points a cache keeps for drawing anew ([`CacheModel::pool`]).
+pub const POOL_POINTS: usize = 10_000;
 
 impl CacheModel {
     /// The model of `points` (object frame, metres) whose box centre is `centre`: a sample of
@@ -52,14 +60,24 @@ impl CacheModel {
         } else {
             (0..MODEL_POINTS).map(|k| k % points.len().max(1)).collect()
         };
+        let relative = |p: &Vector3<f64>| {
+            let q = p - centre;
+            [q.x as f32, q.y as f32, q.z as f32]
+        };
         let sample = chosen
             .into_iter()
             .filter_map(|k| points.get(k))
-            .map(|p| {
-                let q = p - centre;
-                [q.x as f32, q.y as f32, q.z as f32]
-            })
+            .map(relative)
             .collect();
+        let pool = if points.len() > POOL_POINTS {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x706f_6f6c);
+            let mut picked =
+                rand::seq::index::sample(&mut rng, points.len(), POOL_POINTS).into_vec();
+            picked.sort_unstable();
+            picked.into_iter().map(|k| relative(&points[k])).collect()
+        } else {
+            points.iter().map(relative).collect()
+        };
         Self {
             name: name.to_string(),
             symmetry: match symmetric {
@@ -67,6 +85,7 @@ impl CacheModel {
                 false => Symmetry::None,
             },
             points: sample,
+            pool,
         }
     }
 }
@@ -111,7 +130,12 @@ pub fn read_models(dir: &Path) -> Result<CacheModels, DataError> {
         serde_json::from_str(&text).map_err(|e| DataError::format(&path, e.to_string()))?;
     for (class, model) in &models.models {
         if model.points.len() != MODEL_POINTS
-            || model.points.iter().flatten().any(|v| !v.is_finite())
+            || model
+                .points
+                .iter()
+                .chain(&model.pool)
+                .flatten()
+                .any(|v| !v.is_finite())
         {
             return Err(DataError::format(
                 &path,
@@ -142,6 +166,9 @@ mod tests {
         let model = CacheModel::new("bowl", &points, &Vector3::new(0.1, 0.0, 0.4), false, 3);
         assert_eq!(model.points.len(), MODEL_POINTS);
         assert!(model.points.iter().all(|p| p[0].abs() <= 0.05 + 1e-6));
+        // The pool keeps every point, relative to the centre.
+        assert_eq!(model.pool.len(), 800);
+        assert!((model.pool[5][2] - (0.005 - 0.4) as f32).abs() < 1e-6);
         let mut models = CacheModels::default();
         models.models.insert(13, model.clone());
         write_models(dir.path(), &models).expect("write");

@@ -32,6 +32,29 @@ pub enum FusionReduce {
     Cat,
 }
 
+/// How the network is told which object it looks at (`model.object_input`; instance level).
+///
+/// The paper's network has no object input: it infers the object from its look, so a recoloured
+/// object can be taken for another. DenseFusion and PoseCNN give their networks the object index
+/// that the segmentation provides; these are the two forms of that.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectInput {
+    /// No object input (the paper, and every category-level network).
+    #[default]
+    None,
+    /// Per-object output heads (DenseFusion's): every output layer (the explicit heads' and the
+    /// implicit decoder's) has one block of outputs per object, and the object's block is read.
+    Heads,
+    /// A learned vector per object added to the pose feature f before both decoders.
+    Embedding,
+}
+
+impl ObjectInput {
+    /// The names, for messages.
+    pub const NAMES: [&str; 3] = ["none", "heads", "embedding"];
+}
+
 /// Every size of DualPoseNet. The defaults are the paper / official configuration.
 #[derive(Config, Debug, PartialEq)]
 pub struct DualPoseNetConfig {
@@ -89,6 +112,24 @@ pub struct DualPoseNetConfig {
     /// Spherical transform implementation.
     #[config(default = "TransformKind::Auto")]
     pub transform: TransformKind,
+    /// The object input ([`ObjectInput`]); none by default, so that networks saved before it
+    /// existed load as they were trained.
+    #[config(default = "ObjectInput::None")]
+    pub object_input: ObjectInput,
+    /// Objects the object input tells apart: object indices `0..objects` (the dataset's label
+    /// values; training sets it from the dataset when left at 0).
+    #[config(default = 0)]
+    pub objects: usize,
+}
+
+/// Deserialises a saved [`DualPoseNetConfig`] through [`DualPoseNetConfig::from_saved`] (for
+/// `#[serde(deserialize_with)]`).
+pub fn deserialize_saved<'de, D>(deserializer: D) -> Result<DualPoseNetConfig, D::Error>
+where
+    D: serde::Deserializer<'de>,
+{
+    let value = serde_json::Value::deserialize(deserializer)?;
+    DualPoseNetConfig::from_saved(value).map_err(serde::de::Error::custom)
 }
 
 /// One encoder index as planned from the configuration.
@@ -250,6 +291,46 @@ impl DualPoseNetConfig {
             }
         }
         Ok(plan)
+    }
+
+    /// The fields added since the first saved configurations, with the values that reproduce
+    /// the networks saved before them (no object input).
+    const ADDED_FIELDS: [(&str, &str); 2] = [("object_input", "none"), ("objects", "0")];
+
+    /// A configuration as any version saved it (a checkpoint's `state.json`): the fields added
+    /// since it was written take [`Self::ADDED_FIELDS`]' values, which build the network it
+    /// saved.
+    pub fn from_saved(mut value: serde_json::Value) -> Result<Self, serde_json::Error> {
+        if let Some(fields) = value.as_object_mut() {
+            for (key, default) in Self::ADDED_FIELDS {
+                if !fields.contains_key(key) {
+                    let default = serde_json::from_str(default)
+                        .unwrap_or_else(|_| serde_json::Value::String(default.into()));
+                    fields.insert(key.into(), default);
+                }
+            }
+        }
+        serde_json::from_value(value)
+    }
+
+    /// Checks that an object input has objects to tell apart (a configuration may leave the
+    /// count at 0 for training to take from the dataset; a network cannot be built so).
+    pub fn check_objects(&self) -> Result<(), ModelError> {
+        if self.object_input != ObjectInput::None && self.objects == 0 {
+            return Err(Self::invalid(
+                "objects",
+                "an object input needs the number of objects (at least 1)",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Output blocks of every output layer: [`Self::objects`] with per-object heads, else 1.
+    pub fn head_blocks(&self) -> usize {
+        match self.object_input {
+            ObjectInput::Heads => self.objects.max(1),
+            _ => 1,
+        }
     }
 
     /// Dimension of the pose feature f.

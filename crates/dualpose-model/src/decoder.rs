@@ -17,22 +17,40 @@ pub struct ExplicitHead {
 }
 
 impl ExplicitHead {
-    fn new(d_in: usize, hidden: &[usize], d_out: usize, device: &Device) -> Self {
+    /// A head of `d_out` outputs for each of `blocks` objects (1: one shared head).
+    fn new(d_in: usize, hidden: &[usize], d_out: usize, blocks: usize, device: &Device) -> Self {
         let (layers, width) = dense_stack(d_in, hidden, device);
         Self {
             hidden: layers,
-            output: dense(width, d_out, width, true, device),
+            output: dense(width, d_out * blocks, width, true, device),
         }
     }
 
-    /// `[B, D]` -> `[B, d_out]`.
-    pub fn forward(&self, f: Tensor<2>, slope: f64) -> Tensor<2> {
+    /// `[B, D]` -> `[B, d_out]`; with per-object blocks, each instance's block of its one-hot
+    /// row in `objects` `[B, blocks]`.
+    pub fn forward(&self, f: Tensor<2>, slope: f64, objects: Option<&Tensor<2>>) -> Tensor<2> {
         let mut h = f;
         for layer in &self.hidden {
             h = leaky_relu(layer.forward(h), slope);
         }
-        self.output.forward(h)
+        let out = self.output.forward(h);
+        match objects {
+            Some(rows) => select_block(out, rows),
+            None => out,
+        }
     }
+}
+
+/// The block of each row: `out` `[B, K * d]` holds K blocks of d values; `rows` `[B, K]` is
+/// one-hot -> `[B, d]`.
+pub fn select_block(out: Tensor<2>, rows: &Tensor<2>) -> Tensor<2> {
+    let [batch, width] = out.dims();
+    let [_, blocks] = rows.dims();
+    let d = width / blocks.max(1);
+    let blocked = out.reshape([batch, blocks, d]);
+    (blocked * rows.clone().unsqueeze_dim::<3>(2))
+        .sum_dim(1)
+        .reshape([batch, d])
 }
 
 /// Psi_exp: rotation (quaternion w, x, y, z), translation and size heads.
@@ -52,23 +70,30 @@ impl ExplicitDecoder {
     /// Builds the decoder of `config`.
     pub fn new(config: &DualPoseNetConfig, device: &Device) -> Self {
         let d = config.feature_dim();
+        let (hidden, blocks) = (&config.head_hidden, config.head_blocks());
         Self {
-            rotation: ExplicitHead::new(d, &config.head_hidden, 4, device),
-            translation: ExplicitHead::new(d, &config.head_hidden, 3, device),
-            size: ExplicitHead::new(d, &config.head_hidden, 3, device),
+            rotation: ExplicitHead::new(d, hidden, 4, blocks, device),
+            translation: ExplicitHead::new(d, hidden, 3, blocks, device),
+            size: ExplicitHead::new(d, hidden, 3, blocks, device),
             leaky_slope: config.leaky_slope,
         }
     }
 
-    /// f `[B, D]` -> (q `[B, 4]` = v / (|v| + 1e-10), t `[B, 3]`, s `[B, 3]`).
-    pub fn forward(&self, f: Tensor<2>) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
-        let v = self.rotation.forward(f.clone(), self.leaky_slope);
+    /// f `[B, D]` -> (q `[B, 4]` = v / (|v| + 1e-10), t `[B, 3]`, s `[B, 3]`); with per-object
+    /// heads, each instance's head of its one-hot row in `objects` `[B, K]`.
+    pub fn forward(
+        &self,
+        f: Tensor<2>,
+        objects: Option<&Tensor<2>>,
+    ) -> (Tensor<2>, Tensor<2>, Tensor<2>) {
+        let slope = self.leaky_slope;
+        let v = self.rotation.forward(f.clone(), slope, objects);
         let norm = v.clone().powi_scalar(2).sum_dim(1).sqrt() + 1e-10;
         let q = v / norm;
         (
             q,
-            self.translation.forward(f.clone(), self.leaky_slope),
-            self.size.forward(f, self.leaky_slope),
+            self.translation.forward(f.clone(), slope, objects),
+            self.size.forward(f, slope, objects),
         )
     }
 }
@@ -106,7 +131,7 @@ impl ImplicitDecoder {
             first_point,
             first_feature,
             hidden,
-            output: dense(width, 3, width, true, device),
+            output: dense(width, 3 * config.head_blocks(), width, true, device),
             leaky_slope: config.leaky_slope,
         })
     }
@@ -118,14 +143,28 @@ impl ImplicitDecoder {
         self.output.forward(h)
     }
 
-    /// points `[B, N, 3]`, f `[B, D]` -> canonical coordinates `[B, N, 3]`.
-    pub fn forward(&self, points: Tensor<3>, f: Tensor<2>) -> Tensor<3> {
+    /// points `[B, N, 3]`, f `[B, D]` -> canonical coordinates `[B, N, 3]`; with per-object
+    /// heads, each instance's output block of its one-hot row in `objects` `[B, K]`.
+    pub fn forward(
+        &self,
+        points: Tensor<3>,
+        f: Tensor<2>,
+        objects: Option<&Tensor<2>>,
+    ) -> Tensor<3> {
         let per_instance = self.first_feature.forward(f).unsqueeze_dim::<3>(1); // [B, 1, h1]
         let h = leaky_relu(
             self.first_point.forward(points) + per_instance,
             self.leaky_slope,
         ); // [B, N, h1]
-        self.tail(h)
+        let out = self.tail(h); // [B, N, 3 K]
+        let Some(rows) = objects else {
+            return out;
+        };
+        let [batch, n, width] = out.dims();
+        let blocks = rows.dims()[1];
+        let blocked = out.reshape([batch, n, blocks, width / blocks.max(1)]);
+        let chosen = rows.clone().unsqueeze_dim::<3>(1).unsqueeze_dim::<4>(3); // [B, 1, K, 1]
+        (blocked * chosen).sum_dim(2).reshape([batch, n, 3])
     }
 
     /// The official form, for testing: the concatenated `[B, N, 3 + D]` input times the stacked

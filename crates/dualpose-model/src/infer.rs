@@ -139,11 +139,13 @@ pub fn centred_maps(
 }
 
 /// Builds the network input of `points`: maps of the centred points on the configured grid
-/// ([`centred_maps`]) and `N` sampled points (without replacement when there are more than `N`).
+/// ([`centred_maps`]) and `N` sampled points (without replacement when there are more than `N`),
+/// with the object index `object` where known.
 fn prepare<R: Rng>(
     config: &DualPoseNetConfig,
     points: &[[f32; 3]],
     colours: &[[f32; 3]],
+    object: Option<u8>,
     rng: &mut R,
     device: &Device,
 ) -> (PoseInput, [f64; 3]) {
@@ -161,6 +163,10 @@ fn prepare<R: Rng>(
         Tensor::from_data(TensorData::new(maps.colour, [1, g, g, 3]), device),
         Tensor::from_data(TensorData::new(sampled, [1, n, 3]), device),
     );
+    let input = match object {
+        Some(o) => input.with_objects(&[o]),
+        None => input,
+    };
     (input, centroid)
 }
 
@@ -171,6 +177,9 @@ pub struct Observation<'a> {
     pub points: &'a [[f32; 3]],
     /// One colour per point.
     pub colours: &'a [[f32; 3]],
+    /// The object index (label value) from the segmentation, which a network with an object
+    /// input needs; `None` where unknown.
+    pub object: Option<u8>,
 }
 
 /// Runs the outlier-filtered inference on one instance: `points` in the flipped camera frame
@@ -184,7 +193,11 @@ pub fn predict_instance<R: Rng>(
     rng: &mut R,
     device: &Device,
 ) -> Result<InstancePrediction, ModelError> {
-    let observation = Observation { points, colours };
+    let observation = Observation {
+        points,
+        colours,
+        object: None,
+    };
     let mut predictions = predict_instances(
         model,
         config,
@@ -214,7 +227,7 @@ pub fn predict_instances<R: Rng>(
     canonical: bool,
     device: &Device,
 ) -> Result<Vec<InstancePrediction>, ModelError> {
-    check_observations(observations, rngs.len())?;
+    check_observations(model, observations, rngs.len())?;
     let mut predictions: Vec<InstancePrediction> = observations
         .iter()
         .map(|o| InstancePrediction::before_passes(o.points.len()))
@@ -239,7 +252,7 @@ pub fn predict_instances<R: Rng>(
                 let o = &observations[i];
                 let points: Vec<[f32; 3]> = keep[i].iter().map(|&k| o.points[k]).collect();
                 let colours: Vec<[f32; 3]> = keep[i].iter().map(|&k| o.colours[k]).collect();
-                prepare(config, &points, &colours, &mut rngs[i], device)
+                prepare(config, &points, &colours, o.object, &mut rngs[i], device)
             })
             .collect();
         let inputs: Vec<PoseInput> = prepared.iter().map(|(input, _)| input.clone()).collect();
@@ -280,8 +293,13 @@ pub fn predict_instances<R: Rng>(
     Ok(predictions)
 }
 
-/// Checks that there is one generator per observation and one colour per point.
-fn check_observations(observations: &[Observation<'_>], rngs: usize) -> Result<(), ModelError> {
+/// Checks that there is one generator per observation and one colour per point, and that each
+/// observation has the object index `model` reads, in its range.
+fn check_observations(
+    model: &DualPoseNet,
+    observations: &[Observation<'_>],
+    rngs: usize,
+) -> Result<(), ModelError> {
     if rngs != observations.len() {
         return Err(ModelError::Shape(format!(
             "{} instances but {rngs} random generators",
@@ -295,6 +313,22 @@ fn check_observations(observations: &[Observation<'_>], rngs: usize) -> Result<(
                 o.points.len(),
                 o.colours.len()
             )));
+        }
+        if model.takes_objects() {
+            match o.object {
+                None => {
+                    return Err(ModelError::Object(
+                        "the network is conditioned on the object index (label) and an instance has none".into(),
+                    ));
+                }
+                Some(id) if usize::from(id) >= model.objects => {
+                    return Err(ModelError::Object(format!(
+                        "object index {id} is outside the network's 0..{}",
+                        model.objects
+                    )));
+                }
+                Some(_) => {}
+            }
         }
     }
     Ok(())
@@ -325,20 +359,23 @@ fn last_pass_canonical(
     features: Vec<Option<Tensor<2>>>,
 ) -> Result<(), ModelError> {
     let mut ran = Vec::new();
-    let mut points = Vec::new();
+    let mut inputs = Vec::new();
     let mut chosen = Vec::new();
     for (i, feature) in features.into_iter().enumerate() {
         if let (Some(f), Some(prepared)) = (feature, &predictions[i].prepared) {
             ran.push(i);
-            points.push(prepared.input.points.clone());
+            inputs.push(prepared.input.clone());
             chosen.push(f);
         }
     }
     if ran.is_empty() {
         return Ok(());
     }
-    let n_points = points[0].dims()[1];
-    let Some(canonical) = model.canonical(Tensor::cat(points, 0), Tensor::cat(chosen, 0)) else {
+    let input = PoseInput::cat(inputs);
+    let n_points = input.points.dims()[1];
+    let Some(canonical) =
+        model.canonical(input.points, Tensor::cat(chosen, 0), input.objects.as_ref())
+    else {
         return Ok(());
     };
     let values = canonical
@@ -469,11 +506,7 @@ pub fn refine_prediction(
     if !prediction.complete {
         return Ok(());
     }
-    let input = PoseInput {
-        dis: prepared.input.dis.clone().to_device(device),
-        rgb: prepared.input.rgb.clone().to_device(device),
-        points: prepared.input.points.clone().to_device(device),
-    };
+    let input = prepared.input.clone().to_device(device);
     let refined = refine_instance(model, &input, settings)?;
     let (pose, scales) = decode(
         refined.quaternion.map(f64::from),

@@ -9,6 +9,8 @@
 //! - [`model`]: [`DualPoseNet`], its input and output.
 //! - [`rotation`]: batched, differentiable quaternion (w, x, y, z) <-> rotation matrix.
 //! - [`loss`]: the training loss (Huber or the paper's L2) and the refinement loss.
+//! - [`symmetric_loss`]: the training loss that cannot see a symmetric object's twist (an axis
+//!   compared as the camera sees it; the minimum over a finite group).
 //! - [`optim`]: Adam on the host (fused, for CPU backends) or on the device (a Burn optimiser of
 //!   tensor operations, for GPU backends), one update and one saved format for both.
 //! - [`refine`]: test-time refinement of pose consistency (encoder only, decoders frozen).
@@ -29,9 +31,10 @@ pub mod model;
 pub mod optim;
 pub mod refine;
 pub mod rotation;
+pub mod symmetric_loss;
 pub mod vinet;
 
-pub use config::{DualPoseNetConfig, EncoderVariant, FusionReduce};
+pub use config::{DualPoseNetConfig, EncoderVariant, FusionReduce, ObjectInput};
 pub use model::{DualPoseNet, PoseInput, PoseOutput, init_for_loading};
 pub use vinet::{VINet, VINetConfig};
 
@@ -58,4 +61,7 @@ pub enum ModelError {
     /// Refinement needs the implicit decoder.
     #[error("refinement needs the implicit decoder (the configuration has implicit = false)")]
     NoImplicitDecoder,
+    /// The network takes the object index and an instance has none, or one out of its range.
+    #[error("object input: {0}")]
+    Object(String),
 }

@@ -1,11 +1,12 @@
 //! DualPoseNet: encoder, explicit decoder, implicit decoder.
 
 use burn::module::{ModuleVisitor, Param};
+use burn::nn::Linear;
 use burn::prelude::*;
 use dualpose_sphere::layout;
 
 use crate::ModelError;
-use crate::config::DualPoseNetConfig;
+use crate::config::{DualPoseNetConfig, ObjectInput};
 use crate::decoder::{ExplicitDecoder, ImplicitDecoder};
 use crate::encoder::PoseEncoder;
 
@@ -18,15 +19,50 @@ pub struct PoseInput {
     pub rgb: Tensor<4>,
     /// Centred points `[B, N, 3]` (metres, flipped frame).
     pub points: Tensor<3>,
+    /// The object index of each instance `[B]` (its label value: YCB-Video class index,
+    /// LineMOD object id), which a network with an object input reads; `None` where unknown.
+    pub objects: Option<Tensor<1, Int>>,
 }
 
 impl PoseInput {
-    /// From the loaders' batch-major maps `[B, n_lon, n_colat, C]`.
+    /// From the loaders' batch-major maps `[B, n_lon, n_colat, C]`, without object indices.
     pub fn from_batch_major(dis: Tensor<4>, rgb: Tensor<4>, points: Tensor<3>) -> Self {
         Self {
             dis: layout::from_batch_major(dis),
             rgb: layout::from_batch_major(rgb),
             points,
+            objects: None,
+        }
+    }
+
+    /// The input with the object index of each instance.
+    pub fn with_objects(mut self, objects: &[u8]) -> Self {
+        let device = self.points.device();
+        let ids: Vec<i64> = objects.iter().map(|&o| i64::from(o)).collect();
+        self.objects = Some(Tensor::from_data(
+            TensorData::new(ids, [objects.len()]),
+            &device,
+        ));
+        self
+    }
+
+    /// The input on `device`.
+    pub fn to_device(self, device: &Device) -> Self {
+        Self {
+            dis: self.dis.to_device(device),
+            rgb: self.rgb.to_device(device),
+            points: self.points.to_device(device),
+            objects: self.objects.map(|o| o.to_device(device)),
+        }
+    }
+
+    /// Instances `at..at + size`.
+    pub fn narrow(&self, at: usize, size: usize) -> Self {
+        Self {
+            dis: self.dis.clone().narrow(2, at, size),
+            rgb: self.rgb.clone().narrow(2, at, size),
+            points: self.points.clone().narrow(0, at, size),
+            objects: self.objects.clone().map(|o| o.narrow(0, at, size)),
         }
     }
 
@@ -42,15 +78,21 @@ impl PoseInput {
         let mut dis = Vec::with_capacity(inputs.len());
         let mut rgb = Vec::with_capacity(inputs.len());
         let mut points = Vec::with_capacity(inputs.len());
+        let mut objects = Some(Vec::with_capacity(inputs.len()));
         for input in inputs {
             dis.push(input.dis);
             rgb.push(input.rgb);
             points.push(input.points);
+            objects = objects.zip(input.objects).map(|(mut all, o)| {
+                all.push(o);
+                all
+            });
         }
         Self {
             dis: Tensor::cat(dis, 2),
             rgb: Tensor::cat(rgb, 2),
             points: Tensor::cat(points, 0),
+            objects: objects.map(|o| Tensor::cat(o, 0)),
         }
     }
 
@@ -84,16 +126,35 @@ pub struct DualPoseNet {
     pub explicit: ExplicitDecoder,
     /// Psi_im.
     pub implicit: Option<ImplicitDecoder>,
+    /// The object embedding (`[objects, D]`, no bias) added to f, with
+    /// [`ObjectInput::Embedding`].
+    pub object_embedding: Option<Linear>,
+    /// Object indices the network tells apart (0 without an object input).
+    pub objects: usize,
 }
 
 impl DualPoseNetConfig {
     /// Builds the network with the official initialisation (seed the device for
     /// reproducibility).
     pub fn init(&self, device: &Device) -> Result<DualPoseNet, ModelError> {
+        self.check_objects()?;
         Ok(DualPoseNet {
             encoder: PoseEncoder::new(self, device)?,
             explicit: ExplicitDecoder::new(self, device),
             implicit: ImplicitDecoder::new(self, device),
+            object_embedding: (self.object_input == ObjectInput::Embedding).then(|| {
+                crate::encoder::dense(
+                    self.objects,
+                    self.feature_dim(),
+                    self.objects,
+                    false,
+                    device,
+                )
+            }),
+            objects: match self.object_input {
+                ObjectInput::None => 0,
+                _ => self.objects,
+            },
         })
     }
 
@@ -211,35 +272,123 @@ impl DualPoseNet {
                 "points have {three} coordinates, expected 3"
             )));
         }
+        self.check_objects(input)
+    }
+
+    /// Whether the network reads the object index ([`PoseInput::objects`]).
+    pub fn takes_objects(&self) -> bool {
+        self.objects > 0
+    }
+
+    /// Checks the object indices of `input` against the network: present, one per instance and
+    /// in `0..objects`, when the network reads them.
+    pub fn check_objects(&self, input: &PoseInput) -> Result<(), ModelError> {
+        if !self.takes_objects() {
+            return Ok(());
+        }
+        let Some(objects) = &input.objects else {
+            return Err(ModelError::Object(
+                "the network is conditioned on the object index and the input has none".into(),
+            ));
+        };
+        let [count] = objects.dims();
+        if count != input.batch() {
+            return Err(ModelError::Object(format!(
+                "{count} object indices for {} instances",
+                input.batch()
+            )));
+        }
+        let ids = objects
+            .clone()
+            .into_data()
+            .try_to_vec_as::<i64>()
+            .unwrap_or_default();
+        if let Some(bad) = ids.iter().find(|&&i| i < 0 || i as usize >= self.objects) {
+            return Err(ModelError::Object(format!(
+                "object index {bad} is outside the network's 0..{}",
+                self.objects
+            )));
+        }
         Ok(())
     }
 
+    /// The one-hot rows `[B, objects]` of the object indices `objects`, when the network reads
+    /// them.
+    ///
+    /// # Panics
+    /// When the network reads object indices and there are none ([`Self::check_objects`]).
+    fn object_rows(&self, objects: Option<&Tensor<1, Int>>) -> Option<Tensor<2>> {
+        if !self.takes_objects() {
+            return None;
+        }
+        let ids = objects
+            .cloned()
+            .expect("an object-conditioned network needs PoseInput::objects (check_objects)");
+        let device = ids.device();
+        Some(Tensor::eye(self.objects, &device).select(0, ids))
+    }
+
+    /// The one-hot rows the per-object heads read (none with an embedding or no object input).
+    fn head_rows(&self, objects: Option<&Tensor<1, Int>>) -> Option<Tensor<2>> {
+        match self.object_embedding {
+            Some(_) => None,
+            None => self.object_rows(objects),
+        }
+    }
+
     /// The encoder and the explicit decoder only (`canonical` is `None`): what the passes of
-    /// inference need, without the per-point implicit decoder.
+    /// inference need, without the per-point implicit decoder. With an object embedding,
+    /// [`PoseOutput::feature`] is f with the object's vector added (what both decoders read).
+    ///
+    /// # Panics
+    /// When the network reads object indices and `input` has none ([`Self::check_objects`]).
     pub fn forward_explicit(&self, input: PoseInput) -> PoseOutput {
+        let objects = self.object_rows(input.objects.as_ref());
         let encoded = self.encoder.forward(input.dis, input.rgb);
-        let (quaternion, translation, size) = self.explicit.forward(encoded.feature.clone());
+        let feature = match (&self.object_embedding, objects) {
+            (Some(embedding), Some(rows)) => encoded.feature + embedding.forward(rows),
+            _ => encoded.feature,
+        };
+        let heads = self.head_rows(input.objects.as_ref());
+        let (quaternion, translation, size) =
+            self.explicit.forward(feature.clone(), heads.as_ref());
         PoseOutput {
             quaternion,
             translation,
             size,
             canonical: None,
-            feature: encoded.feature,
+            feature,
         }
     }
 
-    /// The implicit decoder alone: points `[B, N, 3]` and features f `[B, D]` -> canonical
-    /// coordinates `[B, N, 3]`; `None` without the decoder.
-    pub fn canonical(&self, points: Tensor<3>, feature: Tensor<2>) -> Option<Tensor<3>> {
-        self.implicit.as_ref().map(|d| d.forward(points, feature))
+    /// The implicit decoder alone: points `[B, N, 3]`, features f `[B, D]` (as
+    /// [`PoseOutput::feature`]) and the object indices `[B]` (read by a network with per-object
+    /// heads) -> canonical coordinates `[B, N, 3]`; `None` without the decoder.
+    ///
+    /// # Panics
+    /// As [`Self::forward_explicit`].
+    pub fn canonical(
+        &self,
+        points: Tensor<3>,
+        feature: Tensor<2>,
+        objects: Option<&Tensor<1, Int>>,
+    ) -> Option<Tensor<3>> {
+        let heads = self.head_rows(objects);
+        self.implicit
+            .as_ref()
+            .map(|d| d.forward(points, feature, heads.as_ref()))
     }
 
     /// Runs the network: [`DualPoseNet::forward_explicit`], then the implicit decoder on the
     /// same feature.
+    ///
+    /// # Panics
+    /// As [`Self::forward_explicit`].
     pub fn forward(&self, input: PoseInput) -> PoseOutput {
         let points = input.points.clone();
+        let objects = input.objects.clone();
         let mut output = self.forward_explicit(input);
-        output.canonical = self.canonical(points, output.feature.clone());
+        output.canonical = self.canonical(points, output.feature.clone(), objects.as_ref());
         output
     }
 }

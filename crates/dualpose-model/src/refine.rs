@@ -100,6 +100,7 @@ pub fn refine_network(
     let mut network = model.clone();
     network.explicit = network.explicit.freeze();
     network.implicit = network.implicit.map(|d| d.freeze());
+    network.object_embedding = network.object_embedding.map(|e| e.freeze());
     let settings = AdamSettings {
         form: config.adam_form,
         ..AdamSettings::default()

@@ -30,6 +30,7 @@ fn random_input(config: &DualPoseNetConfig, batch: usize, device: &Device) -> Po
             Distribution::Uniform(-0.1, 0.1),
             device,
         ),
+        objects: None,
     }
 }
 
@@ -136,7 +137,7 @@ fn hoisted_implicit_first_layer_equals_the_concatenated_form() {
     let decoder = model.implicit.as_ref().expect("implicit");
     let points = Tensor::<3>::random([3, 64, 3], Distribution::Uniform(-0.2, 0.2), &device);
     let f = Tensor::<2>::random([3, 64], Distribution::Uniform(-1.0, 1.0), &device);
-    let fast = decoder.forward(points.clone(), f.clone());
+    let fast = decoder.forward(points.clone(), f.clone(), None);
     let naive = decoder.forward_concatenated(points, f);
     let diff = (fast - naive).abs().max().into_scalar::<f32>();
     assert!(diff < 1e-5, "{diff}");
@@ -193,6 +194,7 @@ fn encoder_maps_are_equivariant_to_longitude_rolls() {
         dis: input.dis.clone().roll_dim(shift as i64, 0),
         rgb: input.rgb.clone().roll_dim(shift as i64, 0),
         points: input.points.clone(),
+        objects: None,
     };
     let taps = model.encoder.spherical_features(input.dis, input.rgb);
     let rolled_taps = model.encoder.spherical_features(rolled.dis, rolled.rgb);

@@ -549,7 +549,11 @@ fn batched_passes_on(device: &Device) {
         .collect();
     let observations: Vec<Observation<'_>> = objects
         .iter()
-        .map(|(points, colours)| Observation { points, colours })
+        .map(|(points, colours)| Observation {
+            points,
+            colours,
+            object: None,
+        })
         .collect();
     let generators =
         || -> Vec<ChaCha8Rng> { (0..4).map(|k| ChaCha8Rng::seed_from_u64(100 + k)).collect() };

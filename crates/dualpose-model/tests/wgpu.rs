@@ -24,14 +24,11 @@ fn small_network_on_wgpu_matches_flex() {
             Distribution::Uniform(-0.1, 0.1),
             &flex,
         ),
+        objects: None,
     };
     let reference = model.forward(input.clone());
     let gpu_model = model.clone().to_device(&wgpu);
-    let moved = PoseInput {
-        dis: input.dis.to_device(&wgpu),
-        rgb: input.rgb.to_device(&wgpu),
-        points: input.points.clone().to_device(&wgpu),
-    };
+    let moved = input.clone().to_device(&wgpu);
     let out = gpu_model.forward(moved.clone());
     let diff =
         |a: Tensor<2>, b: Tensor<2>| (a - b.to_device(&flex)).abs().max().into_scalar::<f32>();
@@ -41,11 +38,7 @@ fn small_network_on_wgpu_matches_flex() {
     // A backward pass runs on wgpu too.
     let ad = wgpu.clone().autodiff();
     let trainable = config.init(&ad).expect("model on wgpu");
-    let input_ad = PoseInput {
-        dis: moved.dis.to_device(&ad),
-        rgb: moved.rgb.to_device(&ad),
-        points: moved.points.to_device(&ad),
-    };
+    let input_ad = moved.to_device(&ad);
     let out = trainable.forward(input_ad.clone());
     let targets = PoseTargets {
         quaternion: out.quaternion.clone().detach(),

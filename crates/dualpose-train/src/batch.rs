@@ -13,6 +13,7 @@ use dualpose_data::cache::Record;
 use dualpose_data::loader::{BatchArrays, TrainingSet, fetch, stack};
 use dualpose_model::PoseInput;
 use dualpose_model::loss::PoseTargets;
+use dualpose_model::symmetric_loss::SymmetryTargets;
 
 use crate::stage::{StageBatch, share_size};
 
@@ -76,6 +77,9 @@ pub struct TrainingBatch {
     pub indices: Vec<usize>,
     /// The class id (YCB class index, LineMOD object id) of each record.
     pub classes: Vec<u8>,
+    /// The symmetry of each record, for the invariant loss (`optim.symmetry`); `None` for the
+    /// canonical one.
+    pub symmetry: Option<SymmetryTargets>,
 }
 
 impl StageBatch for TrainingBatch {
@@ -96,11 +100,7 @@ impl StageBatch for TrainingBatch {
 
     fn moved_to(self, device: &Device) -> TrainingBatch {
         TrainingBatch {
-            input: PoseInput {
-                dis: self.input.dis.to_device(device),
-                rgb: self.input.rgb.to_device(device),
-                points: self.input.points.to_device(device),
-            },
+            input: self.input.to_device(device),
             targets: PoseTargets {
                 quaternion: self.targets.quaternion.to_device(device),
                 translation: self.targets.translation.to_device(device),
@@ -108,6 +108,7 @@ impl StageBatch for TrainingBatch {
             },
             indices: self.indices,
             classes: self.classes,
+            symmetry: self.symmetry.map(|s| s.to_device(device)),
         }
     }
 }
@@ -117,11 +118,7 @@ impl TrainingBatch {
     fn narrow(&self, at: usize, size: usize) -> TrainingBatch {
         let (input, targets) = (&self.input, &self.targets);
         TrainingBatch {
-            input: PoseInput {
-                dis: input.dis.clone().narrow(2, at, size),
-                rgb: input.rgb.clone().narrow(2, at, size),
-                points: input.points.clone().narrow(0, at, size),
-            },
+            input: input.narrow(at, size),
             targets: PoseTargets {
                 quaternion: targets.quaternion.clone().narrow(0, at, size),
                 translation: targets.translation.clone().narrow(0, at, size),
@@ -129,6 +126,7 @@ impl TrainingBatch {
             },
             indices: self.indices[at..at + size].to_vec(),
             classes: self.classes[at..at + size].to_vec(),
+            symmetry: self.symmetry.as_ref().map(|s| s.narrow(at, size)),
         }
     }
 }
@@ -171,10 +169,11 @@ pub(crate) fn to_batch(batch: BatchArrays, device: &Device) -> TrainingBatch {
         size: Tensor::from_data(TensorData::new(batch.size, [b, 3]), device),
     };
     TrainingBatch {
-        input: PoseInput::from_batch_major(dis, rgb, points),
+        input: PoseInput::from_batch_major(dis, rgb, points).with_objects(&batch.classes),
         targets,
         indices: batch.indices,
         classes: batch.classes,
+        symmetry: None,
     }
 }
 
@@ -213,6 +212,9 @@ mod tests {
             .expect("batch");
         assert_eq!(batch.indices, [0, 1]);
         assert_eq!(batch.input.points.dims(), [2, 8, 3]);
+        let objects = batch.input.objects.clone().expect("object indices");
+        let objects: Vec<i64> = objects.into_data().try_to_vec_as().expect("ints");
+        assert_eq!(objects, [1, 5]);
         assert_eq!(batch.targets.size.dims(), [2, 3]);
         let size: Vec<f32> = batch.targets.size.into_data().try_into_vec().expect("f32");
         assert_eq!(size, [0.1, 0.2, 0.3, 0.1, 0.2, 0.3]);

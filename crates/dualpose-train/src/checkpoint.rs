@@ -32,7 +32,8 @@ pub struct TrainerState {
     pub step: usize,
     /// Data order after those steps.
     pub sampler: SamplerState,
-    /// The network configuration of the weights.
+    /// The network configuration of the weights (read as any version saved it).
+    #[serde(deserialize_with = "dualpose_model::config::deserialize_saved")]
     pub model: DualPoseNetConfig,
     /// XXH3-64 of `model.bpk` and `optim.bin` by file name (checkpoints written before checksums
     /// existed have none and load unverified).

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use dualpose_data::loader::Augment;
 use dualpose_data::nocs::Style;
 use dualpose_data::prepare::PoseSource;
-use dualpose_geometry::datasets::Level;
+use dualpose_geometry::datasets::{Dataset, Level};
 use dualpose_geometry::iou::IouMode;
 use dualpose_model::infer::InferConfig;
 use dualpose_model::iterative::ResidualRefinerConfig;
@@ -15,7 +15,7 @@ use dualpose_model::loss::{Loss, LossKind};
 use dualpose_model::optim::{AdamForm, AdamSettings, Placement};
 use dualpose_model::refine::RefineConfig;
 use dualpose_model::vinet::pointnet::TsNetConfig;
-use dualpose_model::{DualPoseNetConfig, VINetConfig};
+use dualpose_model::{DualPoseNetConfig, ObjectInput, VINetConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Context, Result, TrainError, fail};
@@ -243,6 +243,9 @@ impl Config {
         if it.iterations == 0 || it.loss_points == 0 || it.test_iterations == Some(0) {
             fail!(Config["iterative"]; "iterative.iterations, iterative.test_iterations and iterative.loss_points must be at least 1");
         }
+        if it.model_points == Some(0) {
+            fail!(Config["iterative.model_points"]; "iterative.model_points = 0: draw at least 1 model point, or leave it unset for the 500 of models.json");
+        }
         if !(it.lr > 0.0 && it.lr.is_finite()) {
             fail!(Config["iterative.lr"]; "iterative.lr = {} must be a positive number", it.lr);
         }
@@ -278,14 +281,68 @@ impl Config {
     /// `DualPoseNetConfig` field.
     ///
     /// For another `[model] kind` an error: the caller handles DualPoseNet only.
+    ///
+    /// With an object input (`model.object_input`), `model.objects` left at 0 becomes the
+    /// training dataset's largest label plus one (the network reads label values as indices);
+    /// category-level sources, or a count below that, are errors naming the key.
     pub fn model_config(&self) -> Result<DualPoseNetConfig> {
         match &self.model {
-            ModelConfig::DualPoseNet(config) => Ok(config.clone()),
+            ModelConfig::DualPoseNet(config) => self.with_object_count(config.clone()),
             other => fail!(Config["model.kind"];
                 "[model] kind = \"{}\": this handles DualPoseNet (kind = \"dualposenet\") only",
                 other.kind()
             ),
         }
+    }
+
+    /// `config` with its object count resolved from the training sources (see
+    /// [`Self::model_config`]).
+    fn with_object_count(&self, mut config: DualPoseNetConfig) -> Result<DualPoseNetConfig> {
+        if config.object_input == ObjectInput::None {
+            return Ok(config);
+        }
+        let dataset = self.training_dataset()?;
+        if dataset.level() != Level::Instance {
+            fail!(Config["model.object_input"];
+                "model.object_input = {:?} conditions on the object index of instance-level data (YCB-Video, LineMOD); data.train is {}",
+                config.object_input,
+                dataset.title()
+            );
+        }
+        let needed = dataset
+            .labels()
+            .iter()
+            .map(|(label, _)| usize::from(*label) + 1)
+            .max()
+            .unwrap_or(1);
+        match config.objects {
+            0 => config.objects = needed,
+            n if n < needed => fail!(Config["model.objects"];
+                "model.objects = {n}: {} labels go up to {}, so the object input needs at least {needed} (or 0 to take it from the dataset)",
+                dataset.title(),
+                needed - 1
+            ),
+            _ => {}
+        }
+        Ok(config)
+    }
+
+    /// The dataset of the training sources (NOCS when there are none); sources of different
+    /// datasets are an error naming `data.train`.
+    pub fn training_dataset(&self) -> Result<Dataset> {
+        let mut found = None;
+        for source in &self.data.train {
+            let dataset = source.dataset();
+            if found.is_some_and(|d| d != dataset) {
+                fail!(Config["data.train"];
+                    "data.train mixes datasets ({} and {}); the object symmetries and the object input are per dataset",
+                    found.map_or("", |d: Dataset| d.title()),
+                    dataset.title()
+                );
+            }
+            found = Some(dataset);
+        }
+        Ok(found.unwrap_or(Dataset::Nocs))
     }
 
     /// The grid and points per record of the caches the model trains on: DualPoseNet's

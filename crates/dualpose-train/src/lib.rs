@@ -107,6 +107,7 @@ pub mod progress;
 pub(crate) mod run;
 pub(crate) mod schedule;
 pub(crate) mod stage;
+pub(crate) mod symmetries;
 pub(crate) mod trainer;
 pub(crate) mod vinet;
 

@@ -3,10 +3,12 @@
 //! configuration.
 
 use std::path::Path;
+use std::sync::Arc;
 
 use burn::module::Module;
 use burn::tensor::Device;
-use dualpose_model::loss::training_loss;
+use dualpose_model::loss::{LossTerms, training_loss};
+use dualpose_model::symmetric_loss::invariant_training_loss;
 use dualpose_model::{DualPoseNet, DualPoseNetConfig};
 
 use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
@@ -15,6 +17,7 @@ use crate::config::Config;
 use crate::error::{Context, Result, fail};
 use crate::iterative::validate::ValidationSet;
 use crate::stage::{CheckpointHeader, Fresh, MakeBatch, Stage, StageFacts, StepLoss, scalar};
+use crate::symmetries::SymmetryTable;
 
 /// The first stage's folder inside the run folder: the run folder itself.
 pub const FOLDER: &str = "";
@@ -27,6 +30,8 @@ pub struct PoseStage<'a> {
     val_set: Option<CacheDataset>,
     /// `iterative.start_margin` and what it is measured on.
     margin: Option<(f64, ValidationSet)>,
+    /// The classes' symmetries, for the invariant loss (`optim.symmetry`).
+    symmetries: Option<Arc<SymmetryTable>>,
 }
 
 impl<'a> PoseStage<'a> {
@@ -52,6 +57,7 @@ impl<'a> PoseStage<'a> {
             device: device.clone(),
             val_set,
             margin,
+            symmetries: SymmetryTable::of_config(config)?,
         })
     }
 }
@@ -70,10 +76,14 @@ impl Stage for PoseStage<'_> {
         &self.device
     }
 
-    /// Batches are made on the autodiff device.
+    /// Batches are made on the autodiff device, with their symmetry targets under the invariant
+    /// loss.
     fn batcher(&self) -> MakeBatch<TrainingBatch> {
         let device = self.device.clone().autodiff();
-        Box::new(move |records, indices, _| PoseBatcher.stack(records, indices, &device))
+        let symmetries = self.symmetries.clone();
+        Box::new(move |records, indices, _| {
+            stack_with_symmetry(records, indices, symmetries.as_deref(), &device)
+        })
     }
 
     /// A network drawn on the host from `optim.seed`, so every backend starts from the same one.
@@ -100,16 +110,7 @@ impl Stage for PoseStage<'_> {
     }
 
     fn loss(&self, model: &DualPoseNet, batch: &TrainingBatch) -> Result<StepLoss> {
-        let o = &self.config.optim;
-        let TrainingBatch { input, targets, .. } = batch;
-        let out = model.forward(input.clone());
-        let terms = training_loss(
-            &out,
-            targets,
-            input.points.clone(),
-            o.training_loss(),
-            o.lambda_implicit,
-        );
+        let terms = batch_loss(model, batch, self.config);
         Ok(StepLoss {
             total: terms.total,
             terms: vec![
@@ -122,7 +123,10 @@ impl Stage for PoseStage<'_> {
     fn validate(&self, model: &DualPoseNet) -> Result<Option<f64>> {
         self.val_set
             .as_ref()
-            .map(|val| validation_loss(&model.valid(), val, self.config, &self.device))
+            .map(|val| {
+                let symmetries = self.symmetries.as_deref();
+                validation_loss(&model.valid(), val, self.config, symmetries, &self.device)
+            })
             .transpose()
     }
 
@@ -153,23 +157,51 @@ impl Stage for PoseStage<'_> {
     }
 }
 
-/// Mean total loss over the validation cache (batches of the training size, no gradients).
+/// Stacks `records` into a batch on `device`, with their symmetry targets when `symmetries`
+/// is given (the invariant loss).
+fn stack_with_symmetry(
+    records: Vec<dualpose_data::cache::Record>,
+    indices: Vec<usize>,
+    symmetries: Option<&SymmetryTable>,
+    device: &Device,
+) -> std::result::Result<TrainingBatch, dualpose_data::DataError> {
+    let symmetry = symmetries.map(|table| table.targets(&records, device));
+    let mut batch = PoseBatcher.stack(records, indices, device)?;
+    batch.symmetry = symmetry;
+    Ok(batch)
+}
+
+/// The first stage's loss of `batch`: the invariant loss when the batch has symmetry targets,
+/// else the usual one.
+fn batch_loss(model: &DualPoseNet, batch: &TrainingBatch, config: &Config) -> LossTerms {
+    let o = &config.optim;
+    let TrainingBatch { input, targets, .. } = batch;
+    let out = model.forward(input.clone());
+    let points = input.points.clone();
+    match &batch.symmetry {
+        Some(symmetry) => invariant_training_loss(
+            &out,
+            targets,
+            symmetry,
+            points,
+            o.training_loss(),
+            o.lambda_implicit,
+        ),
+        None => training_loss(&out, targets, points, o.training_loss(), o.lambda_implicit),
+    }
+}
+
+/// Mean total loss over the validation cache (batches of the training size, no gradients),
+/// with the training loss (the invariant one when `symmetries` is given).
 pub(crate) fn validation_loss(
     model: &DualPoseNet,
     dataset: &CacheDataset,
     config: &Config,
+    symmetries: Option<&SymmetryTable>,
     device: &Device,
 ) -> Result<f64> {
     dataset.mean_loss(config.data.batch_size, |records, indices| {
-        let TrainingBatch { input, targets, .. } = PoseBatcher.stack(records, indices, device)?;
-        let out = model.forward(input.clone());
-        let terms = training_loss(
-            &out,
-            &targets,
-            input.points,
-            config.optim.training_loss(),
-            config.optim.lambda_implicit,
-        );
-        Ok(scalar(terms.total))
+        let batch = stack_with_symmetry(records, indices, symmetries, device)?;
+        Ok(scalar(batch_loss(model, &batch, config).total))
     })
 }

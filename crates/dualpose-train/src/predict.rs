@@ -38,9 +38,9 @@ pub trait PoseEstimator {
     fn kind(&self) -> &'static str;
     /// The fewest pixels an object needs to be estimated.
     fn min_points(&self) -> usize;
-    /// Estimates the objects `pixels` (OpenCV frame, metres) of NOCS class `classes[i]`
-    /// (1-based, where known; a model that needs it says so), object `i` sampled with
-    /// `rngs[i]`.
+    /// Estimates the objects `pixels` (OpenCV frame, metres) of class `classes[i]` (the label
+    /// value: NOCS class id 1..6, YCB-Video class index, LineMOD object id; where known, and a
+    /// model that needs it says so), object `i` sampled with `rngs[i]`.
     fn predict_objects(
         &self,
         pixels: &[InstancePixels],
@@ -76,14 +76,15 @@ impl PoseEstimator for Predictor {
         self.infer.min_points
     }
 
-    /// [`Predictor::predict_many`]; DualPoseNet does not read the classes.
+    /// [`Predictor::predict_many`]; a network without an object input does not read the
+    /// classes.
     fn predict_objects(
         &self,
         pixels: &[InstancePixels],
-        _classes: &[Option<u8>],
+        classes: &[Option<u8>],
         rngs: &mut [ChaCha8Rng],
     ) -> Result<Vec<Prediction>> {
-        self.predict_many(pixels, rngs)
+        self.predict_many(pixels, classes, rngs)
     }
 }
 
@@ -341,26 +342,49 @@ impl Predictor {
         Ok(())
     }
 
-    /// Predicts one object from its masked pixels (OpenCV frame, metres).
-    pub fn predict<R: Rng>(&self, pixels: &InstancePixels, rng: &mut R) -> Result<Prediction> {
-        let mut predictions =
-            self.predict_many(std::slice::from_ref(pixels), std::slice::from_mut(rng))?;
+    /// Predicts one object of label `class` (where known) from its masked pixels (OpenCV frame,
+    /// metres).
+    pub fn predict<R: Rng>(
+        &self,
+        pixels: &InstancePixels,
+        class: Option<u8>,
+        rng: &mut R,
+    ) -> Result<Prediction> {
+        let mut predictions = self.predict_many(
+            std::slice::from_ref(pixels),
+            &[class],
+            std::slice::from_mut(rng),
+        )?;
         Ok(predictions.remove(0))
     }
 
-    /// Predicts several objects (of one image, or of several), object `i` sampled with
-    /// `rngs[i]`: each pass of the outlier-filtered inference runs as one batched forward over
+    /// Predicts several objects (of one image, or of several) of the labels `classes` (where
+    /// known; a network with an object input needs them), object `i` sampled with `rngs[i]`:
+    /// each pass of the outlier-filtered inference runs as one batched forward over
     /// the objects still running, which equals predicting them one by one with the same
     /// generators up to float rounding. Refinement stays per object.
     pub fn predict_many<R: Rng>(
         &self,
         pixels: &[InstancePixels],
+        classes: &[Option<u8>],
         rngs: &mut [R],
     ) -> Result<Vec<Prediction>> {
+        if classes.len() != pixels.len() {
+            return Err(TrainError::invalid(format!(
+                "{} objects but {} classes",
+                pixels.len(),
+                classes.len()
+            )));
+        }
         let network_points: Vec<_> = pixels.iter().map(|p| p.network_points()).collect();
         let observations: Vec<Observation<'_>> = network_points
             .iter()
-            .map(|(points, colours)| Observation { points, colours })
+            .zip(classes)
+            .map(|((points, colours), &object)| Observation {
+                points,
+                colours,
+                object,
+            })
             .collect();
         if rngs.len() != observations.len() {
             return Err(TrainError::invalid(format!(

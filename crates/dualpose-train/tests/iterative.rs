@@ -397,3 +397,62 @@ fn the_margin_starts_the_second_stage_early_and_its_best_checkpoint_is_evaluated
     .unwrap_err();
     assert!(err.to_string().contains("[data.val]"), "{err}");
 }
+
+/// Issue 39's options together on the tiny dataset: per-object heads, the invariant loss of
+/// the symmetric objects and 100 model points drawn anew for every item of the second stage.
+/// Training runs both stages (a second run repeats the first's losses), the checkpoint records
+/// the object count, evaluation passes each object's label to the network, and a plain
+/// first-stage network evaluates as before.
+#[test]
+fn the_object_input_the_invariant_loss_and_drawn_model_points_train_and_evaluate() {
+    let dir = tempfile::tempdir().expect("temporary folder");
+    let device = burn::tensor::Device::flex();
+    let sets = [
+        "model.object_input=\"heads\"",
+        "optim.symmetry=\"invariant\"",
+        "iterative.model_points=100",
+    ];
+    let full = config_with(dir.path(), 9, "", &sets);
+    let run = |name: &str| {
+        let out = dir.path().join(name);
+        train(
+            &full,
+            &out,
+            std::slice::from_ref(&device),
+            TrainOptions::default(),
+            &Quiet,
+        )
+        .unwrap();
+        out
+    };
+    let (a, b) = (run("a"), run("b"));
+    assert_eq!(second_stage_losses(&a), second_stage_losses(&b));
+    let state = dualpose_train::checkpoint::read_state(&a.join("checkpoints/step-00000006"))
+        .expect("state");
+    assert_eq!(state.model.objects, 22, "YCB-Video labels 1..21");
+    let request = EvalRequest {
+        iterative: true,
+        limit: Some(2),
+        out: Some(dir.path().join("eval")),
+        ..EvalRequest::default()
+    };
+    let summary = evaluate(&full, &a, &device, &request, &Quiet).unwrap();
+    assert_eq!(summary.tables.len(), 2);
+    // A cache prepared before the pool existed has nothing to draw from: the error names the key.
+    let models = dir.path().join("cache/train-0/models.json");
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&models).unwrap()).unwrap();
+    for model in json["models"].as_object_mut().unwrap().values_mut() {
+        model.as_object_mut().unwrap().remove("pool");
+    }
+    std::fs::write(&models, json.to_string()).unwrap();
+    let err = train(
+        &full,
+        &dir.path().join("c"),
+        std::slice::from_ref(&device),
+        TrainOptions::default(),
+        &Quiet,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("iterative.model_points"), "{err}");
+}

@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::schedule::{Schedule, Shape};
+use dualpose_model::symmetric_loss::SymmetryLoss;
 
 /// `[optim]`: Adam and the step schedule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,6 +47,10 @@ pub struct OptimSection {
     pub huber_delta: f64,
     /// Weight of the implicit loss.
     pub lambda_implicit: f64,
+    /// How the first stage's loss treats symmetric objects: `canonical` (default: canonicalised
+    /// targets) or `invariant` (blind to a continuous symmetry's twist, the minimum over a
+    /// finite group; `dualpose_model::symmetric_loss`).
+    pub symmetry: SymmetryLoss,
     /// Seed of initialisation and data order.
     pub seed: u64,
 }
@@ -69,6 +74,7 @@ impl Default for OptimSection {
             loss: LossKind::Huber,
             huber_delta: 1.0,
             lambda_implicit: 10.0,
+            symmetry: SymmetryLoss::Canonical,
             seed: 0,
         }
     }
@@ -237,6 +243,10 @@ pub struct IterativeSection {
     /// instance-level caches hold them), or `"observed"`, the observed points, whose true object
     /// coordinates follow from the ground truth (also for NOCS sources, which have no models).
     pub loss_on: LossPoints,
+    /// Model points of the loss under `loss_on = "model"`: unset, the 500 of each model drawn
+    /// once into the cache's `models.json`; `N`, N drawn anew for every item from the whole
+    /// model (DenseFusion: 2,600 on YCB-Video, 500 on LineMOD). Validation keeps the fixed 500.
+    pub model_points: Option<usize>,
     /// In training, the first stage's rotation estimate is turned by a random angle up to this
     /// many degrees (about a random axis) before the first iteration (0: as estimated).
     pub perturb_degrees: f64,
@@ -281,6 +291,7 @@ impl Default for IterativeSection {
             lr_decay_steps: 0,
             loss_points: 256,
             loss_on: LossPoints::Model,
+            model_points: None,
             perturb_degrees: 0.0,
             perturb_translation: 0.0,
             start_margin: 0.0,

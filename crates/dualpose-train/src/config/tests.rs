@@ -390,3 +390,47 @@ fn configuration_errors_carry_their_key() {
     assert_eq!(refused_key(text, &["log.every=0"]), "log.every");
     assert_eq!(refused_key(text, &["nonsense"]), "--set");
 }
+
+#[test]
+fn the_object_input_takes_its_count_from_the_instance_level_dataset() {
+    let ycb = "data.train=[{kind = \"ycb\", root = \"r\", list = \"image_sets/train.txt\"}]";
+    let lm = "data.train=[{kind = \"linemod\", root = \"r\", list = \"train\", objects = [1, 2]}]";
+    for (source, objects) in [(ycb, 22), (lm, 16)] {
+        for input in ["heads", "embedding"] {
+            let set = format!("model.object_input=\"{input}\"");
+            let c = Config::parse(BASE, &[source.into(), set]).unwrap();
+            let model = c.model_config().unwrap();
+            assert_eq!(model.objects, objects, "{source} {input}");
+            assert!(
+                model
+                    .init(&burn::tensor::Device::flex())
+                    .unwrap()
+                    .takes_objects()
+            );
+        }
+    }
+    // Too few rows for the dataset's labels, and a category-level dataset, are refused by key.
+    let few = Config::parse(
+        BASE,
+        &[
+            ycb.into(),
+            "model.object_input=\"heads\"".into(),
+            "model.objects=6".into(),
+        ],
+    )
+    .unwrap();
+    let key = |e: TrainError| match e.root() {
+        TrainError::Config { key, .. } => key.clone(),
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(key(few.model_config().unwrap_err()), "model.objects");
+    let nocs = Config::parse(BASE, &["model.object_input=\"heads\"".into()]).unwrap();
+    assert_eq!(key(nocs.model_config().unwrap_err()), "model.object_input");
+    // The default is no object input, as every saved network had.
+    let plain = Config::parse(BASE, &[ycb.into()])
+        .unwrap()
+        .model_config()
+        .unwrap();
+    assert_eq!(plain.object_input, dualpose_model::ObjectInput::None);
+    assert_eq!(plain.objects, 0);
+}

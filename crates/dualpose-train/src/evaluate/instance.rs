@@ -271,9 +271,11 @@ impl InstanceEval<'_> {
             collector.record_lost(&truth.truth(known));
             return Ok(());
         }
-        let prediction = self
-            .predictor
-            .predict_one(&pixels, None, object_rng(self.seed, k, 0))?;
+        let prediction = self.predictor.predict_one(
+            &pixels,
+            u8::try_from(obj).ok(),
+            object_rng(self.seed, k, 0),
+        )?;
         collector.record(&truth.truth(known), |v| estimate(&prediction, v));
         Ok(())
     }
@@ -458,7 +460,12 @@ impl InstanceEval<'_> {
             .iter()
             .map(|&j| object_rng(self.seed, k, j))
             .collect();
-        let classes = vec![None; pixels.len()];
+        // The label of each object, which a network with an object input reads (DenseFusion's
+        // object index from the segmentation).
+        let classes: Vec<Option<u8>> = detected
+            .iter()
+            .map(|&j| Some(frame.meta.objects[j].class_index))
+            .collect();
         let mut predictions = self
             .predictor
             .predict_objects(&pixels, &classes, &mut rngs)?

@@ -120,6 +120,13 @@ pub fn export_onnx(
     device: &Device,
 ) -> Result<OnnxSummary> {
     let (network, origin) = load(source, device)?;
+    if let (Network::DualPoseNet(m, _), OnnxSource::Checkpoint(path)) = (&network, source)
+        && m.takes_objects()
+    {
+        fail!(Incompatible[path];
+            "the network is conditioned on the object index (model.object_input), which the ONNX graph has no input for; export a network without it"
+        );
+    }
     let (kind, preset) = network.names();
     let metadata = metadata(&network, origin)?;
     let model = match &network {

@@ -176,6 +176,8 @@ impl SecondStage {
 /// The model points of the training caches' objects (`models.json`), by class id.
 pub(crate) struct ModelPoints {
     points: BTreeMap<u8, Vec<f32>>,
+    /// Every point of each model, to draw from anew (`iterative.model_points`).
+    pools: BTreeMap<u8, Vec<[f32; 3]>>,
 }
 
 impl ModelPoints {
@@ -189,14 +191,53 @@ impl ModelPoints {
     /// The models of the caches `dirs`; a class in several keeps the first.
     pub(crate) fn read(dirs: &[PathBuf]) -> Result<Self> {
         let mut points = BTreeMap::new();
+        let mut pools = BTreeMap::new();
         for dir in dirs {
             for (class, model) in dualpose_data::models::read_models(dir)?.models {
-                points
-                    .entry(class)
-                    .or_insert_with(|| model.points.into_iter().flatten().collect());
+                if let std::collections::btree_map::Entry::Vacant(entry) = points.entry(class) {
+                    entry.insert(model.points.into_iter().flatten().collect());
+                    pools.insert(class, model.pool);
+                }
             }
         }
-        Ok(Self { points })
+        Ok(Self { points, pools })
+    }
+
+    /// `count` points `[B, count, 3]` of each instance's model drawn anew from the whole model
+    /// (without replacement where it has as many), with a generator seeded by `seed`: the
+    /// points of `iterative.model_points`.
+    pub(crate) fn drawn(
+        &self,
+        classes: &[u8],
+        count: usize,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Tensor<3>> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut values = Vec::with_capacity(classes.len() * 3 * count);
+        for class in classes {
+            let pool = self.pools.get(class).map_or(&[][..], Vec::as_slice);
+            if pool.is_empty() {
+                fail!(Config["iterative.model_points"];
+                    "iterative.model_points draws from every point of each model, and the cache's {} has none for class {class} (prepared before it kept them, or a NOCS source): delete the cache folder to prepare it anew, or leave iterative.model_points unset",
+                    dualpose_data::models::MODELS_FILE
+                );
+            }
+            if pool.len() >= count {
+                for k in rand::seq::index::sample(&mut rng, pool.len(), count) {
+                    values.extend_from_slice(&pool[k]);
+                }
+            } else {
+                for _ in 0..count {
+                    values.extend_from_slice(&pool[rng.random_range(0..pool.len())]);
+                }
+            }
+        }
+        Ok(Tensor::from_data(
+            TensorData::new(values, [classes.len(), count, 3]),
+            device,
+        ))
     }
 
     /// Whether no cache held models.
@@ -311,15 +352,20 @@ impl Perturbation {
         if section.perturb_degrees == 0.0 && section.perturb_translation == 0.0 {
             return None;
         }
-        let seed = indices.iter().fold(seed ^ 0x9e37_79b9_7f4a_7c15, |h, &i| {
-            (h ^ i as u64)
-                .wrapping_mul(0x1000_0000_01b3)
-                .rotate_left(17)
-        });
         Some(Self {
             angle: section.perturb_degrees.to_radians(),
             shift: section.perturb_translation,
-            seed,
+            seed: Self::seed_of(seed, indices),
+        })
+    }
+
+    /// The seed of a batch's draws: `seed` mixed with its record `indices`, so that a resumed
+    /// run draws the same.
+    pub(crate) fn seed_of(seed: u64, indices: &[usize]) -> u64 {
+        indices.iter().fold(seed ^ 0x9e37_79b9_7f4a_7c15, |h, &i| {
+            (h ^ i as u64)
+                .wrapping_mul(0x1000_0000_01b3)
+                .rotate_left(17)
         })
     }
 
@@ -427,22 +473,6 @@ pub(crate) fn symmetric_of(classes: &[u8], dataset: Dataset) -> Vec<bool> {
         .collect()
 }
 
-/// The dataset of `config`'s training sources (the symmetric objects differ); mixing
-/// datasets is refused.
-pub(crate) fn family_of(config: &crate::config::Config) -> Result<Dataset> {
-    let mut family = None;
-    for source in &config.data.train {
-        let f = source.dataset();
-        if family.is_some_and(|g| g != f) {
-            fail!(Config["data.train"];
-                "the second stage scores symmetric objects by dataset, and data.train mixes dataset kinds"
-            );
-        }
-        family = Some(f);
-    }
-    Ok(family.unwrap_or(Dataset::Nocs))
-}
-
 /// Refines a first-stage pose of one object with the loaded stage: `points` are the observed
 /// points (OpenCV frame, metres) and `feature` the first stage's pose feature.
 pub(crate) fn refine(
@@ -467,6 +497,43 @@ pub(crate) fn refine(
 mod tests {
     use super::*;
     use crate::config::IterativeSection;
+
+    #[test]
+    fn drawn_model_points_come_from_the_pool_and_repeat_for_one_seed() {
+        let device = Device::flex();
+        let pool: Vec<[f32; 3]> = (0..40).map(|k| [k as f32, 0.0, 1.0]).collect();
+        let models = ModelPoints {
+            points: BTreeMap::from([(3, vec![0.0; 1500])]),
+            pools: BTreeMap::from([(3, pool), (4, Vec::new())]),
+        };
+        let host = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().expect("f32");
+        let a = host(models.drawn(&[3, 3], 30, 7, &device).expect("drawn"));
+        assert_eq!(a.len(), 2 * 30 * 3);
+        let first: Vec<f32> = a[..90].iter().step_by(3).copied().collect();
+        let mut distinct = first.clone();
+        distinct.sort_by(f32::total_cmp);
+        distinct.dedup();
+        assert_eq!(distinct.len(), 30, "without replacement from 40");
+        assert!(a.chunks(3).all(|p| p[2] == 1.0 && p[0] < 40.0));
+        assert_ne!(&a[..90], &a[90..], "each item draws its own");
+        assert_eq!(
+            a,
+            host(models.drawn(&[3, 3], 30, 7, &device).expect("drawn"))
+        );
+        assert_ne!(
+            a,
+            host(models.drawn(&[3, 3], 30, 8, &device).expect("drawn"))
+        );
+        // More than the pool: drawn with replacement. No pool: an error naming the key.
+        assert_eq!(
+            models.drawn(&[3], 100, 1, &device).expect("drawn").dims(),
+            [1, 100, 3]
+        );
+        let err = models.drawn(&[4], 10, 1, &device).unwrap_err();
+        assert!(
+            matches!(err.root(), TrainError::Config { key, .. } if key == "iterative.model_points")
+        );
+    }
 
     #[test]
     fn a_perturbation_stays_within_its_sizes_and_repeats_for_the_same_batch() {

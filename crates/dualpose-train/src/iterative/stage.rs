@@ -11,8 +11,8 @@ use dualpose_model::iterative::{ResidualRefiner, ResidualRefinerConfig};
 
 use super::validate::ValidationSet;
 use super::{
-    FOLDER, FirstStageRef, IterativeState, LossPoints, ModelPoints, Perturbation, family_of,
-    first_stage, stage_loss, symmetric_of,
+    FOLDER, FirstStageRef, IterativeState, LossPoints, ModelPoints, Perturbation, first_stage,
+    stage_loss, symmetric_of,
 };
 use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
 use crate::checkpoint;
@@ -74,7 +74,7 @@ impl<'a> IterativeStage<'a> {
             first_dir,
             first_ref,
             refiner_config: config.iterative_config()?,
-            family: family_of(config)?,
+            family: config.training_dataset()?,
             models: (config.iterative.loss_on == LossPoints::Model).then(|| models.clone()),
             validation: match val_set {
                 Some(records) => ValidationSet::of(config, records, models)?,
@@ -145,9 +145,14 @@ impl Stage for IterativeStage<'_> {
 
     fn loss(&self, refiner: &ResidualRefiner, batch: &TrainingBatch) -> Result<StepLoss> {
         let it = &self.config.iterative;
-        let models = match &self.models {
-            Some(m) => Some(m.of(&batch.classes, &self.device)?),
-            None => None,
+        let models = match (&self.models, it.model_points) {
+            (Some(m), None) => Some(m.of(&batch.classes, &self.device)?),
+            (Some(m), Some(count)) => {
+                let seed =
+                    Perturbation::seed_of(self.config.optim.seed ^ 0x6d6f_6465, &batch.indices);
+                Some(m.drawn(&batch.classes, count, seed, &self.device)?)
+            }
+            (None, _) => None,
         };
         let first = first_stage(&self.first, batch, it.loss_points, models);
         let symmetric = symmetric_of(&batch.classes, self.family);

@@ -10,7 +10,7 @@ use burn::tensor::{Device, Tensor};
 use dualpose_model::DualPoseNet;
 use dualpose_model::iterative::{ResidualRefiner, residual_distances, to_object_frame};
 
-use super::{ModelPoints, family_of, first_stage, stage_loss, symmetric_of};
+use super::{ModelPoints, first_stage, stage_loss, symmetric_of};
 use crate::batch::{CacheDataset, PoseBatcher, TrainingBatch};
 use crate::config::Config;
 use crate::error::Result;
@@ -42,7 +42,7 @@ impl ValidationSet {
         Ok(Some(Self {
             records,
             models,
-            family: family_of(config)?,
+            family: config.training_dataset()?,
             batch_size: config.data.batch_size,
         }))
     }
