@@ -88,6 +88,12 @@ pub struct SynthSettings {
     #[cfg_attr(feature = "clap", arg(long, value_name = "N"))]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub objects_seed: Option<u64>,
+    /// Seed of the instance-level objects' colours alone, when it differs from the objects
+    /// seed: the same shapes (and scenes) recoloured (YCB and LineMOD styles; a NOCS style's
+    /// colours are drawn per scene and refuse it).
+    #[cfg_attr(feature = "clap", arg(long, value_name = "N"))]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub colours_seed: Option<u64>,
     /// Camera views per scene (YCB: frames per video; LineMOD frames are all distinct scenes).
     #[cfg_attr(feature = "clap", arg(long, default_value_t = SynthSettings::default().views_per_scene))]
     pub views_per_scene: usize,
@@ -128,6 +134,7 @@ impl Default for SynthSettings {
             images: 0,
             seed: 0,
             objects_seed: None,
+            colours_seed: None,
             views_per_scene: 10,
             train_models: 6,
             test_models: 2,

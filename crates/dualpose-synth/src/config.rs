@@ -20,6 +20,10 @@ pub struct SynthConfig {
     /// Seed of the objects when it differs from `seed` ([`SynthConfig::objects_seed`]).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub objects_seed: Option<u64>,
+    /// Seed of the instance-level objects' colours when it differs from the objects seed
+    /// (the same shapes recoloured).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub colours_seed: Option<u64>,
     /// Camera views per scene (CAMERA folders hold 10).
     pub views_per_scene: usize,
     /// Shape instances per class seen in training.
@@ -73,6 +77,7 @@ impl SynthConfig {
             images: settings.images,
             seed: settings.seed,
             objects_seed: settings.objects_seed,
+            colours_seed: settings.colours_seed,
             views_per_scene: settings.views_per_scene,
             train_models: settings.train_models,
             test_models: settings.test_models,

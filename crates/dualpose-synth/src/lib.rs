@@ -93,6 +93,11 @@ pub fn generate_style(
 ) -> Result<Generated, SynthError> {
     match style {
         SynthStyle::Nocs(nocs) => {
+            if config.colours_seed.is_some() {
+                return Err(SynthError::Config(format!(
+                    "style {style}: colours_seed recolours the fixed objects of the instance-level styles (ycb, linemod); NOCS-style colours are drawn per scene"
+                )));
+            }
             let config = SynthConfig {
                 style: nocs,
                 ..config.clone()

@@ -314,3 +314,44 @@ fn the_objects_seed_draws_the_objects_and_the_seed_the_scenes() {
         "left out when not given"
     );
 }
+
+#[test]
+fn the_colours_seed_recolours_the_same_shapes_in_the_same_scenes() {
+    let dir = tempfile::tempdir().expect("temp");
+    let generate = |name: &str, colours: Option<u64>| {
+        let root = dir.path().join(name);
+        let mut c = config(4, 2);
+        c.colours_seed = colours;
+        generate_instance_level(Dataset::Ycb, &c, &root, &|_, _| {}).expect("synth");
+        root
+    };
+    let models = |root: &PathBuf| files_under(&root.join("models"), &|_| true);
+    let frames = |root: &PathBuf| files_under(&root.join("data"), &|p| p.ends_with("-color.png"));
+    let depths = |root: &PathBuf| files_under(&root.join("data"), &|p| p.ends_with("-depth.png"));
+    let base = generate("base", None);
+    let recoloured = generate("recoloured", Some(5));
+    assert_eq!(models(&base), models(&recoloured), "the same shapes");
+    assert_eq!(
+        depths(&base),
+        depths(&recoloured),
+        "in the same scenes and views"
+    );
+    assert_ne!(frames(&base), frames(&recoloured), "other colours");
+    let manifest: Value =
+        serde_json::from_slice(&std::fs::read(recoloured.join("synth.json")).expect("synth.json"))
+            .expect("json");
+    assert_eq!(manifest["config"]["colours_seed"], 5);
+    // A NOCS style draws colours per scene: refused before anything is written.
+    let mut nocs = config(4, 2);
+    nocs.colours_seed = Some(5);
+    let out = dir.path().join("nocs");
+    let err = dualpose_synth::generate_style(
+        dualpose_synth::SynthStyle::Nocs(dualpose_data::nocs::Style::Camera),
+        &nocs,
+        &out,
+        &|_, _| {},
+    )
+    .expect_err("refused");
+    assert!(err.to_string().contains("colours_seed"), "{err}");
+    assert!(!out.exists());
+}

@@ -18,6 +18,7 @@ def synth(
     style: str = "camera",
     seed: int = 0,
     objects_seed: Optional[int] = None,
+    colours_seed: Optional[int] = None,
     views_per_scene: Optional[int] = None,
     train_models: Optional[int] = None,
     test_models: Optional[int] = None,
@@ -36,7 +37,8 @@ def synth(
     ``"ycb"`` (YCB-Video) or ``"linemod"`` (DenseFusion's LineMOD) instance-level data. The other
     settings are those of ``dualpose synth`` and ``[data.synthesize]``; ``None`` keeps the
     generator's default. The same seed gives the same files; ``objects_seed`` draws the objects
-    (shapes, colours) from a seed of their own, so ``seed`` then draws only the scenes. The GIL is released while it runs;
+    (shapes, colours) from a seed of their own, so ``seed`` then draws only the scenes;
+    ``colours_seed`` recolours the instance-level objects alone (the same shapes and scenes). The GIL is released while it runs;
     ``progress=True`` draws a bar on stderr and a callable receives
     ``(label, done, total, message)``.
 
@@ -51,6 +53,7 @@ def synth(
     }
     optional = {
         "objects_seed": objects_seed,
+        "colours_seed": colours_seed,
         "views_per_scene": views_per_scene,
         "train_models": train_models,
         "test_models": test_models,

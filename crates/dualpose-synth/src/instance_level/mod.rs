@@ -135,9 +135,11 @@ fn surface_points<R: Rng + ?Sized>(
 /// Model points per object (YCB's `points.xyz` hold 2,620).
 const MODEL_POINTS: usize = 2000;
 
-/// The objects of a style, drawn from `seed`: the same seed gives the same instances.
-pub fn object_library(style: Dataset, seed: u64) -> Vec<InstanceObject> {
+/// The objects of a style, drawn from `seed`: the same seed gives the same instances. With
+/// `colours`, their colours come from that seed instead (the shapes stay `seed`'s).
+pub fn object_library(style: Dataset, seed: u64, colours: Option<u64>) -> Vec<InstanceObject> {
     let mut rng = rng_for(seed, 10, 0);
+    let mut recolour = colours.map(|c| rng_for(c, 16, 0));
     specs(style)
         .into_iter()
         .map(|(label, shape, diagonal)| {
@@ -152,7 +154,11 @@ pub fn object_library(style: Dataset, seed: u64) -> Vec<InstanceObject> {
                     cuboid(Vector3::new(h[0], h[1], h[2]), Part::Body).normalised(),
                 ),
             };
+            // The objects seed's draw is always made, so that the shapes after it stay the same.
             let mut look = appearance(class, &mut rng);
+            if let Some(other) = recolour.as_mut() {
+                look = appearance(class, other);
+            }
             if symmetric {
                 (look.label, look.detail) = (look.body, look.body);
             }
@@ -413,7 +419,7 @@ pub fn generate_instance_level(
     config.check()?;
     crate::dataset::check_output(out)?;
     let start = std::time::Instant::now();
-    let objects = object_library(style, config.objects_seed());
+    let objects = object_library(style, config.objects_seed(), config.colours_seed);
     let mut summary = write_frames(config, &objects, out, progress)?;
     summary.seconds = start.elapsed().as_secs_f64();
     let manifest = serde_json::json!({
