@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# The instance-level defaults on three test splits (docs/evaluation.md, "Instance level on
-# three splits"): their own test split, new scenes of the same objects (another scene seed, the
-# same objects seed) and other objects of the same kinds (another objects seed: reshaped and
-# recoloured, in the training data's scenes), made with `dualpose synth --objects-seed`.
+# The instance-level defaults on four test splits (docs/evaluation.md, "Instance level on
+# four splits"): their own test split, new scenes of the same objects (another scene seed, the
+# same objects seed), other objects of the same kinds (another objects seed: reshaped and
+# recoloured, in the training data's scenes) and the same objects recoloured (another colours
+# seed: the same shapes, scenes and depth), made with `dualpose synth --objects-seed` and
+# `--colours-seed`.
 #
 #   scripts/instance_splits.sh                         every style and seed
 #   STYLES=ycb SEEDS=0 scripts/instance_splits.sh      a subset
@@ -12,15 +14,18 @@
 #   SEEDS     0 1 (default both): optim.seed of the trained run
 #   SETS      extra `--set` overrides for training, e.g. "model.object_input=heads"
 #             (default none: today's defaults); "iterative.enabled=false optim.max_steps=10000"
-#             trains the first stage alone (the same steps as the default's first stage)
+#             trains the YCB-style first stage alone (the same steps as the default's first
+#             stage; LineMOD-style: optim.max_steps=8000)
 #   OUT       folder of the runs and the extra splits (default runs/instance-splits)
 #   DUALPOSE  the dualpose binary (default: built here with `cargo build --release -p dualpose`)
 #
-# Each run folder `<style>-seed<N>` gets `eval/{own,scenes,objects}/summary.{md,json}` (the
-# explicit pose and the second stage's); finished steps are skipped on a rerun. The table:
+# Each run folder `<style>-seed<N>` gets `eval/{own,scenes,objects,colours}/summary.{md,json}`
+# (the explicit pose, and the second stage's where the run has one); finished steps are skipped
+# on a rerun. The table:
 #   python3 scripts/instance_table.py "own=runs/instance-splits/{style}-seed*@own" \
 #     "new scenes=runs/instance-splits/{style}-seed*@scenes" \
-#     "other objects=runs/instance-splits/{style}-seed*@objects"
+#     "other objects=runs/instance-splits/{style}-seed*@objects" \
+#     "recoloured=runs/instance-splits/{style}-seed*@colours"
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -55,11 +60,15 @@ for style in ${STYLES:-ycb linemod}; do
     # shellcheck disable=SC2046
     timed "$out/$style-objects/synth.json" "$out/$style-objects.seconds" \
         synth --out "$out/$style-objects" $(synth_args "$style") --seed 0 --objects-seed 1
+    # Recoloured objects: the default's shapes and scenes, other colours (colours seed 1).
+    # shellcheck disable=SC2046
+    timed "$out/$style-colours/synth.json" "$out/$style-colours.seconds" \
+        synth --out "$out/$style-colours" $(synth_args "$style") --seed 0 --colours-seed 1
     for seed in ${SEEDS:-0 1}; do
         run=$out/$style-seed$seed
         timed "$run/train.seconds" "$run/train.seconds" \
             train "${common[@]}" --set "optim.seed=$seed" "${sets[@]}" --out "$run"
-        for split in own scenes objects; do
+        for split in own scenes objects colours; do
             case $split in
                 own) root=$data ;;
                 *) root=$out/$style-$split ;;

@@ -318,7 +318,7 @@ fn check_observations(
             match o.object {
                 None => {
                     return Err(ModelError::Object(
-                        "the network is conditioned on the object index (label) and an instance has none".into(),
+                        "the network is conditioned on the object index and an instance has no label: give each instance its YCB-Video class index or LineMOD object id (dualpose infer --meta, the classes of Python's Predictor.predict)".into(),
                     ));
                 }
                 Some(id) if usize::from(id) >= model.objects => {

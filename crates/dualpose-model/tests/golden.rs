@@ -31,7 +31,9 @@ fn golden() -> Golden {
 
 fn network(device: &Device) -> DualPoseNet {
     let text = std::fs::read_to_string(fixture("small_config.json")).expect("config");
-    let config: DualPoseNetConfig = serde_json::from_str(&text).expect("config JSON");
+    // Saved before the object input existed: read as a saved configuration.
+    let value: serde_json::Value = serde_json::from_str(&text).expect("config JSON");
+    let config = DualPoseNetConfig::from_saved(value).expect("config");
     let mut model = config.init(device).expect("model");
     model
         .load_from(&mut SafetensorsStore::from_file(fixture(

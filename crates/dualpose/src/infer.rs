@@ -33,8 +33,10 @@ pub struct InferArgs {
     /// Instance mask: ids per pixel (0 and 255 background), or a binary 0 / 255 mask (one object).
     #[arg(long)]
     mask: PathBuf,
-    /// NOCS `*_meta.txt` giving each instance id its class (optional for DualPoseNet; VI-Net needs
-    /// it, its size head being per class).
+    /// NOCS `*_meta.txt` giving each instance id its class (`instance_id class_id name` lines;
+    /// optional for DualPoseNet without an object input; VI-Net needs it, its size head being per
+    /// class, and so does a network with `model.object_input`, the class id being the YCB-Video
+    /// class index or the LineMOD object id).
     #[arg(long)]
     meta: Option<PathBuf>,
     /// Camera intrinsics `fx,fy,cx,cy` (pixels).
