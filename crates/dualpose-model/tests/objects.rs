@@ -4,26 +4,28 @@
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
-use burn::tensor::Distribution;
 use dualpose_model::config::{DualPoseNetConfig, ObjectInput};
 use dualpose_model::loss::{Loss, PoseTargets, training_loss};
 use dualpose_model::{ModelError, PoseInput};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
-/// One look twice: the same maps and points for both instances, labelled `objects`.
+/// One look twice: the same maps and points for both instances, labelled `objects`. Drawn on
+/// the host from a fixed seed (the backend's generator is shared by the tests running beside).
 fn one_look_twice(config: &DualPoseNetConfig, objects: &[u8], device: &Device) -> PoseInput {
-    device.seed(11);
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
     let n = config.grid;
-    let dis = Tensor::<4>::random([1, n, n, 1], Distribution::Uniform(0.0, 0.2), device);
-    let rgb = Tensor::<4>::random([1, n, n, 3], Distribution::Uniform(-0.5, 0.5), device);
-    let points = Tensor::<3>::random(
-        [1, config.n_points, 3],
-        Distribution::Uniform(-0.1, 0.1),
-        device,
-    );
+    let mut draw = |count: usize, low: f32, high: f32| -> Vec<f32> {
+        let one: Vec<f32> = (0..count).map(|_| rng.random_range(low..high)).collect();
+        [one.clone(), one].concat()
+    };
+    let dis = draw(n * n, 0.0, 0.2);
+    let rgb = draw(n * n * 3, -0.5, 0.5);
+    let points = draw(config.n_points * 3, -0.1, 0.1);
     PoseInput::from_batch_major(
-        Tensor::cat(vec![dis.clone(), dis], 0),
-        Tensor::cat(vec![rgb.clone(), rgb], 0),
-        Tensor::cat(vec![points.clone(), points], 0),
+        Tensor::from_data(TensorData::new(dis, [2, n, n, 1]), device),
+        Tensor::from_data(TensorData::new(rgb, [2, n, n, 3]), device),
+        Tensor::from_data(TensorData::new(points, [2, config.n_points, 3]), device),
     )
     .with_objects(objects)
 }

@@ -122,3 +122,17 @@ def test_the_objects_seed_keeps_the_objects_in_new_scenes(tmp_path):
     manifest = json.loads((tmp_path / "b" / "synth.json").read_text())
     assert manifest["config"]["seed"] == 2 and manifest["config"]["objects_seed"] == 3
 
+
+
+def test_the_colours_seed_recolours_the_same_shapes(tmp_path):
+    common = dict(style="ycb", images=4, views_per_scene=2, threads=1, seed=1)
+    dualpose.synth(tmp_path / "a", **common)
+    dualpose.synth(tmp_path / "b", colours_seed=4, **common)
+    files = lambda root, pattern: sorted(p.read_bytes() for p in root.rglob(pattern))
+    assert files(tmp_path / "a", "points.xyz") == files(tmp_path / "b", "points.xyz")
+    assert files(tmp_path / "a", "*-depth.png") == files(tmp_path / "b", "*-depth.png")
+    assert files(tmp_path / "a", "*-color.png") != files(tmp_path / "b", "*-color.png")
+    manifest = json.loads((tmp_path / "b" / "synth.json").read_text())
+    assert manifest["config"]["colours_seed"] == 4
+    with pytest.raises(ValueError, match="colours_seed"):
+        dualpose.synth(tmp_path / "c", style="real", images=4, colours_seed=4)

@@ -438,6 +438,17 @@ fn the_object_input_the_invariant_loss_and_drawn_model_points_train_and_evaluate
     };
     let summary = evaluate(&full, &a, &device, &request, &Quiet).unwrap();
     assert_eq!(summary.tables.len(), 2);
+    // The ONNX graph has no object input: the export is refused, naming the checkpoint.
+    let first = a.join("checkpoints/step-00000006");
+    let err = dualpose_train::export::export_onnx(
+        dualpose_train::export::OnnxSource::Checkpoint(&first),
+        &dir.path().join("model.onnx"),
+        None,
+        &device,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("object_input"), "{err}");
+    assert!(!dir.path().join("model.onnx").exists());
     // A cache prepared before the pool existed has nothing to draw from: the error names the key.
     let models = dir.path().join("cache/train-0/models.json");
     let mut json: serde_json::Value =

@@ -392,6 +392,31 @@ fn configuration_errors_carry_their_key() {
 }
 
 #[test]
+fn the_instance_level_configs_give_the_object_and_jitter_the_colours() {
+    // The object index as an input and DenseFusion's colour jitter (docs/evaluation.md,
+    // "Instance level on four splits").
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+    for name in [
+        "ycb_video.toml",
+        "linemod.toml",
+        "synthetic-ycb.toml",
+        "synthetic-linemod.toml",
+    ] {
+        let c = Config::load(&dir.join(name), &[]).unwrap();
+        let model = c.model_config().unwrap();
+        assert_eq!(
+            model.object_input,
+            dualpose_model::ObjectInput::Embedding,
+            "{name}"
+        );
+        assert!(
+            model.objects >= 16 && c.data.augment.colour_adjust,
+            "{name}"
+        );
+    }
+}
+
+#[test]
 fn the_object_input_takes_its_count_from_the_instance_level_dataset() {
     let ycb = "data.train=[{kind = \"ycb\", root = \"r\", list = \"image_sets/train.txt\"}]";
     let lm = "data.train=[{kind = \"linemod\", root = \"r\", list = \"train\", objects = [1, 2]}]";
