@@ -124,7 +124,8 @@ class Predictor:
         - ``intrinsics``: ``(fx, fy, cx, cy)`` in pixels, or a 3x3 camera matrix;
         - ``classes``: each instance's class, as ``{instance id: class id or name}`` (the
           run's own names, :attr:`class_names`), pairs, or the path of a NOCS ``*_meta.txt``
-          (VI-Net needs them: its size head is per class);
+          (VI-Net needs them: its size head is per class; so does an instance-level network with
+          an object input, ``model.object_input``: the YCB-Video class index or LineMOD object id);
         - ``refine``: the refinement of pose consistency; ``iterative``: the run's second stage
           (both load on first use; DualPoseNet's, a ``ValueError`` for VI-Net);
         - ``overlay``: write the box overlay PNG there.
