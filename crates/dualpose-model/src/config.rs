@@ -293,20 +293,19 @@ impl DualPoseNetConfig {
         Ok(plan)
     }
 
-    /// The fields added since the first saved configurations, with the values that reproduce
-    /// the networks saved before them (no object input).
-    const ADDED_FIELDS: [(&str, &str); 2] = [("object_input", "none"), ("objects", "0")];
+    /// The fields added since the first saved configurations; their defaults (no object
+    /// input) build the networks saved before them.
+    const ADDED_FIELDS: [&str; 2] = ["object_input", "objects"];
 
-    /// A configuration as any version saved it (a checkpoint's `state.json`): the fields added
-    /// since it was written take [`Self::ADDED_FIELDS`]' values, which build the network it
-    /// saved.
+    /// A configuration as any version saved it (a checkpoint's `state.json`): the fields of
+    /// [`Self::ADDED_FIELDS`] it lacks take their defaults, which build the network it saved;
+    /// any other missing field is an error.
     pub fn from_saved(mut value: serde_json::Value) -> Result<Self, serde_json::Error> {
         if let Some(fields) = value.as_object_mut() {
-            for (key, default) in Self::ADDED_FIELDS {
-                if !fields.contains_key(key) {
-                    let default = serde_json::from_str(default)
-                        .unwrap_or_else(|_| serde_json::Value::String(default.into()));
-                    fields.insert(key.into(), default);
+            let defaults = serde_json::to_value(Self::new())?;
+            for key in Self::ADDED_FIELDS {
+                if let (false, Some(default)) = (fields.contains_key(key), defaults.get(key)) {
+                    fields.insert(key.into(), default.clone());
                 }
             }
         }

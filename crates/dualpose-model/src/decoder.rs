@@ -35,22 +35,26 @@ impl ExplicitHead {
         }
         let out = self.output.forward(h);
         match objects {
-            Some(rows) => select_block(out, rows),
+            Some(rows) => {
+                let [batch, _] = out.dims();
+                let chosen = select_block(out.unsqueeze_dim::<3>(1), rows); // [B, 1, d_out]
+                let [_, _, d] = chosen.dims();
+                chosen.reshape([batch, d])
+            }
             None => out,
         }
     }
 }
 
-/// The block of each row: `out` `[B, K * d]` holds K blocks of d values; `rows` `[B, K]` is
-/// one-hot -> `[B, d]`.
-pub fn select_block(out: Tensor<2>, rows: &Tensor<2>) -> Tensor<2> {
-    let [batch, width] = out.dims();
+/// The block of each instance: `out` `[B, N, K * d]` holds K blocks of d values per row;
+/// `rows` `[B, K]` is one-hot -> `[B, N, d]`, every row's block of its instance's object.
+pub fn select_block(out: Tensor<3>, rows: &Tensor<2>) -> Tensor<3> {
+    let [batch, n, width] = out.dims();
     let [_, blocks] = rows.dims();
     let d = width / blocks.max(1);
-    let blocked = out.reshape([batch, blocks, d]);
-    (blocked * rows.clone().unsqueeze_dim::<3>(2))
-        .sum_dim(1)
-        .reshape([batch, d])
+    let blocked = out.reshape([batch, n, blocks, d]);
+    let chosen = rows.clone().unsqueeze_dim::<3>(1).unsqueeze_dim::<4>(3); // [B, 1, K, 1]
+    (blocked * chosen).sum_dim(2).reshape([batch, n, d])
 }
 
 /// Psi_exp: rotation (quaternion w, x, y, z), translation and size heads.
@@ -157,14 +161,10 @@ impl ImplicitDecoder {
             self.leaky_slope,
         ); // [B, N, h1]
         let out = self.tail(h); // [B, N, 3 K]
-        let Some(rows) = objects else {
-            return out;
-        };
-        let [batch, n, width] = out.dims();
-        let blocks = rows.dims()[1];
-        let blocked = out.reshape([batch, n, blocks, width / blocks.max(1)]);
-        let chosen = rows.clone().unsqueeze_dim::<3>(1).unsqueeze_dim::<4>(3); // [B, 1, K, 1]
-        (blocked * chosen).sum_dim(2).reshape([batch, n, 3])
+        match objects {
+            Some(rows) => select_block(out, rows),
+            None => out,
+        }
     }
 
     /// The official form, for testing: the concatenated `[B, N, 3 + D]` input times the stacked

@@ -315,20 +315,12 @@ fn check_observations(
             )));
         }
         if model.takes_objects() {
-            match o.object {
-                None => {
-                    return Err(ModelError::Object(
-                        "the network is conditioned on the object index and an instance has no label: give each instance its YCB-Video class index or LineMOD object id (dualpose infer --meta, the classes of Python's Predictor.predict)".into(),
-                    ));
-                }
-                Some(id) if usize::from(id) >= model.objects => {
-                    return Err(ModelError::Object(format!(
-                        "object index {id} is outside the network's 0..{}",
-                        model.objects
-                    )));
-                }
-                Some(_) => {}
-            }
+            let Some(id) = o.object else {
+                return Err(ModelError::Object(
+                    "the network is conditioned on the object index and an instance has no label: give each instance its YCB-Video class index or LineMOD object id (dualpose infer --meta, the classes of Python's Predictor.predict)".into(),
+                ));
+            };
+            model.check_object_index(i64::from(id))?;
         }
     }
     Ok(())

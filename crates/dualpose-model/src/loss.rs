@@ -85,20 +85,28 @@ pub struct LossTerms {
     pub implicit: Tensor<1>,
 }
 
-/// Mean Huber of `prediction - target` over all elements, as `tf.losses.huber_loss`:
-/// `a^2 / 2` for `|a| <= delta`, `delta (|a| - delta / 2)` beyond.
-pub fn huber<const D: usize>(prediction: Tensor<D>, target: Tensor<D>, delta: f64) -> Tensor<1> {
-    let a = (prediction - target).abs();
+/// The Huber loss of each element of `difference`, as `tf.losses.huber_loss`: `a^2 / 2` for
+/// `|a| <= delta`, `delta (|a| - delta / 2)` beyond.
+fn huber_elements<const D: usize>(difference: Tensor<D>, delta: f64) -> Tensor<D> {
+    let a = difference.abs();
     let quadratic = a.clone().clamp_max(delta);
     let linear = a - quadratic.clone();
-    (quadratic.powi_scalar(2) * 0.5 + linear * delta).mean()
+    quadratic.powi_scalar(2) * 0.5 + linear * delta
+}
+
+/// `sqrt(sum e^2 + 1e-12)` of each row of the last axis of `difference` (the axis kept as 1).
+fn row_norms<const D: usize>(difference: Tensor<D>) -> Tensor<D> {
+    (difference.powi_scalar(2).sum_dim(D - 1) + 1e-12).sqrt()
+}
+
+/// Mean Huber of `prediction - target` over all elements ([`huber_elements`]).
+pub fn huber<const D: usize>(prediction: Tensor<D>, target: Tensor<D>, delta: f64) -> Tensor<1> {
+    huber_elements(prediction - target, delta).mean()
 }
 
 /// Mean over all rows of the last axis of `sqrt(sum e^2 + 1e-12)`.
 pub fn mean_norm<const D: usize>(prediction: Tensor<D>, target: Tensor<D>) -> Tensor<1> {
-    ((prediction - target).powi_scalar(2).sum_dim(D - 1) + 1e-12)
-        .sqrt()
-        .mean()
+    row_norms(prediction - target).mean()
 }
 
 /// One term of `loss` between `prediction` and `target`.
@@ -106,6 +114,16 @@ pub fn distance<const D: usize>(loss: Loss, prediction: Tensor<D>, target: Tenso
     match loss.kind {
         LossKind::Huber => huber(prediction, target, loss.huber_delta),
         LossKind::L2 => mean_norm(prediction, target),
+    }
+}
+
+/// Per row of the last axis, the distance of `loss` between `a` and `b` (Huber: the mean of the
+/// row's element losses; L2: the row's norm), the last axis kept as 1: the per-row form of
+/// [`distance`], whose mean over equal rows it is.
+pub fn row_distance<const D: usize>(loss: Loss, a: Tensor<D>, b: Tensor<D>) -> Tensor<D> {
+    match loss.kind {
+        LossKind::Huber => huber_elements(a - b, loss.huber_delta).mean_dim(D - 1),
+        LossKind::L2 => row_norms(a - b),
     }
 }
 

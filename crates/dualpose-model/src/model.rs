@@ -303,9 +303,15 @@ impl DualPoseNet {
             .into_data()
             .try_to_vec_as::<i64>()
             .unwrap_or_default();
-        if let Some(bad) = ids.iter().find(|&&i| i < 0 || i as usize >= self.objects) {
+        ids.into_iter()
+            .try_for_each(|id| self.check_object_index(id))
+    }
+
+    /// Checks one object index against the network's `0..objects`.
+    pub fn check_object_index(&self, id: i64) -> Result<(), ModelError> {
+        if id < 0 || id as usize >= self.objects {
             return Err(ModelError::Object(format!(
-                "object index {bad} is outside the network's 0..{}",
+                "object index {id} is outside the network's 0..{}",
                 self.objects
             )));
         }

@@ -21,7 +21,7 @@ use dualpose_geometry::rotation::{matrix_to_quat_wxyz, quat_wxyz_to_matrix};
 use dualpose_geometry::symmetry::Symmetry;
 use serde::{Deserialize, Serialize};
 
-use crate::loss::{Loss, LossKind, LossTerms, PoseTargets, canonical_from_pose, distance};
+use crate::loss::{Loss, LossTerms, PoseTargets, canonical_from_pose, distance, row_distance};
 use crate::model::PoseOutput;
 use crate::rotation::quaternion_to_matrix;
 
@@ -113,21 +113,6 @@ pub fn candidates_of(symmetry: &Symmetry) -> usize {
     match symmetry {
         Symmetry::Discrete { rotations } => 2 * rotations.len().max(1),
         _ => 1,
-    }
-}
-
-/// Per row of the last axis, the distance of `loss` between `a` and `b` (Huber: the mean of the
-/// row's element losses; L2: the row's Euclidean norm), the last axis kept as 1.
-fn row_distance<const D: usize>(loss: Loss, a: Tensor<D>, b: Tensor<D>) -> Tensor<D> {
-    let difference = a - b;
-    match loss.kind {
-        LossKind::Huber => {
-            let size = difference.abs();
-            let quadratic = size.clone().clamp_max(loss.huber_delta);
-            let linear = size - quadratic.clone();
-            (quadratic.powi_scalar(2) * 0.5 + linear * loss.huber_delta).mean_dim(D - 1)
-        }
-        LossKind::L2 => (difference.powi_scalar(2).sum_dim(D - 1) + 1e-12).sqrt(),
     }
 }
 
@@ -336,17 +321,28 @@ mod tests {
         tensor(values, [1, 8, 3], device)
     }
 
-    /// The invariant loss's total for a prediction of `predicted` against the truth `truth`.
-    fn loss_of(predicted: &Matrix3<f64>, truth: &Matrix3<f64>, symmetry: &Symmetry) -> [f64; 2] {
-        let device = Device::flex();
-        let targets = targets_for(truth, &device);
+    /// The symmetry targets of the one instance of `targets` under `symmetry`, with at least
+    /// `groups` candidates.
+    fn symmetry_of(
+        targets: &PoseTargets,
+        symmetry: &Symmetry,
+        groups: usize,
+        device: &Device,
+    ) -> SymmetryTargets {
         let q: Vec<f32> = targets
             .quaternion
             .clone()
             .into_data()
             .try_to_vec()
             .expect("f32");
-        let symmetry = SymmetryTargets::new(&[[q[0], q[1], q[2], q[3]]], &[symmetry], 1, &device);
+        SymmetryTargets::new(&[[q[0], q[1], q[2], q[3]]], &[symmetry], groups, device)
+    }
+
+    /// The invariant loss's total for a prediction of `predicted` against the truth `truth`.
+    fn loss_of(predicted: &Matrix3<f64>, truth: &Matrix3<f64>, symmetry: &Symmetry) -> [f64; 2] {
+        let device = Device::flex();
+        let targets = targets_for(truth, &device);
+        let symmetry = symmetry_of(&targets, symmetry, 1, &device);
         [Loss::l2(), Loss::OFFICIAL].map(|loss| {
             let terms = invariant_training_loss(
                 &output_for(predicted, &device),
@@ -415,14 +411,7 @@ mod tests {
         let device = Device::flex();
         let predicted = rot_z(0.2) * truth();
         let targets = targets_for(&truth(), &device);
-        let q: Vec<f32> = targets
-            .quaternion
-            .clone()
-            .into_data()
-            .try_to_vec()
-            .expect("f32");
-        let symmetry =
-            SymmetryTargets::new(&[[q[0], q[1], q[2], q[3]]], &[&Symmetry::None], 3, &device);
+        let symmetry = symmetry_of(&targets, &Symmetry::None, 3, &device);
         assert_eq!(symmetry.candidates.dims(), [1, 3, 4]);
         for loss in [Loss::l2(), Loss::OFFICIAL] {
             let output = output_for(&predicted, &device);

@@ -85,6 +85,20 @@ pub(crate) fn cache_dirs(config: &Config, out: &Path) -> (Vec<PathBuf>, Option<P
     (train, val)
 }
 
+/// The object models of `config`'s caches (`models.json`): its training caches', then its
+/// validation cache's; a class in several keeps the first. None for NOCS sources.
+pub(crate) fn cache_models(config: &Config) -> Result<dualpose_data::models::CacheModels> {
+    let (mut dirs, val) = cache_dirs(config, &config.data.cache_dir);
+    dirs.extend(val);
+    let mut found = dualpose_data::models::CacheModels::default();
+    for dir in &dirs {
+        for (class, model) in dualpose_data::models::read_models(dir)?.models {
+            found.models.entry(class).or_insert(model);
+        }
+    }
+    Ok(found)
+}
+
 /// The frames of a source, as the data crate's preparation names them.
 fn frames_and_kind(source: &SourceSection) -> Result<(DatasetKind, Vec<String>)> {
     match source {

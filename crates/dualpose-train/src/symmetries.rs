@@ -43,14 +43,11 @@ impl SymmetryTable {
                 })
                 .collect(),
             Level::Instance => {
-                let (mut dirs, val) = crate::prepare::cache_dirs(config, &config.data.cache_dir);
-                dirs.extend(val);
-                let mut found = BTreeMap::new();
-                for dir in &dirs {
-                    for (class, model) in dualpose_data::models::read_models(dir)?.models {
-                        found.entry(class).or_insert(model.symmetry);
-                    }
-                }
+                let found: BTreeMap<u8, Symmetry> = crate::prepare::cache_models(config)?
+                    .models
+                    .into_iter()
+                    .map(|(class, model)| (class, model.symmetry))
+                    .collect();
                 if found.is_empty() {
                     fail!(Config["optim.symmetry"];
                         "optim.symmetry = \"invariant\" reads each object's symmetry from the caches' models.json, and the caches of data.train hold none"

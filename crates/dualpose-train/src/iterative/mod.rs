@@ -181,26 +181,16 @@ pub(crate) struct ModelPoints {
 }
 
 impl ModelPoints {
-    /// The models of `config`'s training caches, then its validation cache.
+    /// The models of `config`'s training caches, then its validation cache
+    /// ([`crate::prepare::cache_models`]).
     pub(crate) fn of_config(config: &crate::config::Config) -> Result<std::sync::Arc<Self>> {
-        let (mut dirs, val) = crate::prepare::cache_dirs(config, &config.data.cache_dir);
-        dirs.extend(val);
-        Self::read(&dirs).map(std::sync::Arc::new)
-    }
-
-    /// The models of the caches `dirs`; a class in several keeps the first.
-    pub(crate) fn read(dirs: &[PathBuf]) -> Result<Self> {
         let mut points = BTreeMap::new();
         let mut pools = BTreeMap::new();
-        for dir in dirs {
-            for (class, model) in dualpose_data::models::read_models(dir)?.models {
-                if let std::collections::btree_map::Entry::Vacant(entry) = points.entry(class) {
-                    entry.insert(model.points.into_iter().flatten().collect());
-                    pools.insert(class, model.pool);
-                }
-            }
+        for (class, model) in crate::prepare::cache_models(config)?.models {
+            points.insert(class, model.points.into_iter().flatten().collect());
+            pools.insert(class, model.pool);
         }
-        Ok(Self { points, pools })
+        Ok(std::sync::Arc::new(Self { points, pools }))
     }
 
     /// `count` points `[B, count, 3]` of each instance's model drawn anew from the whole model
